@@ -1,0 +1,87 @@
+"""Local ground estimation: streets are not flat planes, so the ground height is estimated per grid cell.
+
+The lowest return of each cell, cleaned of the below-ground outliers real sensors produce (multipath), then
+a grey-scale erosion over a small window: a cell whose lowest return sits on a car roof or a wall top takes
+the ground height of its neighbours. A point is ground when it lies within ``tolerance_m`` of that height.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from pydantic import BaseModel, ConfigDict, Field
+from scipy import ndimage
+
+
+class GroundConfig(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    cell_m: float = Field(1.0, gt=0.05, description="grid cell size")
+    window_cells: int = Field(5, ge=1, description="erosion window, cells (odd)")
+    tolerance_m: float = Field(0.25, gt=0.0, description="a point this close above the ground is ground")
+    outlier_m: float = Field(0.6, gt=0.0, description="cell minima this far below their neighbours are noise")
+    max_range_m: float = Field(100.0, gt=1.0)
+
+
+@dataclass(frozen=True)
+class GroundModel:
+    """Ground height on a grid in the sensor frame; ``height_at`` looks it up for any (x, y)."""
+
+    origin: tuple[float, float]
+    cell_m: float
+    heights: npt.NDArray[np.float64]  # (W, H), NaN where nothing was seen
+
+    def height_at(self, x: npt.ArrayLike, y: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """Ground height (metres, sensor frame) below each (x, y); NaN outside the observed grid."""
+        xa = np.asarray(x, dtype=np.float64)
+        ya = np.asarray(y, dtype=np.float64)
+        i = np.floor((xa - self.origin[0]) / self.cell_m).astype(np.int64)
+        j = np.floor((ya - self.origin[1]) / self.cell_m).astype(np.int64)
+        ok = (i >= 0) & (j >= 0) & (i < self.heights.shape[0]) & (j < self.heights.shape[1])
+        out = np.full(xa.shape, np.nan)
+        out[ok] = self.heights[i[ok], j[ok]]
+        return out
+
+
+def estimate_ground(
+    points: npt.NDArray[np.float32], config: GroundConfig | None = None
+) -> tuple[GroundModel, npt.NDArray[np.bool_]]:
+    """Estimate the local ground of one scan.
+
+    points: (N, >=3) float32, sensor frame, metres. Returns the ground model and an (N,) mask of ground points.
+    """
+    cfg = config or GroundConfig()
+    xyz = np.asarray(points[:, :3], dtype=np.float64)
+    r = cfg.max_range_m
+    n_cells = int(np.ceil(2 * r / cfg.cell_m))
+    i = np.floor((xyz[:, 0] + r) / cfg.cell_m).astype(np.int64)
+    j = np.floor((xyz[:, 1] + r) / cfg.cell_m).astype(np.int64)
+    inside = (i >= 0) & (j >= 0) & (i < n_cells) & (j < n_cells)
+    flat = i[inside] * n_cells + j[inside]
+    lowest = np.full(n_cells * n_cells, np.inf)
+    np.minimum.at(lowest, flat, xyz[inside, 2])
+    lowest = lowest.reshape(n_cells, n_cells)
+    seen = np.isfinite(lowest)
+    # Below-ground outliers: a cell minimum far below the median of its seen neighbours.
+    med = _neighbour_median(lowest)
+    cleaned = np.where(seen & (lowest < med - cfg.outlier_m), med, lowest)
+    ground = ndimage.grey_erosion(cleaned, size=cfg.window_cells, mode="nearest")
+    ground = np.where(seen, ground, np.nan)
+    model = GroundModel(origin=(-r, -r), cell_m=cfg.cell_m, heights=ground)
+    h = model.height_at(xyz[:, 0], xyz[:, 1])
+    mask = np.isfinite(h) & (xyz[:, 2] - h < cfg.tolerance_m)
+    return model, mask
+
+
+def _neighbour_median(lowest: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """Per cell: the median of the lowest returns in its 3x3 neighbourhood (unseen cells ignored)."""
+    padded = np.pad(lowest, 1, constant_values=np.inf)
+    w, h = lowest.shape
+    stack = np.stack([padded[di : di + w, dj : dj + h] for di in range(3) for dj in range(3)])
+    stack = np.sort(stack, axis=0)  # unseen cells (inf) sort last
+    count = np.isfinite(stack).sum(axis=0)
+    pick = np.clip((count - 1) // 2, 0, 8)
+    med = np.take_along_axis(stack, pick[None], axis=0)[0]
+    return np.where(count > 0, med, lowest)

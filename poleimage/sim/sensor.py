@@ -1,0 +1,173 @@
+"""The LiDAR: beam patterns of real spinning sensors, ray casting with Open3D, range noise, dropout, intensity.
+
+A scan is cast from one pose (no motion distortion within the sweep). Rays that hit nothing within the
+sensor's range give no point, as on the real sensor.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from poleimage.sim import objects as ob
+from poleimage.sim.config import SensorConfig
+from poleimage.sim.geometry import Mesh
+
+F32 = npt.NDArray[np.float32]
+
+
+@dataclass(frozen=True)
+class BeamPattern:
+    """A spinning LiDAR: one elevation per laser, ``azimuth_steps`` firings per revolution."""
+
+    name: str
+    elevations_deg: tuple[float, ...]
+    azimuth_steps: int
+    max_range_m: float
+    min_range_m: float
+    range_noise_m: float
+    dropout: float
+    # The ego vehicle under the sensor, sensor frame: x from -rear to +front, |y| < half width, top this far
+    # below the sensor. Steep rays that reach it give no return, as on the real car.
+    ego_box: tuple[float, float, float, float] = (2.2, 1.6, 0.8, 0.6)
+
+    @property
+    def n_rays(self) -> int:
+        return len(self.elevations_deg) * self.azimuth_steps
+
+
+def _hdl64e() -> tuple[float, ...]:
+    # Two blocks of 32 lasers: the upper at about 1/3 degree, the lower at about 1/2 degree spacing,
+    # +2.0 to -24.9 degrees as in KITTI's calibration.
+    upper = np.linspace(2.0, -8.33, 32)
+    lower = np.linspace(-8.87, -24.9, 32)
+    return tuple(float(e) for e in np.concatenate([upper, lower]))
+
+
+BEAM_PATTERNS: dict[str, BeamPattern] = {
+    "HDL-64E": BeamPattern("HDL-64E", _hdl64e(), 2083, 120.0, 2.5, 0.02, 0.03),
+    "HDL-32E": BeamPattern(
+        "HDL-32E", tuple(float(e) for e in np.linspace(10.67, -30.67, 32)), 2170, 100.0, 1.0, 0.02, 0.04
+    ),
+    "VLP-16": BeamPattern("VLP-16", tuple(float(e) for e in np.linspace(15.0, -15.0, 16)), 1800, 100.0, 0.5, 0.03, 0.03),
+}
+
+# Reflectivity by semantic class at 905 nm, roughly: asphalt dark, concrete brighter, signs retro-reflective.
+REFLECTIVITY = {
+    ob.ROAD: 0.18,
+    ob.PARKING: 0.2,
+    ob.SIDEWALK: 0.32,
+    ob.OTHER_GROUND: 0.3,
+    ob.TERRAIN: 0.38,
+    ob.BUILDING: 0.3,
+    ob.FENCE: 0.28,
+    ob.OTHER_STRUCTURE: 0.3,
+    ob.VEGETATION: 0.45,
+    ob.TRUNK: 0.3,
+    ob.POLE: 0.35,
+    ob.TRAFFIC_SIGN: 0.9,
+    ob.OTHER_OBJECT: 0.3,
+    ob.CAR: 0.25,
+    ob.OTHER_VEHICLE: 0.3,
+    ob.PERSON: 0.2,
+}
+
+
+@dataclass
+class SceneArrays:
+    """The triangles of one world state, with per-triangle semantic class and instance id."""
+
+    mesh: Mesh
+    instance: npt.NDArray[np.uint16]
+
+
+class Lidar:
+    """Casts scans of a scene. Build once per world state; ``scan`` is then cheap."""
+
+    def __init__(self, config: SensorConfig, scene: SceneArrays, nthreads: int = 0) -> None:
+        import open3d as o3d
+
+        base = BEAM_PATTERNS[config.model]
+        self.pattern = base
+        self.range_noise = base.range_noise_m if config.range_noise_m is None else config.range_noise_m
+        self.dropout = base.dropout if config.dropout is None else config.dropout
+        self.max_range = base.max_range_m if config.max_range_m is None else config.max_range_m
+        self.nthreads = nthreads
+        elev = np.deg2rad(np.asarray(base.elevations_deg))
+        self._elev = elev
+        self._tri_labels = scene.mesh.labels
+        self._tri_instance = scene.instance
+        lut = np.zeros(256, np.float32)
+        for k, v in REFLECTIVITY.items():
+            lut[k] = v
+        self._refl = lut[np.minimum(scene.mesh.labels, 255)]
+        # per-object shade so that two cars or two facades do not look identical in intensity
+        shade = ((scene.instance.astype(np.uint32) * 2654435761) % 1000).astype(np.float32) / 1000.0
+        self._refl = np.clip(self._refl * (0.75 + 0.5 * shade), 0.02, 1.0)
+        self._scene = o3d.t.geometry.RaycastingScene()
+        self._scene.add_triangles(
+            o3d.core.Tensor(scene.mesh.vertices.astype(np.float32)),
+            o3d.core.Tensor(scene.mesh.triangles.astype(np.uint32)),
+        )
+
+    def directions(self, rng: np.random.Generator) -> npt.NDArray[np.float64]:
+        """Unit ray directions in the sensor frame, laser-major, (L * A, 3); the start azimuth is random."""
+        steps = self.pattern.azimuth_steps
+        az = (np.arange(steps) + rng.uniform()) * (2 * np.pi / steps)
+        ce, se = np.cos(self._elev)[:, None], np.sin(self._elev)[:, None]
+        d = np.stack(
+            [ce * np.cos(az)[None, :], ce * np.sin(az)[None, :], np.broadcast_to(se, (len(self._elev), steps))],
+            axis=-1,
+        )
+        return d.reshape(-1, 3)
+
+    def _ego_blocked(self, d: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
+        """Rays (sensor frame, unit) that hit the roof of the ego vehicle before leaving its outline."""
+        rear, front, half_w, depth = self.pattern.ego_box
+        horiz = np.hypot(d[:, 0], d[:, 1])
+        down = -d[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            reach = np.where(down > 0, depth * horiz / down, np.inf)  # horizontal distance to roof height
+            tx = np.where(d[:, 0] >= 0, front, rear) / np.abs(d[:, 0] / horiz)
+            ty = half_w / np.abs(d[:, 1] / horiz)
+        return np.asarray(reach < np.minimum(tx, ty))
+
+    def scan(
+        self, pose: npt.NDArray[np.float64], rng: np.random.Generator
+    ) -> tuple[F32, npt.NDArray[np.uint16], npt.NDArray[np.uint16]]:
+        """Cast one sweep from ``pose`` (sensor-to-world 4x4).
+
+        Returns points (N, 4) float32 in the sensor frame (x, y, z metres, intensity in [0, 0.99]) and the
+        semantic class and instance id of each point, (N,) uint16 each.
+        """
+        import open3d as o3d
+
+        d_sensor = self.directions(rng)
+        rot, origin = pose[:3, :3], pose[:3, 3]
+        d_world = d_sensor @ rot.T
+        rays = np.empty((d_world.shape[0], 6), np.float32)
+        rays[:, :3] = origin
+        rays[:, 3:] = d_world
+        hit = self._scene.cast_rays(o3d.core.Tensor(rays), nthreads=self.nthreads)
+        t = hit["t_hit"].numpy()
+        prim = hit["primitive_ids"].numpy()
+        ok = np.isfinite(t) & (t < self.max_range) & (t > self.pattern.min_range_m) & ~self._ego_blocked(d_sensor)
+        idx = np.flatnonzero(ok)
+        t = t[idx].astype(np.float64)
+        prim = prim[idx].astype(np.int64)
+        normals = hit["primitive_normals"].numpy()[idx]
+        cos_inc = np.abs(np.einsum("ij,ij->i", normals, d_world[idx]))
+        # Returns are lost at random, more so at grazing incidence and toward the end of the range.
+        p_keep = (1.0 - self.dropout) * np.clip(cos_inc / 0.08, 0.0, 1.0) * (1.0 - (t / self.max_range) ** 4)
+        keep = rng.uniform(size=t.shape) < p_keep
+        idx, t, prim, cos_inc = idx[keep], t[keep], prim[keep], cos_inc[keep]
+        r = t + rng.normal(0.0, self.range_noise, size=t.shape)
+        xyz = d_sensor[idx] * r[:, None]
+        refl = self._refl[prim]
+        intensity = refl * (0.35 + 0.65 * cos_inc) * np.exp(-t / 150.0) + rng.normal(0.0, 0.02, size=t.shape)
+        points = np.empty((idx.size, 4), np.float32)
+        points[:, :3] = xyz
+        points[:, 3] = np.clip(np.round(intensity, 2), 0.0, 0.99)
+        return points, self._tri_labels[prim], self._tri_instance[prim]

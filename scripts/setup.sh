@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# Creates the virtual environment and installs everything the project needs, on a fresh machine:
+# the system library Open3D needs, torch==2.13.0 first (an exact pin takes the CPU build; a looser
+# one pulls a multi-GB CUDA build), then the project with its dev extras.
+set -euo pipefail
+venv=${1:-.venv}
+
+if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then
+    echo "setup: installing libusb-1.0-0 (needed by Open3D)"
+    if [ "$(id -u)" = 0 ]; then sudo=""; else sudo="sudo"; fi
+    $sudo apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq libusb-1.0-0
+fi
+
+if [ ! -x "$venv/bin/python" ]; then
+    python3 -m venv "$venv"
+fi
+"$venv/bin/python" -m pip install -q --upgrade pip
+"$venv/bin/python" -m pip install -q torch==2.13.0
+"$venv/bin/python" -m pip install -q -e ".[dev]"
+"$venv/bin/python" -c "import open3d, torch; print('setup: torch', torch.__version__, 'open3d', open3d.__version__)"
