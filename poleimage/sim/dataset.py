@@ -175,7 +175,7 @@ def simulate(config: SimConfig, out: str | Path, progress: Progress | None = Non
     root.mkdir(parents=True, exist_ok=True)
     city = build_city(config.city, np.random.default_rng([config.seed, 1]))
     sessions, changes = build_sessions(city, config)
-    ground = ob.SimObject(uid=0, kind="ground", x=0.0, y=0.0, z=0.0, footprint=0.0, mesh=city.ground)
+    ground = ground_object(city)
     total = sum(len(s.poses) for s in sessions)
     done = 0
     pattern = BEAM_PATTERNS[config.sensor.model]
@@ -204,6 +204,37 @@ def simulate(config: SimConfig, out: str | Path, progress: Progress | None = Non
     _dump(root / "changes.json", {"changes": [c.to_json() for c in changes]})
     logger.info("wrote %d scans in %d sessions with %d changes to %s", total, len(sessions), len(changes), root)
     return load_dataset(root)
+
+
+def _shaft_hits(
+    pts: npt.NDArray[np.float32],
+    sem: npt.NDArray[np.uint16],
+    inst: npt.NDArray[np.uint16],
+    pose: npt.NDArray[np.float64],
+    poles: dict[int, ob.SimObject],
+) -> list[tuple[int, int]]:
+    """(pole id, points) for every pole with returns on its shaft: labelled as the pole, within 10 cm of its
+    radius from the axis and between its base and top (arms, lamps, plates and branches do not count)."""
+    cand = np.isin(sem, ob.SHAFT_LABELS) & (inst > 0) & (inst < NUISANCE_UID0)
+    idx = np.flatnonzero(cand)
+    world = pts[idx, :3].astype(np.float64) @ pose[:3, :3].T + pose[:3, 3]
+    out = []
+    for pid in np.unique(inst[idx]).tolist():
+        p = poles.get(pid)
+        if p is None or p.pole is None:
+            continue
+        m = inst[idx] == pid
+        w = world[m]
+        d = np.hypot(w[:, 0] - p.x, w[:, 1] - p.y)
+        on = (d < p.pole.radius + 0.1) & (w[:, 2] > p.z - 0.1) & (w[:, 2] < p.z + p.pole.height + 0.1)
+        if on.any():
+            out.append((pid, int(on.sum())))
+    return out
+
+
+def ground_object(city: City) -> ob.SimObject:
+    """The ground of ``city`` as an object (instance id 0), to pass to ``SessionWorld.scene``."""
+    return ob.SimObject(uid=0, kind="ground", x=0.0, y=0.0, z=0.0, footprint=0.0, mesh=city.ground)
 
 
 def _session_name(index: int) -> str:
@@ -235,14 +266,11 @@ def _write_session(
         pts, sem, inst = lidar.scan(pose, np.random.default_rng([config.seed, 6, sw.index, k]))
         write_kitti_bin(sdir / "velodyne" / f"{k:06d}.bin", pts)
         write_labels(sdir / "labels" / f"{k:06d}.label", sem, inst)
-        on_shaft = np.isin(sem, ob.SHAFT_LABELS) & (inst > 0) & (inst < NUISANCE_UID0)
-        ids, counts = np.unique(inst[on_shaft], return_counts=True)
         seen = []
-        for pid, n in zip(ids.tolist(), counts.tolist(), strict=True):
-            if pid in poles:
-                p = poles[pid]
-                rng_m = float(np.hypot(p.x - pose[0, 3], p.y - pose[1, 3]))
-                seen.append({"id": pid, "points": n, "range_m": _r(rng_m, 2)})
+        for pid, n in _shaft_hits(pts, sem, inst, pose, poles):
+            p = poles[pid]
+            rng_m = float(np.hypot(p.x - pose[0, 3], p.y - pose[1, 3]))
+            seen.append({"id": pid, "points": n, "range_m": _r(rng_m, 2)})
         visibility.append({"scan": k, "poles": seen})
         if progress is not None:
             progress(done + k + 1, total)

@@ -145,6 +145,7 @@ class Lidar:
         import open3d as o3d
 
         d_sensor = self.directions(rng)
+        d_sensor = d_sensor[~self._ego_blocked(d_sensor)]  # rays into the own car are not cast at all
         rot, origin = pose[:3, :3], pose[:3, 3]
         d_world = d_sensor @ rot.T
         rays = np.empty((d_world.shape[0], 6), np.float32)
@@ -153,7 +154,7 @@ class Lidar:
         hit = self._scene.cast_rays(o3d.core.Tensor(rays), nthreads=self.nthreads)
         t = hit["t_hit"].numpy()
         prim = hit["primitive_ids"].numpy()
-        ok = np.isfinite(t) & (t < self.max_range) & (t > self.pattern.min_range_m) & ~self._ego_blocked(d_sensor)
+        ok = np.isfinite(t) & (t < self.max_range) & (t > self.pattern.min_range_m)
         idx = np.flatnonzero(ok)
         t = t[idx].astype(np.float64)
         prim = prim[idx].astype(np.int64)

@@ -1,0 +1,1 @@
+"""The poleimage web service: FastAPI app factory, settings, storage, routers."""

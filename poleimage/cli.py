@@ -1,0 +1,222 @@
+"""The ``poleimage`` command. Each command turns library errors into a message and an exit code."""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated, Literal
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from poleimage.errors import PoleImageError
+
+app = typer.Typer(help="Pole-Image: pole-anchored LiDAR descriptors for fleet map maintenance.", no_args_is_help=True)
+eval_app = typer.Typer(help="Measure: realism of simulated scans against real ones (more to come).",
+                       no_args_is_help=True)
+bench_app = typer.Typer(help="Speed benchmarks; the figures go into README.md.", no_args_is_help=True)
+app.add_typer(eval_app, name="eval")
+app.add_typer(bench_app, name="bench")
+console = Console(stderr=True)
+out = Console()
+
+
+@app.callback()
+def _main(verbose: Annotated[bool, typer.Option("--verbose", "-v", help="log progress details")] = False) -> None:
+    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+
+
+@contextmanager
+def _errors() -> Iterator[None]:
+    try:
+        yield
+    except PoleImageError as exc:
+        console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(2) from exc
+
+
+@contextmanager
+def _progress(label: str) -> Iterator[Callable[[int, int], None]]:
+    with Progress(
+        TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(),
+        console=console, transient=False,
+    ) as bar:
+        task = bar.add_task(label, total=None)
+
+        def update(done: int, total: int) -> None:
+            bar.update(task, completed=done, total=total)
+
+        yield update
+
+
+def _write_json(path: Path | None, payload: object) -> None:
+    if path is not None:
+        path.write_text(json.dumps(payload, indent=2) + "\n")
+        console.print(f"wrote {path}")
+
+
+@app.command()
+def sim(
+    out_dir: Annotated[Path, typer.Option("--out", help="folder to write the data set into (empty or new)")],
+    seed: Annotated[int, typer.Option(help="random seed: the same seed gives the same bytes")] = 0,
+    size: Annotated[str, typer.Option(help="preset: default (several km, 3 sessions), small or tiny")] = "default",
+    sessions: Annotated[int | None, typer.Option(help="number of sessions (days)")] = None,
+    route_length: Annotated[float | None, typer.Option(help="metres driven per session")] = None,
+    scan_spacing: Annotated[float | None, typer.Option(help="metres between consecutive scans")] = None,
+    changes: Annotated[int | None, typer.Option(help="static changes introduced per later session")] = None,
+    sensor: Annotated[str | None, typer.Option(help="HDL-64E, HDL-32E or VLP-16")] = None,
+    preview: Annotated[Path | None, typer.Option(help="also draw a top view into this PNG")] = None,
+    overwrite: Annotated[bool, typer.Option(help="replace a non-empty output folder")] = False,
+    json_path: Annotated[Path | None, typer.Option("--json", help="write a summary as JSON")] = None,
+) -> None:
+    """Simulate a multi-session LiDAR data set of a procedural city, in KITTI layout with ground truth."""
+    from pydantic import ValidationError
+
+    from poleimage.sim import SimConfig, simulate
+
+    if size not in ("default", "small", "tiny"):
+        console.print(f"[red]error:[/red] --size must be default, small or tiny, not {size!r}")
+        raise typer.Exit(2)
+    preset: Literal["default", "small", "tiny"] = size  # type: ignore[assignment]
+    cfg = SimConfig.preset(preset, seed=seed)
+    try:
+        data = cfg.model_dump()
+        if sessions is not None:
+            data["sessions"]["count"] = sessions
+        if route_length is not None:
+            data["sessions"]["route_length_m"] = route_length
+        if scan_spacing is not None:
+            data["sessions"]["scan_spacing_m"] = scan_spacing
+        if changes is not None:
+            data["changes"]["per_session"] = changes
+        if sensor is not None:
+            data["sensor"]["model"] = sensor
+        cfg = SimConfig.model_validate(data)
+    except ValidationError as exc:
+        console.print(f"[red]error:[/red] invalid simulator settings:\n{exc}")
+        raise typer.Exit(2) from exc
+    t0 = time.perf_counter()
+    with _errors(), _progress("simulating scans") as update:
+        ds = simulate(cfg, out_dir, progress=update, overwrite=overwrite)
+    elapsed = time.perf_counter() - t0
+    n_scans = sum(len(s) for s in ds.sessions)
+    poles = {p.id for s in ds.sessions for p in s.poles}
+    summary = {
+        "out": str(out_dir),
+        "seed": seed,
+        "sessions": len(ds.sessions),
+        "scans": n_scans,
+        "poles": len(poles),
+        "changes": len(ds.changes),
+        "road_length_km": float(ds.meta["city"]["road_length_m"]) / 1000,  # type: ignore[index]
+        "seconds": round(elapsed, 1),
+    }
+    out.print(
+        f"wrote {n_scans} scans in {len(ds.sessions)} sessions, {len(poles)} poles, {len(ds.changes)} changes, "
+        f"{summary['road_length_km']:.1f} km of road to {out_dir} in {elapsed:.0f} s"
+    )
+    if preview is not None:
+        from poleimage.sim.preview import draw_preview
+
+        draw_preview(ds, preview)
+        out.print(f"preview: {preview}")
+    _write_json(json_path, summary)
+
+
+@app.command("preview")
+def preview_cmd(
+    data: Annotated[Path, typer.Argument(help="a simulated data-set folder")],
+    png: Annotated[Path, typer.Argument(help="the PNG to write")],
+) -> None:
+    """Draw the top view of a simulated data set: poles by kind, drives, changes."""
+    from poleimage.sim import load_dataset
+    from poleimage.sim.preview import draw_preview
+
+    with _errors():
+        ds = load_dataset(data)
+        draw_preview(ds, png)
+    out.print(f"preview: {png}")
+
+
+@eval_app.command("realism")
+def eval_realism(
+    sim_dir: Annotated[Path, typer.Option("--sim", help="a simulated data set (HDL-64E)")],
+    real_dirs: Annotated[list[Path], typer.Option("--real", help="real KITTI-layout folders with poles_gt.csv")],
+    every: Annotated[int, typer.Option(help="use every k-th simulated scan")] = 3,
+    json_path: Annotated[Path | None, typer.Option("--json", help="write the figures as JSON")] = None,
+) -> None:
+    """Compare simulated scans with real ones: points per scan, ground share, points on a pole at 5-15 m."""
+    import numpy as np
+
+    from poleimage.evaluation.realism import relative_gaps, scan_realism, summarise
+    from poleimage.sim import load_dataset
+
+    def stats(folders: list[Path], step: int, skip_kinds: tuple[str, ...]) -> list:  # type: ignore[type-arg]
+        res = []
+        for folder in folders:
+            for s in load_dataset(folder).sessions:
+                xy = np.array([[p.x, p.y] for p in s.poles if p.kind not in skip_kinds]).reshape(-1, 2)
+                res += [scan_realism(s.scan(i), xy) for i in range(0, len(s), step)]
+        return res
+
+    with _errors():
+        real = summarise(stats(real_dirs, 1, ()))
+        simulated = summarise(stats([sim_dir], every, ("bollard",)))
+    gaps = relative_gaps(simulated, real)
+    table = Table(title="simulated vs real HDL-64E scans (medians)")
+    for col in ("figure", "simulated", "real", "gap"):
+        table.add_column(col, justify="right" if col != "figure" else "left")
+    table.add_row("scans", str(simulated.scans), str(real.scans), "")
+    table.add_row("points per scan", f"{simulated.points_per_scan:.0f}", f"{real.points_per_scan:.0f}",
+                  f"{gaps['points_per_scan']:.1%}")
+    table.add_row("ground share", f"{simulated.ground_share:.3f}", f"{real.ground_share:.3f}",
+                  f"{gaps['ground_share']:.1%}")
+    table.add_row("points on a pole at 5-15 m", f"{simulated.points_on_pole_5_15m:.0f}",
+                  f"{real.points_on_pole_5_15m:.0f}", f"{gaps['points_on_pole_5_15m']:.1%}")
+    table.add_row("poles at 5-15 m", str(simulated.poles_5_15m), str(real.poles_5_15m), "")
+    out.print(table)
+    _write_json(json_path, {"simulated": simulated.to_json(), "real": real.to_json(), "relative_gap": gaps})
+
+
+@bench_app.command("sim")
+def bench_sim(
+    scans: Annotated[int, typer.Option(help="scans to time")] = 50,
+    sensor: Annotated[str, typer.Option(help="HDL-64E, HDL-32E or VLP-16")] = "HDL-64E",
+    threads: Annotated[int, typer.Option(help="ray-casting threads (1 = one core)")] = 1,
+    seed: Annotated[int, typer.Option()] = 0,
+    json_path: Annotated[Path | None, typer.Option("--json", help="write the timings as JSON")] = None,
+) -> None:
+    """Time the simulation of single scans (ray casting, noise, labels) in the default city."""
+    from poleimage.evaluation.speed import bench_sim_scans
+
+    with _errors(), _progress("timing scans") as update:
+        res = bench_sim_scans(n_scans=scans, sensor=sensor, nthreads=threads, seed=seed, progress=update)
+    out.print(
+        f"{res['sensor']}: median {res['median_ms']:.1f} ms, p90 {res['p90_ms']:.1f} ms per scan "
+        f"({res['median_points']:.0f} points, {res['triangles']} triangles, {threads} thread(s)); "
+        f"scene built in {res['scene_build_s']:.1f} s"
+    )
+    _write_json(json_path, res)
+
+
+@app.command()
+def serve(
+    host: Annotated[str, typer.Option(help="interface to listen on")] = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="TCP port")] = 8000,
+    workers: Annotated[int, typer.Option(help="worker processes")] = 1,
+) -> None:
+    """Run the map-maintenance web service (settings from POLEIMAGE_* environment variables)."""
+    import uvicorn
+
+    # The service is a separate package; it is named by string so that this library never imports it.
+    uvicorn.run("app.main:create_app", factory=True, host=host, port=port, workers=workers)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    app()
