@@ -12,14 +12,24 @@ from typing import Annotated, Literal
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 from rich.table import Table
 
 from poleimage.errors import PoleImageError
 
-app = typer.Typer(help="Pole-Image: pole-anchored LiDAR descriptors for fleet map maintenance.", no_args_is_help=True)
-eval_app = typer.Typer(help="Measure: realism of simulated scans against real ones (more to come).",
-                       no_args_is_help=True)
+app = typer.Typer(
+    help="Pole-Image: pole-anchored LiDAR descriptors for fleet map maintenance.", no_args_is_help=True
+)
+eval_app = typer.Typer(
+    help="Measure: realism of simulated scans against real ones (more to come).", no_args_is_help=True
+)
 bench_app = typer.Typer(help="Speed benchmarks; the figures go into README.md.", no_args_is_help=True)
 app.add_typer(eval_app, name="eval")
 app.add_typer(bench_app, name="bench")
@@ -28,8 +38,12 @@ out = Console()
 
 
 @app.callback()
-def _main(verbose: Annotated[bool, typer.Option("--verbose", "-v", help="log progress details")] = False) -> None:
-    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+def _main(
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="log progress details")] = False,
+) -> None:
+    logging.basicConfig(
+        level=logging.INFO if verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
+    )
 
 
 @contextmanager
@@ -44,8 +58,13 @@ def _errors() -> Iterator[None]:
 @contextmanager
 def _progress(label: str) -> Iterator[Callable[[int, int], None]]:
     with Progress(
-        TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(),
-        console=console, transient=False,
+        TextColumn(label),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console,
+        transient=False,
     ) as bar:
         task = bar.add_task(label, total=None)
 
@@ -65,7 +84,9 @@ def _write_json(path: Path | None, payload: object) -> None:
 def sim(
     out_dir: Annotated[Path, typer.Option("--out", help="folder to write the data set into (empty or new)")],
     seed: Annotated[int, typer.Option(help="random seed: the same seed gives the same bytes")] = 0,
-    size: Annotated[str, typer.Option(help="preset: default (several km, 3 sessions), small or tiny")] = "default",
+    size: Annotated[
+        str, typer.Option(help="preset: default (several km, 3 sessions), small or tiny")
+    ] = "default",
     sessions: Annotated[int | None, typer.Option(help="number of sessions (days)")] = None,
     route_length: Annotated[float | None, typer.Option(help="metres driven per session")] = None,
     scan_spacing: Annotated[float | None, typer.Option(help="metres between consecutive scans")] = None,
@@ -118,7 +139,8 @@ def sim(
         "seconds": round(elapsed, 1),
     }
     out.print(
-        f"wrote {n_scans} scans in {len(ds.sessions)} sessions, {len(poles)} poles, {len(ds.changes)} changes, "
+        f"wrote {n_scans} scans in {len(ds.sessions)} sessions, {len(poles)} poles, "
+        f"{len(ds.changes)} changes, "
         f"{summary['road_length_km']:.1f} km of road to {out_dir} in {elapsed:.0f} s"
     )
     if preview is not None:
@@ -147,7 +169,9 @@ def preview_cmd(
 @eval_app.command("realism")
 def eval_realism(
     sim_dir: Annotated[Path, typer.Option("--sim", help="a simulated data set (HDL-64E)")],
-    real_dirs: Annotated[list[Path], typer.Option("--real", help="real KITTI-layout folders with poles_gt.csv")],
+    real_dirs: Annotated[
+        list[Path], typer.Option("--real", help="real KITTI-layout folders with poles_gt.csv")
+    ],
     every: Annotated[int, typer.Option(help="use every k-th simulated scan")] = 3,
     json_path: Annotated[Path | None, typer.Option("--json", help="write the figures as JSON")] = None,
 ) -> None:
@@ -173,12 +197,24 @@ def eval_realism(
     for col in ("figure", "simulated", "real", "gap"):
         table.add_column(col, justify="right" if col != "figure" else "left")
     table.add_row("scans", str(simulated.scans), str(real.scans), "")
-    table.add_row("points per scan", f"{simulated.points_per_scan:.0f}", f"{real.points_per_scan:.0f}",
-                  f"{gaps['points_per_scan']:.1%}")
-    table.add_row("ground share", f"{simulated.ground_share:.3f}", f"{real.ground_share:.3f}",
-                  f"{gaps['ground_share']:.1%}")
-    table.add_row("points on a pole at 5-15 m", f"{simulated.points_on_pole_5_15m:.0f}",
-                  f"{real.points_on_pole_5_15m:.0f}", f"{gaps['points_on_pole_5_15m']:.1%}")
+    table.add_row(
+        "points per scan",
+        f"{simulated.points_per_scan:.0f}",
+        f"{real.points_per_scan:.0f}",
+        f"{gaps['points_per_scan']:.1%}",
+    )
+    table.add_row(
+        "ground share",
+        f"{simulated.ground_share:.3f}",
+        f"{real.ground_share:.3f}",
+        f"{gaps['ground_share']:.1%}",
+    )
+    table.add_row(
+        "points on a pole at 5-15 m",
+        f"{simulated.points_on_pole_5_15m:.0f}",
+        f"{real.points_on_pole_5_15m:.0f}",
+        f"{gaps['points_on_pole_5_15m']:.1%}",
+    )
     table.add_row("poles at 5-15 m", str(simulated.poles_5_15m), str(real.poles_5_15m), "")
     out.print(table)
     _write_json(json_path, {"simulated": simulated.to_json(), "real": real.to_json(), "relative_gap": gaps})

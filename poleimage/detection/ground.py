@@ -50,7 +50,8 @@ def estimate_ground(
 ) -> tuple[GroundModel, npt.NDArray[np.bool_]]:
     """Estimate the local ground of one scan.
 
-    points: (N, >=3) float32, sensor frame, metres. Returns the ground model and an (N,) mask of ground points.
+    points: (N, >=3) float32, sensor frame, metres.
+    Returns the ground model and an (N,) mask of ground points.
     """
     cfg = config or GroundConfig()
     xyz = np.asarray(points[:, :3], dtype=np.float64)
@@ -60,9 +61,9 @@ def estimate_ground(
     j = np.floor((xyz[:, 1] + r) / cfg.cell_m).astype(np.int64)
     inside = (i >= 0) & (j >= 0) & (i < n_cells) & (j < n_cells)
     flat = i[inside] * n_cells + j[inside]
-    lowest = np.full(n_cells * n_cells, np.inf)
-    np.minimum.at(lowest, flat, xyz[inside, 2])
-    lowest = lowest.reshape(n_cells, n_cells)
+    lowest_flat = np.full(n_cells * n_cells, np.inf)
+    np.minimum.at(lowest_flat, flat, xyz[inside, 2])
+    lowest = lowest_flat.reshape(n_cells, n_cells)
     seen = np.isfinite(lowest)
     # Below-ground outliers: a cell minimum far below the median of its seen neighbours.
     med = _neighbour_median(lowest)

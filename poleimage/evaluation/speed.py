@@ -22,10 +22,12 @@ def bench_sim_scans(
     progress: Callable[[int, int], None] | None = None,
 ) -> dict[str, float | int | str]:
     """Time ``n_scans`` scans of the first session of the default city; returns milliseconds per scan."""
-    cfg = SimConfig(seed=seed, sensor=SensorConfig(model=sensor))  # type: ignore[arg-type]
+    cfg = SimConfig(seed=seed, sensor=SensorConfig(model=sensor))
     t0 = time.perf_counter()
     city = build_city(cfg.city, np.random.default_rng([seed, 1]))
-    sessions, _ = build_sessions(city, cfg.model_copy(update={"changes": cfg.changes.model_copy(update={"per_session": 0})}))
+    sessions, _ = build_sessions(
+        city, cfg.model_copy(update={"changes": cfg.changes.model_copy(update={"per_session": 0})})
+    )
     scene = sessions[0].scene(ground_object(city))
     lidar = Lidar(cfg.sensor, scene, nthreads=nthreads)
     build_s = time.perf_counter() - t0

@@ -1,5 +1,6 @@
 """KITTI odometry layout: ``velodyne/NNNNNN.bin`` (float32 x, y, z, intensity), ``poses.txt`` (3x4 row-major
-per line) and SemanticKITTI ``labels/NNNNNN.label`` (uint32: class in the low 16 bits, instance in the high)."""
+per line) and SemanticKITTI ``labels/NNNNNN.label`` (uint32: class in the low 16 bits, instance in the
+high 16)."""
 
 from __future__ import annotations
 

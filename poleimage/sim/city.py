@@ -16,7 +16,7 @@ import numpy.typing as npt
 
 from poleimage.sim import objects as ob
 from poleimage.sim.config import CityConfig
-from poleimage.sim.geometry import Mesh, concat
+from poleimage.sim.geometry import Mesh, box, concat, ellipsoid
 
 logger = logging.getLogger(__name__)
 
@@ -44,7 +44,12 @@ class Terrain:
     def __init__(self, rng: np.random.Generator, amplitude: float) -> None:
         self.tilt = rng.uniform(-0.012, 0.012, size=2) * (amplitude > 0)
         self.waves = [
-            (amplitude * w, 2 * np.pi / rng.uniform(250.0, 700.0), rng.uniform(0, 2 * np.pi), rng.uniform(0, np.pi))
+            (
+                amplitude * w,
+                2 * np.pi / rng.uniform(250.0, 700.0),
+                rng.uniform(0, 2 * np.pi),
+                rng.uniform(0, np.pi),
+            )
             for w in (0.5, 0.3, 0.2)
         ]
 
@@ -144,9 +149,7 @@ class City:
         xa = np.atleast_1d(np.asarray(x, dtype=np.float64))[:, None]
         ya = np.atleast_1d(np.asarray(y, dtype=np.float64))[:, None]
         b = self.buildings
-        inside = (
-            (xa > b[:, 0] - pad) & (xa < b[:, 2] + pad) & (ya > b[:, 1] - pad) & (ya < b[:, 3] + pad)
-        )
+        inside = (xa > b[:, 0] - pad) & (xa < b[:, 2] + pad) & (ya > b[:, 1] - pad) & (ya < b[:, 3] + pad)
         return np.asarray(inside.any(axis=1))
 
     def on_property_line(self, x: float, y: float, pad: float) -> bool:
@@ -310,7 +313,9 @@ def _block_sides(city: City) -> list[tuple[Street, int, float, float]]:
     return out
 
 
-def _add(city: City, obj_kind: str, x: float, y: float, z: float, foot: float, mesh: Mesh, **kw: object) -> ob.SimObject:
+def _add(
+    city: City, obj_kind: str, x: float, y: float, z: float, foot: float, mesh: Mesh, **kw: object
+) -> ob.SimObject:
     o = ob.SimObject(uid=city.new_uid(), kind=obj_kind, x=x, y=y, z=z, footprint=foot, mesh=mesh, **kw)  # type: ignore[arg-type]
     city.objects.append(o)
     return o
@@ -339,20 +344,41 @@ def _place_buildings(city: City, rng: np.random.Generator) -> None:
             if setback > 1.5 or gap_lot:
                 _yard_shrubs(city, st, side, u, u + seg, setback if not gap_lot else 8.0, rng)
             if setback > 2.5 and rng.uniform() < 0.6:
-                px, py = st.point(u + seg * float(rng.uniform(0.3, 0.7)), side, st.sidewalk_width + setback / 2)
-                mesh, foliage, ranks, info = ob.make_tree((px, py, float(city.ground_z(px, py)[0]) - 0.05), rng)
-                _add(city, "tree", px, py, float(city.ground_z(px, py)[0]), info.radius + 0.2, mesh,
-                     pole=info, foliage=foliage, foliage_rank=ranks)
+                px, py = st.point(
+                    u + seg * float(rng.uniform(0.3, 0.7)), side, st.sidewalk_width + setback / 2
+                )
+                mesh, foliage, ranks, info = ob.make_tree(
+                    (px, py, float(city.ground_z(px, py)[0]) - 0.05), rng
+                )
+                _add(
+                    city,
+                    "tree",
+                    px,
+                    py,
+                    float(city.ground_z(px, py)[0]),
+                    info.radius + 0.2,
+                    mesh,
+                    pole=info,
+                    foliage=foliage,
+                    foliage_rank=ranks,
+                )
             u += seg
     city.buildings = np.asarray(rects, dtype=np.float64).reshape(-1, 5)
     meshes = []
     for x0, y0, x1, y1, h in city.buildings:
         cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
         zb = float(city.ground_z(np.array([x0, x1, x0, x1]), np.array([y0, y0, y1, y1])).min()) - 0.3
-        meshes.append(ob.box((x1 - x0, y1 - y0, h + 0.3), (cx, cy, zb), ob.BUILDING))
+        meshes.append(box((x1 - x0, y1 - y0, h + 0.3), (cx, cy, zb), ob.BUILDING))
     for mesh, (x0, y0, x1, y1, _) in zip(meshes, city.buildings, strict=True):
-        _add(city, "building", (x0 + x1) / 2, (y0 + y1) / 2, float(mesh.vertices[:, 2].min()),
-             max(x1 - x0, y1 - y0) / 2, mesh)
+        _add(
+            city,
+            "building",
+            (x0 + x1) / 2,
+            (y0 + y1) / 2,
+            float(mesh.vertices[:, 2].min()),
+            max(x1 - x0, y1 - y0) / 2,
+            mesh,
+        )
 
 
 def _yard_shrubs(
@@ -363,14 +389,20 @@ def _yard_shrubs(
         return
     parts = []
     for _ in range(int(rng.integers(2, 3 + int((u1 - u0) / 3)))):
-        x, y = st.point(float(rng.uniform(u0 + 0.5, u1 - 0.5)), side, st.sidewalk_width + float(rng.uniform(0.6, depth - 0.4)))
+        x, y = st.point(
+            float(rng.uniform(u0 + 0.5, u1 - 0.5)),
+            side,
+            st.sidewalk_width + float(rng.uniform(0.6, depth - 0.4)),
+        )
         if city.in_building(x, y, 0.5)[0]:
             continue
         z = float(city.ground_z(x, y)[0])
         h = float(rng.uniform(0.5, 1.8))
         for _ in range(3):
             c = (x + rng.normal(0, 0.3), y + rng.normal(0, 0.3), z + h * rng.uniform(0.3, 0.6))
-            parts.append(ob.ellipsoid((rng.uniform(0.35, 0.8), rng.uniform(0.35, 0.8), h * 0.45), c, ob.VEGETATION))
+            parts.append(
+                ellipsoid((rng.uniform(0.35, 0.8), rng.uniform(0.35, 0.8), h * 0.45), c, ob.VEGETATION)
+            )
     if parts:
         mesh = concat(parts)
         c = mesh.vertices.mean(axis=0)
@@ -389,7 +421,9 @@ def _property_line(city: City, st: Street, side: int, u0: float, u1: float, rng:
     a, b = (a2[0], a2[1], za), (b2[0], b2[1], zb)
     if r < 0.6:
         kind = "fence"
-        mesh = ob.make_fence(a, b, str(rng.choice(["panel", "picket", "railing"])), float(rng.uniform(1.0, 1.8)))
+        mesh = ob.make_fence(
+            a, b, str(rng.choice(["panel", "picket", "railing"])), float(rng.uniform(1.0, 1.8))
+        )
     elif r < 0.8:
         kind, mesh = "wall", ob.make_wall(a, b, float(rng.uniform(0.6, 2.0)))
     else:
@@ -417,13 +451,21 @@ def _grid_span(city: City, st: Street) -> tuple[float, float]:
 
 
 def add_pole(
-    city: City, taken: Footprints | None, model: str, x: float, y: float, toward_road: float, rng: np.random.Generator
+    city: City,
+    taken: Footprints | None,
+    model: str,
+    x: float,
+    y: float,
+    toward_road: float,
+    rng: np.random.Generator,
 ) -> ob.SimObject:
     """Build a pole of ``model`` at (x, y), add it to the city and return it."""
     z = float(city.ground_z(x, y)[0])
     if model == "tree":
         mesh, foliage, ranks, info = ob.make_tree((x, y, z - 0.05), rng)
-        obj = _add(city, "tree", x, y, z, info.radius + 0.25, mesh, pole=info, foliage=foliage, foliage_rank=ranks)
+        obj = _add(
+            city, "tree", x, y, z, info.radius + 0.25, mesh, pole=info, foliage=foliage, foliage_rank=ranks
+        )
     else:
         mesh, info = ob.make_pole(model, (x, y, z - 0.05), toward_road)
         obj = _add(city, info.kind, x, y, z, info.radius + 0.25, mesh, pole=info)
@@ -537,7 +579,11 @@ def free_spot(
         ang = float(rng.uniform(0, 2 * np.pi))
         rad = float(rng.uniform(r_min, r_max))
         x, y = centre[0] + rad * np.cos(ang), centre[1] + rad * np.sin(ang)
-        if city.zone(x, y)[0] == 0 or city.in_building(x, y, foot + 0.2)[0] or city.on_property_line(x, y, foot):
+        if (
+            city.zone(x, y)[0] == 0
+            or city.in_building(x, y, foot + 0.2)[0]
+            or city.on_property_line(x, y, foot)
+        ):
             continue
         if taken.free(x, y, foot):
             return (x, y)
@@ -545,7 +591,13 @@ def free_spot(
 
 
 def add_furniture(
-    city: City, taken: Footprints | None, kind: str, x: float, y: float, yaw: float, rng: np.random.Generator,
+    city: City,
+    taken: Footprints | None,
+    kind: str,
+    x: float,
+    y: float,
+    yaw: float,
+    rng: np.random.Generator,
     attached_to: int | None = None,
 ) -> ob.SimObject:
     z = float(city.ground_z(x, y)[0])

@@ -37,8 +37,11 @@ class SessionsConfig(_Frozen):
     """The drives: one per session (a different day)."""
 
     count: int = Field(3, ge=1, le=20, description="number of sessions")
-    route_length_m: float = Field(1600.0, gt=10.0, description="length driven per session")
-    scan_spacing_m: float = Field(3.0, gt=0.1, le=50.0, description="distance between consecutive scans")
+    route_length_m: float = Field(2400.0, gt=10.0, description="length driven per session")
+    map_covers_city: bool = Field(
+        True, description="the first session (the map drive) goes on until it has driven every street"
+    )
+    scan_spacing_m: float = Field(4.0, gt=0.1, le=50.0, description="distance between consecutive scans")
     parked_car_p: tuple[float, float] = Field((0.6, 0.95), description="range of parking-slot occupancy")
     pedestrians_per_km: tuple[float, float] = Field((15.0, 60.0), description="range of pedestrian density")
 
@@ -78,12 +81,12 @@ class SimConfig(_Frozen):
             return cls(
                 seed=seed,
                 city=CityConfig(blocks_x=2, blocks_y=2, block_min_m=70.0, block_max_m=90.0),
-                sessions=SessionsConfig(route_length_m=260.0, scan_spacing_m=4.0),
+                sessions=SessionsConfig(route_length_m=260.0, scan_spacing_m=4.0, map_covers_city=False),
                 changes=ChangesConfig(per_session=6),
             )
         return cls(
             seed=seed,
             city=CityConfig(blocks_x=1, blocks_y=1, block_min_m=60.0, block_max_m=60.0, margin_m=30.0),
-            sessions=SessionsConfig(route_length_m=60.0, scan_spacing_m=10.0),
+            sessions=SessionsConfig(route_length_m=60.0, scan_spacing_m=10.0, map_covers_city=False),
             changes=ChangesConfig(per_session=3),
         )

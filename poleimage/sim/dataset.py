@@ -21,12 +21,20 @@ import shutil
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from poleimage.errors import DatasetError, SimulationError
-from poleimage.io.kitti import read_kitti_bin, read_labels, read_poses, write_kitti_bin, write_labels, write_poses
+from poleimage.io.kitti import (
+    read_kitti_bin,
+    read_labels,
+    read_poses,
+    write_kitti_bin,
+    write_labels,
+    write_poses,
+)
 from poleimage.scan import Scan
 from poleimage.sim import objects as ob
 from poleimage.sim.city import City, build_city
@@ -161,7 +169,9 @@ def _city_json(city: City) -> dict[str, object]:
     }
 
 
-def simulate(config: SimConfig, out: str | Path, progress: Progress | None = None, overwrite: bool = False) -> Dataset:
+def simulate(
+    config: SimConfig, out: str | Path, progress: Progress | None = None, overwrite: bool = False
+) -> Dataset:
     """Generate a whole data set into ``out`` and return it, loaded back.
 
     The same config (seed included) gives the same bytes. ``out`` must be empty or missing unless
@@ -202,7 +212,9 @@ def simulate(config: SimConfig, out: str | Path, progress: Progress | None = Non
     }
     _dump(root / "dataset.json", meta)
     _dump(root / "changes.json", {"changes": [c.to_json() for c in changes]})
-    logger.info("wrote %d scans in %d sessions with %d changes to %s", total, len(sessions), len(changes), root)
+    logger.info(
+        "wrote %d scans in %d sessions with %d changes to %s", total, len(sessions), len(changes), root
+    )
     return load_dataset(root)
 
 
@@ -254,7 +266,7 @@ def _write_session(
     (sdir / "velodyne").mkdir(parents=True)
     (sdir / "labels").mkdir()
     pattern = BEAM_PATTERNS[config.sensor.model]
-    noise = (config.sensor.range_noise_m if config.sensor.range_noise_m is not None else pattern.range_noise_m)
+    noise = config.sensor.range_noise_m if config.sensor.range_noise_m is not None else pattern.range_noise_m
     drop = config.sensor.dropout if config.sensor.dropout is not None else pattern.dropout
     sensor_cfg = config.sensor.model_copy(
         update={"range_noise_m": noise * sw.noise_scale, "dropout": min(0.9, drop * sw.dropout_scale)}
@@ -277,18 +289,32 @@ def _write_session(
     write_poses(sdir / "poses.txt", sw.poses)
     pole_rows = [_pole_json(o) for o in sorted(poles.values(), key=lambda o: o.uid)]
     _dump(sdir / "poles.json", {"poles": pole_rows})
-    (sdir / "poles_gt.csv").write_text(
-        "x,y\n" + "".join(f"{p['x']:.3f},{p['y']:.3f}\n" for p in pole_rows)
-    )
+    (sdir / "poles_gt.csv").write_text("x,y\n" + "".join(f"{p['x']:.3f},{p['y']:.3f}\n" for p in pole_rows))
     _dump(sdir / "visibility.json", {"scans": visibility})
     objs = [
-        {"id": o.uid, "kind": o.kind, "x": _r(o.x, 3), "y": _r(o.y, 3), "z": _r(o.z, 3),
-         "footprint": _r(o.footprint, 2), "nuisance": False, "attached_to": o.attached_to}
+        {
+            "id": o.uid,
+            "kind": o.kind,
+            "x": _r(o.x, 3),
+            "y": _r(o.y, 3),
+            "z": _r(o.z, 3),
+            "footprint": _r(o.footprint, 2),
+            "nuisance": False,
+            "attached_to": o.attached_to,
+        }
         for o in sw.static
         if o.pole is None and o.kind != "building"
     ] + [
-        {"id": o.uid, "kind": o.kind, "x": _r(o.x, 3), "y": _r(o.y, 3), "z": _r(o.z, 3),
-         "footprint": _r(o.footprint, 2), "nuisance": True, "attached_to": None}
+        {
+            "id": o.uid,
+            "kind": o.kind,
+            "x": _r(o.x, 3),
+            "y": _r(o.y, 3),
+            "z": _r(o.z, 3),
+            "footprint": _r(o.footprint, 2),
+            "nuisance": True,
+            "attached_to": None,
+        }
         for o in sw.nuisance
     ]
     _dump(sdir / "objects.json", {"season": sw.season, "objects": objs})
@@ -298,7 +324,7 @@ def _write_session(
 # Reading.
 
 
-def _read_json(path: Path) -> dict[str, object]:
+def _read_json(path: Path) -> dict[str, Any]:
     try:
         data = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
@@ -328,17 +354,16 @@ def _load_session(root: Path, sensor: str | None) -> SessionData:
     sd = SessionData(name=root.name, root=root, poses=all_poses[frames], frames=frames, sensor=sensor)
     if (root / "poles.json").exists():
         rows = _read_json(root / "poles.json")["poles"]
-        sd.poles = [GTPole(**r) for r in rows]  # type: ignore[arg-type, union-attr]
+        sd.poles = [GTPole(**r) for r in rows]
     elif (root / "poles_gt.csv").exists():
         xy = np.loadtxt(root / "poles_gt.csv", delimiter=",", skiprows=1, ndmin=2)
-        sd.poles = [GTPole(i, "pole", "unknown", float(x), float(y), float("nan"), float("nan"), float("nan"))
-                    for i, (x, y) in enumerate(xy)]
+        sd.poles = [
+            GTPole(i, "pole", "unknown", float(x), float(y), float("nan"), float("nan"), float("nan"))
+            for i, (x, y) in enumerate(xy)
+        ]
     if (root / "visibility.json").exists():
         scans = _read_json(root / "visibility.json")["scans"]
-        sd.visibility = [
-            [Visible(v["id"], v["points"], v["range_m"]) for v in s["poles"]]  # type: ignore[index]
-            for s in scans  # type: ignore[union-attr]
-        ]
+        sd.visibility = [[Visible(v["id"], v["points"], v["range_m"]) for v in s["poles"]] for s in scans]
     if (root / "objects.json").exists():
         sd.season = str(_read_json(root / "objects.json").get("season"))
     return sd
@@ -360,14 +385,13 @@ def load_dataset(path: str | Path) -> Dataset:
         if meta.get("format") != FORMAT:
             raise DatasetError(f"{meta_path}: not a {FORMAT} data set")
         if meta.get("format_version") != FORMAT_VERSION:
-            raise DatasetError(f"{meta_path}: format version {meta.get('format_version')}, expected {FORMAT_VERSION}")
+            raise DatasetError(
+                f"{meta_path}: format version {meta.get('format_version')}, expected {FORMAT_VERSION}"
+            )
         config = SimConfig.model_validate(meta["config"])
-        sessions = [
-            _load_session(root / str(s["name"]), config.sensor.model)  # type: ignore[index]
-            for s in meta["sessions"]  # type: ignore[union-attr]
-        ]
+        sessions = [_load_session(root / str(s["name"]), config.sensor.model) for s in meta["sessions"]]
         raw_changes = _read_json(root / "changes.json")["changes"]
-        changes = [_change(c) for c in raw_changes]  # type: ignore[union-attr]
+        changes = [_change(c) for c in raw_changes]
         return Dataset(root=root, sessions=sessions, changes=changes, config=config, meta=meta)
     if (root / "velodyne").is_dir():
         return Dataset(root=root, sessions=[_load_session(root, None)])
@@ -377,10 +401,10 @@ def load_dataset(path: str | Path) -> Dataset:
     return Dataset(root=root, sessions=[_load_session(p, None) for p in subs])
 
 
-def _change(d: dict[str, object]) -> Change:
+def _change(d: dict[str, Any]) -> Change:
     fields = dict(d)
-    fields["position"] = tuple(fields["position"])  # type: ignore[arg-type]
+    fields["position"] = tuple(fields["position"])
     if fields.get("from_position") is not None:
-        fields["from_position"] = tuple(fields["from_position"])  # type: ignore[arg-type]
-    fields["poles_within_3m"] = tuple(fields["poles_within_3m"])  # type: ignore[arg-type]
-    return Change(**fields)  # type: ignore[arg-type]
+        fields["from_position"] = tuple(fields["from_position"])
+    fields["poles_within_3m"] = tuple(fields["poles_within_3m"])
+    return Change(**fields)

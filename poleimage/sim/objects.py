@@ -133,8 +133,9 @@ def make_pole(model: str, base: npt.ArrayLike, toward_road: float) -> tuple[Mesh
         }[model]
         centre = b + [0, 0, h - plate[1] / 2 - 0.05] + 0.06 * side
         # The plate faces the traffic: its normal runs along the street, i.e. perpendicular to toward_road.
-        parts.append(box((plate[0], 0.03, plate[1]), centre - [0, 0, plate[1] / 2], TRAFFIC_SIGN,
-                         yaw=toward_road))
+        parts.append(
+            box((plate[0], 0.03, plate[1]), centre - [0, 0, plate[1] / 2], TRAFFIC_SIGN, yaw=toward_road)
+        )
         if model == "sign_round":
             parts.append(box((0.45, 0.03, 0.45), centre - [0, 0, 0.9], TRAFFIC_SIGN, yaw=toward_road))
     elif model == "traffic_light":

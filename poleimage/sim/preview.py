@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from poleimage.sim.dataset import Dataset
+from poleimage.sim.dataset import Dataset, GTPole
 
 POLE_STYLE = {  # kind: (marker, colour)
     "streetlight": ("o", "#f2a900"),
@@ -50,9 +50,16 @@ def draw_preview(ds: Dataset, path: str | Path, dpi: int = 130) -> Path:
     for x0, y0, x1, y1, _h in city.get("buildings", []):
         ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, color="#c9b79c", zorder=2, lw=0))
     for k, s in enumerate(ds.sessions):
-        ax.plot(s.poses[:, 0, 3], s.poses[:, 1, 3], "-", lw=1.2, color=SESSION_COLOURS[k % 7], zorder=3,
-                label=f"{s.name} drive ({len(s)} scans, {s.season})")
-    poles = {}
+        ax.plot(
+            s.poses[:, 0, 3],
+            s.poses[:, 1, 3],
+            "-",
+            lw=1.2,
+            color=SESSION_COLOURS[k % 7],
+            zorder=3,
+            label=f"{s.name} drive ({len(s)} scans, {s.season})",
+        )
+    poles: dict[int, GTPole] = {}
     for s in ds.sessions:
         for p in s.poles:
             poles.setdefault(p.id, p)
@@ -60,23 +67,46 @@ def draw_preview(ds: Dataset, path: str | Path, dpi: int = 130) -> Path:
         pts = [(p.x, p.y) for p in poles.values() if p.kind == kind]
         if pts:
             xs, ys = zip(*pts, strict=True)
-            ax.scatter(xs, ys, s=9 if kind != "bollard" else 4, marker=marker, c=colour, zorder=4,
-                       label=f"{kind} ({len(pts)})", linewidths=0)
+            ax.scatter(
+                xs,
+                ys,
+                s=9 if kind != "bollard" else 4,
+                marker=marker,
+                c=colour,
+                zorder=4,
+                label=f"{kind} ({len(pts)})",
+                linewidths=0,
+            )
     for kind, (marker, colour) in CHANGE_STYLE.items():
         ch = [c for c in ds.changes if c.kind == kind]
         if ch:
-            ax.scatter([c.position[0] for c in ch], [c.position[1] for c in ch], s=70, marker=marker,
-                       c=colour, zorder=5, label=f"{kind.replace('_', ' ')} ({len(ch)})")
+            ax.scatter(
+                [c.position[0] for c in ch],
+                [c.position[1] for c in ch],
+                s=70,
+                marker=marker,
+                c=colour,
+                zorder=5,
+                label=f"{kind.replace('_', ' ')} ({len(ch)})",
+            )
             for c in ch:
-                ax.annotate(f"{c.id}/s{c.session}", (c.position[0], c.position[1]), fontsize=6, zorder=6,
-                            xytext=(3, 3), textcoords="offset points")
+                ax.annotate(
+                    f"{c.id}/s{c.session}",
+                    (c.position[0], c.position[1]),
+                    fontsize=6,
+                    zorder=6,
+                    xytext=(3, 3),
+                    textcoords="offset points",
+                )
     ax.set_xlim(xmin, xmax)
     ax.set_ylim(ymin, ymax)
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title(f"{ds.root.name}: {len(poles)} poles, {len(ds.changes)} changes, "
-                 f"{city.get('road_length_m', 0) / 1000:.1f} km of road")
+    ax.set_title(
+        f"{ds.root.name}: {len(poles)} poles, {len(ds.changes)} changes, "
+        f"{city.get('road_length_m', 0) / 1000:.1f} km of road"
+    )
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, frameon=False)
     fig.tight_layout()
     out = Path(path)

@@ -1,4 +1,5 @@
-"""The LiDAR: beam patterns of real spinning sensors, ray casting with Open3D, range noise, dropout, intensity.
+"""The LiDAR: beam patterns of real spinning sensors, ray casting with Open3D, range noise, dropout and
+intensity.
 
 A scan is cast from one pose (no motion distortion within the sweep). Rays that hit nothing within the
 sensor's range give no point, as on the real sensor.
@@ -51,7 +52,9 @@ BEAM_PATTERNS: dict[str, BeamPattern] = {
     "HDL-32E": BeamPattern(
         "HDL-32E", tuple(float(e) for e in np.linspace(10.67, -30.67, 32)), 2170, 100.0, 1.0, 0.02, 0.04
     ),
-    "VLP-16": BeamPattern("VLP-16", tuple(float(e) for e in np.linspace(15.0, -15.0, 16)), 1800, 100.0, 0.5, 0.03, 0.03),
+    "VLP-16": BeamPattern(
+        "VLP-16", tuple(float(e) for e in np.linspace(15.0, -15.0, 16)), 1800, 100.0, 0.5, 0.03, 0.03
+    ),
 }
 
 # Reflectivity by semantic class at 905 nm, roughly: asphalt dark, concrete brighter, signs retro-reflective.
@@ -108,8 +111,8 @@ class Lidar:
         self._refl = np.clip(self._refl * (0.75 + 0.5 * shade), 0.02, 1.0)
         self._scene = o3d.t.geometry.RaycastingScene()
         self._scene.add_triangles(
-            o3d.core.Tensor(scene.mesh.vertices.astype(np.float32)),
-            o3d.core.Tensor(scene.mesh.triangles.astype(np.uint32)),
+            o3d.core.Tensor.from_numpy(np.ascontiguousarray(scene.mesh.vertices, dtype=np.float32)),
+            o3d.core.Tensor.from_numpy(np.ascontiguousarray(scene.mesh.triangles, dtype=np.uint32)),
         )
 
     def directions(self, rng: np.random.Generator) -> npt.NDArray[np.float64]:
@@ -118,7 +121,11 @@ class Lidar:
         az = (np.arange(steps) + rng.uniform()) * (2 * np.pi / steps)
         ce, se = np.cos(self._elev)[:, None], np.sin(self._elev)[:, None]
         d = np.stack(
-            [ce * np.cos(az)[None, :], ce * np.sin(az)[None, :], np.broadcast_to(se, (len(self._elev), steps))],
+            [
+                ce * np.cos(az)[None, :],
+                ce * np.sin(az)[None, :],
+                np.broadcast_to(se, (len(self._elev), steps)),
+            ],
             axis=-1,
         )
         return d.reshape(-1, 3)
@@ -151,7 +158,7 @@ class Lidar:
         rays = np.empty((d_world.shape[0], 6), np.float32)
         rays[:, :3] = origin
         rays[:, 3:] = d_world
-        hit = self._scene.cast_rays(o3d.core.Tensor(rays), nthreads=self.nthreads)
+        hit = self._scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=self.nthreads)
         t = hit["t_hit"].numpy()
         prim = hit["primitive_ids"].numpy()
         ok = np.isfinite(t) & (t < self.max_range) & (t > self.pattern.min_range_m)

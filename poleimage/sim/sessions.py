@@ -24,7 +24,13 @@ logger = logging.getLogger(__name__)
 
 F64 = npt.NDArray[np.float64]
 ChangeKind = Literal["object_added", "object_removed", "object_moved", "pole_removed", "pole_added"]
-CHANGE_KINDS: tuple[ChangeKind, ...] = ("object_added", "object_removed", "object_moved", "pole_removed", "pole_added")
+CHANGE_KINDS: tuple[ChangeKind, ...] = (
+    "object_added",
+    "object_removed",
+    "object_moved",
+    "pole_removed",
+    "pole_added",
+)
 SEASONS = {"summer": 1.0, "autumn": 0.65, "winter": 0.22, "spring": 0.55}
 NEAR_POLE_M = 3.0
 NUISANCE_UID0 = 60000  # instance ids of cars and pedestrians start here
@@ -36,7 +42,8 @@ class Change:
 
     position: where the world changed (the new place of an added or moved object, the old place of a removed
     one), world frame, metres. from_position: the old place of a moved object. volume_m3: the volume of the
-    object that appeared, disappeared or moved. poles_within_3m: every pole whose 3 m neighbourhood it touches.
+    object that appeared, disappeared or moved. poles_within_3m: every pole whose 3 m neighbourhood it
+    touches.
     """
 
     id: int
@@ -96,11 +103,17 @@ def _rng(seed: int, *tags: int) -> np.random.Generator:
 # Trajectories.
 
 
-def _route(city: City, length: float, rng: np.random.Generator) -> list[tuple[int, int]]:
-    """A drive through the grid: a random walk without U-turns that prefers streets not yet driven."""
+def _route(city: City, length: float, rng: np.random.Generator, cover: bool = False) -> list[tuple[int, int]]:
+    """A drive through the grid: a random walk without U-turns that prefers streets not yet driven.
+
+    With ``cover`` the drive goes on until every street segment of the grid has been driven (heading for the
+    nearest one not yet driven when none is at hand), as a mapping run does.
+    """
     nx, ny = len(city.xs), len(city.ys)
     if nx < 2 and ny < 2:
         raise ValueError("the grid needs at least two nodes")
+    n_edges = (nx - 1) * ny + nx * (ny - 1)
+    visited: set[frozenset[tuple[int, int]]] = set()
 
     def nbrs(n: tuple[int, int]) -> list[tuple[int, int]]:
         i, j = n
@@ -110,15 +123,41 @@ def _route(city: City, length: float, rng: np.random.Generator) -> list[tuple[in
     def node_xy(n: tuple[int, int]) -> F64:
         return np.array([city.xs[n[0]], city.ys[n[1]]])
 
+    def toward_unvisited(cur: tuple[int, int], prev: tuple[int, int] | None) -> tuple[int, int]:
+        """First step of a shortest path to a node with a segment not yet driven (no U-turn first)."""
+        first = {n: n for n in nbrs(cur) if n != prev} or {n: n for n in nbrs(cur)}
+        frontier = list(first)
+        seen = {cur, *frontier}
+        while frontier:
+            nxt_frontier = []
+            for n in frontier:
+                if any(frozenset((n, m)) not in visited for m in nbrs(n)):
+                    return first[n]
+                for m in nbrs(n):
+                    if m not in seen:
+                        seen.add(m)
+                        first[m] = first[n]
+                        nxt_frontier.append(m)
+            frontier = nxt_frontier
+        return next(iter(first))
+
     cur = (int(rng.integers(nx)), int(rng.integers(ny)))
     prev: tuple[int, int] | None = None
     route = [cur]
-    visited: set[frozenset[tuple[int, int]]] = set()
     total = 0.0
-    while total < length + 30.0:
+    cap = 3.0 * city.road_length_m  # a greedy cover needs about 1.4 times the network; this is a safety stop
+    while total < length + 30.0 or (cover and len(visited) < n_edges and total < cap):
         options = [n for n in nbrs(cur) if n != prev] or nbrs(cur)
-        w = np.array([1.0 if frozenset((cur, n)) in visited else 6.0 for n in options])
-        nxt = options[int(rng.choice(len(options), p=w / w.sum()))]
+        fresh = [n for n in options if frozenset((cur, n)) not in visited]
+        if cover and not fresh and len(visited) < n_edges:
+            nxt = toward_unvisited(cur, prev)
+        elif cover and fresh:
+            # keep the undriven streets together: head where the most of them remain
+            w = np.array([1.0 + sum(frozenset((n, m)) not in visited for m in nbrs(n)) for n in fresh]) ** 2
+            nxt = fresh[int(rng.choice(len(fresh), p=w / w.sum()))]
+        else:
+            w = np.array([6.0 if n in fresh else 1.0 for n in options])
+            nxt = options[int(rng.choice(len(options), p=w / w.sum()))]
         visited.add(frozenset((cur, nxt)))
         total += float(np.linalg.norm(node_xy(nxt) - node_xy(cur)))
         prev, cur = cur, nxt
@@ -158,7 +197,9 @@ def _path(city: City, route: list[tuple[int, int]], rng: np.random.Generator) ->
         if abs(float(np.dot(d_in, d_out))) > 0.5:
             dense.append(c[k : k + 1])
             continue
-        reach = min(7.0, 0.45 * float(np.linalg.norm(c[k] - c[k - 1])), 0.45 * float(np.linalg.norm(c[k + 1] - c[k])))
+        reach = min(
+            7.0, 0.45 * float(np.linalg.norm(c[k] - c[k - 1])), 0.45 * float(np.linalg.norm(c[k + 1] - c[k]))
+        )
         p0, p2 = c[k] - d_in * reach, c[k] + d_out * reach
         t = np.linspace(0, 1, 16)[:, None]
         dense.append((1 - t) ** 2 * p0 + 2 * (1 - t) * t * c[k] + t**2 * p2)
@@ -171,14 +212,18 @@ def _path(city: City, route: list[tuple[int, int]], rng: np.random.Generator) ->
 
 
 def trajectory_poses(
-    city: City, route: list[tuple[int, int]], config: SimConfig, rng: np.random.Generator
+    city: City, route: list[tuple[int, int]], config: SimConfig, rng: np.random.Generator, whole: bool = False
 ) -> F64:
-    """LiDAR poses every ``scan_spacing_m`` along the route, tilted with the terrain. Returns (K, 4, 4)."""
+    """LiDAR poses every ``scan_spacing_m`` along the route, tilted with the terrain. Returns (K, 4, 4).
+
+    The drive is ``route_length_m`` long, or the whole route with ``whole`` (a mapping run).
+    """
     poly = _path(city, route, rng)
     seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
     spacing = config.sessions.scan_spacing_m
-    n = max(1, int(config.sessions.route_length_m // spacing))
+    length = max(s[-1] - 30.0, config.sessions.route_length_m) if whole else config.sessions.route_length_m
+    n = max(1, int(length // spacing))
     start = float(rng.uniform(0.0, min(20.0, max(0.0, s[-1] - n * spacing))))
     si = start + spacing * np.arange(n)
     si = si[si <= s[-1] - 0.5]
@@ -255,12 +300,12 @@ def make_changes(
     pxy = np.array([o.xy for o in poles])
     seen = (_dist_to_path(pxy, poses_ref) < 14.0) & (_dist_to_path(pxy, poses_now) < 14.0)
     candidates = [p for p, s in zip(poles, seen, strict=True) if s]
-    rng.shuffle(candidates)  # type: ignore[arg-type]
+    rng.shuffle(candidates)
     kinds = [CHANGE_KINDS[k % 5] for k in range(n)]
-    rng.shuffle(kinds)  # type: ignore[arg-type]
+    rng.shuffle(kinds)
     changes: list[Change] = []
     taken = _registry(world)
-    furniture = {k for k in ob.FURNITURE_KINDS}
+    furniture = set(ob.FURNITURE_KINDS)
 
     def near_furniture(p: ob.SimObject) -> list[ob.SimObject]:
         return [
@@ -305,7 +350,9 @@ def make_changes(
                     position=tuple(round(v, 3) for v in pos),  # type: ignore[arg-type]
                     from_position=None if frm is None else tuple(round(v, 3) for v in frm),  # type: ignore[arg-type]
                     volume_m3=round(changed.volume(), 4),
-                    distance_to_pole_m=round(float(np.hypot(changed.x - target_obj.x, changed.y - target_obj.y)), 3),
+                    distance_to_pole_m=round(
+                        float(np.hypot(changed.x - target_obj.x, changed.y - target_obj.y)), 3
+                    ),
                     poles_within_3m=tuple(sorted(near)),
                 )
             )
@@ -420,7 +467,9 @@ def make_nuisance(
             continue
         z = float(city.ground_z(*spot)[0])
         mesh = ob.make_pedestrian((spot[0], spot[1], z - 0.02), float(rng.uniform(0, 2 * np.pi)), rng)
-        out.append(ob.SimObject(uid=uid, kind="pedestrian", x=spot[0], y=spot[1], z=z, footprint=0.3, mesh=mesh))
+        out.append(
+            ob.SimObject(uid=uid, kind="pedestrian", x=spot[0], y=spot[1], z=z, footprint=0.3, mesh=mesh)
+        )
         taken.add(spot[0], spot[1], 0.3)
         uid += 1
         placed += 1
@@ -430,13 +479,22 @@ def make_nuisance(
 def build_sessions(city: City, config: SimConfig) -> tuple[list[SessionWorld], list[Change]]:
     """All sessions of a data set, with the changes between them."""
     seed = config.seed
-    routes = [_route(city, config.sessions.route_length_m, _rng(seed, 2, s)) for s in range(config.sessions.count)]
-    poses = [trajectory_poses(city, r, config, _rng(seed, 3, s)) for s, r in enumerate(routes)]
+    cover = config.sessions.map_covers_city
+    routes = [
+        _route(city, config.sessions.route_length_m, _rng(seed, 2, s), cover=cover and s == 0)
+        for s in range(config.sessions.count)
+    ]
+    poses = [
+        trajectory_poses(city, r, config, _rng(seed, 3, s), whole=cover and s == 0)
+        for s, r in enumerate(routes)
+    ]
     world = list(city.objects)
     changes: list[Change] = []
     used: set[int] = set()
     sessions: list[SessionWorld] = []
-    season_names = list(SEASONS)
+    # the map is built in summer; later days run through the other seasons in a seeded order
+    later = [str(n) for n in _rng(seed, 7).permutation(["autumn", "winter", "spring"])]
+    seasons = ["summer"] + [later[k % 3] for k in range(config.sessions.count - 1)]
     for s in range(config.sessions.count):
         rng = _rng(seed, 4, s)
         if s > 0:
@@ -444,7 +502,7 @@ def build_sessions(city: City, config: SimConfig) -> tuple[list[SessionWorld], l
                 city, world, s, poses[0], poses[s], config.changes.per_session, used, len(changes) + 1, rng
             )
             changes += new
-        season = "summer" if s == 0 else season_names[int(rng.integers(len(season_names)))]
+        season = seasons[s]
         nuisance = make_nuisance(city, world, config, _rng(seed, 5, s))
         sessions.append(
             SessionWorld(

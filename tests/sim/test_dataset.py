@@ -56,7 +56,7 @@ def test_layout_is_kitti_with_ground_truth(small_dataset: Dataset) -> None:
         sem, inst = s.labels(0)
         assert scan.points.dtype == np.float32 and scan.points.shape[1] == 4
         assert len(sem) == len(scan) == len(inst)
-        assert 0.0 <= scan.points[:, 3].min() and scan.points[:, 3].max() <= 0.99
+        assert scan.points[:, 3].min() >= 0.0 and scan.points[:, 3].max() <= 0.99
 
 
 def test_default_city_has_kilometres_of_road_and_repeating_pole_models(tmp_path: Path) -> None:
@@ -70,7 +70,17 @@ def test_default_city_has_kilometres_of_road_and_repeating_pole_models(tmp_path:
     models = [p.pole.model for p in poles if p.pole is not None and p.pole.kind != "tree"]
     assert len(models) > 300 and len(set(models)) <= 9  # few shared models: poles look alike
     furniture = {o.kind for o in city.objects}
-    assert {"building", "bench", "bin", "hydrant", "bike_rack", "bus_shelter", "fence", "wall", "hedge"} <= furniture
+    assert {
+        "building",
+        "bench",
+        "bin",
+        "hydrant",
+        "bike_rack",
+        "bus_shelter",
+        "fence",
+        "wall",
+        "hedge",
+    } <= furniture
 
 
 def test_sessions_drive_different_trajectories(small_dataset: Dataset) -> None:
@@ -121,8 +131,10 @@ def test_poles_not_listed_have_no_points_on_their_shaft(small_dataset: Dataset) 
     assert empty_checked > 0
 
 
-def _object_points(ds: Dataset, session: int, uid: int, site: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
-    """World points labelled as object ``uid`` and all world points, from the session's scans near ``site``."""
+def _object_points(
+    ds: Dataset, session: int, uid: int, site: tuple[float, float, float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """World points labelled as object ``uid``, and all world points, of the scans near ``site``."""
     s = ds.sessions[session]
     near = np.flatnonzero(np.hypot(s.poses[:, 0, 3] - site[0], s.poses[:, 1, 3] - site[1]) < SITE_RADIUS_M)
     mine, every = [np.zeros((0, 3))], [np.zeros((0, 3))]
@@ -188,7 +200,9 @@ def test_changes_persist_in_later_sessions(small_dataset: Dataset) -> None:
     for c in ds.changes:
         assert c.volume_m3 > 0 and c.session >= 1
         if c.kind.startswith("object"):
-            assert c.pole_id in c.poles_within_3m or c.distance_to_pole_m <= 3.0 or c.from_position is not None
+            assert (
+                c.pole_id in c.poles_within_3m or c.distance_to_pole_m <= 3.0 or c.from_position is not None
+            )
 
 
 def test_load_dataset_reads_real_kitti_layout(real_data: Path) -> None:

@@ -1,0 +1,50 @@
+"""A simulated HDL-64E scan and the real KITTI scans agree within 30 % on the three realism figures."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from poleimage.evaluation.realism import RealismSummary, relative_gaps, scan_realism, summarise
+from poleimage.scan import Scan
+from poleimage.sim import Dataset, load_dataset
+
+
+def _summary(ds: Dataset, step: int, skip: tuple[str, ...] = ()) -> RealismSummary:
+    stats = []
+    for s in ds.sessions:
+        xy = np.array([[p.x, p.y] for p in s.poles if p.kind not in skip]).reshape(-1, 2)
+        stats += [scan_realism(s.scan(i), xy) for i in range(0, len(s), step)]
+    return summarise(stats)
+
+
+@pytest.mark.real_data
+def test_simulated_scans_match_real_kitti_within_30_percent(small_dataset: Dataset, real_data: Path) -> None:
+    real_stats = []
+    for seq in ("kitti00", "kitti07"):
+        s = load_dataset(real_data / seq).sessions[0]
+        xy = np.array([[p.x, p.y] for p in s.poles])
+        real_stats += [scan_realism(s.scan(i), xy) for i in range(len(s))]
+    real = summarise(real_stats)
+    sim = _summary(small_dataset, step=3, skip=("bollard",))
+    gaps = relative_gaps(sim, real)
+    assert real.poles_5_15m > 50 and sim.poles_5_15m > 50
+    assert gaps["points_per_scan"] <= 0.30, (sim, real)
+    assert gaps["ground_share"] <= 0.30, (sim, real)
+    assert gaps["points_on_pole_5_15m"] <= 0.30, (sim, real)
+
+
+def test_scan_realism_counts_points_near_axis_above_ground() -> None:
+    g = np.arange(-12.0, 12.0, 0.2)
+    x, y = np.meshgrid(g, g, indexing="ij")
+    ground = np.stack([x.ravel(), y.ravel(), np.full(x.size, -1.7), np.zeros(x.size)], axis=1)
+    z = np.linspace(-1.2, 2.0, 30)  # 30 points on a pole at (8, 0), all > 0.3 m above the ground
+    pole = np.stack([np.full(30, 8.1), np.zeros(30), z, np.zeros(30)], axis=1)
+    far_pole = np.array([[2.0, 0.0, 0.0, 0.0]])  # at 2 m: outside the 5-15 m ring
+    pts = np.concatenate([ground, pole, far_pole]).astype(np.float32)
+    pose = np.eye(4)
+    pose[:3, 3] = [100.0, 50.0, 1.7]
+    r = scan_realism(Scan(pts, pose=pose), np.array([[108.0, 50.0], [102.0, 50.0]]))
+    assert r.points == len(pts)
+    assert r.pole_points == (30,)
+    assert r.ground_share == pytest.approx(len(ground) / len(pts))

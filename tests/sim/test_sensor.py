@@ -1,0 +1,77 @@
+"""The ray-cast LiDAR against a scene built by hand: a flat ground and a wall 20 m ahead."""
+
+import numpy as np
+import pytest
+
+from poleimage.sim.config import SensorConfig
+from poleimage.sim.geometry import box, concat
+from poleimage.sim.sensor import BEAM_PATTERNS, Lidar, SceneArrays
+
+WALL_X = 20.0
+
+
+def _scene() -> SceneArrays:
+    ground = box((400.0, 400.0, 1.0), (0.0, 0.0, -1.0), label=40)  # top face at z = 0
+    wall = box((1.0, 30.0, 10.0), (WALL_X + 0.5, 0.0, 0.0), label=50)  # face toward the sensor at x = 20
+    mesh = concat([ground, wall])
+    inst = np.concatenate([np.zeros(12, np.uint16), np.full(12, 7, np.uint16)])
+    return SceneArrays(mesh, inst)
+
+
+def _pose(height: float = 1.73) -> np.ndarray:
+    pose = np.eye(4)
+    pose[2, 3] = height
+    return pose
+
+
+@pytest.mark.parametrize("model", ["HDL-64E", "HDL-32E", "VLP-16"])
+def test_points_lie_on_the_surfaces_they_hit(model: str) -> None:
+    lidar = Lidar(SensorConfig(model=model, range_noise_m=0.0, dropout=0.0), _scene())
+    pts, sem, inst = lidar.scan(_pose(), np.random.default_rng(0))
+    assert pts.dtype == np.float32 and len(pts) <= BEAM_PATTERNS[model].n_rays
+    on_ground = sem == 40
+    on_wall = sem == 50
+    assert on_ground.sum() > 0 and on_wall.sum() > 0 and (on_ground | on_wall).all()
+    np.testing.assert_allclose(pts[on_ground, 2], -1.73, atol=1e-3)
+    np.testing.assert_allclose(pts[on_wall, 0], WALL_X, atol=1e-3)
+    assert (inst[on_wall] == 7).all() and (inst[on_ground] == 0).all()
+    ranges = np.linalg.norm(pts[:, :3], axis=1)
+    assert ranges.min() > BEAM_PATTERNS[model].min_range_m
+
+
+@pytest.mark.parametrize("model", ["HDL-64E", "HDL-32E", "VLP-16"])
+def test_rings_follow_the_beam_pattern(model: str) -> None:
+    lidar = Lidar(SensorConfig(model=model, range_noise_m=0.0, dropout=0.0), _scene())
+    pts, _, _ = lidar.scan(_pose(), np.random.default_rng(1))
+    elev = np.degrees(np.arctan2(pts[:, 2], np.hypot(pts[:, 0], pts[:, 1])))
+    lasers = np.asarray(BEAM_PATTERNS[model].elevations_deg)
+    nearest = np.abs(elev[:, None] - lasers[None, :]).min(axis=1)
+    assert nearest.max() < 1e-3  # every point lies on one of the lasers' cones
+    seen = np.unique(np.argmin(np.abs(elev[:, None] - lasers[None, :]), axis=1))
+    assert len(seen) >= len(lasers) - 2  # upward lasers may see only sky past the wall's ends
+
+
+def test_range_noise_has_the_configured_spread() -> None:
+    lidar = Lidar(SensorConfig(model="HDL-64E", range_noise_m=0.05, dropout=0.0), _scene())
+    pts, sem, _ = lidar.scan(_pose(), np.random.default_rng(2))
+    wall = pts[sem == 50]
+    # on a wall facing the sensor square-on, range noise shows along x, scaled by cos(bearing) ~ 1
+    assert np.std(wall[:, 0] - WALL_X) == pytest.approx(0.05, rel=0.15)
+
+
+def test_ego_vehicle_blocks_the_steepest_rays_behind() -> None:
+    lidar = Lidar(SensorConfig(model="HDL-64E", range_noise_m=0.0, dropout=0.0), _scene())
+    pts, _, _ = lidar.scan(_pose(), np.random.default_rng(3))
+    elev = np.degrees(np.arctan2(pts[:, 2], np.hypot(pts[:, 0], pts[:, 1])))
+    behind = pts[:, 0] < 0
+    steep = elev < -24.0
+    sideways = np.abs(pts[:, 1]) > 0.5 * np.abs(pts[:, 0])
+    assert (steep & behind & ~sideways).sum() == 0  # the car's roof hides the ground right behind it
+    assert (steep & sideways).sum() > 0  # but not beside it
+
+
+def test_same_rng_gives_same_scan() -> None:
+    lidar = Lidar(SensorConfig(), _scene())
+    a = lidar.scan(_pose(), np.random.default_rng(4))[0]
+    b = lidar.scan(_pose(), np.random.default_rng(4))[0]
+    np.testing.assert_array_equal(a, b)

@@ -1,0 +1,57 @@
+from pathlib import Path
+
+from PIL import Image
+from typer.testing import CliRunner
+
+from poleimage.cli import app
+
+runner = CliRunner()
+
+
+def test_help_lists_every_command() -> None:
+    res = runner.invoke(app, ["--help"])
+    assert res.exit_code == 0
+    for cmd in ("sim", "preview", "eval", "bench", "serve"):
+        assert cmd in res.output
+
+
+def test_sim_tiny_writes_data_set_and_preview(tmp_path: Path) -> None:
+    png = tmp_path / "top.png"
+    res = runner.invoke(
+        app,
+        [
+            "sim",
+            "--out",
+            str(tmp_path / "d"),
+            "--size",
+            "tiny",
+            "--seed",
+            "2",
+            "--preview",
+            str(png),
+            "--json",
+            str(tmp_path / "s.json"),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    assert "wrote 18 scans in 3 sessions" in res.output
+    assert (tmp_path / "d" / "session_02" / "velodyne" / "000005.bin").exists()
+    with Image.open(png) as im:
+        assert im.width > 600 and im.height > 600
+    res = runner.invoke(app, ["preview", str(tmp_path / "d"), str(tmp_path / "again.png")])
+    assert res.exit_code == 0 and (tmp_path / "again.png").stat().st_size > 10_000
+
+
+def test_sim_into_non_empty_folder_fails_with_message(tmp_path: Path) -> None:
+    (tmp_path / "keep.txt").write_text("x")
+    res = runner.invoke(app, ["sim", "--out", str(tmp_path), "--size", "tiny"])
+    assert res.exit_code == 2
+    assert "not empty" in res.output
+
+
+def test_sim_bad_settings_fail_with_message(tmp_path: Path) -> None:
+    res = runner.invoke(app, ["sim", "--out", str(tmp_path / "d"), "--size", "huge"])
+    assert res.exit_code == 2 and "--size" in res.output
+    res = runner.invoke(app, ["sim", "--out", str(tmp_path / "d"), "--sessions", "0"])
+    assert res.exit_code == 2 and "invalid simulator settings" in res.output
+    assert not (tmp_path / "d").exists()
