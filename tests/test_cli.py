@@ -34,7 +34,7 @@ def test_sim_tiny_writes_data_set_and_preview(tmp_path: Path) -> None:
         ],
     )
     assert res.exit_code == 0, res.output
-    assert "wrote 18 scans in 3 sessions" in res.output
+    assert "wrote 30 scans in 3 sessions" in res.output
     assert (tmp_path / "d" / "session_02" / "velodyne" / "000005.bin").exists()
     with Image.open(png) as im:
         assert im.width > 600 and im.height > 600

@@ -87,6 +87,6 @@ class SimConfig(_Frozen):
         return cls(
             seed=seed,
             city=CityConfig(blocks_x=1, blocks_y=1, block_min_m=60.0, block_max_m=60.0, margin_m=30.0),
-            sessions=SessionsConfig(route_length_m=60.0, scan_spacing_m=10.0, map_covers_city=False),
+            sessions=SessionsConfig(route_length_m=60.0, scan_spacing_m=10.0),
             changes=ChangesConfig(per_session=3),
         )

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import hashlib
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -26,9 +29,24 @@ def _tree_digest(root: Path) -> dict[str, str]:
 def test_same_seed_gives_same_bytes(tmp_path: Path) -> None:
     cfg = SimConfig.preset("tiny", seed=5)
     simulate(cfg, tmp_path / "a")
-    simulate(cfg, tmp_path / "b")
+    # a second run in another process, with another hash seed: no order may depend on set or dict hashing
+    env = {**os.environ, "PYTHONHASHSEED": "12345"}
+    cmd = [
+        sys.executable,
+        "-m",
+        "poleimage.cli",
+        "sim",
+        "--out",
+        str(tmp_path / "b"),
+        "--size",
+        "tiny",
+        "--seed",
+        "5",
+    ]
+    subprocess.run(cmd, check=True, env=env, capture_output=True)
     a, b = _tree_digest(tmp_path / "a"), _tree_digest(tmp_path / "b")
-    assert len(a) > 20 and a == b
+    assert len(a) > 60 and a == b
+    assert len(load_dataset(tmp_path / "a").changes) > 0  # the change placement is covered too
     simulate(SimConfig.preset("tiny", seed=6), tmp_path / "c")
     assert _tree_digest(tmp_path / "c") != a
 

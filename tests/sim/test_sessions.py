@@ -1,32 +1,34 @@
+import itertools
+
 import numpy as np
 import pytest
 
-from poleimage.sim.city import build_city
+from poleimage.sim.city import City, build_city
 from poleimage.sim.config import CityConfig, SimConfig
 from poleimage.sim.sessions import _route, build_sessions
 
 
 @pytest.fixture(scope="module")
-def city():  # type: ignore[no-untyped-def]
+def city() -> City:
     return build_city(CityConfig(blocks_x=3, blocks_y=2), np.random.default_rng([3, 1]))
 
 
-def test_mapping_route_drives_every_street_segment(city) -> None:  # type: ignore[no-untyped-def]
+def test_mapping_route_drives_every_street_segment(city: City) -> None:
     route = _route(city, 100.0, np.random.default_rng(0), cover=True)
-    driven = {frozenset(e) for e in zip(route[:-1], route[1:], strict=True)}
+    driven = {frozenset(e) for e in itertools.pairwise(route)}
     nx, ny = len(city.xs), len(city.ys)
     assert len(driven) == (nx - 1) * ny + nx * (ny - 1)
-    for a, b in zip(route[:-1], route[1:], strict=True):
+    for a, b in itertools.pairwise(route):
         assert abs(a[0] - b[0]) + abs(a[1] - b[1]) == 1  # moves between neighbouring crossings only
 
 
-def test_route_makes_no_u_turns(city) -> None:  # type: ignore[no-untyped-def]
+def test_route_makes_no_u_turns(city: City) -> None:
     route = _route(city, 2000.0, np.random.default_rng(1))
     for a, _b, c in zip(route[:-2], route[1:-1], route[2:], strict=True):
         assert a != c
 
 
-def test_poses_are_rigid_upright_and_at_sensor_height(city) -> None:  # type: ignore[no-untyped-def]
+def test_poses_are_rigid_upright_and_at_sensor_height(city: City) -> None:
     cfg = SimConfig(seed=3, city=city.config)
     sessions, _ = build_sessions(city, cfg)
     for s in sessions:
