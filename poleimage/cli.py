@@ -7,8 +7,9 @@ import logging
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from enum import StrEnum
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Literal, NoReturn
 
 import typer
 from rich.console import Console
@@ -46,13 +47,31 @@ def _main(
     )
 
 
+class SensorChoice(StrEnum):
+    hdl64e = "HDL-64E"
+    hdl32e = "HDL-32E"
+    vlp16 = "VLP-16"
+
+
+def _fail(message: str) -> NoReturn:
+    console.print(f"[red]error:[/red] {message}", highlight=False, soft_wrap=True)
+    raise typer.Exit(2)
+
+
 @contextmanager
 def _errors() -> Iterator[None]:
     try:
         yield
     except PoleImageError as exc:
-        console.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(2) from exc
+        _fail(str(exc))
+    except OSError as exc:
+        _fail(f"{exc.filename or ''}: {exc.strerror or exc}")
+
+
+def _writable_file(path: Path | None, what: str) -> None:
+    """Fail now, not after a long run, when ``path`` cannot be written."""
+    if path is not None and not path.parent.is_dir():
+        _fail(f"{what} {path}: folder {path.parent} does not exist")
 
 
 @contextmanager
@@ -91,7 +110,7 @@ def sim(
     route_length: Annotated[float | None, typer.Option(help="metres driven per session")] = None,
     scan_spacing: Annotated[float | None, typer.Option(help="metres between consecutive scans")] = None,
     changes: Annotated[int | None, typer.Option(help="static changes introduced per later session")] = None,
-    sensor: Annotated[str | None, typer.Option(help="HDL-64E, HDL-32E or VLP-16")] = None,
+    sensor: Annotated[SensorChoice | None, typer.Option(help="the beam pattern")] = None,
     preview: Annotated[Path | None, typer.Option(help="also draw a top view into this PNG")] = None,
     overwrite: Annotated[bool, typer.Option(help="replace a non-empty output folder")] = False,
     json_path: Annotated[Path | None, typer.Option("--json", help="write a summary as JSON")] = None,
@@ -102,8 +121,9 @@ def sim(
     from poleimage.sim import SimConfig, simulate
 
     if size not in ("default", "small", "tiny"):
-        console.print(f"[red]error:[/red] --size must be default, small or tiny, not {size!r}")
-        raise typer.Exit(2)
+        _fail(f"--size must be default, small or tiny, not {size!r}")
+    _writable_file(preview, "--preview")
+    _writable_file(json_path, "--json")
     preset: Literal["default", "small", "tiny"] = size  # type: ignore[assignment]
     cfg = SimConfig.preset(preset, seed=seed)
     try:
@@ -117,11 +137,10 @@ def sim(
         if changes is not None:
             data["changes"]["per_session"] = changes
         if sensor is not None:
-            data["sensor"]["model"] = sensor
+            data["sensor"]["model"] = sensor.value
         cfg = SimConfig.model_validate(data)
     except ValidationError as exc:
-        console.print(f"[red]error:[/red] invalid simulator settings:\n{exc}")
-        raise typer.Exit(2) from exc
+        _fail(f"invalid simulator settings:\n{exc}")
     t0 = time.perf_counter()
     with _errors(), _progress("simulating scans") as update:
         ds = simulate(cfg, out_dir, progress=update, overwrite=overwrite)
@@ -143,12 +162,13 @@ def sim(
         f"{len(ds.changes)} changes, "
         f"{summary['road_length_km']:.1f} km of road to {out_dir} in {elapsed:.0f} s"
     )
-    if preview is not None:
-        from poleimage.sim.preview import draw_preview
+    with _errors():
+        if preview is not None:
+            from poleimage.sim.preview import draw_preview
 
-        draw_preview(ds, preview)
-        out.print(f"preview: {preview}")
-    _write_json(json_path, summary)
+            draw_preview(ds, preview)
+            out.print(f"preview: {preview}")
+        _write_json(json_path, summary)
 
 
 @app.command("preview")
@@ -172,26 +192,17 @@ def eval_realism(
     real_dirs: Annotated[
         list[Path], typer.Option("--real", help="real KITTI-layout folders with poles_gt.csv")
     ],
-    every: Annotated[int, typer.Option(help="use every k-th simulated scan")] = 3,
+    every: Annotated[int, typer.Option(min=1, help="use every k-th simulated scan")] = 3,
     json_path: Annotated[Path | None, typer.Option("--json", help="write the figures as JSON")] = None,
 ) -> None:
     """Compare simulated scans with real ones: points per scan, ground share, points on a pole at 5-15 m."""
-    import numpy as np
-
-    from poleimage.evaluation.realism import relative_gaps, scan_realism, summarise
+    _writable_file(json_path, "--json")
+    from poleimage.evaluation.realism import dataset_realism, relative_gaps, summarise
     from poleimage.sim import load_dataset
 
-    def stats(folders: list[Path], step: int, skip_kinds: tuple[str, ...]) -> list:  # type: ignore[type-arg]
-        res = []
-        for folder in folders:
-            for s in load_dataset(folder).sessions:
-                xy = np.array([[p.x, p.y] for p in s.poles if p.kind not in skip_kinds]).reshape(-1, 2)
-                res += [scan_realism(s.scan(i), xy) for i in range(0, len(s), step)]
-        return res
-
     with _errors():
-        real = summarise(stats(real_dirs, 1, ()))
-        simulated = summarise(stats([sim_dir], every, ("bollard",)))
+        real = summarise([st for folder in real_dirs for st in dataset_realism(load_dataset(folder))])
+        simulated = summarise(dataset_realism(load_dataset(sim_dir), every, skip_kinds=("bollard",)))
     gaps = relative_gaps(simulated, real)
     table = Table(title="simulated vs real HDL-64E scans (medians)")
     for col in ("figure", "simulated", "real", "gap"):
@@ -222,17 +233,20 @@ def eval_realism(
 
 @bench_app.command("sim")
 def bench_sim(
-    scans: Annotated[int, typer.Option(help="scans to time")] = 50,
-    sensor: Annotated[str, typer.Option(help="HDL-64E, HDL-32E or VLP-16")] = "HDL-64E",
-    threads: Annotated[int, typer.Option(help="ray-casting threads (1 = one core)")] = 1,
+    scans: Annotated[int, typer.Option(min=1, help="scans to time")] = 50,
+    sensor: Annotated[SensorChoice, typer.Option(help="the beam pattern")] = SensorChoice.hdl64e,
+    threads: Annotated[int, typer.Option(min=0, help="ray-casting threads (1 = one core, 0 = all)")] = 1,
     seed: Annotated[int, typer.Option()] = 0,
     json_path: Annotated[Path | None, typer.Option("--json", help="write the timings as JSON")] = None,
 ) -> None:
     """Time the simulation of single scans (ray casting, noise, labels) in the default city."""
+    _writable_file(json_path, "--json")
     from poleimage.evaluation.speed import bench_sim_scans
 
     with _errors(), _progress("timing scans") as update:
-        res = bench_sim_scans(n_scans=scans, sensor=sensor, nthreads=threads, seed=seed, progress=update)
+        res = bench_sim_scans(
+            n_scans=scans, sensor=sensor.value, nthreads=threads, seed=seed, progress=update
+        )
     out.print(
         f"{res['sensor']}: median {res['median_ms']:.1f} ms, p90 {res['p90_ms']:.1f} ms per scan "
         f"({res['median_points']:.0f} points, {res['triangles']} triangles, {threads} thread(s)); "

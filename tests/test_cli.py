@@ -55,3 +55,27 @@ def test_sim_bad_settings_fail_with_message(tmp_path: Path) -> None:
     res = runner.invoke(app, ["sim", "--out", str(tmp_path / "d"), "--sessions", "0"])
     assert res.exit_code == 2 and "invalid simulator settings" in res.output
     assert not (tmp_path / "d").exists()
+
+
+def test_sim_checks_output_paths_before_simulating(tmp_path: Path) -> None:
+    (tmp_path / "file").write_text("x")
+    res = runner.invoke(app, ["sim", "--out", str(tmp_path / "file"), "--size", "tiny"])
+    assert res.exit_code == 2 and "is a file" in res.output
+    res = runner.invoke(
+        app,
+        ["sim", "--out", str(tmp_path / "d"), "--size", "tiny", "--preview", str(tmp_path / "no" / "p.png")],
+    )
+    assert res.exit_code == 2 and "does not exist" in res.output
+    assert not (tmp_path / "d").exists()  # refused before any scan was cast
+
+
+def test_option_ranges_are_checked() -> None:
+    assert runner.invoke(app, ["bench", "sim", "--scans", "0"]).exit_code == 2
+    assert runner.invoke(app, ["bench", "sim", "--sensor", "FOO"]).exit_code == 2
+    res = runner.invoke(app, ["eval", "realism", "--sim", "x", "--real", "y", "--every", "0"])
+    assert res.exit_code == 2
+
+
+def test_eval_realism_missing_folder_fails_with_message(tmp_path: Path) -> None:
+    res = runner.invoke(app, ["eval", "realism", "--sim", str(tmp_path / "none"), "--real", str(tmp_path)])
+    assert res.exit_code == 2 and "neither a simulated data set" in res.output

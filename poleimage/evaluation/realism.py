@@ -15,7 +15,9 @@ import numpy as np
 import numpy.typing as npt
 
 from poleimage.detection.ground import estimate_ground
+from poleimage.errors import ScanFormatError
 from poleimage.scan import Scan, transform_points
+from poleimage.sim.dataset import Dataset
 
 
 @dataclass(frozen=True)
@@ -49,7 +51,7 @@ def scan_realism(
 ) -> ScanRealism:
     """Realism figures of one scan with a pose; ``poles_xy`` (P, 2) world-frame axes of the poles."""
     if scan.pose is None:
-        raise ValueError("scan_realism needs a scan with a pose")
+        raise ScanFormatError("scan_realism needs a scan with a pose")
     model, ground = estimate_ground(scan.points)
     pts = scan.points
     h = model.height_at(pts[:, 0], pts[:, 1])
@@ -62,6 +64,18 @@ def scan_realism(
         d2 = ((world[:, :2] - pole) ** 2).sum(axis=1)
         counts.append(int((high & (d2 < pole_radius_m**2)).sum()))
     return ScanRealism(points=len(scan), ground_share=float(ground.mean()), pole_points=tuple(counts))
+
+
+def dataset_realism(ds: Dataset, every: int = 1, skip_kinds: tuple[str, ...] = ()) -> list[ScanRealism]:
+    """Realism figures of every ``every``-th scan of each session, against the session's ground-truth
+    poles (those of ``skip_kinds`` left out)."""
+    if every < 1:
+        raise ValueError("every must be at least 1")
+    out = []
+    for s in ds.sessions:
+        xy = np.array([[p.x, p.y] for p in s.poles if p.kind not in skip_kinds]).reshape(-1, 2)
+        out += [scan_realism(s.scan(i), xy) for i in range(0, len(s), every)]
+    return out
 
 
 def summarise(stats: Iterable[ScanRealism]) -> RealismSummary:

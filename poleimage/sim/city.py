@@ -14,6 +14,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
+from poleimage.errors import SimulationError
 from poleimage.sim import objects as ob
 from poleimage.sim.config import CityConfig
 from poleimage.sim.geometry import Mesh, box, concat, ellipsoid
@@ -23,6 +24,7 @@ logger = logging.getLogger(__name__)
 F64 = npt.NDArray[np.float64]
 
 CURB_HEIGHT = 0.15
+NUISANCE_UID0 = 40000  # instance ids of cars and pedestrians start here; static objects stay below
 LANE_WIDTH = 3.25
 PARKING_WIDTH = 2.1
 
@@ -157,14 +159,29 @@ class City:
         d, walk, _ = self._street_distance(np.array([x]), np.array([y]))
         return bool(abs(d[0] - walk[0] - 0.15) < pad + 0.2)
 
+    def nearest_street(self, x: float, y: float) -> tuple[Street, int]:
+        """The street whose centre line is nearest to (x, y), and the side of it the point is on."""
+        best = min(self.streets, key=lambda st: abs((y if st.axis == "x" else x) - st.coord))
+        return best, (1 if (y if best.axis == "x" else x) >= best.coord else -1)
+
+    def near_crossing(self, st: Street, u: float, clearance: float) -> bool:
+        """Whether distance ``u`` along ``st`` lies within ``clearance`` of a crossing street's sidewalk."""
+        return any(
+            cs.axis != st.axis and abs(u - cs.coord) < cs.half_width + cs.sidewalk_width + clearance
+            for cs in self.streets
+        )
+
     def poles(self) -> list[ob.SimObject]:
         return [o for o in self.objects if o.pole is not None]
 
     def new_uid(self) -> int:
         uid = self.next_uid
         self.next_uid += 1
-        if uid >= 60000:
-            raise OverflowError("too many static objects: instance ids 60000 and up belong to the nuisance")
+        if uid >= NUISANCE_UID0:
+            raise SimulationError(
+                f"the city holds more than {NUISANCE_UID0 - 1} static objects, more than the label files' "
+                "16-bit instance ids can name; simulate fewer or smaller blocks"
+            )
         return uid
 
     @property
@@ -274,7 +291,7 @@ def build_city(config: CityConfig, rng: np.random.Generator) -> City:
     )
     city.ground = _ground_mesh(city, config.ground_resolution_m)
     taken = Footprints()
-    _place_buildings(city, rng)
+    _place_buildings(city, taken, rng)
     _place_street_poles(city, taken, rng)
     _place_intersection_poles(city, taken, rng)
     _place_signs(city, taken, rng)
@@ -321,8 +338,19 @@ def _add(
     return o
 
 
-def _place_buildings(city: City, rng: np.random.Generator) -> None:
+def _overlaps(rect: list[float], others: list[list[float]], pad: float = 0.3) -> bool:
+    x0, y0, x1, y1 = rect[:4]
+    return any(x0 < o[2] + pad and o[0] - pad < x1 and y0 < o[3] + pad and o[1] - pad < y1 for o in others)
+
+
+def _place_buildings(city: City, taken: Footprints, rng: np.random.Generator) -> None:
+    """Facades along every block side, then what stands in front of them: boundaries, shrubs, yard trees.
+
+    A building that would overlap one already placed (at block corners, where two frontages meet) is left
+    out; yards are furnished only once every building stands, so nothing ends up inside one.
+    """
     rects: list[list[float]] = []
+    yards: list[tuple[Street, int, float, float, float, bool]] = []
     for st, side, u0, u1 in _block_sides(city):
         u = u0
         while u < u1 - 3.0:
@@ -337,76 +365,57 @@ def _place_buildings(city: City, rng: np.random.Generator) -> None:
                 b = st.point(u + seg - gap / 2, side, st.sidewalk_width + setback + depth)
                 x0, x1 = sorted((a[0], b[0]))
                 y0, y1 = sorted((a[1], b[1]))
-                if x1 - x0 > 1.0 and y1 - y0 > 1.0:
-                    rects.append([x0, y0, x1, y1, height])
-            if setback > 0.9 or gap_lot:
-                _property_line(city, st, side, u, u + seg, rng)
-            if setback > 1.5 or gap_lot:
-                _yard_shrubs(city, st, side, u, u + seg, setback if not gap_lot else 8.0, rng)
-            if setback > 2.5 and rng.uniform() < 0.6:
-                px, py = st.point(
-                    u + seg * float(rng.uniform(0.3, 0.7)), side, st.sidewalk_width + setback / 2
-                )
-                mesh, foliage, ranks, info = ob.make_tree(
-                    (px, py, float(city.ground_z(px, py)[0]) - 0.05), rng
-                )
-                _add(
-                    city,
-                    "tree",
-                    px,
-                    py,
-                    float(city.ground_z(px, py)[0]),
-                    info.radius + 0.2,
-                    mesh,
-                    pole=info,
-                    foliage=foliage,
-                    foliage_rank=ranks,
-                )
+                rect = [x0, y0, x1, y1, height]
+                if x1 - x0 > 1.0 and y1 - y0 > 1.0 and not _overlaps(rect, rects):
+                    rects.append(rect)
+            yards.append((st, side, u, u + seg, setback, gap_lot))
             u += seg
     city.buildings = np.asarray(rects, dtype=np.float64).reshape(-1, 5)
-    meshes = []
     for x0, y0, x1, y1, h in city.buildings:
         cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
         zb = float(city.ground_z(np.array([x0, x1, x0, x1]), np.array([y0, y0, y1, y1])).min()) - 0.3
-        meshes.append(box((x1 - x0, y1 - y0, h + 0.3), (cx, cy, zb), ob.BUILDING))
-    for mesh, (x0, y0, x1, y1, _) in zip(meshes, city.buildings, strict=True):
-        _add(
-            city,
-            "building",
-            (x0 + x1) / 2,
-            (y0 + y1) / 2,
-            float(mesh.vertices[:, 2].min()),
-            max(x1 - x0, y1 - y0) / 2,
-            mesh,
-        )
+        mesh = box((x1 - x0, y1 - y0, h + 0.3), (cx, cy, zb), ob.BUILDING)
+        _add(city, "building", cx, cy, zb, max(x1 - x0, y1 - y0) / 2, mesh)
+    for st, side, ua, ub, setback, gap_lot in yards:
+        if setback > 0.9 or gap_lot:
+            _property_line(city, st, side, ua, ub, rng)
+        if setback > 2.5 and rng.uniform() < 0.6:
+            px, py = st.point(
+                ua + (ub - ua) * float(rng.uniform(0.3, 0.7)), side, st.sidewalk_width + setback / 2
+            )
+            if not city.in_building(px, py, 1.0)[0] and taken.free(px, py, 0.5):
+                add_pole(city, taken, "tree", px, py, 0.0, rng)
+        if setback > 1.5 or gap_lot:
+            _yard_shrubs(city, taken, st, side, ua, ub, setback if not gap_lot else 8.0, rng)
 
 
 def _yard_shrubs(
-    city: City, st: Street, side: int, u0: float, u1: float, depth: float, rng: np.random.Generator
+    city: City,
+    taken: Footprints,
+    st: Street,
+    side: int,
+    u0: float,
+    u1: float,
+    depth: float,
+    rng: np.random.Generator,
 ) -> None:
     """Bushes in a front yard: clumps of foliage between the property line and the facade."""
     if rng.uniform() > 0.85:
         return
-    parts = []
     for _ in range(int(rng.integers(2, 3 + int((u1 - u0) / 3)))):
-        x, y = st.point(
-            float(rng.uniform(u0 + 0.5, u1 - 0.5)),
-            side,
-            st.sidewalk_width + float(rng.uniform(0.6, depth - 0.4)),
-        )
-        if city.in_building(x, y, 0.5)[0]:
+        off = st.sidewalk_width + float(rng.uniform(0.9, max(1.0, depth - 0.6)))
+        x, y = st.point(float(rng.uniform(u0 + 0.5, u1 - 0.5)), side, off)
+        if city.in_building(x, y, 0.9)[0] or city.on_property_line(x, y, 0.7) or not taken.free(x, y, 0.9):
             continue
         z = float(city.ground_z(x, y)[0])
         h = float(rng.uniform(0.5, 1.8))
+        parts = []
         for _ in range(3):
-            c = (x + rng.normal(0, 0.3), y + rng.normal(0, 0.3), z + h * rng.uniform(0.3, 0.6))
-            parts.append(
-                ellipsoid((rng.uniform(0.35, 0.8), rng.uniform(0.35, 0.8), h * 0.45), c, ob.VEGETATION)
-            )
-    if parts:
-        mesh = concat(parts)
-        c = mesh.vertices.mean(axis=0)
-        _add(city, "shrubs", float(c[0]), float(c[1]), float(mesh.vertices[:, 2].min()), 0.0, mesh)
+            c = (x + rng.normal(0, 0.15), y + rng.normal(0, 0.15), z + h * rng.uniform(0.3, 0.6))
+            radii = (rng.uniform(0.3, 0.6), rng.uniform(0.3, 0.6), h * 0.45)
+            parts.append(ellipsoid(radii, c, ob.VEGETATION))
+        _add(city, "shrub", x, y, z, 0.9, concat(parts))
+        taken.add(x, y, 0.9)
 
 
 def _property_line(city: City, st: Street, side: int, u0: float, u1: float, rng: np.random.Generator) -> None:
@@ -414,8 +423,24 @@ def _property_line(city: City, st: Street, side: int, u0: float, u1: float, rng:
     if r < 0.2:
         return
     off = st.sidewalk_width + 0.15
-    a2 = st.point(u0 + 0.2, side, off)
-    b2 = st.point(u1 - 0.2, side, off)
+    # keep the longest stretch clear of buildings (a corner building of the crossing street may stand here)
+    us = np.arange(u0 + 0.2, u1 - 0.2, 0.25)
+    if us.size < 2:
+        return
+    pts = np.array([st.point(float(u), side, off) for u in us])
+    clear = ~city.in_building(pts[:, 0], pts[:, 1], 0.25)
+    best, run_start, best_span = 0, None, (0, 0)
+    for k, ok in enumerate([*clear.tolist(), False]):
+        if ok and run_start is None:
+            run_start = k
+        elif not ok and run_start is not None:
+            if k - run_start > best:
+                best, best_span = k - run_start, (run_start, k - 1)
+            run_start = None
+    if best * 0.25 < 2.0:
+        return
+    a2 = st.point(float(us[best_span[0]]), side, off)
+    b2 = st.point(float(us[best_span[1]]), side, off)
     za = float(city.ground_z(*a2)[0]) - 0.03
     zb = float(city.ground_z(*b2)[0]) - 0.03
     a, b = (a2[0], a2[1], za), (b2[0], b2[1], zb)
@@ -434,13 +459,6 @@ def _property_line(city: City, st: Street, side: int, u0: float, u1: float, rng:
 
 # ---------------------------------------------------------------------------------------------------------
 # Poles.
-
-
-def _near_crossing(city: City, st: Street, u: float, clearance: float) -> bool:
-    for cs in city.streets:
-        if cs.axis != st.axis and abs(u - cs.coord) < cs.half_width + cs.sidewalk_width + clearance:
-            return True
-    return False
 
 
 def _grid_span(city: City, st: Street) -> tuple[float, float]:
@@ -486,7 +504,7 @@ def _place_street_poles(city: City, taken: Footprints, rng: np.random.Generator)
             for side, shift in side_list:
                 for u in np.arange(lo + phase + shift * spacing, hi, spacing):
                     uj = float(u + rng.normal(0, 0.15))
-                    if _near_crossing(city, st, uj, 2.0):
+                    if city.near_crossing(st, uj, 2.0):
                         continue
                     x, y = st.point(uj, side, off + float(rng.normal(0, 0.03)))
                     foot = 0.5 if model == "tree" else 0.35
@@ -527,14 +545,14 @@ def _place_signs(city: City, taken: Footprints, rng: np.random.Generator) -> Non
                 for approach in (-1, 1):
                     if rng.uniform() < 0.4:
                         u = c + approach * float(rng.uniform(8.0, 16.0))
-                        if _near_crossing(city, st, u, 1.0):
+                        if city.near_crossing(st, u, 1.0):
                             continue
                         x, y = st.point(u, side, 0.4)
                         if taken.free(x, y, 0.2, 0.4):
                             add_pole(city, taken, str(rng.choice(models)), x, y, st.toward_road(side), rng)
             lo, hi = _grid_span(city, st)
             for u in rng.uniform(lo, hi, size=int(rng.poisson((hi - lo) / 90.0))):
-                if _near_crossing(city, st, float(u), 1.0):
+                if city.near_crossing(st, float(u), 1.0):
                     continue
                 x, y = st.point(float(u), side, float(rng.uniform(0.35, 0.6)))
                 if taken.free(x, y, 0.2, 0.4):
@@ -550,13 +568,13 @@ def _place_bus_shelters(city: City, taken: Footprints, rng: np.random.Generator)
             if rng.uniform() > 0.3:
                 continue
             u = float(rng.uniform(lo + 20, hi - 20))
-            if _near_crossing(city, st, u, 6.0):
+            if city.near_crossing(st, u, 6.0):
                 continue
             x, y = st.point(u, side, st.sidewalk_width - 1.0)
             if not taken.free(x, y, 2.0, 0.2):
                 continue
             z = float(city.ground_z(x, y)[0])
-            yaw = st.yaw if side < 0 else st.yaw + np.pi  # local +y (the open side) faces the road
+            yaw = st.toward_road(side) - np.pi / 2  # the shelter's open side (local +y) faces the road
             _add(city, "bus_shelter", x, y, z, 2.0, ob.make_bus_shelter((x, y, z - 0.03), yaw))
             taken.add(x, y, 2.0)
             sx, sy = st.point(u + 3.0, side, 0.4)

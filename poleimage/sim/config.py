@@ -16,10 +16,12 @@ class _Frozen(BaseModel):
 class CityConfig(_Frozen):
     """The street grid and what stands along it."""
 
-    blocks_x: int = Field(4, ge=1, le=20, description="blocks along x")
-    blocks_y: int = Field(4, ge=1, le=20, description="blocks along y")
-    block_min_m: float = Field(85.0, ge=40.0, description="shortest block side (street axis to axis)")
-    block_max_m: float = Field(125.0, ge=40.0, description="longest block side")
+    blocks_x: int = Field(4, ge=1, le=10, description="blocks along x")
+    blocks_y: int = Field(4, ge=1, le=10, description="blocks along y")
+    block_min_m: float = Field(
+        85.0, ge=40.0, le=250.0, description="shortest block side (street axis to axis)"
+    )
+    block_max_m: float = Field(125.0, ge=40.0, le=250.0, description="longest block side")
     margin_m: float = Field(45.0, ge=20.0, description="built-up ring beyond the outer streets")
     ground_resolution_m: float = Field(2.0, gt=0.2, le=5.0, description="heightfield spacing")
     terrain_amplitude_m: float = Field(2.5, ge=0.0, le=20.0, description="hills: peak height variation")
@@ -49,7 +51,12 @@ class SessionsConfig(_Frozen):
 class ChangesConfig(_Frozen):
     """Real static changes around poles, from the second session on."""
 
-    per_session: int = Field(10, ge=0, le=500, description="changes introduced in each later session")
+    per_session: int = Field(
+        10,
+        ge=0,
+        le=500,
+        description="changes introduced in each later session (fewer where the drives share too few poles)",
+    )
 
 
 class SensorConfig(_Frozen):

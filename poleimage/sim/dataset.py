@@ -37,10 +37,10 @@ from poleimage.io.kitti import (
 )
 from poleimage.scan import Scan
 from poleimage.sim import objects as ob
-from poleimage.sim.city import City, build_city
+from poleimage.sim.city import NUISANCE_UID0, City, build_city
 from poleimage.sim.config import SimConfig
-from poleimage.sim.sensor import BEAM_PATTERNS, Lidar
-from poleimage.sim.sessions import NUISANCE_UID0, Change, SessionWorld, build_sessions
+from poleimage.sim.sensor import BEAM_PATTERNS, Lidar, sensor_values
+from poleimage.sim.sessions import Change, SessionWorld, build_sessions
 
 logger = logging.getLogger(__name__)
 
@@ -146,6 +146,19 @@ def _pole_json(o: ob.SimObject) -> dict[str, object]:
     }
 
 
+def _object_json(o: ob.SimObject, nuisance: bool) -> dict[str, object]:
+    return {
+        "id": o.uid,
+        "kind": o.kind,
+        "x": _r(o.x, 3),
+        "y": _r(o.y, 3),
+        "z": _r(o.z, 3),
+        "footprint": _r(o.footprint, 2),
+        "nuisance": nuisance,
+        "attached_to": o.attached_to,
+    }
+
+
 def _dump(path: Path, obj: object) -> None:
     path.write_text(json.dumps(obj, indent=1) + "\n")
 
@@ -178,11 +191,20 @@ def simulate(
     ``overwrite`` is set. ``progress(done, total)`` is called after every scan.
     """
     root = Path(out)
+    if root.exists() and not root.is_dir():
+        raise SimulationError(f"{root} is a file, not a folder")
     if root.exists() and any(root.iterdir()):
         if not overwrite:
-            raise SimulationError(f"{root} is not empty (pass overwrite=True to replace it)")
+            raise SimulationError(
+                f"{root} is not empty (overwrite, --overwrite on the command line, replaces a data set)"
+            )
+        if not (root / "dataset.json").exists():
+            raise SimulationError(f"{root} is not empty and holds no data set: refusing to delete it")
         shutil.rmtree(root)
-    root.mkdir(parents=True, exist_ok=True)
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise SimulationError(f"cannot create {root}: {exc.strerror}") from exc
     city = build_city(config.city, np.random.default_rng([config.seed, 1]))
     sessions, changes = build_sessions(city, config)
     ground = ground_object(city)
@@ -201,7 +223,7 @@ def simulate(
             "model": pattern.name,
             "elevations_deg": [_r(e, 3) for e in pattern.elevations_deg],
             "azimuth_steps": pattern.azimuth_steps,
-            "max_range_m": config.sensor.max_range_m or pattern.max_range_m,
+            "max_range_m": sensor_values(config.sensor)[2],
             "mount_height_m": config.sensor.mount_height_m,
         },
         "sessions": [
@@ -265,9 +287,7 @@ def _write_session(
     sdir = root / _session_name(sw.index)
     (sdir / "velodyne").mkdir(parents=True)
     (sdir / "labels").mkdir()
-    pattern = BEAM_PATTERNS[config.sensor.model]
-    noise = config.sensor.range_noise_m if config.sensor.range_noise_m is not None else pattern.range_noise_m
-    drop = config.sensor.dropout if config.sensor.dropout is not None else pattern.dropout
+    noise, drop, _ = sensor_values(config.sensor)
     sensor_cfg = config.sensor.model_copy(
         update={"range_noise_m": noise * sw.noise_scale, "dropout": min(0.9, drop * sw.dropout_scale)}
     )
@@ -291,32 +311,8 @@ def _write_session(
     _dump(sdir / "poles.json", {"poles": pole_rows})
     (sdir / "poles_gt.csv").write_text("x,y\n" + "".join(f"{p['x']:.3f},{p['y']:.3f}\n" for p in pole_rows))
     _dump(sdir / "visibility.json", {"scans": visibility})
-    objs = [
-        {
-            "id": o.uid,
-            "kind": o.kind,
-            "x": _r(o.x, 3),
-            "y": _r(o.y, 3),
-            "z": _r(o.z, 3),
-            "footprint": _r(o.footprint, 2),
-            "nuisance": False,
-            "attached_to": o.attached_to,
-        }
-        for o in sw.static
-        if o.pole is None and o.kind != "building"
-    ] + [
-        {
-            "id": o.uid,
-            "kind": o.kind,
-            "x": _r(o.x, 3),
-            "y": _r(o.y, 3),
-            "z": _r(o.z, 3),
-            "footprint": _r(o.footprint, 2),
-            "nuisance": True,
-            "attached_to": None,
-        }
-        for o in sw.nuisance
-    ]
+    objs = [_object_json(o, False) for o in sw.static if o.pole is None and o.kind != "building"]
+    objs += [_object_json(o, True) for o in sw.nuisance]
     _dump(sdir / "objects.json", {"season": sw.season, "objects": objs})
 
 
@@ -370,13 +366,22 @@ def _load_session(root: Path, sensor: str | None) -> SessionData:
 
 
 def load_dataset(path: str | Path) -> Dataset:
+    """Read a data-set folder back; see ``_load``. Malformed ground truth raises DatasetError."""
+    try:
+        return _load(Path(path))
+    except (KeyError, TypeError, ValueError) as exc:
+        if isinstance(exc, DatasetError):
+            raise
+        raise DatasetError(f"{path}: malformed data set ({type(exc).__name__}: {exc})") from exc
+
+
+def _load(root: Path) -> Dataset:
     """Read a data-set folder back.
 
     A simulated one (``dataset.json`` at its root) comes with its config, every session and the change
     list. A real KITTI-layout folder is accepted too: either one sequence (``velodyne/`` and ``poses.txt``
     at the root, optional ``poles_gt.csv``) or several of them in sub-folders.
     """
-    root = Path(path)
     if not root.is_dir():
         raise DatasetError(f"{root}: no such folder")
     meta_path = root / "dataset.json"

@@ -8,7 +8,7 @@ arms and sign plates face.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
@@ -20,13 +20,13 @@ ROAD, PARKING, SIDEWALK, OTHER_GROUND, BUILDING, FENCE, OTHER_STRUCTURE = 40, 44
 VEGETATION, TRUNK, TERRAIN, POLE, TRAFFIC_SIGN, OTHER_OBJECT = 70, 71, 72, 80, 81, 99
 CAR, OTHER_VEHICLE, PERSON = 10, 20, 30
 
-POLE_KINDS = ("streetlight", "utility", "sign", "traffic_light", "bollard", "tree")
 SHAFT_LABELS = (POLE, TRUNK)  # the labels of a pole's own shaft (not its sign plate, lamp or canopy)
 
 
 @dataclass(frozen=True)
 class PoleInfo:
-    """Ground truth of a pole: the axis at (x, y), its base height z, shaft radius and height (metres)."""
+    """Ground truth of a pole's shape: its kind, its model, shaft radius and height (metres). Where it
+    stands is its object's (x, y, z)."""
 
     kind: str
     model: str
@@ -49,15 +49,14 @@ class SimObject:
     foliage: Mesh | None = None
     foliage_rank: npt.NDArray[np.float32] | None = None
     attached_to: int | None = None  # the pole this piece of furniture was placed beside
-    extra: dict[str, float] = field(default_factory=dict)
 
     @property
     def xy(self) -> tuple[float, float]:
         return (self.x, self.y)
 
     def volume(self) -> float:
-        """Solid volume of the object in m^3 (foliage excluded)."""
-        return self.mesh.volume()
+        """Volume of the object in m^3: its solid parts plus its foliage in full leaf."""
+        return self.mesh.volume() + (0.0 if self.foliage is None else self.foliage.volume())
 
     def moved_to(self, x: float, y: float, z: float, uid: int | None = None) -> SimObject:
         """A copy of the object translated so that its base stands at (x, y, z)."""
@@ -74,7 +73,6 @@ class SimObject:
             foliage=None if self.foliage is None else self.foliage.translated(d),
             foliage_rank=self.foliage_rank,
             attached_to=self.attached_to,
-            extra=dict(self.extra),
         )
 
 
@@ -181,7 +179,7 @@ def make_tree(
     pts = centre + u * rad * np.array([1.0, 1.0, 0.75])
     clusters = [ellipsoid(tuple(rng.uniform(0.25, 0.5, 3)), p, VEGETATION) for p in pts]
     foliage = concat(clusters)
-    ranks = np.repeat(rng.uniform(0, 1, n).astype(np.float32), 20)
+    ranks = np.repeat(rng.uniform(0, 1, n).astype(np.float32), [c.n_triangles for c in clusters])
     info = PoleInfo(kind="tree", model="tree", radius=r, height=trunk_h)
     return concat(parts), foliage, ranks, info
 
@@ -267,12 +265,18 @@ def make_bus_shelter(base: npt.ArrayLike, yaw: float) -> Mesh:
     )
 
 
-def make_fence(p0: npt.ArrayLike, p1: npt.ArrayLike, style: str, height: float) -> Mesh:
-    """A boundary along the segment p0-p1: ``panel`` (solid), ``picket`` or ``railing`` (posts and rails)."""
+def _segment(
+    p0: npt.ArrayLike, p1: npt.ArrayLike
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], float, float]:
+    """Ends of a ground segment as arrays, with its horizontal length and bearing."""
     a = np.asarray(p0, dtype=np.float64)
     c = np.asarray(p1, dtype=np.float64)
-    length = float(np.linalg.norm((c - a)[:2]))
-    yaw = float(np.arctan2(c[1] - a[1], c[0] - a[0]))
+    return a, c, float(np.linalg.norm((c - a)[:2])), float(np.arctan2(c[1] - a[1], c[0] - a[0]))
+
+
+def make_fence(p0: npt.ArrayLike, p1: npt.ArrayLike, style: str, height: float) -> Mesh:
+    """A boundary along the segment p0-p1: ``panel`` (solid), ``picket`` or ``railing`` (posts and rails)."""
+    a, c, length, yaw = _segment(p0, p1)
     mid = (a + c) / 2
     if style == "panel":
         return box((length, 0.05, height), mid, FENCE, yaw)
@@ -292,18 +296,13 @@ def make_fence(p0: npt.ArrayLike, p1: npt.ArrayLike, style: str, height: float) 
 
 
 def make_wall(p0: npt.ArrayLike, p1: npt.ArrayLike, height: float) -> Mesh:
-    a = np.asarray(p0, dtype=np.float64)
-    c = np.asarray(p1, dtype=np.float64)
-    length = float(np.linalg.norm((c - a)[:2]))
-    yaw = float(np.arctan2(c[1] - a[1], c[0] - a[0]))
+    a, c, length, yaw = _segment(p0, p1)
     return box((length, 0.25, height), (a + c) / 2, OTHER_STRUCTURE, yaw)
 
 
 def make_hedge(p0: npt.ArrayLike, p1: npt.ArrayLike, height: float, rng: np.random.Generator) -> Mesh:
     """A hedge: overlapping foliage clumps along p0-p1, porous like the real thing."""
-    a = np.asarray(p0, dtype=np.float64)
-    c = np.asarray(p1, dtype=np.float64)
-    length = float(np.linalg.norm((c - a)[:2]))
+    a, c, length, _ = _segment(p0, p1)
     parts = []
     for t in np.arange(0.3, length, 0.55):
         p = a + (c - a) * (t / length)

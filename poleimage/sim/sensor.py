@@ -57,6 +57,17 @@ BEAM_PATTERNS: dict[str, BeamPattern] = {
     ),
 }
 
+
+def sensor_values(config: SensorConfig) -> tuple[float, float, float]:
+    """(range noise m, dropout, max range m) of ``config``, the sensor model's own where it says None."""
+    base = BEAM_PATTERNS[config.model]
+    return (
+        base.range_noise_m if config.range_noise_m is None else config.range_noise_m,
+        base.dropout if config.dropout is None else config.dropout,
+        base.max_range_m if config.max_range_m is None else config.max_range_m,
+    )
+
+
 # Reflectivity by semantic class at 905 nm, roughly: asphalt dark, concrete brighter, signs retro-reflective.
 REFLECTIVITY = {
     ob.ROAD: 0.18,
@@ -94,9 +105,7 @@ class Lidar:
 
         base = BEAM_PATTERNS[config.model]
         self.pattern = base
-        self.range_noise = base.range_noise_m if config.range_noise_m is None else config.range_noise_m
-        self.dropout = base.dropout if config.dropout is None else config.dropout
-        self.max_range = base.max_range_m if config.max_range_m is None else config.max_range_m
+        self.range_noise, self.dropout, self.max_range = sensor_values(config)
         self.nthreads = nthreads
         elev = np.deg2rad(np.asarray(base.elevations_deg))
         self._elev = elev

@@ -14,8 +14,18 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
+from poleimage.errors import SimulationError
 from poleimage.sim import objects as ob
-from poleimage.sim.city import LANE_WIDTH, PARKING_WIDTH, City, Footprints, add_furniture, add_pole, free_spot
+from poleimage.sim.city import (
+    LANE_WIDTH,
+    NUISANCE_UID0,
+    PARKING_WIDTH,
+    City,
+    Footprints,
+    add_furniture,
+    add_pole,
+    free_spot,
+)
 from poleimage.sim.config import SimConfig
 from poleimage.sim.geometry import Mesh, concat
 from poleimage.sim.sensor import SceneArrays
@@ -33,7 +43,6 @@ CHANGE_KINDS: tuple[ChangeKind, ...] = (
 )
 SEASONS = {"summer": 1.0, "autumn": 0.65, "winter": 0.22, "spring": 0.55}
 NEAR_POLE_M = 3.0
-NUISANCE_UID0 = 60000  # instance ids of cars and pedestrians start here
 
 
 @dataclass(frozen=True)
@@ -110,8 +119,6 @@ def _route(city: City, length: float, rng: np.random.Generator, cover: bool = Fa
     nearest one not yet driven when none is at hand), as a mapping run does.
     """
     nx, ny = len(city.xs), len(city.ys)
-    if nx < 2 and ny < 2:
-        raise ValueError("the grid needs at least two nodes")
     n_edges = (nx - 1) * ny + nx * (ny - 1)
     visited: set[frozenset[tuple[int, int]]] = set()
 
@@ -285,16 +292,18 @@ def make_changes(
     poses_ref: F64,
     poses_now: F64,
     n: int,
-    used_poles: set[int],
+    used: set[int],
     first_id: int,
     rng: np.random.Generator,
 ) -> tuple[list[ob.SimObject], list[Change]]:
-    """Introduce ``n`` static changes around poles seen from both the map drive and this drive.
+    """Introduce up to ``n`` static changes around poles seen from both the map drive and this drive.
 
-    Returns the new world (a new list; objects are not mutated) and the changes.
+    ``used`` holds the ids of poles and objects changed before; each is changed at most once over the
+    data set, so every change record describes the world exactly. Returns the new world (a new list;
+    objects are not mutated) and the changes.
     """
     world = list(world)
-    poles = [o for o in world if o.pole is not None and o.uid not in used_poles]
+    poles = [o for o in world if o.pole is not None and o.uid not in used]
     if not poles:
         return world, []
     pxy = np.array([o.xy for o in poles])
@@ -311,7 +320,9 @@ def make_changes(
         return [
             o
             for o in world
-            if o.kind in furniture and (o.x - p.x) ** 2 + (o.y - p.y) ** 2 < (NEAR_POLE_M - 0.2) ** 2
+            if o.kind in furniture
+            and o.uid not in used
+            and (o.x - p.x) ** 2 + (o.y - p.y) ** 2 < (NEAR_POLE_M - 0.2) ** 2
         ]
 
     for kind in kinds:
@@ -319,9 +330,9 @@ def make_changes(
             if not candidates:
                 break
             pole = candidates.pop()
-            if pole.uid in used_poles:
+            if pole.uid in used:
                 continue
-            made = _apply(city, world, taken, kind, pole, near_furniture(pole), session, rng)
+            made = _apply(city, taken, kind, pole, near_furniture(pole), rng)
             if made is None:
                 candidates.insert(0, pole)  # may suit another kind
                 continue
@@ -347,8 +358,8 @@ def make_changes(
                     pole_id=target,
                     object_id=changed.uid,
                     object_kind=changed.kind,
-                    position=tuple(round(v, 3) for v in pos),  # type: ignore[arg-type]
-                    from_position=None if frm is None else tuple(round(v, 3) for v in frm),  # type: ignore[arg-type]
+                    position=_round3(pos),
+                    from_position=None if frm is None else _round3(frm),
                     volume_m3=round(changed.volume(), 4),
                     distance_to_pole_m=round(
                         float(np.hypot(changed.x - target_obj.x, changed.y - target_obj.y)), 3
@@ -356,22 +367,23 @@ def make_changes(
                     poles_within_3m=tuple(sorted(near)),
                 )
             )
-            used_poles.add(pole.uid)
-            used_poles.add(target)
+            used.update((pole.uid, target, changed.uid))
             break
     if len(changes) < n:
         logger.warning("session %d: only %d of %d changes could be placed", session, len(changes), n)
     return world, changes
 
 
+def _round3(p: tuple[float, float, float]) -> tuple[float, float, float]:
+    return (round(p[0], 3), round(p[1], 3), round(p[2], 3))
+
+
 def _apply(
     city: City,
-    world: list[ob.SimObject],
     taken: Footprints,
     kind: ChangeKind,
     pole: ob.SimObject,
     nearby: list[ob.SimObject],
-    session: int,
     rng: np.random.Generator,
 ) -> tuple[ob.SimObject | None, ob.SimObject | None, int] | None:
     """One change at ``pole``: returns (object that appears, object that disappears, pole id) or None."""
@@ -394,10 +406,10 @@ def _apply(
             return None
         old = nearby[int(rng.integers(len(nearby)))]
         for _ in range(40):
-            spot = free_spot(city, taken, rng, (old.x, old.y), 1.0, 2.5, old.footprint, tries=1)
-            if spot is None:
-                continue
-            if np.hypot(spot[0] - pole.x, spot[1] - pole.y) < 0.5 + old.footprint:
+            # somewhere else within the pole's 3 m, at least 1 m from where it stood
+            r_max = NEAR_POLE_M - 0.2
+            spot = free_spot(city, taken, rng, pole.xy, 0.5 + old.footprint, r_max, old.footprint, tries=1)
+            if spot is None or np.hypot(spot[0] - old.x, spot[1] - old.y) < 1.0:
                 continue
             z = float(city.ground_z(*spot)[0])
             taken.add(spot[0], spot[1], old.footprint)
@@ -411,7 +423,8 @@ def _apply(
         if spot is None or city.zone(*spot)[0] != 1:
             continue
         model = str(rng.choice(["sign_square", "sign_wide", "sign_tall", "streetlight_b"]))
-        new = add_pole(city, taken, model, spot[0], spot[1], float(rng.uniform(0, 2 * np.pi)), rng)
+        st, side = city.nearest_street(*spot)
+        new = add_pole(city, taken, model, spot[0], spot[1], st.toward_road(side), rng)
         city.objects.remove(new)
         return new, None, new.uid
     return None
@@ -429,7 +442,17 @@ def make_nuisance(
     taken = _registry(world)
     lo_p, hi_p = config.sessions.parked_car_p
     occupancy = float(rng.uniform(lo_p, hi_p))
-    uid = NUISANCE_UID0  # nuisance instance ids live above the static world's
+    uids = iter(range(NUISANCE_UID0, 0x10000))  # nuisance instance ids live above the static world's
+
+    def next_uid() -> int:
+        uid = next(uids, None)
+        if uid is None:
+            raise SimulationError(
+                f"more than {0x10000 - NUISANCE_UID0} cars and pedestrians in one session: more than the "
+                "label files' 16-bit instance ids can name; simulate fewer or smaller blocks"
+            )
+        return uid
+
     for st in city.streets:
         lo, hi = (city.extent[0], city.extent[2]) if st.axis == "x" else (city.extent[1], city.extent[3])
         for side in (-1, 1):
@@ -437,17 +460,13 @@ def make_nuisance(
                 if rng.uniform() > occupancy:
                     continue
                 uj = float(u + rng.normal(0, 0.4))
-                if any(
-                    cs.axis != st.axis and abs(uj - cs.coord) < cs.half_width + cs.sidewalk_width + 5.0
-                    for cs in city.streets
-                ):
+                if city.near_crossing(st, uj, 5.0):
                     continue
                 x, y = st.point(uj, side, -PARKING_WIDTH / 2 + float(rng.normal(0, 0.1)))
                 z = float(city.ground_z(x, y)[0])
                 yaw = st.yaw + (np.pi if rng.uniform() < 0.5 else 0.0) + float(rng.normal(0, 0.03))
                 mesh, kind = ob.make_car((x, y, z - 0.02), yaw, rng)
-                out.append(ob.SimObject(uid=uid, kind=kind, x=x, y=y, z=z, footprint=2.5, mesh=mesh))
-                uid += 1
+                out.append(ob.SimObject(uid=next_uid(), kind=kind, x=x, y=y, z=z, footprint=2.5, mesh=mesh))
     lo_d, hi_d = config.sessions.pedestrians_per_km
     density = float(rng.uniform(lo_d, hi_d))
     n_ped = int(rng.poisson(density * city.road_length_m * 2 / 1000.0))
@@ -463,15 +482,16 @@ def make_nuisance(
         else:
             x, y = float(rng.uniform(xmin, xmax)), float(rng.uniform(ymin, ymax))
             spot = (x, y) if city.zone(x, y)[0] == 1 and taken.free(x, y, 0.3) else None
-        if spot is None or uid > 0xFFFF:
+        if spot is None:
             continue
         z = float(city.ground_z(*spot)[0])
         mesh = ob.make_pedestrian((spot[0], spot[1], z - 0.02), float(rng.uniform(0, 2 * np.pi)), rng)
         out.append(
-            ob.SimObject(uid=uid, kind="pedestrian", x=spot[0], y=spot[1], z=z, footprint=0.3, mesh=mesh)
+            ob.SimObject(
+                uid=next_uid(), kind="pedestrian", x=spot[0], y=spot[1], z=z, footprint=0.3, mesh=mesh
+            )
         )
         taken.add(spot[0], spot[1], 0.3)
-        uid += 1
         placed += 1
     return out
 

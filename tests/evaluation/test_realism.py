@@ -5,28 +5,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from poleimage.evaluation.realism import RealismSummary, relative_gaps, scan_realism, summarise
+from poleimage.evaluation.realism import dataset_realism, relative_gaps, scan_realism, summarise
 from poleimage.scan import Scan
 from poleimage.sim import Dataset, load_dataset
 
 
-def _summary(ds: Dataset, step: int, skip: tuple[str, ...] = ()) -> RealismSummary:
-    stats = []
-    for s in ds.sessions:
-        xy = np.array([[p.x, p.y] for p in s.poles if p.kind not in skip]).reshape(-1, 2)
-        stats += [scan_realism(s.scan(i), xy) for i in range(0, len(s), step)]
-    return summarise(stats)
-
-
 @pytest.mark.real_data
 def test_simulated_scans_match_real_kitti_within_30_percent(small_dataset: Dataset, real_data: Path) -> None:
-    real_stats = []
-    for seq in ("kitti00", "kitti07"):
-        s = load_dataset(real_data / seq).sessions[0]
-        xy = np.array([[p.x, p.y] for p in s.poles])
-        real_stats += [scan_realism(s.scan(i), xy) for i in range(len(s))]
-    real = summarise(real_stats)
-    sim = _summary(small_dataset, step=3, skip=("bollard",))
+    real = summarise(
+        dataset_realism(load_dataset(real_data / "kitti00"))
+        + dataset_realism(load_dataset(real_data / "kitti07"))
+    )
+    sim = summarise(dataset_realism(small_dataset, every=3, skip_kinds=("bollard",)))
     gaps = relative_gaps(sim, real)
     assert real.poles_5_15m > 50 and sim.poles_5_15m > 50
     assert gaps["points_per_scan"] <= 0.30, (sim, real)

@@ -13,9 +13,10 @@ import pytest
 
 from poleimage.errors import DatasetError, SimulationError
 from poleimage.sim import Dataset, SessionData, SimConfig, load_dataset, simulate
+from poleimage.sim.city import NUISANCE_UID0, City, build_city
 from poleimage.sim.sessions import CHANGE_KINDS
 
-SITE_RADIUS_M = 15.0  # scans this close to a change's site are the ones that could see it
+SITE_RADIUS_M = 20.0  # scans this close to a change's site are the ones that could see it
 
 
 def _tree_digest(root: Path) -> dict[str, str]:
@@ -55,7 +56,27 @@ def test_simulate_refuses_non_empty_folder(tmp_path: Path) -> None:
     (tmp_path / "x.txt").write_text("keep me")
     with pytest.raises(SimulationError, match="not empty"):
         simulate(SimConfig.preset("tiny"), tmp_path)
+    with pytest.raises(SimulationError, match="holds no data set"):
+        simulate(SimConfig.preset("tiny"), tmp_path, overwrite=True)
     assert (tmp_path / "x.txt").read_text() == "keep me"
+
+
+def test_overwrite_replaces_a_data_set(tmp_path: Path) -> None:
+    simulate(SimConfig.preset("tiny", seed=1), tmp_path)
+    (tmp_path / "stale.txt").write_text("x")
+    ds = simulate(SimConfig.preset("tiny", seed=2), tmp_path, overwrite=True)
+    assert ds.config is not None and ds.config.seed == 2 and not (tmp_path / "stale.txt").exists()
+
+
+def test_one_session_without_changes_simulates(tmp_path: Path) -> None:
+    cfg = SimConfig.preset("tiny").model_copy(
+        update={
+            "sessions": SimConfig.preset("tiny").sessions.model_copy(update={"count": 1}),
+            "changes": SimConfig.preset("tiny").changes.model_copy(update={"per_session": 0}),
+        }
+    )
+    ds = simulate(cfg, tmp_path)
+    assert len(ds.sessions) == 1 and ds.changes == [] and len(ds.sessions[0]) > 0
 
 
 def test_layout_is_kitti_with_ground_truth(small_dataset: Dataset) -> None:
@@ -77,10 +98,13 @@ def test_layout_is_kitti_with_ground_truth(small_dataset: Dataset) -> None:
         assert scan.points[:, 3].min() >= 0.0 and scan.points[:, 3].max() <= 0.99
 
 
-def test_default_city_has_kilometres_of_road_and_repeating_pole_models(tmp_path: Path) -> None:
-    from poleimage.sim.city import build_city
+@pytest.fixture(scope="module")
+def default_city() -> City:
+    return build_city(SimConfig().city, np.random.default_rng([0, 1]))
 
-    city = build_city(SimConfig().city, np.random.default_rng([0, 1]))
+
+def test_default_city_has_kilometres_of_road_and_repeating_pole_models(default_city: City) -> None:
+    city = default_city
     assert city.road_length_m > 3000
     poles = city.poles()
     kinds = {p.pole.kind for p in poles if p.pole is not None}
@@ -101,13 +125,48 @@ def test_default_city_has_kilometres_of_road_and_repeating_pole_models(tmp_path:
     } <= furniture
 
 
+def test_nothing_stands_inside_a_building_and_buildings_do_not_overlap(default_city: City) -> None:
+    city = default_city
+    b = city.buildings
+    overlap = (
+        (b[:, None, 0] < b[None, :, 2])
+        & (b[None, :, 0] < b[:, None, 2])
+        & (b[:, None, 1] < b[None, :, 3])
+        & (b[None, :, 1] < b[:, None, 3])
+    )
+    assert overlap.sum() == len(b)  # each building overlaps only itself
+    for o in city.objects:
+        if o.kind != "building":
+            assert not city.in_building(o.x, o.y, 0.0)[0], o.kind
+    for p in city.poles():
+        assert city.zone(p.x, p.y)[0] != 0  # and no pole stands on the road
+
+
+def test_bus_shelters_open_toward_the_road(default_city: City) -> None:
+    shelters = [o for o in default_city.objects if o.kind == "bus_shelter"]
+    assert shelters
+    for o in shelters:
+        st, side = default_city.nearest_street(o.x, o.y)
+        back_wall = o.mesh.vertices[8:16].mean(axis=0)  # the shelter's second box (8 corners) is its back
+        toward = np.array([np.cos(st.toward_road(side)), np.sin(st.toward_road(side))])
+        assert np.dot(back_wall[:2] - [o.x, o.y], toward) < 0  # the back wall stands away from the road
+
+
+def test_static_id_budget_overflow_raises_simulation_error(default_city: City) -> None:
+    from poleimage.sim.city import City as CityType
+
+    city = CityType(**{**default_city.__dict__, "objects": [], "next_uid": NUISANCE_UID0})
+    with pytest.raises(SimulationError, match="16-bit instance ids"):
+        city.new_uid()
+
+
 def test_sessions_drive_different_trajectories(small_dataset: Dataset) -> None:
     p = [s.poses[:, :2, 3] for s in small_dataset.sessions]
     for a in range(len(p)):
         for b in range(a + 1, len(p)):
             assert not np.allclose(p[a][:10], p[b][:10], atol=1.0)
-    seasons = {s.season for s in small_dataset.sessions}
-    assert small_dataset.sessions[0].season == "summer" and seasons
+    seasons = [s.season for s in small_dataset.sessions]
+    assert seasons[0] == "summer" and len(set(seasons)) == 3
 
 
 def _world(s: SessionData, i: int) -> np.ndarray:
@@ -152,17 +211,18 @@ def test_poles_not_listed_have_no_points_on_their_shaft(small_dataset: Dataset) 
 def _object_points(
     ds: Dataset, session: int, uid: int, site: tuple[float, float, float]
 ) -> tuple[np.ndarray, np.ndarray]:
-    """World points labelled as object ``uid``, and all world points, of the scans near ``site``."""
+    """World points labelled as object ``uid``, and all static-world points (passers-by and parked cars
+    left out), of the session's scans near ``site``."""
     s = ds.sessions[session]
     near = np.flatnonzero(np.hypot(s.poses[:, 0, 3] - site[0], s.poses[:, 1, 3] - site[1]) < SITE_RADIUS_M)
-    mine, every = [np.zeros((0, 3))], [np.zeros((0, 3))]
+    mine, static = [np.zeros((0, 3))], [np.zeros((0, 3))]
     for i in near:
         xyz = _world(s, int(i))
         _, inst = s.labels(int(i))
         close = np.hypot(xyz[:, 0] - site[0], xyz[:, 1] - site[1]) < 4.0
         mine.append(xyz[close & (inst == uid)])
-        every.append(xyz[close])
-    return np.concatenate(mine), np.concatenate(every)
+        static.append(xyz[close & (inst < NUISANCE_UID0)])
+    return np.concatenate(mine), np.concatenate(static)
 
 
 def _absent(surface: np.ndarray, other: np.ndarray, base_z: float) -> bool:
@@ -173,17 +233,20 @@ def _absent(surface: np.ndarray, other: np.ndarray, base_z: float) -> bool:
     if len(up) == 0:
         return True
     d, _ = cKDTree(surface[surface[:, 2] > base_z + 0.15]).query(up)
-    return int((d < 0.06).sum()) <= max(2, len(surface) // 50)  # a passer-by may stand where it stood
+    return int((d < 0.05).sum()) == 0
 
 
 def test_each_change_is_present_in_one_session_and_not_the_other(small_dataset: Dataset) -> None:
     ds = small_dataset
     assert {c.kind for c in ds.changes} == set(CHANGE_KINDS)
     checked = 0
+    sites = 0
     for c in ds.changes:
-        before, after = c.session - 1, c.session
+        # the map day (session 0) holds none of the changes; each persists, and nothing changes twice
+        before, after = 0, c.session
         appears = c.kind in ("object_added", "object_moved", "pole_added")
         vanishes = c.kind in ("object_removed", "object_moved", "pole_removed")
+        sites += int(appears) + int(vanishes)
         if appears:
             obj_after, _ = _object_points(ds, after, c.object_id, c.position)
             obj_before, all_before = _object_points(ds, before, c.object_id, c.position)
@@ -199,7 +262,7 @@ def test_each_change_is_present_in_one_session_and_not_the_other(small_dataset: 
                 assert c.kind == "object_moved" or len(obj_after) == 0
                 assert _absent(obj_before, all_after, site[2]), c
                 checked += 1
-    assert checked >= len(ds.changes) // 2
+    assert checked >= 0.8 * sites  # the rest were hidden from one of the drives (parked cars, distance)
 
 
 def test_changes_persist_in_later_sessions(small_dataset: Dataset) -> None:
@@ -217,10 +280,25 @@ def test_changes_persist_in_later_sessions(small_dataset: Dataset) -> None:
             assert c.pole_id not in ids[c.session - 1]
     for c in ds.changes:
         assert c.volume_m3 > 0 and c.session >= 1
-        if c.kind.startswith("object"):
-            assert (
-                c.pole_id in c.poles_within_3m or c.distance_to_pole_m <= 3.0 or c.from_position is not None
-            )
+
+
+def test_object_changes_lie_within_3m_of_their_pole(small_dataset: Dataset) -> None:
+    ds = small_dataset
+    for c in ds.changes:
+        if not c.kind.startswith("object"):
+            continue
+        pole = ds.sessions[c.session].pole(c.pole_id)
+        for site in (c.position, c.from_position):
+            if site is not None:
+                assert np.hypot(site[0] - pole.x, site[1] - pole.y) <= 3.0, c
+        assert c.distance_to_pole_m <= 3.0 and c.pole_id in c.poles_within_3m
+
+
+def test_every_object_and_pole_changes_at_most_once(small_dataset: Dataset) -> None:
+    objects = [c.object_id for c in small_dataset.changes]
+    assert len(objects) == len(set(objects))
+    poles = [c.pole_id for c in small_dataset.changes]
+    assert len(poles) == len(set(poles))
 
 
 def test_load_dataset_reads_real_kitti_layout(real_data: Path) -> None:
