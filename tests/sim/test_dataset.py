@@ -138,8 +138,15 @@ def test_nothing_stands_inside_a_building_and_buildings_do_not_overlap(default_c
     for o in city.objects:
         if o.kind != "building":
             assert not city.in_building(o.x, o.y, 0.0)[0], o.kind
-    for p in city.poles():
+    poles = city.poles()
+    for p in poles:
         assert city.zone(p.x, p.y)[0] != 0  # and no pole stands on the road
+    pxy = np.array([p.xy for p in poles])
+    prad = np.array([p.pole.radius for p in poles if p.pole is not None])
+    for o in city.objects:
+        if o.pole is None and o.footprint > 0 and o.kind != "building":
+            gap = np.hypot(pxy[:, 0] - o.x, pxy[:, 1] - o.y) - prad - o.footprint
+            assert gap.min() > 0, o.kind  # furniture, shelters and shrubs keep clear of every pole
 
 
 def test_bus_shelters_open_toward_the_road(default_city: City) -> None:
