@@ -70,10 +70,19 @@ def estimate_ground(
     cleaned = np.where(seen & (lowest < med - cfg.outlier_m), med, lowest)
     ground = ndimage.grey_erosion(cleaned, size=cfg.window_cells, mode="nearest")
     ground = np.where(seen, ground, np.nan)
-    model = GroundModel(origin=(-r, -r), cell_m=cfg.cell_m, heights=ground)
-    h = model.height_at(xyz[:, 0], xyz[:, 1])
+    coarse = GroundModel(origin=(-r, -r), cell_m=cfg.cell_m, heights=ground)
+    h = coarse.height_at(xyz[:, 0], xyz[:, 1])
     mask = np.isfinite(h) & (xyz[:, 2] - h < cfg.tolerance_m)
-    return model, mask
+    # The erosion sits low on slopes (by the slope times half the window); the mean height of each cell's
+    # ground returns does not.
+    on = (mask & (xyz[:, 2] - h > -cfg.outlier_m))[inside]  # below-ground noise does not pull the mean
+    gidx = flat[on]
+    counts = np.bincount(gidx, minlength=n_cells * n_cells)
+    sums = np.bincount(gidx, weights=xyz[inside][on, 2], minlength=n_cells * n_cells)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = (sums / counts).reshape(n_cells, n_cells)
+    refined = np.where(counts.reshape(n_cells, n_cells) > 0, mean, ground)
+    return GroundModel(origin=(-r, -r), cell_m=cfg.cell_m, heights=refined), mask
 
 
 def _neighbour_median(lowest: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:

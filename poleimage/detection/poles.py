@@ -1,0 +1,263 @@
+"""Pole detection in one LiDAR scan.
+
+After Polex (Schaefer et al.): a pole is a vertical run of thin, isolated occupancy. The scan's points above
+the local ground are binned into height slices of a fine 2-D grid. In every slice, a small block of cells is
+*isolated* when it is occupied and the ring of cells around it is (almost) empty. A column of the grid that is
+isolated in enough slices is a pole candidate: walls, facades and cars fail the ring test, and blobs that are
+thin in one slice only fail the vertical one. Poles with attached signs, arms and canopies pass, because the
+ring is tested slice by slice and only the slices where the pole stands alone are counted.
+
+Each candidate is then refined on its own points: the axis from the visible arc (a LiDAR sees the near half
+of a pole, so the centroid of the returns lies ``2 r / pi`` in front of the axis), the radius from the arc's
+width across the line of sight, the base from the local ground and the height from the vertical extent.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from pydantic import BaseModel, ConfigDict, Field
+from scipy import ndimage
+
+from poleimage.detection.ground import GroundConfig, GroundModel, estimate_ground
+
+logger = logging.getLogger(__name__)
+
+F64 = npt.NDArray[np.float64]
+
+
+class DetectionConfig(BaseModel):
+    """Settings of the detector; the defaults suit an HDL-64E on a car (KITTI)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    ground: GroundConfig = GroundConfig()
+    max_range_m: float = Field(30.0, gt=1.0, description="poles farther than this are not searched")
+    cell_m: float = Field(0.2, gt=0.02, le=0.5, description="grid cell of the occupancy slices")
+    block_cells: int = Field(3, ge=1, le=5, description="width of the pole block, cells")
+    guard_cells: int = Field(1, ge=0, le=3, description="cells between the block and its ring")
+    ring_cells: int = Field(2, ge=1, le=5, description="width of the ring that must be free, cells")
+    ring_max_occupied: int = Field(
+        0, ge=0, description="ring cells that may be occupied in an isolated slice"
+    )
+    slice_m: float = Field(0.25, gt=0.05, description="height of one occupancy slice")
+    min_height_m: float = Field(0.3, ge=0.0, description="lowest point of the band above the ground")
+    max_height_m: float = Field(3.5, gt=0.5, description="highest point of the band above the ground")
+    min_isolated_slices: int = Field(3, ge=1, description="isolated slices a column needs to be a candidate")
+    proof_height_m: float = Field(1.6, ge=0.0, description="slices above this height prove a pole")
+    min_high_slices: int = Field(2, ge=0, description="isolated slices above proof_height_m a pole needs")
+    sensor_max_elevation_deg: float = Field(2.0, description="the sensor's highest beam (HDL-64E: +2 deg)")
+    max_radius_m: float = Field(0.35, gt=0.0, description="thicker structures are not poles")
+    min_points: int = Field(8, ge=3, description="returns a pole needs on its shaft")
+    max_depth_slack_m: float = Field(
+        0.12, ge=0.0, description="returns may lie this much deeper along the line of sight than the radius"
+    )
+    min_extent_m: float = Field(1.0, gt=0.0, description="vertical extent of the returns on the shaft")
+    merge_m: float = Field(0.6, gt=0.0, description="candidates closer than this are one pole")
+
+
+@dataclass(frozen=True)
+class Pole:
+    """A detected pole in the sensor frame: axis at (x, y), base height z (the local ground), metres.
+
+    height: vertical extent of the returns on it above the base (the sensor may not see its top).
+    radius: estimated shaft radius. score: in [0, 1], higher is surer.
+    """
+
+    x: float
+    y: float
+    z: float
+    height: float
+    radius: float
+    score: float
+    points: int
+
+    @property
+    def range_m(self) -> float:
+        return float(np.hypot(self.x, self.y))
+
+
+_POPCOUNT16 = np.array([bin(k).count("1") for k in range(1 << 16)], dtype=np.uint8)
+
+
+def _shifted(a: npt.NDArray[np.uint16], di: int, dj: int) -> npt.NDArray[np.uint16]:
+    """``a`` moved by (di, dj) cells with zeros shifted in: out[i, j] = a[i + di, j + dj]."""
+    out = np.zeros_like(a)
+    n, m = a.shape
+    out[max(0, -di) : n - max(0, di), max(0, -dj) : m - max(0, dj)] = a[
+        max(0, di) : n - max(0, -di), max(0, dj) : m - max(0, -dj)
+    ]
+    return out
+
+
+def _isolated_slices(cols: npt.NDArray[np.uint16], cfg: DetectionConfig) -> npt.NDArray[np.uint16]:
+    """Per cell, the bit set of slices in which the block around the cell is occupied and its ring holds at
+    most one occupied cell. ``cols``: (W, H) uint16, bit s set where slice s of the cell has a return."""
+    half = cfg.block_cells // 2
+    block = np.zeros_like(cols)
+    for di in range(-half, half + 1):
+        for dj in range(-half, half + 1):
+            block |= _shifted(cols, di, dj)
+    once = np.zeros_like(cols)
+    twice = np.zeros_like(cols)
+    inner = half + cfg.guard_cells
+    outer = inner + cfg.ring_cells
+    for di in range(-outer, outer + 1):
+        for dj in range(-outer, outer + 1):
+            if max(abs(di), abs(dj)) <= inner:
+                continue
+            x = _shifted(cols, di, dj)
+            twice |= once & x  # a two-deep bit counter per slice: seen once, seen at least twice
+            once |= x
+    free = ~(once if cfg.ring_max_occupied == 0 else twice)
+    return np.asarray(block & free, dtype=np.uint16)
+
+
+def detect_poles(points: npt.NDArray[np.float32], config: DetectionConfig | None = None) -> list[Pole]:
+    """Find the poles in one scan.
+
+    points: (N, 4) float32, x, y, z in metres in the sensor frame, then intensity. Returns the poles, best
+    score first.
+    """
+    cfg = config or DetectionConfig()
+    ground, is_ground = estimate_ground(points, cfg.ground)
+    xyz = np.asarray(points[:, :3], dtype=np.float64)
+    r = cfg.max_range_m
+    near = (~is_ground) & (np.abs(xyz[:, 0]) < r) & (np.abs(xyz[:, 1]) < r)
+    idx = np.flatnonzero(near)
+    gz = ground.height_at(xyz[idx, 0], xyz[idx, 1])
+    hag = xyz[idx, 2] - gz
+    band = np.isfinite(hag) & (hag >= cfg.min_height_m) & (hag < cfg.max_height_m)
+    idx, hag = idx[band], hag[band]
+    if idx.size == 0:
+        return []
+    n_cells = int(np.ceil(2 * r / cfg.cell_m))
+    n_slices = int(np.ceil((cfg.max_height_m - cfg.min_height_m) / cfg.slice_m))
+    if n_slices > 16:
+        raise ValueError("at most 16 height slices: raise slice_m or narrow the height band")
+    ci = np.clip(((xyz[idx, 0] + r) / cfg.cell_m).astype(np.int64), 0, n_cells - 1)
+    cj = np.clip(((xyz[idx, 1] + r) / cfg.cell_m).astype(np.int64), 0, n_cells - 1)
+    cs = np.clip(((hag - cfg.min_height_m) / cfg.slice_m).astype(np.int64), 0, n_slices - 1)
+    cols = np.zeros((n_cells, n_cells), np.uint16)
+    np.bitwise_or.at(cols, (ci, cj), (1 << cs).astype(np.uint16))
+    isolated = _isolated_slices(cols, cfg)
+    half = cfg.block_cells // 2
+    # Only slices above the tallest nuisance (cars, people) prove a pole; lower ones add support. Where
+    # the sensor cannot see that high (close by, or uphill) the top slices it can see take their place.
+    centre_xy = (np.arange(n_cells) + 0.5) * cfg.cell_m - r
+    gx, gy = np.meshgrid(centre_xy, centre_xy, indexing="ij")
+    gz = ground.height_at(gx, gy)
+    visible_top = np.hypot(gx, gy) * np.tan(np.radians(cfg.sensor_max_elevation_deg)) - gz
+    proof = np.minimum(
+        cfg.proof_height_m, np.nan_to_num(visible_top, nan=cfg.proof_height_m) - 2 * cfg.slice_m
+    )
+    high_from = np.clip(np.ceil((proof - cfg.min_height_m) / cfg.slice_m), 0, 15).astype(np.uint16)
+    votes = _POPCOUNT16[isolated].astype(np.int32)
+    high = _POPCOUNT16[isolated >> high_from]
+    peak = ndimage.maximum_filter(votes, size=2 * half + 1, mode="constant")
+    ok = (votes >= cfg.min_isolated_slices) & (high >= cfg.min_high_slices) & (votes == peak)
+    cand = np.argwhere(ok)
+    if cand.size == 0:
+        return []
+    order = np.argsort(-votes[cand[:, 0], cand[:, 1]], kind="stable")
+    cand = cand[order]
+    centres = (cand + 0.5) * cfg.cell_m - r
+    # one candidate per merge distance, strongest first (plateaus of equal votes give several peaks)
+    taken = np.zeros((n_cells, n_cells), bool)
+    m = max(1, round(cfg.merge_m / cfg.cell_m))
+    kept: list[int] = []
+    for k, (i, j) in enumerate(cand):
+        if not taken[i, j]:
+            kept.append(k)
+            taken[max(0, i - m) : i + m + 1, max(0, j - m) : j + m + 1] = True
+    # Points of the band sorted by cell, to fetch a candidate's neighbourhood without a search tree.
+    flat = ci * n_cells + cj
+    sort = np.argsort(flat, kind="stable")
+    flat_sorted = flat[sort]
+    poles: list[Pole] = []
+    reach = int(np.ceil(0.45 / cfg.cell_m))
+    for k in kept:
+        i, j = cand[k]
+        rows = []
+        for di in range(-reach, reach + 1):
+            lo = (i + di) * n_cells + j - reach
+            a, b = np.searchsorted(flat_sorted, [lo, lo + 2 * reach + 1])
+            rows.append(sort[a:b])
+        local = np.concatenate(rows)
+        pole = _refine(xyz[idx[local]], hag[local], centres[k], int(votes[i, j]), n_slices, ground, cfg)
+        if pole is not None:
+            poles.append(pole)
+    poles = _merge(poles, cfg.merge_m)
+    poles.sort(key=lambda p: -p.score)
+    return poles
+
+
+def _refine(
+    pts: F64,
+    hag: F64,
+    centre: F64,
+    votes: int,
+    n_slices: int,
+    ground: GroundModel,
+    cfg: DetectionConfig,
+) -> Pole | None:
+    """Axis, radius, base and height of one candidate from its own returns; None when it is no pole."""
+    c = centre.copy()
+    core = np.zeros(len(pts), bool)
+    for _ in range(3):  # re-centre on the densest part: signs, lamps or a wall behind may pull the mean
+        d = np.hypot(pts[:, 0] - c[0], pts[:, 1] - c[1])
+        core = d < cfg.max_radius_m
+        if core.sum() < cfg.min_points:
+            return None
+        c = np.median(pts[core, :2], axis=0)
+    p = pts[core]
+    h = hag[core]
+    extent = float(h.max() - h.min())
+    if extent < cfg.min_extent_m:
+        return None
+    # The line of sight to the candidate, and the across-track coordinate of each return.
+    u = c / max(float(np.linalg.norm(c)), 1e-6)
+    v = np.array([-u[1], u[0]])
+    across = p[:, :2] @ v
+    lo, hi = np.percentile(across, [5, 95])
+    radius = float(np.clip((hi - lo) / 2 + 0.01, 0.02, cfg.max_radius_m))
+    if hi - lo > 2 * cfg.max_radius_m * 0.9:
+        return None
+    # A pole's returns lie on its near half: no deeper along the line of sight than its radius. A wall
+    # fragment seen edge-on (cut out by a shadow) is thin across but deep along.
+    # Measured slice by slice, so that a sign plate or a lamp arm in a few slices does not count.
+    along = p[:, :2] @ u
+    sl = ((h - cfg.min_height_m) / cfg.slice_m).astype(np.int64)
+    depths = [np.ptp(along[sl == k]) for k in np.unique(sl) if (sl == k).sum() >= 3]
+    if depths and float(np.median(depths)) > radius + cfg.max_depth_slack_m:
+        return None
+    # Centroid of the visible half-arc lies 2r/pi in front of the axis (toward the sensor).
+    mean = p[:, :2].mean(axis=0)
+    axis = np.array([mean @ u + 2 * radius / np.pi, (lo + hi) / 2])
+    xy = axis[0] * u + axis[1] * v
+    base = float(ground.height_at(np.array([xy[0]]), np.array([xy[1]]))[0])
+    if not np.isfinite(base):
+        base = float(np.median(p[:, 2] - h))
+    coverage = votes / n_slices
+    score = float(np.clip(0.5 * coverage + 0.5 * min(1.0, extent / 2.0), 0.0, 1.0))
+    return Pole(
+        x=float(xy[0]),
+        y=float(xy[1]),
+        z=base,
+        height=float(h.max()),
+        radius=radius,
+        score=score,
+        points=len(p),
+    )
+
+
+def _merge(poles: list[Pole], dist: float) -> list[Pole]:
+    """Keep the best of poles whose axes ended up closer than ``dist`` after refinement."""
+    out: list[Pole] = []
+    for p in sorted(poles, key=lambda q: -q.score):
+        if all(np.hypot(p.x - q.x, p.y - q.y) >= dist for q in out):
+            out.append(p)
+    return out

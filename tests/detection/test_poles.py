@@ -1,0 +1,59 @@
+"""Pole detection on scenes built by hand and cast with the simulated HDL-64E."""
+
+import numpy as np
+import pytest
+
+from poleimage import detect_poles
+from poleimage.sim.config import SensorConfig
+from poleimage.sim.geometry import Mesh, box, concat, cylinder
+from poleimage.sim.sensor import Lidar, SceneArrays
+
+
+def _scan(parts: list[Mesh], slope: float = 0.0) -> np.ndarray:
+    """Cast one noise-free HDL-64E sweep from 1.73 m above the origin of a plane of the given slope."""
+    g = np.linspace(-60, 60, 61)
+    x, y = np.meshgrid(g, g, indexing="ij")
+    verts = np.stack([x.ravel(), y.ravel(), slope * x.ravel()], axis=1)
+    n = len(g)
+    idx = np.arange(n * n).reshape(n, n)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    tris = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)]).astype(np.int32)
+    ground = Mesh(verts, tris, np.full(len(tris), 40, np.uint16))
+    mesh = concat([ground, *parts])
+    scene = SceneArrays(mesh, np.zeros(mesh.n_triangles, np.uint16))
+    lidar = Lidar(SensorConfig(range_noise_m=0.0, dropout=0.0), scene)
+    pose = np.eye(4)
+    pose[2, 3] = 1.73
+    return lidar.scan(pose, np.random.default_rng(0))[0]
+
+
+def test_cylinder_on_a_slope_is_found_at_its_axis() -> None:
+    slope = 0.06
+    x0, y0 = 8.0, 3.0
+    pole = cylinder(0.12, 6.0, (x0, y0, slope * x0 - 0.05), label=80)
+    poles = detect_poles(_scan([pole], slope))
+    assert len(poles) == 1
+    p = poles[0]
+    assert np.hypot(p.x - x0, p.y - y0) < 0.05
+    assert p.radius == pytest.approx(0.12, abs=0.05)
+    assert p.z == pytest.approx(slope * x0 - 1.73, abs=0.15)  # base on the local ground, sensor frame
+
+
+def test_wall_and_box_are_not_poles() -> None:
+    wall = box((12.0, 0.3, 3.0), (10.0, -6.0, -0.05), label=50)
+    car = box((4.5, 1.8, 1.5), (7.0, 4.0, -0.05), label=10)
+    assert detect_poles(_scan([wall, car])) == []
+
+
+def test_pole_beside_a_wall_and_a_sign_post_are_found() -> None:
+    wall = box((10.0, 0.3, 3.0), (10.0, -4.0, -0.05), label=50)
+    pole = cylinder(0.1, 5.0, (10.0, -2.8, -0.05), label=80)
+    sign = concat(
+        [
+            cylinder(0.035, 2.6, (6.0, 5.0, -0.05), label=80, resolution=8),
+            box((0.6, 0.03, 0.6), (6.0, 5.06, 1.9), label=81),
+        ]
+    )
+    poles = detect_poles(_scan([wall, pole, sign]))
+    found = sorted((round(p.x), round(p.y)) for p in poles)
+    assert found == [(6, 5), (10, -3)]
