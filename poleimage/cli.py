@@ -231,6 +231,81 @@ def eval_realism(
     _write_json(json_path, {"simulated": simulated.to_json(), "real": real.to_json(), "relative_gap": gaps})
 
 
+@app.command()
+def detect(
+    scans: Annotated[list[Path], typer.Argument(help="scan files (KITTI .bin)")],
+    json_path: Annotated[Path | None, typer.Option("--json", help="write the poles as JSON")] = None,
+) -> None:
+    """Detect the poles in scans; print them (sensor frame, metres) or write them as JSON."""
+    from poleimage.detection import detect_poles
+    from poleimage.io.kitti import read_kitti_bin
+
+    _writable_file(json_path, "--json")
+    result = {}
+    with _errors():
+        for path in scans:
+            poles = detect_poles(read_kitti_bin(path))
+            result[str(path)] = [
+                {k: round(v, 3) if isinstance(v, float) else v for k, v in vars(p).items()} for p in poles
+            ]
+            if json_path is None:
+                table = Table(title=f"{path}: {len(poles)} poles")
+                for col in ("x", "y", "z", "height", "radius", "score", "points", "range"):
+                    table.add_column(col, justify="right")
+                for p in poles:
+                    table.add_row(
+                        *(f"{v:.2f}" for v in (p.x, p.y, p.z, p.height, p.radius, p.score)),
+                        str(p.points),
+                        f"{p.range_m:.1f}",
+                    )
+                out.print(table)
+    if json_path is not None:
+        _write_json(json_path, result)
+
+
+@eval_app.command("detection")
+def eval_detection(
+    data: Annotated[Path, typer.Option("--data", help="a simulated data set or a KITTI-layout folder")],
+    every: Annotated[int, typer.Option(min=1, help="use every k-th scan")] = 1,
+    max_range: Annotated[float, typer.Option(min=1.0, help="score poles within this range, m")] = 20.0,
+    match: Annotated[
+        float | None, typer.Option(help="match radius, m (default 0.5 simulated, 0.7 real)")
+    ] = None,
+    json_path: Annotated[Path | None, typer.Option("--json", help="write the report as JSON")] = None,
+) -> None:
+    """Score pole detection: precision, recall and axis error, overall, by range and by kind."""
+    from poleimage.evaluation.detection import RANGE_KEYS, evaluate_detection
+    from poleimage.sim import load_dataset
+
+    _writable_file(json_path, "--json")
+    with _errors(), _progress("detecting") as update:
+        report = evaluate_detection(
+            load_dataset(data), every=every, max_range_m=max_range, match_m=match, progress=update
+        )
+    table = Table(
+        title=f"pole detection on {data} ({report.scans} scans, match {report.match_m} m, "
+        f"within {report.max_range_m:.0f} m)"
+    )
+    for col in ("group", "poles", "found", "detections", "precision", "recall", "axis RMSE m"):
+        table.add_column(col, justify="right" if col != "group" else "left")
+    ranges = [(k, report.by_range[k]) for k in RANGE_KEYS if k in report.by_range]
+    for name, t in [("all", report.overall), *ranges]:
+        table.add_row(
+            name,
+            str(t.gt),
+            str(t.found),
+            str(t.detections),
+            f"{t.precision:.3f}",
+            f"{t.recall:.3f}",
+            f"{t.axis_rmse_m:.3f}",
+        )
+    for name, t in sorted(report.by_kind.items()):  # detections carry no kind: recall and error only
+        table.add_row(name, str(t.gt), str(t.found), "", "", f"{t.recall:.3f}", f"{t.axis_rmse_m:.3f}")
+    out.print(table)
+    out.print(f"median {report.median_ms:.1f} ms per scan")
+    _write_json(json_path, report.to_json())
+
+
 @bench_app.command("sim")
 def bench_sim(
     scans: Annotated[int, typer.Option(min=1, help="scans to time")] = 50,
@@ -251,6 +326,26 @@ def bench_sim(
         f"{res['sensor']}: median {res['median_ms']:.1f} ms, p90 {res['p90_ms']:.1f} ms per scan "
         f"({res['median_points']:.0f} points, {res['triangles']} triangles, {threads} thread(s)); "
         f"scene built in {res['scene_build_s']:.1f} s"
+    )
+    _write_json(json_path, res)
+
+
+@bench_app.command("detect")
+def bench_detect(
+    data: Annotated[Path, typer.Option("--data", help="a KITTI-layout folder or simulated data set")],
+    scans: Annotated[int, typer.Option(min=1, help="scans to time (cycled if the data has fewer)")] = 50,
+    json_path: Annotated[Path | None, typer.Option("--json", help="write the timings as JSON")] = None,
+) -> None:
+    """Time pole detection per scan (ground, grid, refinement), single-threaded."""
+    from poleimage.evaluation.speed import bench_detect_scans
+    from poleimage.sim import load_dataset
+
+    _writable_file(json_path, "--json")
+    with _errors(), _progress("timing scans") as update:
+        res = bench_detect_scans(load_dataset(data), n_scans=scans, progress=update)
+    out.print(
+        f"detect_poles: median {res['median_ms']:.1f} ms, p90 {res['p90_ms']:.1f} ms per scan "
+        f"({res['median_points']:.0f} points, {res['scans']} scans of {data})"
     )
     _write_json(json_path, res)
 

@@ -79,3 +79,36 @@ def test_option_ranges_are_checked() -> None:
 def test_eval_realism_missing_folder_fails_with_message(tmp_path: Path) -> None:
     res = runner.invoke(app, ["eval", "realism", "--sim", str(tmp_path / "none"), "--real", str(tmp_path)])
     assert res.exit_code == 2 and "neither a simulated data set" in res.output
+
+
+def test_detect_and_eval_detection_on_a_tiny_data_set(tmp_path: Path) -> None:
+    import json
+
+    assert (
+        runner.invoke(app, ["sim", "--out", str(tmp_path / "d"), "--size", "tiny", "--seed", "3"]).exit_code
+        == 0
+    )
+    scan = tmp_path / "d" / "session_00" / "velodyne" / "000000.bin"
+    res = runner.invoke(app, ["detect", str(scan), "--json", str(tmp_path / "poles.json")])
+    assert res.exit_code == 0, res.output
+    poles = json.loads((tmp_path / "poles.json").read_text())[str(scan)]
+    assert poles and {"x", "y", "z", "height", "radius", "score", "points"} <= set(poles[0])
+    res = runner.invoke(
+        app,
+        [
+            "eval",
+            "detection",
+            "--data",
+            str(tmp_path / "d"),
+            "--every",
+            "3",
+            "--json",
+            str(tmp_path / "rep.json"),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    rep = json.loads((tmp_path / "rep.json").read_text())
+    from poleimage.sim import load_dataset
+
+    expected = sum(len(range(0, len(s), 3)) for s in load_dataset(tmp_path / "d").sessions)
+    assert rep["simulated"] and rep["scans"] == expected and rep["overall"]["gt_poles"] > 0

@@ -54,31 +54,28 @@ def estimate_ground(
     Returns the ground model and an (N,) mask of ground points.
     """
     cfg = config or GroundConfig()
-    xyz = np.asarray(points[:, :3], dtype=np.float64)
+    z = np.asarray(points[:, 2], dtype=np.float64)
     r = cfg.max_range_m
     n_cells = int(np.ceil(2 * r / cfg.cell_m))
-    i = np.floor((xyz[:, 0] + r) / cfg.cell_m).astype(np.int64)
-    j = np.floor((xyz[:, 1] + r) / cfg.cell_m).astype(np.int64)
+    i = np.floor((points[:, 0] + r) / cfg.cell_m).astype(np.int64)
+    j = np.floor((points[:, 1] + r) / cfg.cell_m).astype(np.int64)
     inside = (i >= 0) & (j >= 0) & (i < n_cells) & (j < n_cells)
-    flat = i[inside] * n_cells + j[inside]
+    flat = np.where(inside, i * n_cells + j, 0)
     lowest_flat = np.full(n_cells * n_cells, np.inf)
-    np.minimum.at(lowest_flat, flat, xyz[inside, 2])
+    np.minimum.at(lowest_flat, flat[inside], z[inside])
     lowest = lowest_flat.reshape(n_cells, n_cells)
     seen = np.isfinite(lowest)
     # Below-ground outliers: a cell minimum far below the median of its seen neighbours.
     med = _neighbour_median(lowest)
     cleaned = np.where(seen & (lowest < med - cfg.outlier_m), med, lowest)
-    ground = ndimage.grey_erosion(cleaned, size=cfg.window_cells, mode="nearest")
-    ground = np.where(seen, ground, np.nan)
-    coarse = GroundModel(origin=(-r, -r), cell_m=cfg.cell_m, heights=ground)
-    h = coarse.height_at(xyz[:, 0], xyz[:, 1])
-    mask = np.isfinite(h) & (xyz[:, 2] - h < cfg.tolerance_m)
+    ground = np.where(seen, ndimage.grey_erosion(cleaned, size=cfg.window_cells, mode="nearest"), np.nan)
+    h = np.where(inside, ground.ravel()[flat], np.nan)
+    mask = np.isfinite(h) & (z - h < cfg.tolerance_m)
     # The erosion sits low on slopes (by the slope times half the window); the mean height of each cell's
-    # ground returns does not.
-    on = (mask & (xyz[:, 2] - h > -cfg.outlier_m))[inside]  # below-ground noise does not pull the mean
-    gidx = flat[on]
-    counts = np.bincount(gidx, minlength=n_cells * n_cells)
-    sums = np.bincount(gidx, weights=xyz[inside][on, 2], minlength=n_cells * n_cells)
+    # ground returns does not. Below-ground noise does not pull the mean.
+    on = mask & (z - h > -cfg.outlier_m)
+    counts = np.bincount(flat[on], minlength=n_cells * n_cells)
+    sums = np.bincount(flat[on], weights=z[on], minlength=n_cells * n_cells)
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = (sums / counts).reshape(n_cells, n_cells)
     refined = np.where(counts.reshape(n_cells, n_cells) > 0, mean, ground)

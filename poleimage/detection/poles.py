@@ -50,12 +50,12 @@ class DetectionConfig(BaseModel):
     proof_height_m: float = Field(1.6, ge=0.0, description="slices above this height prove a pole")
     min_high_slices: int = Field(2, ge=0, description="isolated slices above proof_height_m a pole needs")
     sensor_max_elevation_deg: float = Field(2.0, description="the sensor's highest beam (HDL-64E: +2 deg)")
-    max_radius_m: float = Field(0.35, gt=0.0, description="thicker structures are not poles")
+    max_radius_m: float = Field(0.45, gt=0.0, description="thicker structures are not poles")
     min_points: int = Field(8, ge=3, description="returns a pole needs on its shaft")
     max_depth_slack_m: float = Field(
         0.12, ge=0.0, description="returns may lie this much deeper along the line of sight than the radius"
     )
-    min_extent_m: float = Field(1.0, gt=0.0, description="vertical extent of the returns on the shaft")
+    min_extent_m: float = Field(0.5, gt=0.0, description="vertical extent of the returns on the shaft")
     merge_m: float = Field(0.6, gt=0.0, description="candidates closer than this are one pole")
 
 

@@ -1,0 +1,183 @@
+"""Scoring pole detection against ground truth, per scan, by range and by kind.
+
+A ground-truth pole *counts* when it lies within ``max_range_m`` of the sensor and (simulated data) has at
+least ``min_gt_points`` returns on its shaft in that scan; bollards are left out (too short to serve as
+landmarks). Detections and ground truth are paired one-to-one by the Hungarian method within
+``match_m``. A detection paired with any ground-truth pole, counted or not, is correct; one paired with none
+is a false positive. Recall is over the counted poles; the axis error is over their pairs.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+from scipy.optimize import linear_sum_assignment
+
+from poleimage.detection.poles import DetectionConfig, Pole, detect_poles
+from poleimage.sim.dataset import Dataset, GTPole, SessionData
+
+RANGE_BINS = ((0.0, 5.0), (5.0, 10.0), (10.0, 20.0))
+RANGE_KEYS = tuple(f"{lo:.0f}-{hi:.0f} m" for lo, hi in RANGE_BINS)
+EXCLUDED_KINDS = ("bollard",)
+
+
+@dataclass
+class Tally:
+    """Counts of one group of scans or poles."""
+
+    gt: int = 0
+    found: int = 0
+    detections: int = 0
+    correct: int = 0
+    errors_m: list[float] = field(default_factory=list)
+
+    @property
+    def precision(self) -> float:
+        return self.correct / self.detections if self.detections else float("nan")
+
+    @property
+    def recall(self) -> float:
+        return self.found / self.gt if self.gt else float("nan")
+
+    @property
+    def axis_rmse_m(self) -> float:
+        return float(np.sqrt(np.mean(np.square(self.errors_m)))) if self.errors_m else float("nan")
+
+    def to_json(self) -> dict[str, float | int]:
+        return {
+            "gt_poles": self.gt,
+            "found": self.found,
+            "detections": self.detections,
+            "correct": self.correct,
+            "precision": round(self.precision, 4),
+            "recall": round(self.recall, 4),
+            "axis_rmse_m": round(self.axis_rmse_m, 4),
+        }
+
+
+@dataclass
+class DetectionReport:
+    """Precision, recall and axis error overall, by range bin and (simulated data) by pole kind."""
+
+    data: str
+    simulated: bool
+    scans: int
+    match_m: float
+    max_range_m: float
+    overall: Tally = field(default_factory=Tally)
+    by_range: dict[str, Tally] = field(default_factory=dict)
+    by_kind: dict[str, Tally] = field(default_factory=dict)
+    median_ms: float = float("nan")
+
+    def to_json(self) -> dict[str, object]:
+        return {
+            "data": self.data,
+            "simulated": self.simulated,
+            "scans": self.scans,
+            "match_m": self.match_m,
+            "max_range_m": self.max_range_m,
+            "median_ms_per_scan": round(self.median_ms, 2),
+            "overall": self.overall.to_json(),
+            "by_range": {k: t.to_json() for k, t in self.by_range.items()},
+            "by_kind": {k: t.to_json() for k, t in self.by_kind.items()},
+        }
+
+
+def _range_key(r: float) -> str | None:
+    for (lo, hi), key in zip(RANGE_BINS, RANGE_KEYS, strict=True):
+        if lo <= r < hi:
+            return key
+    return None
+
+
+def score_scan(
+    detections: list[Pole],
+    gt_xy: npt.NDArray[np.float64],
+    counted: npt.NDArray[np.bool_],
+    kinds: list[str],
+    report: DetectionReport,
+) -> None:
+    """Add one scan to ``report``. gt_xy: (P, 2) ground-truth axes in the sensor frame; counted: (P,)."""
+    dxy = np.array([[d.x, d.y] for d in detections]).reshape(-1, 2)
+    d_in = np.flatnonzero(np.hypot(dxy[:, 0], dxy[:, 1]) < report.max_range_m)
+    g_rng = np.hypot(gt_xy[:, 0], gt_xy[:, 1]) if len(gt_xy) else np.zeros(0)
+    g_in = np.flatnonzero(g_rng < report.max_range_m + report.match_m)
+    pairs: dict[int, int] = {}
+    if len(d_in) and len(g_in):
+        cost = np.linalg.norm(dxy[d_in][:, None, :] - gt_xy[g_in][None, :, :], axis=2)
+        rows, cols = linear_sum_assignment(cost)
+        pairs = {
+            int(g_in[c]): int(d_in[r]) for r, c in zip(rows, cols, strict=True) if cost[r, c] < report.match_m
+        }
+    for k in d_in:
+        rk = _range_key(float(np.hypot(*dxy[k])))
+        tallies = [report.overall] + ([report.by_range.setdefault(rk, Tally())] if rk else [])
+        for t in tallies:
+            t.detections += 1
+            t.correct += int(k in pairs.values())
+    for g in np.flatnonzero(counted):
+        rk = _range_key(float(g_rng[g]))
+        tallies = [report.overall, report.by_kind.setdefault(kinds[g], Tally())]
+        if rk:
+            tallies.append(report.by_range.setdefault(rk, Tally()))
+        for t in tallies:
+            t.gt += 1
+            if int(g) in pairs:
+                t.found += 1
+                t.errors_m.append(float(np.linalg.norm(dxy[pairs[int(g)]] - gt_xy[g])))
+
+
+def _gt_in_sensor_frame(s: SessionData, i: int) -> tuple[list[GTPole], npt.NDArray[np.float64]]:
+    inv = np.linalg.inv(s.poses[i])
+    poles = list(s.poles)
+    if not poles:
+        return poles, np.zeros((0, 2))
+    world = np.array([[p.x, p.y, 0.0 if np.isnan(p.z) else p.z, 1.0] for p in poles])
+    return poles, (world @ inv.T)[:, :2]
+
+
+def evaluate_detection(
+    ds: Dataset,
+    config: DetectionConfig | None = None,
+    every: int = 1,
+    max_range_m: float = 20.0,
+    match_m: float | None = None,
+    min_gt_points: int = 15,
+    progress: Callable[[int, int], None] | None = None,
+) -> DetectionReport:
+    """Run the detector over every ``every``-th scan of ``ds`` and score it (see the module docstring).
+
+    match_m defaults to 0.5 m on simulated data and 0.7 m on real data (whose pole map is aligned to the
+    scans to about 0.2 m only).
+    """
+    if every < 1:
+        raise ValueError("every must be at least 1")
+    match = match_m if match_m is not None else (0.5 if ds.simulated else 0.7)
+    report = DetectionReport(str(ds.root), ds.simulated, 0, match, max_range_m)
+    jobs = [(s, i) for s in ds.sessions for i in range(0, len(s), every)]
+    times = []
+    for n, (s, i) in enumerate(jobs):
+        scan = s.scan(i)
+        t0 = time.perf_counter()
+        dets = detect_poles(scan.points, config)
+        times.append(time.perf_counter() - t0)
+        poles, gxy = _gt_in_sensor_frame(s, i)
+        rng = np.hypot(gxy[:, 0], gxy[:, 1]) if len(gxy) else np.zeros(0)
+        if ds.simulated:
+            seen = {v.pole_id: v.points for v in s.visibility[i]}
+            counted = np.array(
+                [seen.get(p.id, 0) >= min_gt_points and p.kind not in EXCLUDED_KINDS for p in poles], bool
+            )
+        else:
+            counted = np.ones(len(poles), bool)
+        counted &= rng < max_range_m
+        score_scan(dets, gxy, counted, [p.kind for p in poles], report)
+        report.scans += 1
+        if progress is not None:
+            progress(n + 1, len(jobs))
+    report.median_ms = float(np.median(times) * 1000) if times else float("nan")
+    return report
