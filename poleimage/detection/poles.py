@@ -49,6 +49,7 @@ class DetectionConfig(BaseModel):
     min_isolated_slices: int = Field(3, ge=1, description="isolated slices a column needs to be a candidate")
     proof_height_m: float = Field(1.6, ge=0.0, description="slices above this height prove a pole")
     min_high_slices: int = Field(2, ge=0, description="isolated slices above proof_height_m a pole needs")
+    carried_height_m: float = Field(2.05, ge=0.0, description="anything held above this marks a pole")
     sensor_max_elevation_deg: float = Field(2.0, description="the sensor's highest beam (HDL-64E: +2 deg)")
     max_radius_m: float = Field(0.45, gt=0.0, description="thicker structures are not poles")
     min_points: int = Field(8, ge=3, description="returns a pole needs on its shaft")
@@ -93,9 +94,11 @@ def _shifted(a: npt.NDArray[np.uint16], di: int, dj: int) -> npt.NDArray[np.uint
     return out
 
 
-def _isolated_slices(cols: npt.NDArray[np.uint16], cfg: DetectionConfig) -> npt.NDArray[np.uint16]:
-    """Per cell, the bit set of slices in which the block around the cell is occupied and its ring holds at
-    most one occupied cell. ``cols``: (W, H) uint16, bit s set where slice s of the cell has a return."""
+def _isolated_slices(
+    cols: npt.NDArray[np.uint16], cfg: DetectionConfig
+) -> tuple[npt.NDArray[np.uint16], npt.NDArray[np.uint16]]:
+    """Per cell, the bit sets of the slices in which the block around the cell is occupied, and of those in
+    which its ring is also free. ``cols``: (W, H) uint16, bit s set where slice s of the cell has a return."""
     half = cfg.block_cells // 2
     block = np.zeros_like(cols)
     for di in range(-half, half + 1):
@@ -113,7 +116,7 @@ def _isolated_slices(cols: npt.NDArray[np.uint16], cfg: DetectionConfig) -> npt.
             twice |= once & x  # a two-deep bit counter per slice: seen once, seen at least twice
             once |= x
     free = ~(once if cfg.ring_max_occupied == 0 else twice)
-    return np.asarray(block & free, dtype=np.uint16)
+    return block, np.asarray(block & free, dtype=np.uint16)
 
 
 def detect_poles(points: npt.NDArray[np.float32], config: DetectionConfig | None = None) -> list[Pole]:
@@ -143,7 +146,7 @@ def detect_poles(points: npt.NDArray[np.float32], config: DetectionConfig | None
     cs = np.clip(((hag - cfg.min_height_m) / cfg.slice_m).astype(np.int64), 0, n_slices - 1)
     cols = np.zeros((n_cells, n_cells), np.uint16)
     np.bitwise_or.at(cols, (ci, cj), (1 << cs).astype(np.uint16))
-    isolated = _isolated_slices(cols, cfg)
+    occupied, isolated = _isolated_slices(cols, cfg)
     half = cfg.block_cells // 2
     # Only slices above the tallest nuisance (cars, people) prove a pole; lower ones add support. Where
     # the sensor cannot see that high (close by, or uphill) the top slices it can see take their place.
@@ -158,7 +161,12 @@ def detect_poles(points: npt.NDArray[np.float32], config: DetectionConfig | None
     votes = _POPCOUNT16[isolated].astype(np.int32)
     high = _POPCOUNT16[isolated >> high_from]
     peak = ndimage.maximum_filter(votes, size=2 * half + 1, mode="constant")
-    ok = (votes >= cfg.min_isolated_slices) & (high >= cfg.min_high_slices) & (votes == peak)
+    # A pole may also carry something wide above people's height (a sign plate, a lamp, a canopy) that hides
+    # its own proof slices: then it stands alone below and holds something above 2 m, which no person does.
+    carried_from = int(np.ceil((cfg.carried_height_m - cfg.min_height_m) / cfg.slice_m))
+    carries = (occupied >> np.uint16(carried_from)) > 0
+    proven = (high >= cfg.min_high_slices) | (carries & (votes >= cfg.min_isolated_slices + 1))
+    ok = (votes >= cfg.min_isolated_slices) & proven & (votes == peak)
     cand = np.argwhere(ok)
     if cand.size == 0:
         return []
