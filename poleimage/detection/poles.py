@@ -49,6 +49,9 @@ class DetectionConfig(BaseModel):
     min_isolated_slices: int = Field(3, ge=1, description="isolated slices a column needs to be a candidate")
     proof_height_m: float = Field(1.6, ge=0.0, description="slices above this height prove a pole")
     min_high_slices: int = Field(2, ge=0, description="isolated slices above proof_height_m a pole needs")
+    slit_front_share: float = Field(
+        0.6, gt=0.0, le=1.0, description="beside a pole, a larger share of nearer returns means a slit view"
+    )
     carried_height_m: float = Field(2.05, ge=0.0, description="anything held above this marks a pole")
     sensor_max_elevation_deg: float = Field(2.0, description="the sensor's highest beam (HDL-64E: +2 deg)")
     max_radius_m: float = Field(0.45, gt=0.0, description="thicker structures are not poles")
@@ -186,6 +189,7 @@ def detect_poles(points: npt.NDArray[np.float32], config: DetectionConfig | None
     sort = np.argsort(flat, kind="stable")
     flat_sorted = flat[sort]
     poles: list[Pole] = []
+    view: _RangeView | None = None
     reach = int(np.ceil(0.45 / cfg.cell_m))
     for k in kept:
         i, j = cand[k]
@@ -195,12 +199,56 @@ def detect_poles(points: npt.NDArray[np.float32], config: DetectionConfig | None
             a, b = np.searchsorted(flat_sorted, [lo, lo + 2 * reach + 1])
             rows.append(sort[a:b])
         local = np.concatenate(rows)
-        pole = _refine(xyz[idx[local]], hag[local], centres[k], int(votes[i, j]), n_slices, ground, cfg)
-        if pole is not None:
-            poles.append(pole)
+        pts_k, hag_k = xyz[idx[local]], hag[local]
+        pole = _refine(pts_k, hag_k, centres[k], int(votes[i, j]), n_slices, ground, cfg)
+        if pole is None:
+            continue
+        if cfg.slit_front_share < 1.0:
+            if view is None:
+                view = _RangeView(xyz[np.hypot(xyz[:, 0], xyz[:, 1]) < r + 2.0])
+            # the shaft's own returns below the height of plates, lamps and canopies
+            on = (np.hypot(pts_k[:, 0] - pole.x, pts_k[:, 1] - pole.y) < pole.radius + 0.08) & (hag_k < 2.0)
+            if view.seen_through_slit(pole, pts_k[on], cfg):
+                continue
+        poles.append(pole)
     poles = _merge(poles, cfg.merge_m)
     poles.sort(key=lambda p: -p.score)
     return poles
+
+
+class _RangeView:
+    """The scan as seen from the sensor (azimuth, elevation, horizontal range), sorted by azimuth."""
+
+    def __init__(self, xyz: F64) -> None:
+        az = np.arctan2(xyz[:, 1], xyz[:, 0])
+        order = np.argsort(az)
+        self.az = az[order]
+        self.rng = np.hypot(xyz[order, 0], xyz[order, 1])
+        self.elev = np.arctan2(xyz[order, 2], self.rng)
+
+    def seen_through_slit(self, pole: Pole, shaft: F64, cfg: DetectionConfig) -> bool:
+        """Whether the returns beside the pole, at its elevations, come mostly from things in front of it.
+
+        A pole standing free has background (or nothing) beside it. A strip of a facade seen through a gap
+        between two nearer objects looks thin and isolated in the grid, but beside it are the occluders.
+        """
+        r = pole.range_m
+        az_c = np.arctan2(pole.y, pole.x)
+        half = np.arcsin(min(1.0, (pole.radius + 0.05) / max(r, 0.1)))
+        near, far = np.radians(0.25), np.radians(1.5)
+        if len(shaft) == 0:
+            return False
+        rows = np.unique(
+            np.round(np.degrees(np.arctan2(shaft[:, 2], np.hypot(shaft[:, 0], shaft[:, 1]))) * 4)
+        )
+        front = back = 0
+        for lo, hi in ((az_c - half - far, az_c - half - near), (az_c + half + near, az_c + half + far)):
+            a, b = np.searchsorted(self.az, [lo, hi])
+            e = np.round(np.degrees(self.elev[a:b]) * 4)  # quarter-degree elevation rows
+            d = self.rng[a:b][np.isin(e, rows)]
+            front += int((d < r - 0.5).sum())
+            back += int((d > r + 0.5).sum())
+        return front >= 5 and front > cfg.slit_front_share * (front + back)
 
 
 def _refine(
