@@ -151,26 +151,30 @@ def detect_poles(points: npt.NDArray[np.float32], config: DetectionConfig | None
     np.bitwise_or.at(cols, (ci, cj), (1 << cs).astype(np.uint16))
     occupied, isolated = _isolated_slices(cols, cfg)
     half = cfg.block_cells // 2
+    votes = _POPCOUNT16[isolated].astype(np.int32)
+    peak = ndimage.maximum_filter(votes, size=2 * half + 1, mode="constant")
+    cand = np.argwhere((votes >= cfg.min_isolated_slices) & (votes == peak))
+    if cand.size == 0:
+        return []
+    ci_, cj_ = cand[:, 0], cand[:, 1]
     # Only slices above the tallest nuisance (cars, people) prove a pole; lower ones add support. Where
     # the sensor cannot see that high (close by, or uphill) the top slices it can see take their place.
-    centre_xy = (np.arange(n_cells) + 0.5) * cfg.cell_m - r
-    gx, gy = np.meshgrid(centre_xy, centre_xy, indexing="ij")
-    gz = ground.height_at(gx, gy)
-    visible_top = np.hypot(gx, gy) * np.tan(np.radians(cfg.sensor_max_elevation_deg)) - gz
+    cx, cy = (ci_ + 0.5) * cfg.cell_m - r, (cj_ + 0.5) * cfg.cell_m - r
+    visible_top = np.hypot(cx, cy) * np.tan(np.radians(cfg.sensor_max_elevation_deg)) - ground.height_at(
+        cx, cy
+    )
     proof = np.minimum(
         cfg.proof_height_m, np.nan_to_num(visible_top, nan=cfg.proof_height_m) - 2 * cfg.slice_m
     )
     high_from = np.clip(np.ceil((proof - cfg.min_height_m) / cfg.slice_m), 0, 15).astype(np.uint16)
-    votes = _POPCOUNT16[isolated].astype(np.int32)
-    high = _POPCOUNT16[isolated >> high_from]
-    peak = ndimage.maximum_filter(votes, size=2 * half + 1, mode="constant")
+    high = _POPCOUNT16[isolated[ci_, cj_] >> high_from]
     # A pole may also carry something wide above people's height (a sign plate, a lamp, a canopy) that hides
     # its own proof slices: then it stands alone below and holds something above 2 m, which no person does.
     carried_from = int(np.ceil((cfg.carried_height_m - cfg.min_height_m) / cfg.slice_m))
-    carries = (occupied >> np.uint16(carried_from)) > 0
-    proven = (high >= cfg.min_high_slices) | (carries & (votes >= cfg.min_isolated_slices + 1))
-    ok = (votes >= cfg.min_isolated_slices) & proven & (votes == peak)
-    cand = np.argwhere(ok)
+    carries = (occupied[ci_, cj_] >> np.uint16(carried_from)) > 0
+    v = votes[ci_, cj_]
+    proven = (high >= cfg.min_high_slices) | (carries & (v >= cfg.min_isolated_slices + 1))
+    cand = cand[proven]
     if cand.size == 0:
         return []
     order = np.argsort(-votes[cand[:, 0], cand[:, 1]], kind="stable")
@@ -220,11 +224,13 @@ class _RangeView:
     """The scan as seen from the sensor (azimuth, elevation, horizontal range), sorted by azimuth."""
 
     def __init__(self, xyz: F64) -> None:
-        az = np.arctan2(xyz[:, 1], xyz[:, 0])
-        order = np.argsort(az)
-        self.az = az[order]
-        self.rng = np.hypot(xyz[order, 0], xyz[order, 1])
-        self.elev = np.arctan2(xyz[order, 2], self.rng)
+        az = np.arctan2(xyz[:, 1], xyz[:, 0]).astype(np.float32)
+        # sorted by a 0.05-degree bin (a radix sort on small integers), then exactly within each bin
+        bins = ((az + np.pi) * (3600.0 / np.pi)).astype(np.int16)
+        order = np.argsort(bins, kind="stable")
+        self.az = np.maximum.accumulate(az[order])  # monotone for searchsorted; moves ties by < one bin
+        self.rng = np.hypot(xyz[order, 0], xyz[order, 1]).astype(np.float32)
+        self.elev = np.arctan2(xyz[order, 2], self.rng).astype(np.float32)
 
     def seen_through_slit(self, pole: Pole, shaft: F64, cfg: DetectionConfig) -> bool:
         """Whether the returns beside the pole, at its elevations, come mostly from things in front of it.
