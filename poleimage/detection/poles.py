@@ -195,21 +195,19 @@ def detect_poles(points: npt.NDArray[np.float32], config: DetectionConfig | None
     poles: list[Pole] = []
     view: _RangeView | None = None
     reach = int(np.ceil(0.45 / cfg.cell_m))
+    offsets = np.arange(-reach, reach + 1)
     for k in kept:
         i, j = cand[k]
-        rows = []
-        for di in range(-reach, reach + 1):
-            lo = (i + di) * n_cells + j - reach
-            a, b = np.searchsorted(flat_sorted, [lo, lo + 2 * reach + 1])
-            rows.append(sort[a:b])
-        local = np.concatenate(rows)
+        lo = (i + offsets) * n_cells + j - reach  # the first cell of each grid row around the candidate
+        bounds = np.searchsorted(flat_sorted, np.stack([lo, lo + 2 * reach + 1], axis=1))
+        local = np.concatenate([sort[a:b] for a, b in bounds])
         pts_k, hag_k = xyz[idx[local]], hag[local]
         pole = _refine(pts_k, hag_k, centres[k], int(votes[i, j]), n_slices, ground, cfg)
         if pole is None:
             continue
         if cfg.slit_front_share < 1.0:
             if view is None:
-                view = _RangeView(xyz[np.hypot(xyz[:, 0], xyz[:, 1]) < r + 2.0])
+                view = _RangeView(xyz, centres[kept], r + 2.0)
             # the shaft's own returns below the height of plates, lamps and canopies
             on = (np.hypot(pts_k[:, 0] - pole.x, pts_k[:, 1] - pole.y) < pole.radius + 0.08) & (hag_k < 2.0)
             if view.seen_through_slit(pole, pts_k[on], cfg):
@@ -223,12 +221,26 @@ def detect_poles(points: npt.NDArray[np.float32], config: DetectionConfig | None
 class _RangeView:
     """The scan as seen from the sensor (azimuth, elevation, horizontal range), sorted by azimuth."""
 
-    def __init__(self, xyz: F64) -> None:
+    BINS = 7200  # 0.05-degree azimuth bins
+
+    def __init__(self, xyz: F64, around: F64, max_range: float) -> None:
+        """Keeps only the returns at the azimuths of the points ``around`` (K, 2) and beside them."""
         az = np.arctan2(xyz[:, 1], xyz[:, 0]).astype(np.float32)
-        # sorted by a 0.05-degree bin (a radix sort on small integers), then exactly within each bin
-        bins = ((az + np.pi) * (3600.0 / np.pi)).astype(np.int16)
-        order = np.argsort(bins, kind="stable")
-        self.az = np.maximum.accumulate(az[order])  # monotone for searchsorted; moves ties by < one bin
+        bins = ((az + np.pi) * (self.BINS / (2 * np.pi))).astype(np.int32) % self.BINS
+        wanted = np.zeros(self.BINS, bool)
+        centre_bins = ((np.arctan2(around[:, 1], around[:, 0]) + np.pi) * (self.BINS / (2 * np.pi))).astype(
+            int
+        )
+        # a candidate's own width (up to the largest radius) and the 1.5 degrees tested beside it, with margin
+        ranges = np.maximum(np.hypot(around[:, 0], around[:, 1]), 0.6)
+        reach = np.degrees(np.arcsin(np.minimum(1.0, 0.55 / ranges))) + 1.8
+        for b, w in zip(centre_bins, np.ceil(reach / (360.0 / self.BINS)).astype(int), strict=True):
+            wanted[np.arange(b - w, b + w + 1) % self.BINS] = True
+        keep = np.flatnonzero(wanted[bins])
+        keep = keep[np.hypot(xyz[keep, 0], xyz[keep, 1]) < max_range]
+        # sorted by bin (a radix sort on small integers), then made monotone within each bin for searchsorted
+        order = keep[np.argsort(bins[keep].astype(np.int16), kind="stable")]
+        self.az = np.maximum.accumulate(az[order])  # moves values by less than one bin
         self.rng = np.hypot(xyz[order, 0], xyz[order, 1]).astype(np.float32)
         self.elev = np.arctan2(xyz[order, 2], self.rng).astype(np.float32)
 
@@ -293,8 +305,13 @@ def _refine(
     # Measured slice by slice, so that a sign plate or a lamp arm in a few slices does not count.
     along = p[:, :2] @ u
     sl = ((h - cfg.min_height_m) / cfg.slice_m).astype(np.int64)
-    depths = [np.ptp(along[sl == k]) for k in np.unique(sl) if (sl == k).sum() >= 3]
-    if depths and float(np.median(depths)) > radius + cfg.max_depth_slack_m:
+    order = np.argsort(sl, kind="stable")
+    starts = np.flatnonzero(np.diff(sl[order], prepend=-1))
+    counts = np.diff(np.append(starts, len(sl)))
+    a_sorted = along[order]
+    depth = np.maximum.reduceat(a_sorted, starts) - np.minimum.reduceat(a_sorted, starts)
+    depth = depth[counts >= 3]
+    if depth.size and float(np.median(depth)) > radius + cfg.max_depth_slack_m:
         return None
     # Centroid of the visible half-arc lies 2r/pi in front of the axis (toward the sensor).
     mean = p[:, :2].mean(axis=0)
