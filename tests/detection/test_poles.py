@@ -57,3 +57,23 @@ def test_pole_beside_a_wall_and_a_sign_post_are_found() -> None:
     poles = detect_poles(_scan([wall, pole, sign]))
     found = sorted((round(p.x), round(p.y)) for p in poles)
     assert found == [(6, 5), (10, -3)]
+
+
+def test_tree_trunk_under_its_canopy_is_found() -> None:
+    from poleimage.sim.objects import make_tree
+
+    trunk, canopy, _, info = make_tree((9.0, -4.0, -0.05), np.random.default_rng(4))
+    poles = detect_poles(_scan([trunk, canopy]))
+    assert len(poles) == 1
+    assert np.hypot(poles[0].x - 9.0, poles[0].y + 4.0) < 0.08
+    assert poles[0].radius == pytest.approx(info.radius, abs=0.06)
+
+
+def test_person_is_not_a_pole() -> None:
+    from poleimage.sim.objects import make_pedestrian
+
+    people = [
+        make_pedestrian((x, y, -0.02), 0.3, np.random.default_rng(k))
+        for k, (x, y) in enumerate([(6.0, 3.0), (12.0, -5.0), (17.0, 2.0)])
+    ]
+    assert detect_poles(_scan(people)) == []
