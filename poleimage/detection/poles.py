@@ -56,6 +56,9 @@ class DetectionConfig(BaseModel):
     sensor_max_elevation_deg: float = Field(2.0, description="the sensor's highest beam (HDL-64E: +2 deg)")
     max_radius_m: float = Field(0.45, gt=0.0, description="thicker structures are not poles")
     min_points: int = Field(8, ge=3, description="returns a pole needs on its shaft")
+    max_depth_ratio: float = Field(
+        1.5, gt=0.0, description="returns may lie this many radii deep along the line of sight (plus slack)"
+    )
     max_depth_slack_m: float = Field(
         0.12, ge=0.0, description="returns may lie this much deeper along the line of sight than the radius"
     )
@@ -311,7 +314,7 @@ def _refine(
     a_sorted = along[order]
     depth = np.maximum.reduceat(a_sorted, starts) - np.minimum.reduceat(a_sorted, starts)
     depth = depth[counts >= 3]
-    if depth.size and float(np.median(depth)) > radius + cfg.max_depth_slack_m:
+    if depth.size and float(np.median(depth)) > cfg.max_depth_ratio * radius + cfg.max_depth_slack_m:
         return None
     # Centroid of the visible half-arc lies 2r/pi in front of the axis (toward the sensor).
     mean = p[:, :2].mean(axis=0)
