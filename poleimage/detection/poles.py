@@ -52,6 +52,8 @@ class DetectionConfig(BaseModel):
     slit_front_share: float = Field(
         0.6, gt=0.0, le=1.0, description="beside a pole, a larger share of nearer returns means a slit view"
     )
+    top_slack_m: float = Field(0.1, ge=0.0, description="a pole's returns reach this close to the top beam")
+    tall_m: float = Field(2.2, gt=0.0, description="returns this high above the ground mark a pole anyway")
     carried_height_m: float = Field(2.05, ge=0.0, description="anything held above this marks a pole")
     sensor_max_elevation_deg: float = Field(2.0, description="the sensor's highest beam (HDL-64E: +2 deg)")
     max_radius_m: float = Field(0.45, gt=0.0, description="thicker structures are not poles")
@@ -323,6 +325,12 @@ def _refine(
     base = float(ground.height_at(np.array([xy[0]]), np.array([xy[1]]))[0])
     if not np.isfinite(base):
         base = float(np.median(p[:, 2] - h))
+    # People, shrubs and vans end below the highest beam's reach at their range; a pole goes on above it
+    # (or stands clearly taller than anything else on a sidewalk).
+    reach = float(np.hypot(*xy)) * np.tan(np.radians(cfg.sensor_max_elevation_deg)) - base
+    top = float(h.max())
+    if top < min(reach - cfg.top_slack_m, cfg.tall_m):
+        return None
     coverage = votes / n_slices
     score = float(np.clip(0.5 * coverage + 0.5 * min(1.0, extent / 2.0), 0.0, 1.0))
     return Pole(
