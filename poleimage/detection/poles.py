@@ -14,7 +14,6 @@ width across the line of sight, the base from the local ground and the height fr
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,8 +22,6 @@ from pydantic import BaseModel, ConfigDict, Field
 from scipy import ndimage
 
 from poleimage.detection.ground import GroundConfig, GroundModel, estimate_ground
-
-logger = logging.getLogger(__name__)
 
 F64 = npt.NDArray[np.float64]
 
@@ -61,9 +58,7 @@ class DetectionConfig(BaseModel):
     max_depth_ratio: float = Field(
         1.5, gt=0.0, description="returns may lie this many radii deep along the line of sight (plus slack)"
     )
-    max_depth_slack_m: float = Field(
-        0.12, ge=0.0, description="returns may lie this much deeper along the line of sight than the radius"
-    )
+    max_depth_slack_m: float = Field(0.12, ge=0.0, description="and this much more, metres")
     min_extent_m: float = Field(0.5, gt=0.0, description="vertical extent of the returns on the shaft")
     merge_m: float = Field(0.6, gt=0.0, description="candidates closer than this are one pole")
 
@@ -90,6 +85,13 @@ class Pole:
 
 
 _POPCOUNT16 = np.array([bin(k).count("1") for k in range(1 << 16)], dtype=np.uint8)
+
+
+def _beam_reach(dist: npt.ArrayLike, ground_z: npt.ArrayLike, cfg: DetectionConfig) -> F64:
+    """How high above the ground the sensor's highest beam reaches at horizontal distance ``dist`` where the
+    ground lies at ``ground_z`` (sensor frame), metres."""
+    reach = np.asarray(dist) * np.tan(np.radians(cfg.sensor_max_elevation_deg)) - np.asarray(ground_z)
+    return np.asarray(reach, dtype=np.float64)
 
 
 def _shifted(a: npt.NDArray[np.uint16], di: int, dj: int) -> npt.NDArray[np.uint16]:
@@ -165,9 +167,7 @@ def detect_poles(points: npt.NDArray[np.float32], config: DetectionConfig | None
     # Only slices above the tallest nuisance (cars, people) prove a pole; lower ones add support. Where
     # the sensor cannot see that high (close by, or uphill) the top slices it can see take their place.
     cx, cy = (ci_ + 0.5) * cfg.cell_m - r, (cj_ + 0.5) * cfg.cell_m - r
-    visible_top = np.hypot(cx, cy) * np.tan(np.radians(cfg.sensor_max_elevation_deg)) - ground.height_at(
-        cx, cy
-    )
+    visible_top = _beam_reach(np.hypot(cx, cy), ground.height_at(cx, cy), cfg)
     proof = np.minimum(
         cfg.proof_height_m, np.nan_to_num(visible_top, nan=cfg.proof_height_m) - 2 * cfg.slice_m
     )
@@ -327,7 +327,7 @@ def _refine(
         base = float(np.median(p[:, 2] - h))
     # People, shrubs and vans end below the highest beam's reach at their range; a pole goes on above it
     # (or stands clearly taller than anything else on a sidewalk).
-    reach = float(np.hypot(*xy)) * np.tan(np.radians(cfg.sensor_max_elevation_deg)) - base
+    reach = float(_beam_reach(np.hypot(*xy), base, cfg))
     top = float(h.max())
     if top < min(reach - cfg.top_slack_m, cfg.tall_m):
         return None
@@ -337,7 +337,7 @@ def _refine(
         x=float(xy[0]),
         y=float(xy[1]),
         z=base,
-        height=float(h.max()),
+        height=top,
         radius=radius,
         score=score,
         points=len(p),

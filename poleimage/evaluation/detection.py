@@ -18,6 +18,7 @@ import numpy.typing as npt
 from scipy.optimize import linear_sum_assignment
 
 from poleimage.detection.poles import DetectionConfig, Pole, detect_poles
+from poleimage.scan import transform_points
 from poleimage.sim.dataset import Dataset, GTPole, SessionData
 
 RANGE_BINS = ((0.0, 5.0), (5.0, 10.0), (10.0, 20.0))
@@ -113,12 +114,13 @@ def score_scan(
         pairs = {
             int(g_in[c]): int(d_in[r]) for r, c in zip(rows, cols, strict=True) if cost[r, c] < report.match_m
         }
+    matched = set(pairs.values())
     for k in d_in:
         rk = _range_key(float(np.hypot(*dxy[k])))
         tallies = [report.overall] + ([report.by_range.setdefault(rk, Tally())] if rk else [])
         for t in tallies:
             t.detections += 1
-            t.correct += int(k in pairs.values())
+            t.correct += int(k in matched)
     for g in np.flatnonzero(counted):
         rk = _range_key(float(g_rng[g]))
         tallies = [report.overall, report.by_kind.setdefault(kinds[g], Tally())]
@@ -132,12 +134,11 @@ def score_scan(
 
 
 def _gt_in_sensor_frame(s: SessionData, i: int) -> tuple[list[GTPole], npt.NDArray[np.float64]]:
-    inv = np.linalg.inv(s.poses[i])
     poles = list(s.poles)
     if not poles:
         return poles, np.zeros((0, 2))
-    world = np.array([[p.x, p.y, 0.0 if np.isnan(p.z) else p.z, 1.0] for p in poles])
-    return poles, (world @ inv.T)[:, :2]
+    world = np.array([[p.x, p.y, 0.0 if np.isnan(p.z) else p.z] for p in poles])
+    return poles, transform_points(np.linalg.inv(s.poses[i]), world)[:, :2]
 
 
 def evaluate_detection(

@@ -316,8 +316,7 @@ def _block_sides(city: City) -> list[tuple[Street, int, float, float]]:
     out = []
     for st in city.streets:
         cross = city.xs if st.axis == "x" else city.ys
-        lo_ext = city.extent[0] if st.axis == "x" else city.extent[1]
-        hi_ext = city.extent[2] if st.axis == "x" else city.extent[3]
+        lo_ext, hi_ext = street_span(city, st, margin=0.0)
         cross_streets = [s for s in city.streets if s.axis != st.axis]
         cuts = [lo_ext]
         for cs, c in zip(cross_streets, cross, strict=True):
@@ -461,11 +460,11 @@ def _property_line(city: City, st: Street, side: int, u0: float, u1: float, rng:
 # Poles.
 
 
-def _grid_span(city: City, st: Street) -> tuple[float, float]:
-    """Extent of a street along its axis, through the built-up margin."""
+def street_span(city: City, st: Street, margin: float = 5.0) -> tuple[float, float]:
+    """Extent of a street along its axis, through the built-up ring, less ``margin`` at each end."""
     if st.axis == "x":
-        return city.extent[0] + 5.0, city.extent[2] - 5.0
-    return city.extent[1] + 5.0, city.extent[3] - 5.0
+        return city.extent[0] + margin, city.extent[2] - margin
+    return city.extent[1] + margin, city.extent[3] - margin
 
 
 def add_pole(
@@ -494,7 +493,7 @@ def add_pole(
 
 def _place_street_poles(city: City, taken: Footprints, rng: np.random.Generator) -> None:
     for st in city.streets:
-        lo, hi = _grid_span(city, st)
+        lo, hi = street_span(city, st)
         for model, spacing, sides in STREET_STYLES[st.style]:
             off = min(POLE_CURB_OFFSET[model], st.sidewalk_width - 0.5)
             phase = float(rng.uniform(0, spacing))
@@ -550,7 +549,7 @@ def _place_signs(city: City, taken: Footprints, rng: np.random.Generator) -> Non
                         x, y = st.point(u, side, 0.4)
                         if taken.free(x, y, 0.2, 0.4):
                             add_pole(city, taken, str(rng.choice(models)), x, y, st.toward_road(side), rng)
-            lo, hi = _grid_span(city, st)
+            lo, hi = street_span(city, st)
             for u in rng.uniform(lo, hi, size=int(rng.poisson((hi - lo) / 90.0))):
                 if city.near_crossing(st, float(u), 1.0):
                     continue
@@ -563,7 +562,7 @@ def _place_bus_shelters(city: City, taken: Footprints, rng: np.random.Generator)
     for st in city.streets:
         if st.sidewalk_width < 3.0:
             continue
-        lo, hi = _grid_span(city, st)
+        lo, hi = street_span(city, st)
         for side in (-1, 1):
             if rng.uniform() > 0.3:
                 continue
@@ -640,7 +639,7 @@ def _place_furniture(city: City, taken: Footprints, rng: np.random.Generator) ->
             if spot is not None:
                 add_furniture(city, taken, kind, *spot, float(rng.choice([0.0, np.pi / 2])), rng, pole.uid)
     for st in city.streets:
-        lo, hi = _grid_span(city, st)
+        lo, hi = street_span(city, st)
         for side in (-1, 1):
             n = int(rng.poisson((hi - lo) / city.config.furniture_every_m))
             for u in rng.uniform(lo, hi, size=n):

@@ -35,7 +35,7 @@ from poleimage.io.kitti import (
     write_labels,
     write_poses,
 )
-from poleimage.scan import Scan
+from poleimage.scan import Scan, transform_points
 from poleimage.sim import objects as ob
 from poleimage.sim.city import NUISANCE_UID0, City, build_city
 from poleimage.sim.config import SimConfig
@@ -251,7 +251,7 @@ def _shaft_hits(
     radius from the axis and between its base and top (arms, lamps, plates and branches do not count)."""
     cand = np.isin(sem, ob.SHAFT_LABELS) & (inst > 0) & (inst < NUISANCE_UID0)
     idx = np.flatnonzero(cand)
-    world = pts[idx, :3].astype(np.float64) @ pose[:3, :3].T + pose[:3, 3]
+    world = transform_points(pose, pts[idx, :3])
     out = []
     for pid in np.unique(inst[idx]).tolist():
         p = poles.get(pid)

@@ -25,6 +25,7 @@ from poleimage.sim.city import (
     add_furniture,
     add_pole,
     free_spot,
+    street_span,
 )
 from poleimage.sim.config import SimConfig
 from poleimage.sim.geometry import Mesh, concat
@@ -454,7 +455,7 @@ def make_nuisance(
         return uid
 
     for st in city.streets:
-        lo, hi = (city.extent[0], city.extent[2]) if st.axis == "x" else (city.extent[1], city.extent[3])
+        lo, hi = street_span(city, st, margin=0.0)
         for side in (-1, 1):
             for u in np.arange(lo + 8.0 + rng.uniform(0, 6), hi - 8.0, 5.6):
                 if rng.uniform() > occupancy:
