@@ -136,9 +136,11 @@ def detect_poles(points: npt.NDArray[np.float32], config: DetectionConfig | None
     score first.
     """
     cfg = config or DetectionConfig()
-    ground, is_ground = estimate_ground(points, cfg.ground)
-    xyz = np.asarray(points[:, :3], dtype=np.float64)
     r = cfg.max_range_m
+    # the ground is needed only as far as poles are searched, plus the margin of the free ring
+    ground_cfg = cfg.ground.model_copy(update={"max_range_m": min(cfg.ground.max_range_m, r + 4.0)})
+    ground, is_ground = estimate_ground(points, ground_cfg)
+    xyz = np.asarray(points[:, :3], dtype=np.float64)
     near = (~is_ground) & (np.abs(xyz[:, 0]) < r) & (np.abs(xyz[:, 1]) < r)
     idx = np.flatnonzero(near)
     gz = ground.height_at(xyz[idx, 0], xyz[idx, 1])
@@ -227,11 +229,13 @@ class _RangeView:
     """The scan as seen from the sensor (azimuth, elevation, horizontal range), sorted by azimuth."""
 
     BINS = 7200  # 0.05-degree azimuth bins
+    ROW0 = 400  # quarter-degree elevation rows from -100 to +100 degrees
 
     def __init__(self, xyz: F64, around: F64, max_range: float) -> None:
         """Keeps only the returns at the azimuths of the points ``around`` (K, 2) and beside them."""
-        az = np.arctan2(xyz[:, 1], xyz[:, 0]).astype(np.float32)
-        bins = ((az + np.pi) * (self.BINS / (2 * np.pi))).astype(np.int32) % self.BINS
+        x, y = xyz[:, 0].astype(np.float32), xyz[:, 1].astype(np.float32)
+        az = np.arctan2(y, x)
+        bins = ((az + np.float32(np.pi)) * np.float32(self.BINS / (2 * np.pi))).astype(np.int32) % self.BINS
         wanted = np.zeros(self.BINS, bool)
         centre_bins = ((np.arctan2(around[:, 1], around[:, 0]) + np.pi) * (self.BINS / (2 * np.pi))).astype(
             int
@@ -242,12 +246,17 @@ class _RangeView:
         for b, w in zip(centre_bins, np.ceil(reach / (360.0 / self.BINS)).astype(int), strict=True):
             wanted[np.arange(b - w, b + w + 1) % self.BINS] = True
         keep = np.flatnonzero(wanted[bins])
-        keep = keep[np.hypot(xyz[keep, 0], xyz[keep, 1]) < max_range]
+        rng = np.hypot(x[keep], y[keep])
+        inside = rng < max_range
+        keep, rng = keep[inside], rng[inside]
         # sorted by bin (a radix sort on small integers), then made monotone within each bin for searchsorted
-        order = keep[np.argsort(bins[keep].astype(np.int16), kind="stable")]
-        self.az = np.maximum.accumulate(az[order])  # moves values by less than one bin
-        self.rng = np.hypot(xyz[order, 0], xyz[order, 1]).astype(np.float32)
-        self.elev = np.arctan2(xyz[order, 2], self.rng).astype(np.float32)
+        order = np.argsort(bins[keep].astype(np.int16), kind="stable")
+        keep = keep[order]
+        self.az = np.maximum.accumulate(az[keep])  # moves values by less than one bin
+        self.rng = rng[order]
+        elev = np.degrees(np.arctan2(xyz[keep, 2].astype(np.float32), self.rng))
+        # quarter-degree elevation rows, as indices into a table of rows (beams span -25..+3 degrees)
+        self.row = np.clip(np.round(elev * 4).astype(np.int32) + self.ROW0, 0, 2 * self.ROW0)
 
     def seen_through_slit(self, pole: Pole, shaft: F64, cfg: DetectionConfig) -> bool:
         """Whether the returns beside the pole, at its elevations, come mostly from things in front of it.
@@ -261,14 +270,13 @@ class _RangeView:
         near, far = np.radians(0.25), np.radians(1.5)
         if len(shaft) == 0:
             return False
-        rows = np.unique(
-            np.round(np.degrees(np.arctan2(shaft[:, 2], np.hypot(shaft[:, 0], shaft[:, 1]))) * 4)
-        )
+        elev = np.degrees(np.arctan2(shaft[:, 2], np.hypot(shaft[:, 0], shaft[:, 1])))
+        rows = np.zeros(2 * self.ROW0 + 1, bool)
+        rows[np.clip(np.round(elev * 4).astype(np.int32) + self.ROW0, 0, 2 * self.ROW0)] = True
         front = back = 0
         for lo, hi in ((az_c - half - far, az_c - half - near), (az_c + half + near, az_c + half + far)):
-            a, b = np.searchsorted(self.az, [lo, hi])
-            e = np.round(np.degrees(self.elev[a:b]) * 4)  # quarter-degree elevation rows
-            d = self.rng[a:b][np.isin(e, rows)]
+            a, b = np.searchsorted(self.az, np.array([lo, hi], dtype=np.float32))
+            d = self.rng[a:b][rows[self.row[a:b]]]
             front += int((d < r - 0.5).sum())
             back += int((d > r + 0.5).sum())
         return front >= 5 and front > cfg.slit_front_share * (front + back)
@@ -291,7 +299,7 @@ def _refine(
         core = d < cfg.max_radius_m
         if core.sum() < cfg.min_points:
             return None
-        c = np.median(pts[core, :2], axis=0)
+        c = _quantiles(pts[core, :2], (0.5,))[0]
     p = pts[core]
     h = hag[core]
     extent = float(h.max() - h.min())
@@ -301,7 +309,7 @@ def _refine(
     u = c / max(float(np.linalg.norm(c)), 1e-6)
     v = np.array([-u[1], u[0]])
     across = p[:, :2] @ v
-    lo, hi = np.percentile(across, [5, 95])
+    lo, hi = _quantiles(across, (0.05, 0.95))
     radius = float(np.clip((hi - lo) / 2 + 0.01, 0.02, cfg.max_radius_m))
     if hi - lo > 2 * cfg.max_radius_m * 0.9:
         return None
@@ -316,7 +324,8 @@ def _refine(
     a_sorted = along[order]
     depth = np.maximum.reduceat(a_sorted, starts) - np.minimum.reduceat(a_sorted, starts)
     depth = depth[counts >= 3]
-    if depth.size and float(np.median(depth)) > cfg.max_depth_ratio * radius + cfg.max_depth_slack_m:
+    max_depth = cfg.max_depth_ratio * radius + cfg.max_depth_slack_m
+    if depth.size and float(_quantiles(depth, (0.5,))[0]) > max_depth:
         return None
     # Centroid of the visible half-arc lies 2r/pi in front of the axis (toward the sensor).
     mean = p[:, :2].mean(axis=0)
@@ -342,6 +351,17 @@ def _refine(
         score=score,
         points=len(p),
     )
+
+
+def _quantiles(a: F64, qs: tuple[float, ...]) -> F64:
+    """``np.quantile(a, qs, axis=0)`` (linear interpolation) by partial sorting, without its overhead."""
+    n = len(a)
+    pos = np.asarray(qs) * (n - 1)
+    lo = np.floor(pos).astype(np.int64)
+    hi = np.minimum(lo + 1, n - 1)
+    part = np.partition(a, np.unique(np.concatenate([lo, hi])), axis=0)
+    w = (pos - lo).reshape((-1,) + (1,) * (a.ndim - 1))
+    return np.asarray(part[lo] * (1 - w) + part[hi] * w, dtype=np.float64)
 
 
 def _merge(poles: list[Pole], dist: float) -> list[Pole]:
