@@ -59,6 +59,12 @@ class DetectionConfig(BaseModel):
         1.5, gt=0.0, description="returns may lie this many radii deep along the line of sight (plus slack)"
     )
     max_depth_slack_m: float = Field(0.12, ge=0.0, description="and this much more, metres")
+    depth_quantile: float = Field(
+        0.1,
+        ge=0.0,
+        lt=0.5,
+        description="a slice's depth: spread of its returns from this quantile to 1 - it",
+    )
     min_extent_m: float = Field(0.5, gt=0.0, description="vertical extent of the returns on the shaft")
     merge_m: float = Field(0.6, gt=0.0, description="candidates closer than this are one pole")
 
@@ -177,8 +183,16 @@ def detect_poles(points: npt.NDArray[np.float32], config: DetectionConfig | None
     high = _POPCOUNT16[isolated[ci_, cj_] >> high_from]
     # A pole may also carry something wide above people's height (a sign plate, a lamp, a canopy) that hides
     # its own proof slices: then it stands alone below and holds something above 2 m, which no person does.
-    carried_from = int(np.ceil((cfg.carried_height_m - cfg.min_height_m) / cfg.slice_m))
-    carries = (occupied[ci_, cj_] >> np.uint16(carried_from)) > 0
+    # Where the sensor sees no higher than that, something wide (not isolated) in the highest slice it sees
+    # to the top will do.
+    carried_slice = int(np.ceil((cfg.carried_height_m - cfg.min_height_m) / cfg.slice_m - 1e-9))
+    top_seen = (
+        np.floor((np.nan_to_num(visible_top, nan=cfg.max_height_m) - cfg.min_height_m) / cfg.slice_m) - 1
+    )
+    low_view = top_seen < carried_slice
+    carried_from = np.clip(np.where(low_view, top_seen, carried_slice), 0, 15).astype(np.uint16)
+    held = np.where(low_view, occupied[ci_, cj_] & ~isolated[ci_, cj_], occupied[ci_, cj_])
+    carries = (held >> carried_from) > 0
     v = votes[ci_, cj_]
     proven = (high >= cfg.min_high_slices) | (carries & (v >= cfg.min_isolated_slices + 1))
     cand = cand[proven]
@@ -214,7 +228,7 @@ def detect_poles(points: npt.NDArray[np.float32], config: DetectionConfig | None
             continue
         if cfg.slit_front_share < 1.0:
             if view is None:
-                view = _RangeView(xyz, centres[kept], r + 2.0)
+                view = _RangeView(points, centres[kept], r + 2.0)
             # the shaft's own returns below the height of plates, lamps and canopies
             on = (np.hypot(pts_k[:, 0] - pole.x, pts_k[:, 1] - pole.y) < pole.radius + 0.08) & (hag_k < 2.0)
             if view.seen_through_slit(pole, pts_k[on], cfg):
@@ -231,9 +245,9 @@ class _RangeView:
     BINS = 7200  # 0.05-degree azimuth bins
     ROW0 = 400  # quarter-degree elevation rows from -100 to +100 degrees
 
-    def __init__(self, xyz: F64, around: F64, max_range: float) -> None:
+    def __init__(self, xyz: npt.NDArray[np.float32], around: F64, max_range: float) -> None:
         """Keeps only the returns at the azimuths of the points ``around`` (K, 2) and beside them."""
-        x, y = xyz[:, 0].astype(np.float32), xyz[:, 1].astype(np.float32)
+        x, y = xyz[:, 0], xyz[:, 1]
         az = np.arctan2(y, x)
         bins = ((az + np.float32(np.pi)) * np.float32(self.BINS / (2 * np.pi))).astype(np.int32) % self.BINS
         wanted = np.zeros(self.BINS, bool)
@@ -254,7 +268,7 @@ class _RangeView:
         keep = keep[order]
         self.az = np.maximum.accumulate(az[keep])  # moves values by less than one bin
         self.rng = rng[order]
-        elev = np.degrees(np.arctan2(xyz[keep, 2].astype(np.float32), self.rng))
+        elev = np.degrees(np.arctan2(xyz[keep, 2], self.rng))
         # quarter-degree elevation rows, as indices into a table of rows (beams span -25..+3 degrees)
         self.row = np.clip(np.round(elev * 4).astype(np.int32) + self.ROW0, 0, 2 * self.ROW0)
 
@@ -299,34 +313,45 @@ def _refine(
         core = d < cfg.max_radius_m
         if core.sum() < cfg.min_points:
             return None
-        c = _quantiles(pts[core, :2], (0.5,))[0]
-    p = pts[core]
-    h = hag[core]
+        moved = _quantiles(pts[core, :2], (0.5,))[0]
+        if np.abs(moved - c).max() < 0.01:
+            break
+        c = moved
+    p, h = pts[core], hag[core]
     extent = float(h.max() - h.min())
     if extent < cfg.min_extent_m:
         return None
+    top = float(h.max())
+    sl = ((h - cfg.min_height_m) / cfg.slice_m).astype(np.int64)
     # The line of sight to the candidate, and the across-track coordinate of each return.
     u = c / max(float(np.linalg.norm(c)), 1e-6)
     v = np.array([-u[1], u[0]])
     across = p[:, :2] @ v
     lo, hi = _quantiles(across, (0.05, 0.95))
-    radius = float(np.clip((hi - lo) / 2 + 0.01, 0.02, cfg.max_radius_m))
     if hi - lo > 2 * cfg.max_radius_m * 0.9:
         return None
+    radius = float(np.clip((hi - lo) / 2 + 0.01, 0.02, cfg.max_radius_m))
     # A pole's returns lie on its near half: no deeper along the line of sight than its radius. A wall
-    # fragment seen edge-on (cut out by a shadow) is thin across but deep along.
-    # Measured slice by slice, so that a sign plate or a lamp arm in a few slices does not count.
-    along = p[:, :2] @ u
-    sl = ((h - cfg.min_height_m) / cfg.slice_m).astype(np.int64)
-    order = np.argsort(sl, kind="stable")
-    starts = np.flatnonzero(np.diff(sl[order], prepend=-1))
-    counts = np.diff(np.append(starts, len(sl)))
-    a_sorted = along[order]
-    depth = np.maximum.reduceat(a_sorted, starts) - np.minimum.reduceat(a_sorted, starts)
+    # fragment seen edge-on (cut out by a shadow) is thin across but deep along. Measured slice by slice,
+    # between quantiles: mixed returns at a pole's silhouette (between the pole and what lies behind it)
+    # and range noise make the full spread grow with the number of returns.
+    _, counts, depth = _slice_spread(p[:, :2] @ u, sl, cfg.depth_quantile)
     depth = depth[counts >= 3]
     max_depth = cfg.max_depth_ratio * radius + cfg.max_depth_slack_m
     if depth.size and float(_quantiles(depth, (0.5,))[0]) > max_depth:
         return None
+    # The axis and radius from the shaft alone: the slices no wider than most. A sign plate, a lamp or a
+    # canopy in a few slices is wider, and would pull them.
+    ids, counts, width = _slice_spread(across, sl, cfg.depth_quantile)
+    full = counts >= 3
+    if full.any():
+        narrow = np.zeros(n_slices + 1, bool)
+        narrow[ids[full & (width <= 1.5 * _quantiles(width[full], (0.5,))[0] + 0.05)]] = True
+        on = narrow[np.clip(sl, 0, n_slices)]
+        if on.sum() >= cfg.min_points:
+            p, h, across = p[on], h[on], across[on]
+            lo, hi = _quantiles(across, (0.05, 0.95))
+            radius = float(np.clip((hi - lo) / 2 + 0.01, 0.02, cfg.max_radius_m))
     # Centroid of the visible half-arc lies 2r/pi in front of the axis (toward the sensor).
     mean = p[:, :2].mean(axis=0)
     axis = np.array([mean @ u + 2 * radius / np.pi, (lo + hi) / 2])
@@ -337,7 +362,6 @@ def _refine(
     # People, shrubs and vans end below the highest beam's reach at their range; a pole goes on above it
     # (or stands clearly taller than anything else on a sidewalk).
     reach = float(_beam_reach(np.hypot(*xy), base, cfg))
-    top = float(h.max())
     if top < min(reach - cfg.top_slack_m, cfg.tall_m):
         return None
     coverage = votes / n_slices
@@ -351,6 +375,21 @@ def _refine(
         score=score,
         points=len(p),
     )
+
+
+I64 = npt.NDArray[np.int64]
+
+
+def _slice_spread(x: F64, sl: I64, q: float) -> tuple[I64, I64, F64]:
+    """Per slice of ``sl`` (ids, counts, spread of ``x`` from its q to its 1 - q quantile, nearest rank)."""
+    order = np.lexsort((x, sl))
+    s_sorted = sl[order]
+    starts = np.flatnonzero(np.diff(s_sorted, prepend=-1))
+    counts = np.diff(np.append(starts, len(sl)))
+    xs = x[order]
+    first = starts + np.floor(q * (counts - 1)).astype(np.int64)
+    last = starts + np.ceil((1 - q) * (counts - 1)).astype(np.int64)
+    return s_sorted[starts], np.asarray(counts, np.int64), np.asarray(xs[last] - xs[first], np.float64)
 
 
 def _quantiles(a: F64, qs: tuple[float, ...]) -> F64:

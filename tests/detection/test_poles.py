@@ -77,3 +77,42 @@ def test_person_is_not_a_pole() -> None:
         for k, (x, y) in enumerate([(6.0, 3.0), (12.0, -5.0), (17.0, 2.0)])
     ]
     assert detect_poles(_scan(people)) == []
+
+
+def test_sign_post_whose_plate_is_the_top_the_sensor_sees_is_found() -> None:
+    # At 8.5 m the highest beam reaches about 2.03 m above the ground: it sees the post and the lower part
+    # of the plate, nothing above it. The plate is what proves the pole, and it must not pull the axis.
+    sign = concat(
+        [
+            cylinder(0.04, 2.7, (8.5, -3.0, -0.05), label=80, resolution=8),
+            box((0.05, 0.8, 1.0), (8.5, -3.0, 1.6), label=81),
+        ]
+    )
+    poles = detect_poles(_scan([sign]))
+    assert len(poles) == 1
+    assert np.hypot(poles[0].x - 8.5, poles[0].y + 3.0) < 0.06
+    assert poles[0].radius < 0.1
+
+
+def test_pole_with_mixed_returns_at_its_silhouette_is_found() -> None:
+    # Real sensors return ranges between a thin object's edge and what lies behind it ("mixed pixels"):
+    # the full depth spread of such a pole's returns is far larger than its radius.
+    x0, y0 = 6.0, 1.0
+    wall = box((0.3, 8.0, 3.0), (x0 + 4.0, y0, -0.05), label=50)
+    pole = cylinder(0.05, 4.0, (x0, y0, -0.05), label=80)
+    pts = _scan([wall, pole])
+    on = np.hypot(pts[:, 0] - x0, pts[:, 1] - y0) < 0.1
+    rows = np.round(np.degrees(np.arctan2(pts[:, 2], np.hypot(pts[:, 0], pts[:, 1]))) * 4)
+    u = np.array([x0, y0]) / np.hypot(x0, y0)
+    trails = []
+    rng = np.random.default_rng(3)
+    for row in np.unique(rows[on]):
+        edge = pts[np.flatnonzero(on & (rows == row))]
+        edge = edge[np.argmax(edge[:, :2] @ np.array([-u[1], u[0]]))]  # the left edge of this beam's arc
+        if rng.random() < 0.5:  # about every other beam, a return part-way to the wall
+            p = edge.copy()
+            p[:2] += u * rng.uniform(0.3, 1.5)
+            trails.append(p)
+    assert len(trails) >= 5
+    poles = detect_poles(np.concatenate([pts, np.array(trails, np.float32)]))
+    assert [(round(p.x), round(p.y)) for p in poles] == [(6, 1)]
