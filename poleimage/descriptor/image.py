@@ -1,0 +1,98 @@
+"""The Pole-Image: a pole's surroundings in pole-centric polar coordinates, as a binary occupancy image.
+
+Every return within ``radius_m`` of the pole's axis goes to the cell of its bearing around the axis (one
+column per degree) and its height above the ground at the pole's base (one row per ``row_m``); a cell is 1
+where any return falls. The pole's own returns (within its radius plus a margin) are left out: every pole
+looks alike, its surroundings do not. Row 0 is the lowest band; column 0 is the bearing of the frame's +x
+axis, counter-clockwise.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+import numpy.typing as npt
+from pydantic import BaseModel, ConfigDict, Field
+
+from poleimage.errors import PoleImageError
+
+Image = npt.NDArray[np.uint8]
+
+
+class Anchor(Protocol):
+    """Where a Pole-Image is drawn: a pole's axis (x, y), its base height z and its radius, metres."""
+
+    @property
+    def x(self) -> float: ...
+    @property
+    def y(self) -> float: ...
+    @property
+    def z(self) -> float: ...
+    @property
+    def radius(self) -> float: ...
+
+
+class PoleImageConfig(BaseModel):
+    """The image's geometry. Defaults: the paper's 80 x 360 image within 3 m of the axis."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    radius_m: float = Field(3.0, gt=0.0, description="returns within this distance of the axis count")
+    rows: int = Field(80, ge=1, description="height bands")
+    cols: int = Field(360, ge=8, description="bearing columns (360: one per degree)")
+    min_height_m: float = Field(0.2, description="lowest band's bottom above the pole's base (ground below)")
+    max_height_m: float = Field(4.2, description="highest band's top above the pole's base")
+    own_margin_m: float = Field(
+        0.15, ge=0.0, description="returns this close beyond the pole's radius are its own"
+    )
+
+    @property
+    def row_m(self) -> float:
+        return (self.max_height_m - self.min_height_m) / self.rows
+
+
+def local_points(
+    points: npt.ArrayLike, anchor: Anchor, config: PoleImageConfig | None = None
+) -> npt.NDArray[np.float64]:
+    """The returns that make ``anchor``'s Pole-Image: (M, 3) float64 (dx, dy, dz) relative to the axis at the
+    base, within the radius and the height band, the pole's own returns left out.
+
+    points: (N, >=3) x, y, z in metres, in the same frame as the anchor.
+    """
+    cfg = config or PoleImageConfig()
+    pts = np.asarray(points)
+    if pts.ndim != 2 or pts.shape[1] < 3:
+        raise PoleImageError(f"points must be (N, >=3), got {pts.shape}")
+    rel = np.asarray(pts[:, :3], dtype=np.float64) - np.array([anchor.x, anchor.y, anchor.z])
+    r = np.hypot(rel[:, 0], rel[:, 1])
+    keep = (
+        (r < cfg.radius_m)
+        & (r >= anchor.radius + cfg.own_margin_m)
+        & (rel[:, 2] >= cfg.min_height_m)
+        & (rel[:, 2] < cfg.max_height_m)
+    )
+    return np.asarray(rel[keep], dtype=np.float64)
+
+
+def pole_image(points: npt.ArrayLike, anchor: Anchor, config: PoleImageConfig | None = None) -> Image:
+    """The Pole-Image of ``anchor``: (rows, cols) uint8 of 0 and 1, by default (80, 360).
+
+    points: (N, >=3) x, y, z in metres, in the anchor's frame: one scan in the sensor frame, or the scans of
+    a pass registered into the world frame (the denser view after approaching a pole).
+    """
+    cfg = config or PoleImageConfig()
+    return image_from_local(local_points(points, anchor, cfg), cfg)
+
+
+def image_from_local(rel: npt.NDArray[np.float64], config: PoleImageConfig | None = None) -> Image:
+    """Rasterise (M, 3) axis-relative returns (from ``local_points``) into a Pole-Image."""
+    cfg = config or PoleImageConfig()
+    img = np.zeros((cfg.rows, cfg.cols), np.uint8)
+    if len(rel) == 0:
+        return img
+    bearing = np.mod(np.arctan2(rel[:, 1], rel[:, 0]), 2 * np.pi)
+    col = np.minimum((bearing * (cfg.cols / (2 * np.pi))).astype(np.int64), cfg.cols - 1)
+    row = np.clip(((rel[:, 2] - cfg.min_height_m) / cfg.row_m).astype(np.int64), 0, cfg.rows - 1)
+    img[row, col] = 1
+    return img

@@ -1,0 +1,270 @@
+"""Positive pairs without labels: each pole tracked across the consecutive scans of one session.
+
+The robot's poses put every scan's detections into one frame; a detection continues the track whose axis is
+nearest (within a gate, one-to-one by the Hungarian method), or starts a new one. Every observation keeps
+its single-scan Pole-Image, drawn with bearings in the world frame (so that the observations of one track
+line up; the encoder does not rely on it); the OR of a track's images is its pass image, the denser view
+after driving past the pole. Track identities, not the simulator's pole ids, are what training uses; the
+ground-truth id of each track (nearest ground-truth pole) is kept for evaluation only.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+from pydantic import BaseModel, ConfigDict, Field
+from scipy.optimize import linear_sum_assignment
+
+from poleimage.descriptor.image import PoleImageConfig, image_from_local, local_points
+from poleimage.detection.poles import DetectionConfig, detect_poles
+from poleimage.errors import DatasetError
+from poleimage.sim.dataset import Dataset, SessionData
+
+log = logging.getLogger(__name__)
+
+FORMAT_VERSION = 1
+
+
+class TrackingConfig(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    max_range_m: float = Field(20.0, gt=0.0, description="detections farther from the sensor are not used")
+    gate_m: float = Field(0.7, gt=0.0, description="a detection continues a track whose axis is this close")
+    max_gap_scans: int = Field(10, ge=1, description="a track unseen for this many scans ends")
+    gt_match_m: float = Field(0.7, gt=0.0, description="a track is ground-truth pole k within this distance")
+    detection: DetectionConfig = DetectionConfig()
+    image: PoleImageConfig = PoleImageConfig()
+
+
+@dataclass
+class Observations:
+    """Pole observations of one or more sessions, with their tracks.
+
+    Per observation (N): track, session index, scan index, range from the sensor (m), world axis (N, 2) and
+    the single-scan Pole-Image (N, rows, cols) uint8. Per track (T): session index, world axis (T, 2),
+    number of observations, the pass image (T, rows, cols) uint8, and the ground-truth pole id (-1: none).
+    """
+
+    sessions: list[str]
+    obs_track: npt.NDArray[np.int64]
+    obs_session: npt.NDArray[np.int64]
+    obs_scan: npt.NDArray[np.int64]
+    obs_range: npt.NDArray[np.float32]
+    obs_xy: npt.NDArray[np.float64]
+    obs_images: npt.NDArray[np.uint8]
+    track_session: npt.NDArray[np.int64]
+    track_xy: npt.NDArray[np.float64]
+    track_count: npt.NDArray[np.int64]
+    track_images: npt.NDArray[np.uint8]
+    track_gt: npt.NDArray[np.int64]
+    source: str = ""
+
+    def __len__(self) -> int:
+        return len(self.obs_track)
+
+    @property
+    def n_tracks(self) -> int:
+        return len(self.track_session)
+
+    def save(self, path: str | Path) -> None:
+        """Write as a compressed .npz (images bit-packed)."""
+        np.savez_compressed(
+            path,
+            format_version=FORMAT_VERSION,
+            sessions=np.array(self.sessions),
+            source=np.array(self.source),
+            image_shape=np.array(self.obs_images.shape[1:]),
+            obs_track=self.obs_track,
+            obs_session=self.obs_session,
+            obs_scan=self.obs_scan,
+            obs_range=self.obs_range,
+            obs_xy=self.obs_xy,
+            obs_images=np.packbits(self.obs_images.reshape(len(self.obs_images), -1), axis=1),
+            track_session=self.track_session,
+            track_xy=self.track_xy,
+            track_count=self.track_count,
+            track_images=np.packbits(self.track_images.reshape(len(self.track_images), -1), axis=1),
+            track_gt=self.track_gt,
+        )
+
+    @classmethod
+    def load(cls, path: str | Path) -> Observations:
+        try:
+            z = np.load(path)
+        except (OSError, ValueError) as e:
+            raise DatasetError(f"{path}: not an observations file ({e})") from e
+        if "format_version" not in z or int(z["format_version"]) != FORMAT_VERSION:
+            raise DatasetError(f"{path}: not an observations file of format {FORMAT_VERSION}")
+        shape = tuple(int(v) for v in z["image_shape"])
+        n_px = shape[0] * shape[1]
+
+        def unpack(a: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
+            return np.unpackbits(a, axis=1, count=n_px).reshape(len(a), *shape)
+
+        return cls(
+            sessions=[str(s) for s in z["sessions"]],
+            obs_track=z["obs_track"],
+            obs_session=z["obs_session"],
+            obs_scan=z["obs_scan"],
+            obs_range=z["obs_range"],
+            obs_xy=z["obs_xy"],
+            obs_images=unpack(z["obs_images"]),
+            track_session=z["track_session"],
+            track_xy=z["track_xy"],
+            track_count=z["track_count"],
+            track_images=unpack(z["track_images"]),
+            track_gt=z["track_gt"],
+            source=str(z["source"]),
+        )
+
+
+@dataclass
+class _ScanPoles:
+    xy: npt.NDArray[np.float64]  # (P, 2) world axes
+    range_m: npt.NDArray[np.float32]  # (P,)
+    images: npt.NDArray[np.uint8]  # (P, rows, cols)
+
+
+def observe_scan(
+    points: npt.NDArray[np.float32], pose: npt.NDArray[np.float64], cfg: TrackingConfig
+) -> _ScanPoles:
+    """Detect the poles of one scan and draw their Pole-Images with world bearings."""
+    poles = [p for p in detect_poles(points, cfg.detection) if p.range_m <= cfg.max_range_m]
+    rot = pose[:3, :3]
+    rows, cols = cfg.image.rows, cfg.image.cols
+    images = np.zeros((len(poles), rows, cols), np.uint8)
+    xy = np.zeros((len(poles), 2))
+    for k, p in enumerate(poles):
+        rel = local_points(points, p, cfg.image)
+        images[k] = image_from_local(rel @ rot.T, cfg.image)  # bearings in the world frame
+        xy[k] = (rot @ np.array([p.x, p.y, p.z]) + pose[:3, 3])[:2]
+    return _ScanPoles(xy, np.array([p.range_m for p in poles], np.float32), images)
+
+
+def _observe_job(args: tuple[SessionData, list[int], TrackingConfig]) -> list[_ScanPoles]:
+    session, scans, cfg = args
+    return [observe_scan(session.scan(i).points, session.poses[i], cfg) for i in scans]
+
+
+def collect(
+    ds: Dataset,
+    config: TrackingConfig | None = None,
+    sessions: list[int] | None = None,
+    every: int = 1,
+    workers: int = 2,
+    progress: Callable[[int, int], None] | None = None,
+) -> Observations:
+    """Track the poles of the chosen sessions (all by default) of a data set, every ``every``-th scan."""
+    cfg = config or TrackingConfig()
+    chosen = list(range(len(ds.sessions))) if sessions is None else sessions
+    jobs = []
+    for si in chosen:
+        s = ds.sessions[si]
+        idx = list(range(0, len(s), every))
+        for k in range(0, len(idx), 16):
+            jobs.append((si, idx[k : k + 16]))
+    total = sum(len(j[1]) for j in jobs)
+    per_scan: dict[tuple[int, int], _ScanPoles] = {}
+    done = 0
+
+    def record(job: tuple[int, list[int]], result: list[_ScanPoles]) -> None:
+        nonlocal done
+        for i, r in zip(job[1], result, strict=True):
+            per_scan[(job[0], i)] = r
+        done += len(job[1])
+        if progress is not None:
+            progress(done, total)
+
+    if workers > 1:
+        with ProcessPoolExecutor(workers) as pool:
+            futures = [pool.submit(_observe_job, (ds.sessions[si], scans, cfg)) for si, scans in jobs]
+            for job, fut in zip(jobs, futures, strict=True):
+                record(job, fut.result())
+    else:
+        for si, scans in jobs:
+            record((si, scans), _observe_job((ds.sessions[si], scans, cfg)))
+    return _associate(ds, chosen, per_scan, cfg)
+
+
+def _associate(
+    ds: Dataset, chosen: list[int], per_scan: dict[tuple[int, int], _ScanPoles], cfg: TrackingConfig
+) -> Observations:
+    o_track: list[int] = []
+    o_sess: list[int] = []
+    o_scan: list[int] = []
+    o_range: list[float] = []
+    o_xy: list[npt.NDArray[np.float64]] = []
+    o_img: list[npt.NDArray[np.uint8]] = []
+    t_sess: list[int] = []
+    t_sum: list[npt.NDArray[np.float64]] = []
+    t_count: list[int] = []
+    t_last: list[int] = []
+    for out_si, si in enumerate(chosen):
+        active: list[int] = []
+        scans = sorted(i for s, i in per_scan if s == si)
+        for step, i in enumerate(scans):
+            r = per_scan[(si, i)]
+            active = [t for t in active if step - t_last[t] <= cfg.max_gap_scans]
+            assigned = np.full(len(r.xy), -1)
+            if active and len(r.xy):
+                centres = np.array([t_sum[t] / t_count[t] for t in active])
+                cost = np.linalg.norm(r.xy[:, None] - centres[None], axis=2)
+                rows, cols = linear_sum_assignment(cost)
+                for a, b in zip(rows, cols, strict=True):
+                    if cost[a, b] < cfg.gate_m:
+                        assigned[a] = active[b]
+            for k in range(len(r.xy)):
+                t = int(assigned[k])
+                if t < 0:
+                    t = len(t_sess)
+                    t_sess.append(out_si)
+                    t_sum.append(np.zeros(2))
+                    t_count.append(0)
+                    t_last.append(step)
+                    active.append(t)
+                t_sum[t] = t_sum[t] + r.xy[k]
+                t_count[t] += 1
+                t_last[t] = step
+                o_track.append(t)
+                o_sess.append(out_si)
+                o_scan.append(i)
+                o_range.append(float(r.range_m[k]))
+                o_xy.append(r.xy[k])
+                o_img.append(r.images[k])
+    rows_, cols_ = cfg.image.rows, cfg.image.cols
+    images = np.array(o_img, np.uint8).reshape(-1, rows_, cols_)
+    track = np.array(o_track, np.int64)
+    n_t = len(t_sess)
+    track_images = np.zeros((n_t, rows_, cols_), np.uint8)
+    np.maximum.at(track_images, track, images)  # the pass image: every cell any observation saw
+    track_xy = np.array(t_sum).reshape(-1, 2) / np.maximum(np.array(t_count), 1)[:, None]
+    track_gt = np.full(n_t, -1, np.int64)
+    for t in range(n_t):
+        poles = ds.sessions[chosen[t_sess[t]]].poles
+        if poles:
+            gxy = np.array([[p.x, p.y] for p in poles])
+            d = np.hypot(*(gxy - track_xy[t]).T)
+            k = int(np.argmin(d))
+            if d[k] < cfg.gt_match_m:
+                track_gt[t] = poles[k].id
+    return Observations(
+        sessions=[ds.sessions[si].name for si in chosen],
+        obs_track=track,
+        obs_session=np.array(o_sess, np.int64),
+        obs_scan=np.array(o_scan, np.int64),
+        obs_range=np.array(o_range, np.float32),
+        obs_xy=np.array(o_xy).reshape(-1, 2),
+        obs_images=images,
+        track_session=np.array(t_sess, np.int64),
+        track_xy=track_xy,
+        track_count=np.array(t_count, np.int64),
+        track_images=track_images,
+        track_gt=track_gt,
+        source=str(ds.root),
+    )
