@@ -9,7 +9,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated, Literal, NoReturn
+from typing import TYPE_CHECKING, Annotated, Literal, NoReturn
 
 import typer
 from rich.console import Console
@@ -24,6 +24,10 @@ from rich.progress import (
 from rich.table import Table
 
 from poleimage.errors import PoleImageError
+
+if TYPE_CHECKING:
+    from poleimage.evaluation.retrieval import Method
+    from poleimage.training.tracking import Observations
 
 app = typer.Typer(
     help="Pole-Image: pole-anchored LiDAR descriptors for fleet map maintenance.", no_args_is_help=True
@@ -349,6 +353,168 @@ def bench_detect(
         f"({res['median_points']:.0f} points, {res['scans']} scans of {data})"
     )
     _write_json(json_path, res)
+
+
+def _observations(data: Path | None, obs_path: Path | None, every: int) -> Observations:
+    """Observations from a file (``--obs``), or tracked now in the data set (``--data``)."""
+    from poleimage.sim import load_dataset
+    from poleimage.training.tracking import Observations, collect
+
+    if obs_path is not None and obs_path.exists():
+        return Observations.load(obs_path)
+    if data is None:
+        _fail("give --data (a data set folder) or --obs (an observations file that exists)")
+    with _progress("tracking poles") as update:
+        obs = collect(load_dataset(data), every=every, progress=update)
+    if obs_path is not None:
+        obs.save(obs_path)
+        console.print(f"wrote {obs_path}")
+    return obs
+
+
+@app.command("collect")
+def collect_cmd(
+    data: Annotated[
+        Path, typer.Option("--data", help="a simulated data set or KITTI-layout folder with poses")
+    ],
+    obs_path: Annotated[Path, typer.Option("--out", help="observations file to write (.npz)")],
+    every: Annotated[int, typer.Option(min=1, help="use every k-th scan")] = 1,
+) -> None:
+    """Track poles across the scans of each session and save their Pole-Images (training and evaluation)."""
+    _writable_file(obs_path, "--out")
+    with _errors():
+        if obs_path.exists():
+            obs_path.unlink()
+        obs = _observations(data, obs_path, every)
+    out.print(f"{len(obs)} observations of {obs.n_tracks} tracks in {len(obs.sessions)} session(s)")
+
+
+class LossChoice(StrEnum):
+    contrastive = "contrastive"
+    supervised = "supervised"
+
+
+@app.command()
+def train(
+    out_dir: Annotated[Path, typer.Option("--out", help="run folder: last.pt, best.pt, observations")],
+    data: Annotated[Path | None, typer.Option("--data", help="data set to track poles in")] = None,
+    obs_path: Annotated[Path | None, typer.Option("--obs", help="observations file (from collect)")] = None,
+    loss: Annotated[LossChoice, typer.Option(help="contrastive (NT-Xent) or supervised (siamese)")] = (
+        LossChoice.contrastive
+    ),
+    epochs: Annotated[int, typer.Option(min=1)] = 30,
+    views: Annotated[int, typer.Option(min=2, help="observations per track in a batch")] = 2,
+    batch_tracks: Annotated[int, typer.Option(min=2, help="tracks per batch")] = 64,
+    hard_negatives: Annotated[bool, typer.Option(help="batches of look-alike tracks")] = False,
+    link_sessions: Annotated[bool, typer.Option(help="one label for tracks at one place")] = False,
+    seed: Annotated[int, typer.Option()] = 0,
+    every: Annotated[int, typer.Option(min=1, help="with --data: use every k-th scan")] = 1,
+    resume: Annotated[bool, typer.Option(help="continue from OUT/last.pt")] = False,
+    json_path: Annotated[
+        Path | None, typer.Option("--json", help="write the best checkpoint's metrics")
+    ] = None,
+) -> None:
+    """Train the IrisEncoder on poles tracked without labels; checkpoints each epoch, resumable."""
+    from poleimage.training.trainer import TrainConfig
+    from poleimage.training.trainer import train as run_training
+
+    _writable_file(json_path, "--json")
+    cfg = TrainConfig(
+        loss=loss.value,
+        epochs=epochs,
+        views=views,
+        batch_tracks=batch_tracks,
+        hard_negatives=hard_negatives,
+        link_sessions=link_sessions,
+        seed=seed,
+    )
+    with _errors():
+        out_dir.mkdir(parents=True, exist_ok=True)
+        obs = _observations(data, obs_path or out_dir / "observations.npz", every)
+        with _progress("training") as update:
+            best = run_training(obs, out_dir, cfg, resume=resume, progress=lambda d, t, _m: update(d, t))
+    h = best["history"]
+    out.print(
+        f"best epoch {best['epoch']} of {len(h)}: validation Recall@1 {best['metrics']['val_recall1']:.3f}, "
+        f"{sum(e['seconds'] for e in h):.0f} s in all; wrote {out_dir / 'best.pt'}"
+    )
+    _write_json(json_path, {k: best[k] for k in ("training", "data", "history", "epoch", "metrics")})
+
+
+def _methods(models: list[str], iris: bool) -> dict[str, Method]:
+    from poleimage.descriptor.encoder import Encoder
+
+    methods: dict[str, Method] = {"IRIS": "iris"} if iris else {}
+    for spec in models:
+        name, _, path = spec.rpartition("=")
+        methods[name or Path(path).stem] = Encoder.load(None if path == "default" else path)
+    return methods
+
+
+@eval_app.command("retrieval")
+def eval_retrieval(
+    data: Annotated[Path | None, typer.Option("--data", help="data set (poles are tracked first)")] = None,
+    obs_path: Annotated[Path | None, typer.Option("--obs", help="observations file (from collect)")] = None,
+    model: Annotated[
+        list[str] | None, typer.Option(help="NAME=CHECKPOINT, repeatable; 'default' is the bundled model")
+    ] = None,
+    iris: Annotated[bool, typer.Option(help="include the handcrafted IRIS baseline")] = True,
+    protocol: Annotated[list[str] | None, typer.Option(help="scan, scan-pass, pass (repeatable)")] = None,
+    db_session: Annotated[int, typer.Option(help="the session that makes the database")] = 0,
+    per_pole_bin: Annotated[int, typer.Option(min=1, help="queries per pole, session and range bin")] = 2,
+    every: Annotated[int, typer.Option(min=1, help="with --data: use every k-th scan")] = 1,
+    json_path: Annotated[Path | None, typer.Option("--json", help="write the reports as JSON")] = None,
+) -> None:
+    """Cross-session identification: Recall@1/5/10 and MRR of IRIS and the encoders, by range."""
+    from poleimage.evaluation.retrieval import (
+        cross_session_set,
+        evaluate_retrieval,
+        within_session_set,
+    )
+    from poleimage.sim import load_dataset
+
+    _writable_file(json_path, "--json")
+    protocols = protocol or ["scan-pass", "scan", "pass"]
+    for p in protocols:
+        if p not in ("scan", "scan-pass", "pass"):
+            _fail(f"--protocol must be scan, scan-pass or pass, not {p!r}")
+    reports = []
+    with _errors():
+        methods = _methods(model or ["CL=default"], iris)
+        obs = _observations(data, obs_path, every)
+        sets = []
+        if len(obs.sessions) > 1:
+            sets = [cross_session_set(obs, p, db_session, per_pole_bin) for p in protocols]  # type: ignore[arg-type]
+        else:
+            if data is None:
+                _fail("one session: the within-session protocol needs --data for the poses")
+            sets = [within_session_set(obs, load_dataset(data).sessions[0].poses)]
+        names = list(methods)
+        for rs in sets:
+            with _progress(f"{rs.protocol}: ranking") as update:
+
+                def step(name: str, update: Callable[[int, int], None] = update) -> None:
+                    update(names.index(name), len(names))
+
+                rep = evaluate_retrieval(rs, methods, str(data or obs_path), step)
+            reports.append(rep)
+            _retrieval_table(rep)
+    _write_json(json_path, [r.to_json() for r in reports])
+
+
+def _retrieval_table(rep: object) -> None:
+    from poleimage.evaluation.retrieval import RetrievalReport
+
+    assert isinstance(rep, RetrievalReport)
+    table = Table(title=f"{rep.protocol}: {rep.queries} queries against {rep.database} poles ({rep.data})")
+    for col in ("method", "range", "queries", "R@1", "R@5", "R@10", "MRR"):
+        table.add_column(col, justify="left" if col in ("method", "range") else "right")
+    for name, ranks in rep.overall.items():
+        rows = [("all", ranks), *rep.by_range.get(name, {}).items()]
+        for key, r in rows:
+            scores = [f"{r.recall(k):.3f}" for k in (1, 5, 10)] + [f"{r.mrr:.3f}"]
+            table.add_row(name, key, str(len(r.ranks)), *scores)
+    out.print(table)
 
 
 @app.command()
