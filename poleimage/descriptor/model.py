@@ -22,9 +22,9 @@ class EncoderConfig:
     cols: int = 360  # bearing columns of the input image
     # the input's occupancy averaged over (height, bearing) cells first: (80, 360) -> (20, 90), 20 cm x 4 deg
     stem_pool: tuple[int, int] = (4, 4)
-    channels: tuple[int, ...] = (16, 32, 64, 64)  # per stage
+    channels: tuple[int, ...] = (16, 32, 64)  # per stage
     # pooling after each stage, (height, bearing); the bearing pools must divide its length
-    pools: tuple[tuple[int, int], ...] = ((2, 2), (2, 1), (1, 1), (1, 1))
+    pools: tuple[tuple[int, int], ...] = ((2, 2), (2, 1), (1, 1))
     dim: int = 128  # descriptor size
     hidden: int = 256  # width of the head
 
@@ -94,7 +94,7 @@ class IrisEncoder(nn.Module):
         for stage, pool in zip(self.stages, self.config.pools, strict=True):
             x = stage(x)
             if pool != (1, 1):
-                x = _mean_pool(x, pool)  # (B, 16, 10, 45), (B, 32, 5, 45), then (B, 64, 5, 45)
+                x = _mean_pool(x, pool)  # (B, 16, 10, 45), (B, 32, 5, 45), (B, 64, 5, 45)
         # over the bearing: the mean and the strongest response of each channel and height band
         x = torch.cat([x.mean(dim=3), x.amax(dim=3)], dim=1)  # (B, 2C, H')
         x = self.head(x.reshape(b, -1))  # (B, dim)

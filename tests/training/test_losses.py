@@ -1,0 +1,53 @@
+"""Losses against values computed by hand."""
+
+import math
+
+import pytest
+import torch
+
+from poleimage.training.losses import NTXent, SiameseBCE
+
+
+def test_ntxent_of_two_pairs_matches_the_formula() -> None:
+    # unit vectors: a0, a1 one pole (cos 0.8), b0, b1 another (cos 0.6); a-b cosines below
+    z = torch.tensor([[1.0, 0.0], [0.8, 0.6], [0.0, 1.0], [-0.6, 0.8]])
+    labels = torch.tensor([0, 0, 1, 1])
+    t = 0.5
+    s = z @ z.T
+    expected = 0.0
+    for i, p in [(0, 1), (1, 0), (2, 3), (3, 2)]:
+        others = [j for j in range(4) if j != i]
+        expected += -math.log(math.exp(s[i, p] / t) / sum(math.exp(s[i, j] / t) for j in others))
+    assert NTXent(t)(z, labels).item() == pytest.approx(expected / 4, rel=1e-6)
+
+
+def test_ntxent_with_three_views_averages_over_the_positives() -> None:
+    z = torch.nn.functional.normalize(torch.tensor([[1.0, 0.1], [1.0, -0.1], [0.9, 0.0], [0.0, 1.0]]), dim=1)
+    labels = torch.tensor([7, 7, 7, 3])
+    t = 0.1
+    s = z @ z.T / t
+    per = []
+    for i in range(3):
+        denom = torch.logsumexp(torch.cat([s[i, :i], s[i, i + 1 :]]), dim=0)
+        per.append(-sum(s[i, p] - denom for p in range(3) if p != i) / 2)
+    # anchor 3 has no positive and is left out
+    assert NTXent(t)(z, labels).item() == pytest.approx(float(sum(per) / 3), rel=1e-6)
+
+
+def test_siamese_bce_on_one_positive_and_one_negative() -> None:
+    z = torch.tensor([[1.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    labels = torch.tensor([0, 0, 1])
+    loss = SiameseBCE(scale=2.0, bias=-1.0)
+    torch.manual_seed(0)
+    value = loss(z, labels).item()
+    # one positive pair (cos 1): -log sigmoid(2 - 1); one negative drawn from two (cos 0 both): -log(1 - sigmoid(-1))
+    sig = lambda x: 1 / (1 + math.exp(-x))  # noqa: E731
+    expected = (-math.log(sig(1.0)) - math.log(1 - sig(-1.0))) / 2
+    assert value == pytest.approx(expected, rel=1e-6)
+
+
+def test_a_batch_without_a_positive_pair_is_refused() -> None:
+    with pytest.raises(ValueError, match="no positive pair"):
+        NTXent()(torch.eye(3), torch.tensor([0, 1, 2]))
+    with pytest.raises(ValueError, match="labels must be"):
+        NTXent()(torch.eye(3), torch.tensor([0, 0]))

@@ -1,0 +1,29 @@
+"""Tracking poles across a pass of the small simulated town."""
+
+from pathlib import Path
+
+import numpy as np
+
+from poleimage.sim import Dataset
+from poleimage.training.tracking import Observations, collect
+
+
+def test_tracks_follow_one_pole_each(small_dataset: Dataset, tmp_path: Path) -> None:
+    obs = collect(small_dataset, workers=1)
+    assert len(obs) > 500 and obs.n_tracks > 100
+    # every observation's nearest ground-truth pole; a track should hold one pole only
+    purity = []
+    for t in range(obs.n_tracks):
+        o = np.flatnonzero(obs.obs_track == t)
+        s = small_dataset.sessions[int(obs.track_session[t])]
+        gxy = np.array([[p.x, p.y] for p in s.poles])
+        nearest = np.argmin(np.linalg.norm(obs.obs_xy[o][:, None] - gxy[None], axis=2), axis=1)
+        purity.append(np.bincount(nearest).max() / len(o))
+    assert np.mean(purity) > 0.98
+    assert (obs.track_gt >= 0).mean() > 0.7
+    # the pass image holds every cell any of its observations saw
+    t = int(np.argmax(obs.track_count))
+    assert np.array_equal(obs.track_images[t], obs.obs_images[obs.obs_track == t].max(axis=0))
+    obs.save(tmp_path / "o.npz")
+    back = Observations.load(tmp_path / "o.npz")
+    assert np.array_equal(back.obs_images, obs.obs_images) and back.sessions == obs.sessions
