@@ -1,9 +1,9 @@
 """IrisEncoder: a small CNN from a Pole-Image (B, 1, 80, 360) to a 128-D L2-normalised descriptor.
 
 Reads top to bottom. The bearing axis is periodic, so every convolution pads it circularly and every
-pooling step along it keeps the period; the head averages over the bearing. The descriptor is therefore
-exactly unchanged when the image is rolled by a multiple of the network's bearing stride, and nearly so for
-other rolls (training rolls the images at random so that it learns the rest). Checkpoints carry the config
+pooling step along it keeps the period, and the head pools over the bearing; before all that, the image is
+rolled to a canonical bearing computed from its own content (``canonical_roll``). The descriptor is therefore
+unchanged, exactly, when the image is rolled by any number of columns: a scan's heading does not matter. Checkpoints carry the config
 and a format version, so that inference rebuilds the model without the training code.
 """
 
@@ -41,11 +41,26 @@ class EncoderConfig:
 
 
 def _mean_pool(x: torch.Tensor, k: tuple[int, int]) -> torch.Tensor:
-    """Average over non-overlapping (kh, kw) cells: avg_pool2d, as a depthwise strided convolution with
-    constant weights, which runs several times faster than avg_pool2d or a reshaped mean on the CPU."""
+    """Average over non-overlapping (kh, kw) cells, as a depthwise strided convolution with constant
+    weights (several times faster than avg_pool2d on the CPU)."""
     c = x.shape[1]
     w = torch.full((c, 1, *k), 1.0 / (k[0] * k[1]), dtype=x.dtype, device=x.device)
     return F.conv2d(x, w, stride=k, groups=c)
+
+
+def canonical_roll(x: torch.Tensor) -> torch.Tensor:
+    """Each image rolled along the bearing so that the first harmonic of its column profile has phase 0.
+
+    Rolling an image by s columns turns that phase by exactly 2 pi s / W, so every roll of an image gives
+    the same canonical image: what follows is invariant to the heading, exactly. (B, C, H, W) -> same.
+    """
+    b, w = x.shape[0], x.shape[3]
+    profile = x.sum(dim=(1, 2)).double()  # (B, W)
+    t = torch.arange(w, dtype=torch.float64, device=x.device) * (2 * torch.pi / w)
+    phase = torch.atan2(-(profile * torch.sin(t)).sum(dim=1), (profile * torch.cos(t)).sum(dim=1))
+    shift = torch.round(phase * (w / (2 * torch.pi))).long() % w  # (B,)
+    idx = (torch.arange(w, device=x.device)[None, :] - shift[:, None]) % w  # out[t] = x[t - shift]
+    return torch.gather(x, 3, idx[:, None, None, :].expand(b, x.shape[1], x.shape[2], w))
 
 
 class CircularConv(nn.Module):
@@ -90,6 +105,7 @@ class IrisEncoder(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         b = x.shape[0]
         assert x.shape[1:] == (1, self.config.rows, self.config.cols), x.shape  # (B, 1, 80, 360)
+        x = canonical_roll(x)  # the heading no longer matters
         x = _mean_pool(x, self.config.stem_pool)  # (B, 1, 20, 90): occupancy density
         for stage, pool in zip(self.stages, self.config.pools, strict=True):
             x = stage(x)
