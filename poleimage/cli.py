@@ -517,6 +517,28 @@ def _retrieval_table(rep: object) -> None:
     out.print(table)
 
 
+@bench_app.command("encode")
+def bench_encode(
+    data: Annotated[Path, typer.Option("--data", help="a KITTI-layout folder or simulated data set")],
+    model: Annotated[Path | None, typer.Option(help="checkpoint (default: the bundled model)")] = None,
+    scans: Annotated[int, typer.Option(min=1, help="scans to time, spread over the data")] = 50,
+    json_path: Annotated[Path | None, typer.Option("--json", help="write the timings as JSON")] = None,
+) -> None:
+    """Time the Pole-Images and descriptors of the poles of one scan, on one thread."""
+    from poleimage.evaluation.speed import bench_encode_scans
+    from poleimage.sim import load_dataset
+
+    _writable_file(json_path, "--json")
+    with _errors(), _progress("timing scans") as update:
+        res = bench_encode_scans(load_dataset(data), None if model is None else str(model), scans, update)
+    out.print(
+        f"encode: median {res['encode_median_ms']:.1f} ms, p90 {res['encode_p90_ms']:.1f} ms per scan "
+        f"({res['median_poles']:.0f} poles, at most {res['max_poles']}); "
+        f"images {res['image_median_ms']:.1f} ms; {res['parameters']} parameters"
+    )
+    _write_json(json_path, res)
+
+
 @app.command()
 def serve(
     host: Annotated[str, typer.Option(help="interface to listen on")] = "127.0.0.1",

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+import torch
 from pydantic import BaseModel, ConfigDict, Field
 from scipy import fft as sp_fft
 
@@ -84,15 +85,17 @@ def iris_codes(images: npt.ArrayLike, config: IrisConfig | None = None) -> IrisC
     return IrisCode(bits=bits, valid=valid)
 
 
-def _spectra(code: IrisCode, first: Bool, second: Bool) -> npt.NDArray[np.complex64]:
-    """(M, 2, K, F) spectra along the bearing of two bit planes of each code, K = channels x rows."""
+def _spectra(code: IrisCode) -> torch.Tensor:
+    """(F, M * 2, K) spectra along the bearing of the planes (bits & valid, valid) of each code,
+    K = channels x rows; frequency first, for batched products."""
     m, c, r, t = code.bits.shape
-    planes = np.stack([first, second], axis=1).reshape(m, 2, c * r, t).astype(np.float32)
-    return np.asarray(sp_fft.rfft(planes, axis=3), dtype=np.complex64)
+    planes = np.stack([code.bits & code.valid, code.valid], axis=1).reshape(m * 2, c * r, t)
+    spec = torch.fft.rfft(torch.from_numpy(planes.astype(np.float32)), dim=2)  # (M * 2, K, F)
+    return spec.permute(2, 0, 1).contiguous()
 
 
 def iris_distances(
-    query: IrisCode, db: IrisCode, config: IrisConfig | None = None, chunk: int = 64
+    query: IrisCode, db: IrisCode, config: IrisConfig | None = None, chunk: int = 128
 ) -> npt.NDArray[np.float64]:
     """(Q, D) LiDAR-Iris distances in [0, 1]: the fraction of differing valid bits, at the best shift.
 
@@ -107,23 +110,20 @@ def iris_distances(
     # planes: A1 = bits & valid, A0 = valid; at shift s, with B likewise:
     #   valid in both  n(s) = corr(A0, B0)
     #   differing      d(s) = corr(A1, B0) + corr(A0, B1) - 2 corr(A1, B1)
-    fq = _spectra(query, query.bits & query.valid, query.valid)  # (Q, 2, K, F)
-    out = np.ones((len(query.bits), len(db.bits)))
-    for d0 in range(0, len(db.bits), chunk):
-        part = db[d0 : d0 + chunk]
-        fd = np.conj(_spectra(part, part.bits & part.valid, part.valid))  # (D, 2, K, F)
-        nd = len(part.bits)
-        fdm = fd.transpose(3, 2, 0, 1).reshape(fd.shape[3], fd.shape[2], nd * 2)  # (F, K, D*2)
-        for q0 in range(0, len(query.bits), chunk):
-            fqc = fq[q0 : q0 + chunk]
-            nq = len(fqc)
-            fqm = fqc.transpose(3, 0, 1, 2).reshape(fqc.shape[3], nq * 2, fqc.shape[2])  # (F, Q*2, K)
-            prod = np.matmul(fqm, fdm)  # (F, Q*2, D*2)
-            corr = sp_fft.irfft(prod, n=cols, axis=0).reshape(cols, nq, 2, nd, 2)  # (T, Q, a, D, b)
-            # a: 0 = A1, 1 = A0; b: 0 = B1, 1 = B0
-            n = corr[:, :, 1, :, 1]
-            diff = corr[:, :, 0, :, 1] + corr[:, :, 1, :, 0] - 2 * corr[:, :, 0, :, 0]
-            with np.errstate(invalid="ignore", divide="ignore"):
-                hd = np.where(n > 0.5, np.clip(diff, 0, None) / n, 1.0)
-            out[q0 : q0 + nq, d0 : d0 + nd] = hd.min(axis=0)
+    out = np.ones((len(query), len(db)))
+    with torch.inference_mode():
+        fq_all = _spectra(query)  # (F, Q * 2, K)
+        for d0 in range(0, len(db), chunk):
+            fd = _spectra(db[d0 : d0 + chunk]).conj().transpose(1, 2)  # (F, K, D * 2)
+            nd = fd.shape[2] // 2
+            for q0 in range(0, len(query), chunk):
+                fq = fq_all[:, 2 * q0 : 2 * (q0 + chunk)]
+                nq = fq.shape[1] // 2
+                prod = torch.bmm(fq, fd)  # (F, Q * 2, D * 2)
+                corr = torch.fft.irfft(prod, n=cols, dim=0).reshape(cols, nq, 2, nd, 2)  # (T, Q, a, D, b)
+                # a: 0 = A1, 1 = A0; b: 0 = B1, 1 = B0
+                n = corr[:, :, 1, :, 1]
+                diff = corr[:, :, 0, :, 1] + corr[:, :, 1, :, 0] - 2 * corr[:, :, 0, :, 0]
+                hd = torch.where(n > 0.5, diff.clamp(min=0) / n.clamp(min=0.5), torch.ones_like(n))
+                out[q0 : q0 + nq, d0 : d0 + nd] = hd.amin(dim=0).double().numpy()
     return out

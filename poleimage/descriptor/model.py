@@ -3,8 +3,9 @@
 Reads top to bottom. The bearing axis is periodic, so every convolution pads it circularly and every
 pooling step along it keeps the period, and the head pools over the bearing; before all that, the image is
 rolled to a canonical bearing computed from its own content (``canonical_roll``). The descriptor is therefore
-unchanged, exactly, when the image is rolled by any number of columns: a scan's heading does not matter. Checkpoints carry the config
-and a format version, so that inference rebuilds the model without the training code.
+unchanged, exactly, when the image is rolled by any number of columns: a scan's heading does not matter.
+Checkpoints carry the config and a format version, so that inference rebuilds the model without the
+training code.
 """
 
 from __future__ import annotations

@@ -79,3 +79,50 @@ def bench_detect_scans(
         "p90_ms": float(np.percentile(ms, 90)),
         "median_points": float(np.median(points)),
     }
+
+
+def bench_encode_scans(
+    ds: Dataset,
+    model: str | None = None,
+    n_scans: int = 50,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, float | int | str]:
+    """Time the Pole-Images and the encoding of every pole detected in each of ``n_scans`` scans, on one
+    thread (``model``: a checkpoint, or the bundled default); returns milliseconds per scan."""
+    import torch
+
+    from poleimage.descriptor.encoder import Encoder
+    from poleimage.descriptor.image import pole_image
+    from poleimage.detection import detect_poles
+
+    torch.set_num_threads(1)
+    enc = Encoder.load(model)
+    jobs = [(s, i) for s in ds.sessions for i in range(len(s))]
+    step = max(1, len(jobs) // n_scans)
+    clouds = [jobs[k][0].scan(jobs[k][1]).points for k in range(0, len(jobs), step)][:n_scans]
+    dets = [detect_poles(c) for c in clouds]
+    enc.encode(np.zeros((4, enc.config.rows, enc.config.cols), np.uint8))  # warm-up
+    t_img, t_enc, counts = [], [], []
+    for k, (pts, poles) in enumerate(zip(clouds, dets, strict=True)):
+        t0 = time.perf_counter()
+        images = np.stack([pole_image(pts, p) for p in poles]) if poles else np.zeros((0, 80, 360), np.uint8)
+        t1 = time.perf_counter()
+        if len(images):
+            enc.encode(images)
+        t2 = time.perf_counter()
+        t_img.append(t1 - t0)
+        t_enc.append(t2 - t1)
+        counts.append(len(poles))
+        if progress is not None:
+            progress(k + 1, len(clouds))
+    return {
+        "data": str(ds.root),
+        "model": enc.version,
+        "scans": len(clouds),
+        "median_poles": float(np.median(counts)),
+        "max_poles": int(max(counts)),
+        "image_median_ms": float(np.median(t_img) * 1000),
+        "encode_median_ms": float(np.median(t_enc) * 1000),
+        "encode_p90_ms": float(np.percentile(t_enc, 90) * 1000),
+        "parameters": enc.model.n_params(),
+    }

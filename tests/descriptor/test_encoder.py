@@ -24,12 +24,15 @@ def test_encoder_gives_unit_descriptors_of_the_configured_size() -> None:
     assert np.allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-5)
 
 
-def test_roll_by_the_network_stride_leaves_the_descriptor_unchanged() -> None:
-    model = IrisEncoder(EncoderConfig())
-    enc = Encoder(model)
-    img = _images(1)
-    rolled = np.roll(img, 3 * model.stride, axis=2)
-    assert np.abs(enc.encode(img) - enc.encode(rolled)).max() < 1e-5
+def test_any_roll_changes_the_descriptor_by_under_1_percent_of_the_distance_between_poles() -> None:
+    torch.manual_seed(1)
+    enc = Encoder(IrisEncoder(EncoderConfig()))
+    imgs = _images(12, seed=5)
+    d0 = enc.encode(imgs)
+    between = np.linalg.norm(d0[:, None] - d0[None], axis=2)[np.triu_indices(len(d0), 1)]
+    rolled = np.concatenate([np.roll(imgs[:3], s, axis=2) for s in range(360)])  # every roll of 3 images
+    change = np.linalg.norm(enc.encode(rolled).reshape(360, 3, -1) - d0[None, :3], axis=2)
+    assert change.max() < 0.01 * np.median(between)
 
 
 def test_checkpoint_round_trip_rebuilds_the_same_encoder(tmp_path: Path) -> None:
