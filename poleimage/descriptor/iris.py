@@ -91,7 +91,8 @@ def _spectra(code: IrisCode) -> torch.Tensor:
     m, c, r, t = code.bits.shape
     planes = np.stack([code.bits & code.valid, code.valid], axis=1).reshape(m * 2, c * r, t)
     spec = torch.fft.rfft(torch.from_numpy(planes.astype(np.float32)), dim=2)  # (M * 2, K, F)
-    return spec.permute(2, 0, 1).contiguous()
+    out: torch.Tensor = spec.permute(2, 0, 1).contiguous()
+    return out
 
 
 def iris_distances(
