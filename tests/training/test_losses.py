@@ -40,7 +40,7 @@ def test_siamese_bce_on_one_positive_and_one_negative() -> None:
     loss = SiameseBCE(scale=2.0, bias=-1.0)
     torch.manual_seed(0)
     value = loss(z, labels).item()
-    # one positive pair (cos 1): -log sigmoid(2 - 1); one negative drawn from two (cos 0 both): -log(1 - sigmoid(-1))
+    # one positive pair (cos 1): -log sigmoid(2 - 1); one of two negatives (cos 0): -log(1 - sigmoid(-1))
     sig = lambda x: 1 / (1 + math.exp(-x))  # noqa: E731
     expected = (-math.log(sig(1.0)) - math.log(1 - sig(-1.0))) / 2
     assert value == pytest.approx(expected, rel=1e-6)
