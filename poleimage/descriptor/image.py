@@ -64,7 +64,9 @@ def local_points(
     pts = np.asarray(points)
     if pts.ndim != 2 or pts.shape[1] < 3:
         raise PoleImageError(f"points must be (N, >=3), got {pts.shape}")
-    rel = np.asarray(pts[:, :3], dtype=np.float64) - np.array([anchor.x, anchor.y, anchor.z])
+    # a box test on the raw columns first: one scan has 10^5 returns, a pole's surroundings 10^3
+    near = (np.abs(pts[:, 0] - anchor.x) < cfg.radius_m) & (np.abs(pts[:, 1] - anchor.y) < cfg.radius_m)
+    rel = np.asarray(pts[near, :3], dtype=np.float64) - np.array([anchor.x, anchor.y, anchor.z])
     r = np.hypot(rel[:, 0], rel[:, 1])
     keep = (
         (r < cfg.radius_m)
