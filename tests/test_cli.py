@@ -112,3 +112,48 @@ def test_detect_and_eval_detection_on_a_tiny_data_set(tmp_path: Path) -> None:
 
     expected = sum(len(range(0, len(s), 3)) for s in load_dataset(tmp_path / "d").sessions)
     assert rep["simulated"] and rep["scans"] == expected and rep["overall"]["gt_poles"] > 0
+
+
+def test_train_resume_and_eval_retrieval_on_the_small_town(small_dataset, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    import json
+
+    obs = tmp_path / "obs.npz"
+    res = runner.invoke(app, ["collect", "--data", str(small_dataset.root), "--out", str(obs)])
+    assert res.exit_code == 0, res.output
+    run = tmp_path / "run"
+    args = ["train", "--obs", str(obs), "--out", str(run), "--epochs", "1", "--batch-tracks", "16"]
+    assert runner.invoke(app, args).exit_code == 0
+    res = runner.invoke(app, [*args[:-2], "--batch-tracks", "8", "--resume"])
+    assert res.exit_code == 2 and "another config" in res.output  # another run's checkpoint
+    res = runner.invoke(
+        app,
+        [*args[:-4], "--epochs", "2", "--batch-tracks", "16", "--resume", "--json", str(tmp_path / "m.json")],
+    )
+    assert res.exit_code == 0, res.output
+    from poleimage.descriptor.encoder import read_checkpoint
+
+    history = read_checkpoint(run / "last.pt")["history"]
+    assert [h["epoch"] for h in history] == [1, 2]  # epoch 1 from the first run, then one more
+    out = tmp_path / "r.json"
+    res = runner.invoke(
+        app,
+        [
+            "eval",
+            "retrieval",
+            "--obs",
+            str(obs),
+            "--model",
+            f"mine={run / 'best.pt'}",
+            "--no-iris",
+            "--protocol",
+            "pass",
+            "--json",
+            str(out),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    rep = json.loads(out.read_text())[0]
+    assert rep["protocol"] == "pass" and set(rep["overall"]) == {"mine"}
+    assert 0.0 <= rep["overall"]["mine"]["recall@1"] <= rep["overall"]["mine"]["recall@10"] <= 1.0
+    res = runner.invoke(app, ["eval", "retrieval", "--obs", str(obs), "--protocol", "sideways"])
+    assert res.exit_code == 2 and "--protocol" in res.output

@@ -207,7 +207,8 @@ def train(
     progress: Callable[[int, int, dict[str, float]], None] | None = None,
 ) -> dict[str, Any]:
     """Train an encoder on ``obs``; writes ``last.pt`` and ``best.pt`` in ``out_dir``; returns the best
-    checkpoint dict. ``resume`` continues from ``out_dir/last.pt`` (same configs)."""
+    checkpoint dict. ``resume`` continues from ``out_dir/last.pt`` (the same config; more epochs may be
+    asked for)."""
     cfg = config or TrainConfig()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -223,7 +224,8 @@ def train(
     best: dict[str, Any] | None = None
     if resume and (out / "last.pt").exists():
         ckpt = read_checkpoint(out / "last.pt")
-        if ckpt["training"] != cfg.model_dump(mode="json"):
+        same = {k: v for k, v in ckpt["training"].items() if k != "epochs"}
+        if same != cfg.model_dump(mode="json", exclude={"epochs"}):
             raise TrainingError(f"{out / 'last.pt'} was trained with another config: cannot resume")
         model.load_state_dict(ckpt["state_dict"])
         loss_fn.load_state_dict(ckpt["loss_state"])

@@ -1,0 +1,1 @@
+"""The Pole-Image, the handcrafted LiDAR-Iris baseline and the learned IrisEncoder."""
