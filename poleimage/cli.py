@@ -408,6 +408,7 @@ def train(
     hard_negatives: Annotated[bool, typer.Option(help="batches of look-alike tracks")] = False,
     link_sessions: Annotated[bool, typer.Option(help="one label for tracks at one place")] = False,
     seed: Annotated[int, typer.Option()] = 0,
+    channels: Annotated[str | None, typer.Option(help="encoder channels per stage, e.g. 12,24,48")] = None,
     every: Annotated[int, typer.Option(min=1, help="with --data: use every k-th scan")] = 1,
     resume: Annotated[bool, typer.Option(help="continue from OUT/last.pt")] = False,
     json_path: Annotated[
@@ -415,6 +416,7 @@ def train(
     ] = None,
 ) -> None:
     """Train the IrisEncoder on poles tracked without labels; checkpoints each epoch, resumable."""
+    from poleimage.descriptor.model import EncoderConfig, IrisEncoder
     from poleimage.training.trainer import TrainConfig
     from poleimage.training.trainer import train as run_training
 
@@ -428,11 +430,20 @@ def train(
         link_sessions=link_sessions,
         seed=seed,
     )
+    model_config = EncoderConfig()
+    if channels is not None:
+        try:
+            model_config = EncoderConfig(channels=tuple(int(c) for c in channels.split(",")))
+            IrisEncoder(model_config)
+        except (ValueError, AssertionError):
+            _fail(f"--channels must be {len(model_config.pools)} positive integers, not {channels!r}")
     with _errors():
         out_dir.mkdir(parents=True, exist_ok=True)
         obs = _observations(data, obs_path or out_dir / "observations.npz", every)
         with _progress("training") as update:
-            best = run_training(obs, out_dir, cfg, resume=resume, progress=lambda d, t, _m: update(d, t))
+            best = run_training(
+                obs, out_dir, cfg, model_config, resume=resume, progress=lambda d, t, _m: update(d, t)
+            )
     h = best["history"]
     out.print(
         f"best epoch {best['epoch']} of {len(h)}: validation Recall@1 {best['metrics']['val_recall1']:.3f}, "

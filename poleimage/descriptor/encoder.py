@@ -7,6 +7,7 @@ model bundled with the package.
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import logging
 from importlib import resources
@@ -67,13 +68,14 @@ class Encoder:
     """Pole-Images to descriptors with a trained IrisEncoder, on the CPU, without gradients."""
 
     def __init__(self, model: IrisEncoder, meta: dict[str, Any] | None = None, name: str = "") -> None:
-        self.model = model.eval()
         self.meta = meta or {}
         digest = hashlib.sha256()
         for k, v in sorted(model.state_dict().items()):
             digest.update(k.encode())
             digest.update(v.detach().cpu().numpy().tobytes())
         self.version = f"{name or 'iris-encoder'}-{digest.hexdigest()[:12]}"
+        # a copy with the batch norms folded in: the caller's model is left as it was
+        self.model = copy.deepcopy(model).eval().fuse_for_inference()
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> Encoder:

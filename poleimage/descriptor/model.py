@@ -70,7 +70,7 @@ class CircularConv(nn.Module):
     def __init__(self, c_in: int, c_out: int) -> None:
         super().__init__()
         self.conv = nn.Conv2d(c_in, c_out, kernel_size=3, padding=0, bias=False)
-        self.norm = nn.BatchNorm2d(c_out)
+        self.norm: nn.Module = nn.BatchNorm2d(c_out)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = F.pad(x, (1, 1, 0, 0), mode="circular")
@@ -116,6 +116,16 @@ class IrisEncoder(nn.Module):
         x = torch.cat([x.mean(dim=3), x.amax(dim=3)], dim=1)  # (B, 2C, H')
         x = self.head(x.reshape(b, -1))  # (B, dim)
         return F.normalize(x, dim=1)
+
+    def fuse_for_inference(self) -> IrisEncoder:
+        """Fold each batch norm into its convolution (eval only: the same outputs, fewer operations)."""
+        assert not self.training, "fuse in eval mode"
+        for stage in self.stages:
+            assert isinstance(stage, CircularConv)
+            if isinstance(stage.norm, nn.BatchNorm2d):
+                stage.conv = torch.nn.utils.fusion.fuse_conv_bn_eval(stage.conv, stage.norm)
+                stage.norm = nn.Identity()
+        return self
 
     def n_params(self) -> int:
         return sum(p.numel() for p in self.parameters())
