@@ -23,7 +23,7 @@ class EncoderConfig:
     cols: int = 360  # bearing columns of the input image
     # the input's occupancy averaged over (height, bearing) cells first: (80, 360) -> (20, 90), 20 cm x 4 deg
     stem_pool: tuple[int, int] = (4, 4)
-    channels: tuple[int, ...] = (16, 32, 64)  # per stage
+    channels: tuple[int, ...] = (12, 24, 48)  # per stage
     # pooling after each stage, (height, bearing); the bearing pools must divide its length
     pools: tuple[tuple[int, int], ...] = ((2, 2), (2, 1), (1, 1))
     dim: int = 128  # descriptor size

@@ -101,7 +101,10 @@ def bench_encode_scans(
     step = max(1, len(jobs) // n_scans)
     clouds = [jobs[k][0].scan(jobs[k][1]).points for k in range(0, len(jobs), step)][:n_scans]
     dets = [detect_poles(c) for c in clouds]
-    enc.encode(np.zeros((4, enc.config.rows, enc.config.cols), np.uint8))  # warm-up
+    # warm-up: one encoding per batch size, as a running service has done after its first minutes (oneDNN
+    # prepares its kernels once per input shape)
+    for n in sorted({len(d) for d in dets} - {0}):
+        enc.encode(np.zeros((n, enc.config.rows, enc.config.cols), np.uint8))
     t_img, t_enc, counts = [], [], []
     for k, (pts, poles) in enumerate(zip(clouds, dets, strict=True)):
         t0 = time.perf_counter()
