@@ -12,7 +12,8 @@ Three pairings of views:
 Within-session protocol (real KITTI samples, one drive): the database holds the first observation of each
 pole, the queries are its later observations taken ``min_travel_m`` or more further on.
 
-Learned descriptors are ranked by L2 distance; the handcrafted IRIS baseline by its own distance.
+Learned descriptors are ranked by L2 distance; the handcrafted IRIS baseline by its own distance. Entries
+exactly as near as the true one rank before it.
 """
 
 from __future__ import annotations
@@ -213,7 +214,9 @@ def evaluate_retrieval(
             progress(name)
         d = distances(method, rs.q_images, rs.db_images) if len(true) else np.zeros((0, len(col)))
         d_true = d[np.arange(len(true)), true]
-        ranks = 1 + (d < d_true[:, None]).sum(axis=1)
+        # ties count against the query: an entry as near as the true one ranks before it (two empty images
+        # have the same descriptor, and must not count as found)
+        ranks = (d <= d_true[:, None]).sum(axis=1)
         rep.overall[name] = Ranks([int(r) for r in ranks])
         if np.isfinite(rs.q_range).any():
             rep.by_range[name] = {}
