@@ -41,3 +41,11 @@ def test_bundled_encoder_beats_iris_across_sessions(small_dataset: Dataset) -> N
     # measured: CL R@1 0.34, MRR 0.51; IRIS R@1 0.13, MRR 0.26 (99 queries, 36 poles)
     assert cl.recall(1) >= iris.recall(1) + 0.15
     assert cl.mrr >= iris.mrr + 0.15
+
+
+def test_ties_count_against_the_query() -> None:
+    rng = np.random.default_rng(1)
+    db = (rng.random((3, 80, 360)) < 0.03).astype(np.uint8)
+    q = np.zeros((1, 80, 360), np.uint8)  # an empty image is at distance 1 from everything
+    rs = RetrievalSet("t", db, np.array([1, 2, 3]), q, np.array([2]), np.full(1, 3.0, np.float32))
+    assert evaluate_retrieval(rs, {"IRIS": "iris"}).overall["IRIS"].ranks == [3]
