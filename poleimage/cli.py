@@ -398,7 +398,9 @@ class LossChoice(StrEnum):
 def train(
     out_dir: Annotated[Path, typer.Option("--out", help="run folder: last.pt, best.pt, observations")],
     data: Annotated[Path | None, typer.Option("--data", help="data set to track poles in")] = None,
-    obs_path: Annotated[Path | None, typer.Option("--obs", help="observations file (from collect)")] = None,
+    obs_path: Annotated[
+        list[Path] | None, typer.Option("--obs", help="observations file(s) (from collect), repeatable")
+    ] = None,
     loss: Annotated[LossChoice, typer.Option(help="contrastive (NT-Xent) or supervised (siamese)")] = (
         LossChoice.contrastive
     ),
@@ -439,7 +441,12 @@ def train(
             _fail(f"--channels must be {len(model_config.pools)} positive integers, not {channels!r}")
     with _errors():
         out_dir.mkdir(parents=True, exist_ok=True)
-        obs = _observations(data, obs_path or out_dir / "observations.npz", every)
+        if obs_path and len(obs_path) > 1:
+            from poleimage.training.tracking import Observations
+
+            obs = Observations.concat([Observations.load(p) for p in obs_path])
+        else:
+            obs = _observations(data, obs_path[0] if obs_path else out_dir / "observations.npz", every)
         with _progress("training") as update:
             best = run_training(
                 obs, out_dir, cfg, model_config, resume=resume, progress=lambda d, t, _m: update(d, t)

@@ -72,6 +72,30 @@ class Observations:
     def n_tracks(self) -> int:
         return len(self.track_session)
 
+    @classmethod
+    def concat(cls, parts: list[Observations]) -> Observations:
+        """One set from several (cities or drives): track and session indices renumbered, and each part's
+        world moved 100 km from the previous one, so that places of different parts never coincide."""
+        if not parts:
+            raise DatasetError("nothing to concatenate")
+        t_off = np.cumsum([0] + [p.n_tracks for p in parts])[:-1]
+        s_off = np.cumsum([0] + [len(p.sessions) for p in parts])[:-1]
+        return cls(
+            sessions=[f"{p.source}:{s}" for p in parts for s in p.sessions],
+            obs_track=np.concatenate([p.obs_track + o for p, o in zip(parts, t_off, strict=True)]),
+            obs_session=np.concatenate([p.obs_session + o for p, o in zip(parts, s_off, strict=True)]),
+            obs_scan=np.concatenate([p.obs_scan for p in parts]),
+            obs_range=np.concatenate([p.obs_range for p in parts]),
+            obs_xy=np.concatenate([p.obs_xy + 1e5 * k for k, p in enumerate(parts)]),
+            obs_images=np.concatenate([p.obs_images for p in parts]),
+            track_session=np.concatenate([p.track_session + o for p, o in zip(parts, s_off, strict=True)]),
+            track_xy=np.concatenate([p.track_xy + 1e5 * k for k, p in enumerate(parts)]),
+            track_count=np.concatenate([p.track_count for p in parts]),
+            track_images=np.concatenate([p.track_images for p in parts]),
+            track_gt=np.concatenate([p.track_gt for p in parts]),
+            source=" + ".join(p.source for p in parts),
+        )
+
     def save(self, path: str | Path) -> None:
         """Write as a compressed .npz (images bit-packed)."""
         np.savez_compressed(

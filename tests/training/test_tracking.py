@@ -27,3 +27,12 @@ def test_tracks_follow_one_pole_each(small_dataset: Dataset, tmp_path: Path) -> 
     obs.save(tmp_path / "o.npz")
     back = Observations.load(tmp_path / "o.npz")
     assert np.array_equal(back.obs_images, obs.obs_images) and back.sessions == obs.sessions
+
+
+def test_concatenated_observations_keep_parts_apart(small_dataset: Dataset) -> None:
+    obs = collect(small_dataset, sessions=[0], every=4, workers=1)
+    both = Observations.concat([obs, obs])
+    assert len(both) == 2 * len(obs) and both.n_tracks == 2 * obs.n_tracks
+    assert np.array_equal(both.obs_track[len(obs) :], obs.obs_track + obs.n_tracks)
+    assert len(both.sessions) == 2 and both.track_session.max() == 1
+    assert np.abs(both.track_xy[obs.n_tracks :] - both.track_xy[: obs.n_tracks]).min() >= 1e5 - 1
