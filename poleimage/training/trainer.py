@@ -7,7 +7,9 @@ sessions, or a track broken in two), which the batch would otherwise call a nega
 training and validation is by place (tiles of ``tile_m``), so no pole is on both sides.
 
 Each epoch ends with a checkpoint (``last.pt``: weights, optimiser, epoch, history), from which ``train``
-resumes; the best epoch by validation Recall@1 is kept as ``best.pt``.
+resumes; the best epoch by validation Recall@1 within sessions is kept as ``best.pt``. Recall@1 across
+sessions (observations of the other sessions against the pass images of one, matched by place from the poses
+alone) is recorded beside it.
 """
 
 from __future__ import annotations
@@ -192,6 +194,37 @@ def validation_recall(
     return float(np.mean(np.argmin(d, axis=1) == np.arange(len(a_idx))))
 
 
+def cross_session_recall(
+    model: IrisEncoder, obs: Observations, tracks: npt.NDArray[np.int64], seed: int, radius_m: float = 1.0
+) -> float:
+    """Recall@1 across sessions among validation tracks, matched by place alone (the poses): one observation
+    of each track of the other sessions against the pass images of the session with the most tracks."""
+    if len(tracks) == 0:
+        return float("nan")
+    sess = obs.track_session[tracks]
+    s0 = int(np.bincount(sess).argmax())
+    db = tracks[sess == s0]
+    others = tracks[sess != s0]
+    if len(db) < 2 or len(others) == 0:
+        return float("nan")
+    tree = cKDTree(obs.track_xy[db])
+    dist, near = tree.query(obs.track_xy[others])
+    rng = np.random.default_rng(seed)
+    q_idx, truth = [], []
+    for t, d, k in zip(others, dist, near, strict=True):
+        o = np.flatnonzero(obs.obs_track == t)
+        if d < radius_m and len(o):
+            q_idx.append(int(rng.choice(o)))
+            truth.append(int(k))
+    if not q_idx:
+        return float("nan")
+    zq = embed(model, obs.obs_images[q_idx])
+    zd = embed(model, obs.track_images[db])
+    dm = np.linalg.norm(zq[:, None] - zd[None], axis=2)
+    true_d = dm[np.arange(len(truth)), truth]
+    return float(np.mean((dm <= true_d[:, None]).sum(axis=1) == 1))
+
+
 def _loss(cfg: TrainConfig) -> PairLoss:
     if cfg.loss == "contrastive":
         return NTXent(cfg.temperature)
@@ -259,12 +292,18 @@ def train(
             losses.append(float(loss.detach()))
             if progress is not None:
                 progress(epoch * len(batches) + k + 1, cfg.epochs * len(batches), {"loss": losses[-1]})
-        rec = validation_recall(model, obs, val_t, cfg.seed)
+        within = validation_recall(model, obs, val_t, cfg.seed)
+        cross = cross_session_recall(model, obs, val_t, cfg.seed)
+        # selecting by the cross-session figure instead picked epoch 17 of the default run, and did no
+        # better on the held-out city (README): it is recorded, the within-session figure selects
+        rec = within
         history.append(
             {
                 "epoch": epoch + 1,
                 "loss": float(np.mean(losses)),
                 "val_recall1": rec,
+                "val_within_recall1": within,
+                "val_cross_recall1": cross,
                 "seconds": time.perf_counter() - t0,
             }
         )
@@ -274,7 +313,12 @@ def train(
             "data": data,
             "history": history,
             "epoch": epoch + 1,
-            "metrics": {"val_recall1": rec, "loss": history[-1]["loss"]},
+            "metrics": {
+                "val_recall1": rec,
+                "val_within_recall1": within,
+                "val_cross_recall1": cross,
+                "loss": history[-1]["loss"],
+            },
         }
         ckpt = make_checkpoint(model, **meta)
         if best is None or not (
