@@ -557,6 +557,26 @@ def bench_encode(
     _write_json(json_path, res)
 
 
+@app.command("show-images")
+def show_images(
+    obs_path: Annotated[Path, typer.Option("--obs", help="observations file (from collect)")],
+    png: Annotated[Path, typer.Option("--out", help="PNG to write")],
+    poles: Annotated[int, typer.Option(min=1, help="poles to show")] = 4,
+    seed: Annotated[int, typer.Option()] = 0,
+) -> None:
+    """Draw Pole-Images of a few poles seen in two sessions: one scan and the pass image of each."""
+    from poleimage.descriptor.figures import draw_pole_images, track_gallery
+    from poleimage.training.tracking import Observations
+
+    _writable_file(png, "--out")
+    with _errors():
+        rows = track_gallery(Observations.load(obs_path), poles, seed)
+        if not rows:
+            _fail(f"{obs_path}: no pole is tracked in two sessions with ground truth")
+        draw_pole_images(rows, png)
+    out.print(f"wrote {png}")
+
+
 @app.command()
 def serve(
     host: Annotated[str, typer.Option(help="interface to listen on")] = "127.0.0.1",

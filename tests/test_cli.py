@@ -155,5 +155,10 @@ def test_train_resume_and_eval_retrieval_on_the_small_town(small_dataset, tmp_pa
     rep = json.loads(out.read_text())[0]
     assert rep["protocol"] == "pass" and set(rep["overall"]) == {"mine"}
     assert 0.0 <= rep["overall"]["mine"]["recall@1"] <= rep["overall"]["mine"]["recall@10"] <= 1.0
+    png = tmp_path / "images.png"
+    res = runner.invoke(app, ["show-images", "--obs", str(obs), "--out", str(png), "--poles", "2"])
+    assert res.exit_code == 0, res.output
+    with Image.open(png) as im:
+        assert im.width > 1000 and im.height > 200
     res = runner.invoke(app, ["eval", "retrieval", "--obs", str(obs), "--protocol", "sideways"])
     assert res.exit_code == 2 and "--protocol" in res.output
