@@ -65,7 +65,7 @@ class DetectionConfig(BaseModel):
         lt=0.5,
         description="a slice's depth: spread of its returns from this quantile to 1 - it",
     )
-    min_extent_m: float = Field(0.5, gt=0.0, description="vertical extent of the returns on the shaft")
+    min_extent_m: float = Field(0.4, gt=0.0, description="vertical extent of the returns on the shaft")
     merge_m: float = Field(0.6, gt=0.0, description="candidates closer than this are one pole")
 
 
