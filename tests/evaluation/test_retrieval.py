@@ -38,7 +38,7 @@ def test_bundled_encoder_beats_iris_across_sessions(small_dataset: Dataset) -> N
     assert len(rs.db_labels) > 30 and len(rs.q_labels) > 80
     rep = evaluate_retrieval(rs, {"IRIS": "iris", "CL": Encoder.load(None)})
     cl, iris = rep.overall["CL"], rep.overall["IRIS"]
-    # measured: CL R@1 0.34, MRR 0.51; IRIS R@1 0.13, MRR 0.26 (99 queries, 36 poles)
+    # measured: CL R@1 0.39, MRR 0.51; IRIS R@1 0.13, MRR 0.26 (99 queries, 36 poles)
     assert cl.recall(1) >= iris.recall(1) + 0.15
     assert cl.mrr >= iris.mrr + 0.15
 
