@@ -9,6 +9,7 @@ axis, counter-clockwise.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Protocol
 
 import numpy as np
@@ -98,3 +99,44 @@ def image_from_local(rel: npt.NDArray[np.float64], config: PoleImageConfig | Non
     row = np.clip(((rel[:, 2] - cfg.min_height_m) / cfg.row_m).astype(np.int64), 0, cfg.rows - 1)
     img[row, col] = 1
     return img
+
+
+def pole_images(
+    points: npt.ArrayLike,
+    anchors: Sequence[Anchor],
+    config: PoleImageConfig | None = None,
+    rotation: npt.NDArray[np.float64] | None = None,
+) -> npt.NDArray[np.uint8]:
+    """The Pole-Images of every anchor of one scan: (P, rows, cols) uint8, each as ``pole_image`` draws it.
+
+    rotation: optional (3, 3); the returns around each anchor are turned by it before they are drawn
+    (bearings in the world frame: the rotation of the scan's pose).
+    The points are binned once into cells as wide as the image's radius, so that each anchor looks at the
+    3 x 3 cells around it instead of the whole scan.
+    """
+    cfg = config or PoleImageConfig()
+    pts = np.asarray(points)
+    if pts.ndim != 2 or pts.shape[1] < 3:
+        raise PoleImageError(f"points must be (N, >=3), got {pts.shape}")
+    out = np.zeros((len(anchors), cfg.rows, cfg.cols), np.uint8)
+    if not anchors or len(pts) == 0:
+        return out
+    size = cfg.radius_m
+    lo = pts[:, :2].min(axis=0).astype(np.float64)
+    ij = ((pts[:, :2] - lo) / size).astype(np.int64)
+    n_i, n_j = int(ij[:, 0].max()) + 1, int(ij[:, 1].max()) + 1
+    key = ij[:, 0] * n_j + ij[:, 1]
+    # small integer keys sort by radix (linear time); a scan spans a few thousand cells
+    order = np.argsort(key.astype(np.int16) if n_i * n_j < 2**15 else key, kind="stable")
+    starts = np.searchsorted(key[order], np.arange(n_i * n_j + 1))
+    for k, a in enumerate(anchors):
+        ci, cj = int(np.floor((a.x - lo[0]) / size)), int(np.floor((a.y - lo[1]) / size))
+        parts = [
+            order[starts[i * n_j + j] : starts[i * n_j + j + 1]]
+            for i in range(max(ci - 1, 0), min(ci + 2, n_i))
+            for j in range(max(cj - 1, 0), min(cj + 2, n_j))
+        ]
+        if parts:
+            rel = local_points(pts[np.concatenate(parts)], a, cfg)
+            out[k] = image_from_local(rel if rotation is None else rel @ rotation.T, cfg)
+    return out

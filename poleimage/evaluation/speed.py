@@ -92,7 +92,7 @@ def bench_encode_scans(
     import torch
 
     from poleimage.descriptor.encoder import Encoder
-    from poleimage.descriptor.image import pole_image
+    from poleimage.descriptor.image import pole_images
     from poleimage.detection import detect_poles
 
     torch.set_num_threads(1)
@@ -108,7 +108,7 @@ def bench_encode_scans(
     t_img, t_enc, counts = [], [], []
     for k, (pts, poles) in enumerate(zip(clouds, dets, strict=True)):
         t0 = time.perf_counter()
-        images = np.stack([pole_image(pts, p) for p in poles]) if poles else np.zeros((0, 80, 360), np.uint8)
+        images = pole_images(pts, list(poles))
         t1 = time.perf_counter()
         if len(images):
             enc.encode(images)

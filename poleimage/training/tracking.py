@@ -21,7 +21,7 @@ import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.optimize import linear_sum_assignment
 
-from poleimage.descriptor.image import PoleImageConfig, image_from_local, local_points
+from poleimage.descriptor.image import PoleImageConfig, pole_images
 from poleimage.detection.poles import DetectionConfig, detect_poles
 from poleimage.errors import DatasetError
 from poleimage.sim.dataset import Dataset, SessionData
@@ -161,13 +161,8 @@ def observe_scan(
     """Detect the poles of one scan and draw their Pole-Images with world bearings."""
     poles = [p for p in detect_poles(points, cfg.detection) if p.range_m <= cfg.max_range_m]
     rot = pose[:3, :3]
-    rows, cols = cfg.image.rows, cfg.image.cols
-    images = np.zeros((len(poles), rows, cols), np.uint8)
-    xy = np.zeros((len(poles), 2))
-    for k, p in enumerate(poles):
-        rel = local_points(points, p, cfg.image)
-        images[k] = image_from_local(rel @ rot.T, cfg.image)  # bearings in the world frame
-        xy[k] = (rot @ np.array([p.x, p.y, p.z]) + pose[:3, 3])[:2]
+    images = pole_images(points, poles, cfg.image, rotation=rot)  # bearings in the world frame
+    xy = np.array([(rot @ np.array([p.x, p.y, p.z]) + pose[:3, 3])[:2] for p in poles]).reshape(-1, 2)
     return _ScanPoles(xy, np.array([p.range_m for p in poles], np.float32), images)
 
 

@@ -62,3 +62,18 @@ def test_turning_the_sensor_rolls_the_image() -> None:
 def test_bad_points_raise() -> None:
     with pytest.raises(PoleImageError):
         pole_image(np.zeros((5, 2), np.float32), POLE)
+
+
+def test_images_of_a_whole_scan_equal_the_images_one_by_one() -> None:
+    from poleimage.descriptor.image import pole_images
+
+    rng = np.random.default_rng(2)
+    pts = np.concatenate(
+        [rng.uniform([-40, -40, -1.7, 0], [40, 40, 2.5, 1], (20000, 4)), np.array([_at(10.0, 1.0, 1.0)])]
+    ).astype(np.float32)
+    poles = [POLE, Pole(-39.0, 39.5, -1.7, 2.0, 0.1, 1.0, 9), Pole(100.0, 0.0, -1.7, 2.0, 0.1, 1.0, 9)]
+    images = pole_images(pts, poles)
+    assert images.shape == (3, 80, 360)
+    for img, p in zip(images, poles, strict=True):
+        assert np.array_equal(img, pole_image(pts, p))
+    assert images[0].sum() > 0 and images[2].sum() == 0  # the third lies outside the scan
