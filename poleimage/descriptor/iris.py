@@ -95,9 +95,7 @@ def _spectra(code: IrisCode) -> torch.Tensor:
     return out
 
 
-def iris_distances(
-    query: IrisCode, db: IrisCode, config: IrisConfig | None = None, chunk: int = 128
-) -> npt.NDArray[np.float64]:
+def iris_distances(query: IrisCode, db: IrisCode, chunk: int = 128) -> npt.NDArray[np.float64]:
     """(Q, D) LiDAR-Iris distances in [0, 1]: the fraction of differing valid bits, at the best shift.
 
     LiDAR-Iris estimates the shift by phase correlation and then tries the columns around it (and half a
