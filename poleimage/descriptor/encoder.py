@@ -102,9 +102,4 @@ class Encoder:
         cfg = self.config
         if img.ndim != 3 or img.shape[1:] != (cfg.rows, cfg.cols):
             raise PoleImageError(f"images must be (M, {cfg.rows}, {cfg.cols}), got {img.shape}")
-        out = np.zeros((len(img), cfg.dim), np.float32)
-        with torch.inference_mode():
-            for k in range(0, len(img), batch):
-                x = torch.from_numpy(np.ascontiguousarray(img[k : k + batch], dtype=np.float32))[:, None]
-                out[k : k + batch] = self.model(x).numpy()
-        return out
+        return self.model.embed(img, batch)

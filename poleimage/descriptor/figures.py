@@ -68,7 +68,7 @@ def track_gallery(
         (s_a, t_a), (s_b, t_b) = sorted(by_pole[int(g)].items())[:2]
         panels = []
         for s, t in ((s_a, t_a), (s_b, t_b)):
-            o = np.flatnonzero(obs.obs_track == t)
+            o = obs.by_track[t]
             k = int(o[np.argmin(np.abs(obs.obs_range[o] - 8.0))])
             name = obs.sessions[s]
             panels.append((f"{name}, one scan at {obs.obs_range[k]:.0f} m", obs.obs_images[k]))

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+import numpy as np
+import numpy.typing as npt
 import torch
 from torch import nn
 from torch.nn import functional as F  # noqa: N812
@@ -126,6 +128,16 @@ class IrisEncoder(nn.Module):
                 stage.conv = torch.nn.utils.fusion.fuse_conv_bn_eval(stage.conv, stage.norm)
                 stage.norm = nn.Identity()
         return self
+
+    def embed(self, images: npt.NDArray[np.generic], batch: int = 256) -> npt.NDArray[np.float32]:
+        """Descriptors of (M, rows, cols) images (0/1, any numeric dtype), in batches, without gradients:
+        (M, dim) float32. The caller sets the mode (eval for inference)."""
+        out = np.zeros((len(images), self.config.dim), np.float32)
+        with torch.inference_mode():
+            for k in range(0, len(images), batch):
+                x = torch.from_numpy(np.ascontiguousarray(images[k : k + batch], dtype=np.float32))[:, None]
+                out[k : k + batch] = self(x).numpy()
+        return out
 
     def n_params(self) -> int:
         return sum(p.numel() for p in self.parameters())

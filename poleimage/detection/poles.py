@@ -269,8 +269,12 @@ class _RangeView:
         self.az = np.maximum.accumulate(az[keep])  # moves values by less than one bin
         self.rng = rng[order]
         elev = np.degrees(np.arctan2(xyz[keep, 2], self.rng))
-        # quarter-degree elevation rows, as indices into a table of rows (beams span -25..+3 degrees)
-        self.row = np.clip(np.round(elev * 4).astype(np.int32) + self.ROW0, 0, 2 * self.ROW0)
+        self.row = self._rows(elev)
+
+    @classmethod
+    def _rows(cls, elev_deg: npt.NDArray[np.floating]) -> npt.NDArray[np.int32]:
+        """Quarter-degree elevation rows, as indices into a table of rows (beams span -25..+3 degrees)."""
+        return np.clip(np.round(elev_deg * 4).astype(np.int32) + cls.ROW0, 0, 2 * cls.ROW0)
 
     def seen_through_slit(self, pole: Pole, shaft: F64, cfg: DetectionConfig) -> bool:
         """Whether the returns beside the pole, at its elevations, come mostly from things in front of it.
@@ -286,7 +290,7 @@ class _RangeView:
             return False
         elev = np.degrees(np.arctan2(shaft[:, 2], np.hypot(shaft[:, 0], shaft[:, 1])))
         rows = np.zeros(2 * self.ROW0 + 1, bool)
-        rows[np.clip(np.round(elev * 4).astype(np.int32) + self.ROW0, 0, 2 * self.ROW0)] = True
+        rows[self._rows(elev)] = True
         front = back = 0
         for lo, hi in ((az_c - half - far, az_c - half - near), (az_c + half + near, az_c + half + far)):
             a, b = np.searchsorted(self.az, np.array([lo, hi], dtype=np.float32))
@@ -327,10 +331,9 @@ def _refine(
     u = c / max(float(np.linalg.norm(c)), 1e-6)
     v = np.array([-u[1], u[0]])
     across = p[:, :2] @ v
-    lo, hi = _quantiles(across, (0.05, 0.95))
+    lo, hi, radius = _arc_width(across, cfg)
     if hi - lo > 2 * cfg.max_radius_m * 0.9:
         return None
-    radius = float(np.clip((hi - lo) / 2 + 0.01, 0.02, cfg.max_radius_m))
     # A pole's returns lie on its near half: no deeper along the line of sight than its radius. A wall
     # fragment seen edge-on (cut out by a shadow) is thin across but deep along. Measured slice by slice,
     # between quantiles: mixed returns at a pole's silhouette (between the pole and what lies behind it)
@@ -350,8 +353,7 @@ def _refine(
         on = narrow[np.clip(sl, 0, n_slices)]
         if on.sum() >= cfg.min_points:
             p, h, across = p[on], h[on], across[on]
-            lo, hi = _quantiles(across, (0.05, 0.95))
-            radius = float(np.clip((hi - lo) / 2 + 0.01, 0.02, cfg.max_radius_m))
+            lo, hi, radius = _arc_width(across, cfg)
     # Centroid of the visible half-arc lies 2r/pi in front of the axis (toward the sensor).
     mean = p[:, :2].mean(axis=0)
     axis = np.array([mean @ u + 2 * radius / np.pi, (lo + hi) / 2])
@@ -378,6 +380,12 @@ def _refine(
 
 
 I64 = npt.NDArray[np.int64]
+
+
+def _arc_width(across: F64, cfg: DetectionConfig) -> tuple[float, float, float]:
+    """The visible arc across the line of sight (its 5 % and 95 % quantiles) and the radius it gives."""
+    lo, hi = _quantiles(across, (0.05, 0.95))
+    return float(lo), float(hi), float(np.clip((hi - lo) / 2 + 0.01, 0.02, cfg.max_radius_m))
 
 
 def _slice_spread(x: F64, sl: I64, q: float) -> tuple[I64, I64, F64]:

@@ -91,12 +91,6 @@ class RetrievalReport:
         }
 
 
-def _track_obs(obs: Observations) -> dict[int, npt.NDArray[np.int64]]:
-    order = np.argsort(obs.obs_track, kind="stable")
-    starts = np.searchsorted(obs.obs_track[order], np.arange(obs.n_tracks + 1))
-    return {t: order[starts[t] : starts[t + 1]] for t in range(obs.n_tracks)}
-
-
 def cross_session_set(
     obs: Observations,
     protocol: Protocol = "scan-pass",
@@ -111,7 +105,7 @@ def cross_session_set(
     seen in many scans do not dominate.
     """
     rng = np.random.default_rng(seed)
-    of = _track_obs(obs)
+    of = obs.by_track
     # per (session, pole): its longest track
     best: dict[tuple[int, int], int] = {}
     for t in range(obs.n_tracks):

@@ -14,6 +14,7 @@ import logging
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -71,6 +72,13 @@ class Observations:
     @property
     def n_tracks(self) -> int:
         return len(self.track_session)
+
+    @cached_property
+    def by_track(self) -> list[npt.NDArray[np.int64]]:
+        """Per track, the indices of its observations, ascending."""
+        order = np.argsort(self.obs_track, kind="stable")
+        starts = np.searchsorted(self.obs_track[order], np.arange(self.n_tracks + 1))
+        return [order[starts[t] : starts[t + 1]] for t in range(self.n_tracks)]
 
     @classmethod
     def concat(cls, parts: list[Observations]) -> Observations:

@@ -92,9 +92,7 @@ class _Sampler:
         by_label: dict[int, list[int]] = {}
         for t in tracks:
             by_label.setdefault(int(self.label[t]), []).append(int(t))
-        order = np.argsort(obs.obs_track, kind="stable")
-        starts = np.searchsorted(obs.obs_track[order], np.arange(obs.n_tracks + 1))
-        self.obs_of = {int(t): order[starts[t] : starts[t + 1]] for t in tracks}
+        self.obs_of = {int(t): obs.by_track[int(t)] for t in tracks}
         # a unit of sampling: a label with its observations (pooled over its tracks)
         self.units = [
             (lab, np.concatenate([self.obs_of[t] for t in ts]), ts)
@@ -166,12 +164,9 @@ def embed(model: IrisEncoder, images: npt.NDArray[np.uint8], batch: int = 256) -
     """Descriptors of (M, rows, cols) images with the model in eval mode (restored afterwards)."""
     was = model.training
     model.eval()
-    out = []
-    with torch.inference_mode():
-        for k in range(0, len(images), batch):
-            out.append(model(torch.from_numpy(images[k : k + batch].astype(np.float32))[:, None]).numpy())
+    out = model.embed(images, batch)
     model.train(was)
-    return np.concatenate(out) if out else np.zeros((0, model.config.dim), np.float32)
+    return out
 
 
 def validation_recall(
@@ -181,7 +176,7 @@ def validation_recall(
     rng = np.random.default_rng(seed)
     a_idx, b_idx = [], []
     for t in tracks:
-        o = np.flatnonzero(obs.obs_track == t)
+        o = obs.by_track[int(t)]
         if len(o) >= 2:
             a, b = rng.choice(o, 2, replace=False)
             a_idx.append(a)
@@ -212,7 +207,7 @@ def cross_session_recall(
     rng = np.random.default_rng(seed)
     q_idx, truth = [], []
     for t, d, k in zip(others, dist, near, strict=True):
-        o = np.flatnonzero(obs.obs_track == t)
+        o = obs.by_track[int(t)]
         if d < radius_m and len(o):
             q_idx.append(int(rng.choice(o)))
             truth.append(int(k))

@@ -20,16 +20,10 @@ def test_simulated_small_town_floor(small_dataset: Dataset) -> None:
 
 
 @pytest.mark.real_data
-def test_real_kitti00_floor(real_data: Path) -> None:
-    rep = evaluate_detection(load_dataset(real_data / "kitti00"))
-    t = rep.overall
-    assert t.gt == 116
-    assert t.precision >= 0.90 and t.recall >= 0.60, t.to_json()
-
-
-@pytest.mark.real_data
-def test_real_kitti07_floor(real_data: Path) -> None:
-    rep = evaluate_detection(load_dataset(real_data / "kitti07"))
-    t = rep.overall
-    assert t.gt == 40
-    assert t.precision >= 0.65 and t.recall >= 0.45, t.to_json()
+@pytest.mark.parametrize(
+    ("folder", "gt", "precision", "recall"), [("kitti00", 116, 0.90, 0.60), ("kitti07", 40, 0.65, 0.45)]
+)
+def test_real_floor(real_data: Path, folder: str, gt: int, precision: float, recall: float) -> None:
+    t = evaluate_detection(load_dataset(real_data / folder)).overall
+    assert t.gt == gt
+    assert t.precision >= precision and t.recall >= recall, t.to_json()
