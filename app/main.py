@@ -1,17 +1,68 @@
-"""The FastAPI app factory. Nothing happens at import: the engine is built in the lifespan."""
+"""The FastAPI app factory. Nothing happens at import: the engine and the encoder are made in the lifespan."""
 
 from __future__ import annotations
 
-from collections.abc import AsyncIterator
+import logging
+import time
+from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
 
-from fastapi import FastAPI, Request
+from fastapi import FastAPI, Request, Response
 from fastapi.responses import JSONResponse
-from sqlalchemy import text
+from sqlalchemy.exc import OperationalError
+from sqlalchemy.orm import sessionmaker
 
 import poleimage
-from app.core.db import make_engine
+from app.admin.router import router as admin_router
+from app.changes.router import router as changes_router
+from app.core.db import make_engine, upgrade
+from app.core.errors import ServiceError, service_error_handler
+from app.core.models import EncoderVersion
 from app.core.settings import Settings, get_settings
+from app.core.state import ServiceState
+from app.maps.router import router as maps_router
+from app.ops.router import router as ops_router
+from app.poles.router import router as poles_router
+from app.scans.router import router as scans_router
+
+logger = logging.getLogger(__name__)
+
+
+def _open(cfg: Settings) -> ServiceState:
+    import torch
+
+    from poleimage.descriptor.encoder import Encoder
+    from poleimage.pipeline import ScanPipeline
+
+    if cfg.database_url is None:
+        cfg.data_dir.mkdir(parents=True, exist_ok=True)
+    url = cfg.resolved_database_url
+    engine = make_engine(url)
+    write_engine = make_engine(url, immediate=True) if url.startswith("sqlite") else engine
+    if cfg.migrate_on_start:
+        try:
+            upgrade(write_engine)
+        except OperationalError as e:  # the database may come up later; /readyz says so meanwhile
+            logger.warning("database not reachable at start, not migrated (%s)", type(e).__name__)
+    torch.set_num_threads(cfg.torch_threads)
+    encoder = Encoder.load(cfg.model_path)
+    state = ServiceState(
+        settings=cfg,
+        engine=engine,
+        sessions=sessionmaker(engine, expire_on_commit=False),
+        writes=sessionmaker(write_engine, expire_on_commit=False),
+        encoder=encoder,
+        pipeline=ScanPipeline(encoder),
+    )
+    try:
+        with state.writes() as db:
+            if db.get(EncoderVersion, encoder.version) is None:
+                meta = {k: v for k, v in encoder.meta.items() if isinstance(v, str | int | float)}
+                db.add(EncoderVersion(id=encoder.version, meta=meta))
+                db.commit()
+    except OperationalError as e:
+        logger.warning("database not reachable at start (%s); /readyz reports it", type(e).__name__)
+    return state
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -20,35 +71,54 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        if cfg.database_url is None:
-            cfg.data_dir.mkdir(parents=True, exist_ok=True)
-        engine = make_engine(cfg.resolved_database_url)
-        app.state.engine = engine
+        state = _open(cfg)
+        app.state.service = state
         try:
             yield
         finally:
-            engine.dispose()
+            state.engine.dispose()
+            state.writes.kw["bind"].dispose()
 
     app = FastAPI(
         title="poleimage",
         version=poleimage.__version__,
         summary="Map maintenance for LiDAR robot fleets with Pole-Image descriptors.",
+        description="Robots upload scans (`POST /v1/scans`); the service detects and identifies poles, "
+        "proposes map updates where their surroundings changed, and operators decide them. "
+        "Authenticate with `Authorization: Bearer <key>` (roles: robot, operator, admin).",
         lifespan=lifespan,
     )
+    app.add_exception_handler(ServiceError, service_error_handler)
 
-    @app.get("/healthz", tags=["ops"])
-    def healthz() -> dict[str, str]:
-        """Liveness: the process answers."""
-        return {"status": "ok", "version": poleimage.__version__}
+    @app.exception_handler(OperationalError)
+    async def _db_busy(_request: Request, exc: OperationalError) -> JSONResponse:
+        logger.warning("database error: %s", exc.orig)
+        return JSONResponse(
+            {"detail": "the database is busy or unreachable; retry"},
+            status_code=503,
+            headers={"Retry-After": "1"},
+        )
 
-    @app.get("/readyz", tags=["ops"])
-    def readyz(request: Request) -> JSONResponse:
-        """Readiness: the database answers a query."""
-        try:
-            with request.app.state.engine.connect() as conn:
-                conn.execute(text("SELECT 1"))
-        except Exception as exc:  # any driver error means not ready
-            return JSONResponse({"status": "unavailable", "detail": f"database: {type(exc).__name__}"}, 503)
-        return JSONResponse({"status": "ok"})
+    @app.middleware("http")
+    async def _limits_and_metrics(
+        request: Request, call_next: Callable[[Request], Awaitable[Response]]
+    ) -> Response:
+        length = request.headers.get("content-length")
+        if length is not None and length.isdigit() and int(length) > cfg.max_upload_bytes + 1_048_576:
+            return JSONResponse(
+                {"detail": f"request body of {length} bytes is over the limit of {cfg.max_upload_bytes}"},
+                status_code=413,
+            )
+        t0 = time.perf_counter()
+        response = await call_next(request)
+        route = request.scope.get("route")
+        path = getattr(route, "path", "unmatched")
+        state: ServiceState | None = getattr(request.app.state, "service", None)
+        if state is not None:
+            state.metrics.requests.labels(request.method, path, str(response.status_code)).inc()
+            state.metrics.latency.labels(path).observe(time.perf_counter() - t0)
+        return response
 
+    for r in (ops_router, scans_router, poles_router, changes_router, maps_router, admin_router):
+        app.include_router(r)
     return app

@@ -15,7 +15,17 @@ class Settings(BaseSettings):
     data_dir: Path = Field(Path("var"), description="where the embedded database and stored files live")
     database_url: str | None = Field(None, description="SQLAlchemy URL; default: SQLite file in data_dir")
     model_path: Path | None = Field(None, description="encoder checkpoint; default: the bundled model")
-    max_upload_bytes: int = Field(64 * 1024 * 1024, gt=0, description="largest scan file accepted")
+    migrate_on_start: bool = Field(True, description="run the migrations up to head when the service starts")
+    max_upload_bytes: int = Field(
+        64 * 1024 * 1024, gt=0, description="largest scan file accepted (413 beyond)"
+    )
+    max_points: int = Field(4_000_000, gt=0, description="most points a scan may hold")
+    min_points: int = Field(1_000, ge=1, description="fewest points a scan must hold")
+    torch_threads: int = Field(1, ge=1, description="threads the encoder uses per worker")
+    new_pole_observations: int = Field(3, ge=1, description="sightings before an unknown pole is proposed")
+    removal_misses: int = Field(6, ge=1, description="missed sightings in view before a removal is proposed")
+    removal_range_m: float = Field(12.0, gt=0.0, description="a map pole this close should be detected")
+    false_alarm_rate: float = Field(0.01, gt=0.0, lt=0.5, description="default target of a calibration")
 
     @field_validator("database_url", mode="before")
     @classmethod

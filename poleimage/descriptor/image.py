@@ -111,6 +111,19 @@ def pole_images(
 
     rotation: optional (3, 3); the returns around each anchor are turned by it before they are drawn
     (bearings in the world frame: the rotation of the scan's pose).
+    """
+    cfg = config or PoleImageConfig()
+    out = np.zeros((len(anchors), cfg.rows, cfg.cols), np.uint8)
+    for k, rel in enumerate(local_point_sets(points, anchors, cfg)):
+        out[k] = image_from_local(rel if rotation is None else rel @ rotation.T, cfg)
+    return out
+
+
+def local_point_sets(
+    points: npt.ArrayLike, anchors: Sequence[Anchor], config: PoleImageConfig | None = None
+) -> list[npt.NDArray[np.float64]]:
+    """``local_points`` of every anchor of one scan: one (M_k, 3) float64 array per anchor.
+
     The points are binned once into cells as wide as the image's radius, so that each anchor looks at the
     3 x 3 cells around it instead of the whole scan.
     """
@@ -118,9 +131,8 @@ def pole_images(
     pts = np.asarray(points)
     if pts.ndim != 2 or pts.shape[1] < 3:
         raise PoleImageError(f"points must be (N, >=3), got {pts.shape}")
-    out = np.zeros((len(anchors), cfg.rows, cfg.cols), np.uint8)
     if not anchors or len(pts) == 0:
-        return out
+        return [np.zeros((0, 3)) for _ in anchors]
     size = cfg.radius_m
     lo = pts[:, :2].min(axis=0).astype(np.float64)
     ij = ((pts[:, :2] - lo) / size).astype(np.int64)
@@ -129,14 +141,13 @@ def pole_images(
     # small integer keys sort by radix (linear time); a scan spans a few thousand cells
     order = np.argsort(key.astype(np.int16) if n_i * n_j < 2**15 else key, kind="stable")
     starts = np.searchsorted(key[order], np.arange(n_i * n_j + 1))
-    for k, a in enumerate(anchors):
+    out: list[npt.NDArray[np.float64]] = []
+    for a in anchors:
         ci, cj = int(np.floor((a.x - lo[0]) / size)), int(np.floor((a.y - lo[1]) / size))
         parts = [
             order[starts[i * n_j + j] : starts[i * n_j + j + 1]]
             for i in range(max(ci - 1, 0), min(ci + 2, n_i))
             for j in range(max(cj - 1, 0), min(cj + 2, n_j))
         ]
-        if parts:
-            rel = local_points(pts[np.concatenate(parts)], a, cfg)
-            out[k] = image_from_local(rel if rotation is None else rel @ rotation.T, cfg)
+        out.append(local_points(pts[np.concatenate(parts)], a, cfg) if parts else np.zeros((0, 3)))
     return out

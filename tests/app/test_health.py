@@ -10,7 +10,7 @@ def test_healthz_and_readyz_answer_on_embedded_sqlite(tmp_path: Path) -> None:
     app = create_app(Settings(data_dir=tmp_path))
     with TestClient(app) as client:
         assert client.get("/healthz").json()["status"] == "ok"
-        assert client.get("/readyz").json() == {"status": "ok"}
+        assert client.get("/readyz").json()["status"] == "ok"
         assert client.get("/openapi.json").status_code == 200
     assert (tmp_path / "poleimage.db").exists()
 

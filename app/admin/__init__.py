@@ -1,0 +1,1 @@
+"""Administration: API keys, calibration of drift thresholds, the audit log."""

@@ -1,0 +1,112 @@
+"""/v1/keys, /v1/calibrations, /v1/audit: administration."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Query
+from pydantic import BaseModel, Field
+from sqlalchemy import select
+
+from app.admin.service import audit, latest_calibration, run_calibration
+from app.core.deps import AdminDep, RobotDep, SessionDep, StateDep, WriteSessionDep
+from app.core.errors import NotFoundError
+from app.core.models import ApiKey, AuditEntry
+from app.core.security import create_key, revoke_key
+
+router = APIRouter(tags=["admin"])
+
+
+class KeyCreate(BaseModel):
+    name: str = Field(min_length=1, max_length=100)
+    role: Literal["robot", "operator", "admin"]
+
+
+class KeyPublic(BaseModel):
+    id: int
+    name: str
+    role: str
+    prefix: str
+    created_at: datetime
+    revoked_at: datetime | None
+
+
+class KeyCreated(KeyPublic):
+    key: str = Field(description="the key itself: shown this once, never stored")
+
+
+class CalibrationCreate(BaseModel):
+    false_alarm_rate: float | None = Field(None, gt=0.0, lt=0.5, description="default: the service's setting")
+
+
+class CalibrationPublic(BaseModel):
+    id: int
+    encoder_version: str
+    created_at: datetime
+    created_by: str
+    false_alarm_rate: float
+    observations: int
+    thresholds: dict[str, Any]
+
+
+class AuditPublic(BaseModel):
+    id: int
+    at: datetime
+    actor: str
+    action: str
+    target: str
+    detail: dict[str, Any]
+
+
+@router.post("/v1/keys", response_model=KeyCreated, status_code=201, tags=["admin"])
+def make_key(db: WriteSessionDep, who: AdminDep, body: KeyCreate) -> dict[str, Any]:
+    """Create an API key for a robot, an operator or an admin; the key is in this answer only."""
+    row, plain = create_key(db, body.name, body.role)
+    audit(db, who.name, "key-create", f"key:{row.id}", name=row.name, role=row.role)
+    db.commit()
+    return {**KeyPublic.model_validate(row, from_attributes=True).model_dump(), "key": plain}
+
+
+@router.get("/v1/keys", response_model=list[KeyPublic])
+def list_keys(db: SessionDep, _who: AdminDep) -> list[Any]:
+    """Every key (never the keys themselves)."""
+    return list(db.scalars(select(ApiKey).order_by(ApiKey.id)))
+
+
+@router.delete("/v1/keys/{key_id}", response_model=KeyPublic)
+def delete_key(db: WriteSessionDep, who: AdminDep, key_id: int) -> Any:
+    """Revoke a key: it stops working at once."""
+    row = revoke_key(db, key_id)
+    audit(db, who.name, "key-revoke", f"key:{row.id}", name=row.name)
+    db.commit()
+    return row
+
+
+@router.post("/v1/calibrations", response_model=CalibrationPublic, status_code=201)
+def calibrate_now(state: StateDep, db: WriteSessionDep, who: AdminDep, body: CalibrationCreate) -> Any:
+    """Calibrate drift thresholds from the observations of unchanged mapped poles, for the running encoder."""
+    far = body.false_alarm_rate or state.settings.false_alarm_rate
+    cal = run_calibration(db, state.encoder.version, who.name, far)
+    db.commit()
+    return cal
+
+
+@router.get("/v1/calibrations/latest", response_model=CalibrationPublic)
+def get_calibration(state: StateDep, db: SessionDep, _who: RobotDep) -> Any:
+    """The thresholds in force for the running encoder."""
+    cal = latest_calibration(db, state.encoder.version)
+    if cal is None:
+        raise NotFoundError(f"no calibration for encoder {state.encoder.version} yet: POST /v1/calibrations")
+    return cal
+
+
+@router.get("/v1/audit", response_model=list[AuditPublic])
+def list_audit(
+    db: SessionDep,
+    _who: AdminDep,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+    offset: Annotated[int, Query(ge=0)] = 0,
+) -> list[Any]:
+    """The audit log, newest first: decisions, calibrations, keys."""
+    return list(db.scalars(select(AuditEntry).order_by(AuditEntry.id.desc()).limit(limit).offset(offset)))

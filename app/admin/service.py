@@ -1,0 +1,85 @@
+"""API keys, calibration and the audit log."""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import numpy as np
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from app.core.blobs import unpack_vector
+from app.core.errors import BadInputError
+from app.core.models import AuditEntry, Calibration, Change, Observation, Pole, PoleState
+from poleimage.change import CalibrationConfig, CalibrationError, Thresholds, calibrate
+
+logger = logging.getLogger(__name__)
+
+
+def audit(db: Session, actor: str, action: str, target: str, **detail: Any) -> None:
+    db.add(AuditEntry(actor=actor, action=action, target=target, detail=detail))
+
+
+def latest_calibration(db: Session, encoder_version: str) -> Calibration | None:
+    return db.scalar(
+        select(Calibration)
+        .where(Calibration.encoder_version == encoder_version)
+        .order_by(Calibration.id.desc())
+        .limit(1)
+    )
+
+
+def latest_thresholds(db: Session, encoder_version: str) -> Thresholds | None:
+    cal = latest_calibration(db, encoder_version)
+    return None if cal is None else Thresholds.from_json(cal.thresholds)
+
+
+def unchanged_drifts(db: Session, encoder_version: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(drift, range, pole id) of every observation of a mapped pole against its current reference, for
+    poles with no change proposed or accepted since that reference: the observations of unchanged poles."""
+    touched = select(Change.pole_id).where(Change.status != "rejected", Change.kind != "new")
+    rows = db.execute(
+        select(Observation.descriptor, Observation.range_m, Observation.pole_id, PoleState.descriptor)
+        .join(Pole, Pole.id == Observation.pole_id)
+        .join(
+            PoleState,
+            (PoleState.pole_id == Pole.id) & PoleState.version_to.is_(None) & PoleState.present.is_(True),
+        )
+        .where(
+            Pole.status == "mapped",
+            Observation.encoder_version == encoder_version,
+            PoleState.encoder_version == encoder_version,
+            PoleState.descriptor.is_not(None),
+            Pole.id.not_in(touched),
+        )
+    ).all()
+    if not rows:
+        return np.zeros(0), np.zeros(0), np.zeros(0, np.int64)
+    obs = np.stack([unpack_vector(r[0]) for r in rows])
+    ref = np.stack([unpack_vector(r[3] or b"") for r in rows])
+    drift = np.linalg.norm(obs.astype(np.float64) - ref, axis=1)
+    return drift, np.array([r[1] for r in rows]), np.array([r[2] for r in rows], np.int64)
+
+
+def run_calibration(db: Session, encoder_version: str, actor: str, false_alarm_rate: float) -> Calibration:
+    """Thresholds for ``encoder_version`` from the observations of unchanged mapped poles (flushed)."""
+    drift, rng, ids = unchanged_drifts(db, encoder_version)
+    try:
+        th = calibrate(drift, rng, ids, CalibrationConfig(false_alarm_rate=false_alarm_rate))
+    except CalibrationError as e:
+        raise BadInputError(f"cannot calibrate: {e}") from e
+    cal = Calibration(
+        encoder_version=encoder_version,
+        created_by=actor,
+        false_alarm_rate=false_alarm_rate,
+        observations=th.observations,
+        thresholds=th.to_json(),
+    )
+    db.add(cal)
+    db.flush()
+    audit(db, actor, "calibrate", f"calibration:{cal.id}", overall=th.overall, observations=th.observations)
+    logger.info(
+        "calibrated %s: threshold %.4f from %d observations", encoder_version, th.overall, th.observations
+    )
+    return cal

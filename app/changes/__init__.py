@@ -1,0 +1,1 @@
+"""Change proposals (changed surroundings, new poles, removed poles) and operators' decisions."""

@@ -1,0 +1,245 @@
+"""/v1/changes: proposed map updates, their evidence, and decisions."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from fastapi import APIRouter, Query, Response
+from pydantic import BaseModel, Field
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from app.changes.service import accept, get_change, reject, world_images
+from app.core.blobs import unpack_image
+from app.core.deps import OperatorDep, RobotDep, SessionDep, StateDep, WriteSessionDep
+from app.core.errors import BadInputError, NotFoundError
+from app.core.models import Change, Observation, PoleState, Scan
+from app.core.render import drift_png, png, pole_image_png
+from poleimage.change import difference_rgb, explain
+
+router = APIRouter(prefix="/v1/changes", tags=["changes"])
+PNG = {"content": {"image/png": {}}, "description": "a PNG picture"}
+
+
+class RegionPublic(BaseModel):
+    kind: str
+    cells: int
+    bearing_from_deg: float
+    bearing_to_deg: float
+    z_from_m: float
+    z_to_m: float
+
+
+class DriftPoint(BaseModel):
+    observation_id: int
+    scan_id: int
+    robot: str
+    session: str
+    at: datetime
+    drift: float | None
+    threshold: float | None
+    exceeds: bool | None
+    evidence: bool
+
+
+class ChangePublic(BaseModel):
+    id: int
+    pole_id: int
+    kind: str
+    status: str
+    created_at: datetime
+    description: str
+    drift: float | None
+    threshold: float | None
+    observation_ids: list[int]
+    decided_by: str | None
+    decided_at: datetime | None
+    decision_note: str | None
+    map_version: int | None
+
+
+class ChangeDetail(ChangePublic):
+    regions: list[RegionPublic]
+    drift_series: list[DriftPoint]
+    images: dict[str, str] = Field(description="URLs of the reference, observed and difference PNGs")
+
+
+class ChangesPublic(BaseModel):
+    data: list[ChangePublic]
+    count: int
+
+
+class Decision(BaseModel):
+    note: str = Field("", max_length=2000)
+
+
+class Rejection(BaseModel):
+    reason: str = Field(min_length=1, max_length=2000)
+
+
+class BatchAccept(BaseModel):
+    ids: list[int] | None = Field(None, description="the changes to accept; or all pending of a kind")
+    kind: Literal["changed", "new", "removed"] | None = None
+    note: str = Field("", max_length=2000)
+
+
+class Published(BaseModel):
+    map_version: int
+    accepted: list[int]
+
+
+def public(ch: Change) -> dict[str, Any]:
+    return ChangePublic.model_validate(ch, from_attributes=True).model_dump()
+
+
+@router.get("", response_model=ChangesPublic)
+def list_changes(
+    db: SessionDep,
+    _who: RobotDep,
+    status: Literal["pending", "accepted", "rejected"] | None = None,
+    kind: Literal["changed", "new", "removed"] | None = None,
+    pole_id: int | None = None,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+    offset: Annotated[int, Query(ge=0)] = 0,
+) -> dict[str, Any]:
+    """Proposed map updates, oldest first, by status and kind."""
+    q = select(Change)
+    if status:
+        q = q.where(Change.status == status)
+    if kind:
+        q = q.where(Change.kind == kind)
+    if pole_id is not None:
+        q = q.where(Change.pole_id == pole_id)
+    count = db.scalar(select(func.count()).select_from(q.subquery())) or 0
+    rows = db.scalars(q.order_by(Change.id).limit(limit).offset(offset)).all()
+    return {"data": [public(c) for c in rows], "count": count}
+
+
+def _evidence(db: Session, ch: Change) -> tuple[PoleState | None, list[Observation], list[Any]]:
+    """The reference state, the evidence observations, and the pole's observations with their scans (the
+    drift series, the latest 200)."""
+    ref = None if ch.reference_state_id is None else db.get(PoleState, ch.reference_state_id)
+    rows = db.execute(
+        select(Observation, Scan)
+        .join(Scan, Scan.id == Observation.scan_id)
+        .where(Observation.pole_id == ch.pole_id)
+        .order_by(Observation.id.desc())
+        .limit(200)
+    ).all()[::-1]
+    ids = set(ch.observation_ids)
+    evidence = list(db.scalars(select(Observation).where(Observation.id.in_(ids)).order_by(Observation.id)))
+    return ref, evidence, list(rows)
+
+
+@router.get("/{change_id}", response_model=ChangeDetail)
+def get_change_detail(db: SessionDep, _who: RobotDep, change_id: int) -> dict[str, Any]:
+    """A proposal with its evidence: drift series against the threshold, what changed where, the pictures."""
+    ch = get_change(db, change_id)
+    ref, evidence, rows = _evidence(db, ch)
+    regions: list[dict[str, Any]] = []
+    if ref is not None and ref.image is not None and evidence:
+        imgs, bearings = world_images(evidence)
+        if len(imgs):
+            regions = [r.__dict__ for r in explain(unpack_image(ref.image), imgs, bearings).regions]
+    ids = set(ch.observation_ids)
+    series = [
+        {
+            "observation_id": o.id,
+            "scan_id": s.id,
+            "robot": s.robot,
+            "session": s.session,
+            "at": s.captured_at or s.received_at,
+            "drift": o.drift,
+            "threshold": o.threshold,
+            "exceeds": o.exceeds,
+            "evidence": o.id in ids,
+        }
+        for o, s in rows
+    ]
+    base = f"/v1/changes/{ch.id}"
+    return {
+        **public(ch),
+        "regions": regions,
+        "drift_series": series,
+        "images": {k: f"{base}/{k}.png" for k in ("reference", "observed", "difference", "drift")},
+    }
+
+
+def _pictures(db: Session, change_id: int) -> tuple[Change, np.ndarray, np.ndarray, np.ndarray]:
+    ch = get_change(db, change_id)
+    ref, evidence, _ = _evidence(db, ch)
+    imgs, bearings = world_images(evidence)
+    ref_img = np.zeros((80, 360), np.uint8) if ref is None or ref.image is None else unpack_image(ref.image)
+    return ch, ref_img, imgs, bearings
+
+
+@router.get("/{change_id}/{picture}.png", responses={200: PNG}, response_class=Response)
+def change_picture(
+    db: SessionDep,
+    _who: RobotDep,
+    change_id: int,
+    picture: Literal["reference", "observed", "difference", "drift"],
+) -> Response:
+    """The reference or observed Pole-Image, their difference (green added, red removed), or the drift."""
+    if picture == "drift":
+        ch = get_change(db, change_id)
+        _, _, rows = _evidence(db, ch)
+        data = [(o, s) for o, s in rows if o.drift is not None]
+        body = drift_png(
+            [o.drift for o, _ in data],
+            [o.threshold for o, _ in data],
+            [f"{s.session}#{s.id}" for _, s in data],
+            f"pole {ch.pole_id}: drift of its observations",
+        )
+        return Response(body, media_type="image/png")
+    ch, ref_img, imgs, bearings = _pictures(db, change_id)
+    observed = imgs.max(axis=0) if len(imgs) else np.zeros_like(ref_img)
+    if picture == "reference":
+        if ch.reference_state_id is None:
+            raise NotFoundError(f"change {change_id} ({ch.kind}) has no reference image")
+        return Response(pole_image_png(ref_img), media_type="image/png")
+    if picture == "observed":
+        return Response(pole_image_png(observed), media_type="image/png")
+    ex = explain(ref_img, imgs if len(imgs) else observed[None], bearings if len(imgs) else [0.0])
+    return Response(png(difference_rgb(ref_img, observed, ex)), media_type="image/png")
+
+
+@router.post("/accept", response_model=Published)
+def accept_many(state: StateDep, db: WriteSessionDep, who: OperatorDep, body: BatchAccept) -> dict[str, Any]:
+    """Accept several pending changes (by ids, or all of a kind) as one new map version."""
+    if body.ids is None and body.kind is None:
+        raise BadInputError("give 'ids' or 'kind'")
+    q = select(Change.id).where(Change.status == "pending")
+    if body.ids is not None:
+        missing = set(body.ids) - set(db.scalars(select(Change.id).where(Change.id.in_(body.ids))))
+        if missing:
+            raise NotFoundError(f"changes {sorted(missing)} do not exist")
+        q = select(Change.id).where(Change.id.in_(body.ids))
+    if body.kind is not None:
+        q = q.where(Change.kind == body.kind)
+    ids = list(db.scalars(q.order_by(Change.id)))
+    number, changes = accept(db, ids, who, body.note, state.encoder)
+    db.commit()
+    return {"map_version": number, "accepted": [c.id for c in changes]}
+
+
+@router.post("/{change_id}/accept", response_model=ChangePublic)
+def accept_one(
+    state: StateDep, db: WriteSessionDep, who: OperatorDep, change_id: int, body: Decision
+) -> dict[str, Any]:
+    """Accept a pending change: a new map version with the pole's new state. 409 if already decided."""
+    get_change(db, change_id)
+    _, (ch,) = accept(db, [change_id], who, body.note, state.encoder)
+    db.commit()
+    return public(ch)
+
+
+@router.post("/{change_id}/reject", response_model=ChangePublic)
+def reject_one(db: WriteSessionDep, who: OperatorDep, change_id: int, body: Rejection) -> dict[str, Any]:
+    """Reject a pending change with a reason; the map stays. 409 if already decided."""
+    get_change(db, change_id)
+    ch = reject(db, change_id, who, body.reason)
+    db.commit()
+    return public(ch)

@@ -1,0 +1,56 @@
+"""Typed dependencies: the database session, the caller's key by role, the scan pipeline."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from typing import Annotated
+
+from fastapi import Depends, Header, Request
+from sqlalchemy.orm import Session
+
+from app.core.security import Principal, authenticate, require_role
+from app.core.state import ServiceState
+
+
+def get_state(request: Request) -> ServiceState:
+    state: ServiceState = request.app.state.service
+    return state
+
+
+StateDep = Annotated[ServiceState, Depends(get_state)]
+
+
+def get_db(state: StateDep) -> Iterator[Session]:
+    with state.sessions() as db:
+        yield db
+
+
+SessionDep = Annotated[Session, Depends(get_db)]
+
+
+def get_write_db(state: StateDep) -> Iterator[Session]:
+    with state.writes() as db:
+        yield db
+
+
+WriteSessionDep = Annotated[Session, Depends(get_write_db)]
+
+
+def _principal(role: str) -> Callable[..., Principal]:
+    def dep(
+        db: SessionDep,
+        authorization: Annotated[str | None, Header()] = None,
+        x_api_key: Annotated[str | None, Header()] = None,
+    ) -> Principal:
+        key = x_api_key
+        if authorization:
+            scheme, _, value = authorization.partition(" ")
+            key = value.strip() if scheme.lower() == "bearer" else None
+        return require_role(authenticate(db, key), role)
+
+    return dep
+
+
+RobotDep = Annotated[Principal, Depends(_principal("robot"))]
+OperatorDep = Annotated[Principal, Depends(_principal("operator"))]
+AdminDep = Annotated[Principal, Depends(_principal("admin"))]

@@ -1,0 +1,72 @@
+"""PNG pictures for people: Pole-Images, difference images, drift plots."""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+from PIL import Image
+
+SCALE = 2
+
+
+def png(rgb_or_gray: npt.NDArray[np.uint8], scale: int = SCALE) -> bytes:
+    img = Image.fromarray(rgb_or_gray)
+    if scale != 1:
+        img = img.resize((img.width * scale, img.height * scale), Image.Resampling.NEAREST)
+    buf = io.BytesIO()
+    img.save(buf, format="PNG", optimize=True)
+    return buf.getvalue()
+
+
+def pole_image_png(image: npt.NDArray[np.uint8]) -> bytes:
+    """A Pole-Image as black returns on white, the highest band on top."""
+    return png(np.where(image[::-1] > 0, 0, 255).astype(np.uint8))
+
+
+def drift_png(
+    drifts: Sequence[float], thresholds: Sequence[float | None], labels: Sequence[str], title: str
+) -> bytes:
+    """Drift of each observation against its threshold, oldest first."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.4, 2.6), dpi=100)
+    ax = fig.subplots()
+    x = np.arange(len(drifts))
+    th = np.array([np.nan if t is None else t for t in thresholds], dtype=np.float64)
+    d = np.asarray(drifts, dtype=np.float64)
+    over = d > np.nan_to_num(th, nan=np.inf)
+    ax.plot(x, d, "-", color="#555", lw=1)
+    ax.scatter(x[~over], d[~over], s=18, color="#2a7", label="within threshold", zorder=3)
+    ax.scatter(x[over], d[over], s=22, color="#d33", label="beyond threshold", zorder=3)
+    if np.isfinite(th).any():
+        ax.step(x, th, where="mid", color="#d33", ls="--", lw=1, label="threshold")
+    ax.set_xticks(x, labels, rotation=45, ha="right", fontsize=7)
+    ax.set_ylabel("drift (L2)")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    return buf.getvalue()
+
+
+def top_view_png(points: npt.NDArray[np.float32], radius_m: float = 3.0, size: int = 240) -> bytes:
+    """The local points seen from above (x right, y up), coloured by height, the pole at the centre."""
+    img = np.full((size, size, 3), 255, np.uint8)
+    c = size / 2
+    r = np.linspace(0, 2 * np.pi, 180)
+    ring = (c + (c - 2) * np.cos(r)).astype(int), (c - (c - 2) * np.sin(r)).astype(int)
+    img[np.clip(ring[1], 0, size - 1), np.clip(ring[0], 0, size - 1)] = (200, 200, 200)
+    if len(points):
+        px = np.clip((c + points[:, 0] / radius_m * (c - 2)).astype(int), 0, size - 1)
+        py = np.clip((c - points[:, 1] / radius_m * (c - 2)).astype(int), 0, size - 1)
+        t = np.clip(points[:, 2] / 4.2, 0.0, 1.0)
+        img[py, px] = np.stack([255 * t, 80 + 100 * (1 - t), 255 * (1 - t)], axis=1).astype(np.uint8)
+    img[int(c) - 2 : int(c) + 3, int(c) - 2 : int(c) + 3] = (0, 0, 0)
+    return png(img, scale=1)

@@ -1,0 +1,65 @@
+"""What one service process holds: settings, the engine, the encoder and pipeline, the metrics."""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+from typing import Any
+
+from prometheus_client import CollectorRegistry, Counter, Histogram
+from sqlalchemy import Engine
+from sqlalchemy.orm import sessionmaker
+
+from app.core.settings import Settings
+from poleimage.descriptor.encoder import Encoder
+from poleimage.pipeline import ScanPipeline
+
+
+@dataclass
+class Metrics:
+    registry: CollectorRegistry
+    requests: Counter
+    latency: Histogram
+    scans: Counter
+    stage: Histogram
+    poles: Counter
+    proposals: Counter
+
+    @classmethod
+    def create(cls) -> Metrics:
+        reg = CollectorRegistry()
+        return cls(
+            reg,
+            Counter(
+                "poleimage_http_requests",
+                "HTTP requests by route and status",
+                ["method", "route", "status"],
+                registry=reg,
+            ),
+            Histogram("poleimage_http_request_seconds", "request latency by route", ["route"], registry=reg),
+            Counter("poleimage_scans", "scans processed by outcome", ["outcome"], registry=reg),
+            Histogram(
+                "poleimage_scan_stage_seconds",
+                "time per pipeline stage",
+                ["stage"],
+                buckets=(0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5),
+                registry=reg,
+            ),
+            Counter("poleimage_poles_detected", "poles detected in uploaded scans", registry=reg),
+            Counter("poleimage_changes_proposed", "map updates proposed by kind", ["kind"], registry=reg),
+        )
+
+
+@dataclass
+class ServiceState:
+    settings: Settings
+    engine: Engine
+    sessions: sessionmaker[Any]
+    # sessions that write: on SQLite they open with BEGIN IMMEDIATE, so that a transaction which reads and
+    # then writes waits for the write lock up front, instead of failing when another writer committed first
+    writes: sessionmaker[Any]
+    encoder: Encoder
+    pipeline: ScanPipeline
+    metrics: Metrics = field(default_factory=Metrics.create)
+    # one writer at a time within a process: identification reads the map it then updates
+    write_lock: threading.Lock = field(default_factory=threading.Lock)

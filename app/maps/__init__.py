@@ -1,0 +1,1 @@
+"""The versioned map: poles' states by version, publishing, reading back, diffs, GeoJSON."""

@@ -1,0 +1,109 @@
+"""Reading and publishing map versions. Helpers flush; the caller's service function commits."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from sqlalchemy import ColumnElement, and_, func, or_, select, text
+from sqlalchemy.orm import Session
+
+from app.core.blobs import unpack_vector
+from app.core.errors import ConflictError, NotFoundError
+from app.core.models import MapVersion, Pole, PoleState
+from poleimage.matching import MapPoles
+
+
+def latest_version(db: Session) -> int:
+    return int(db.scalar(select(func.max(MapVersion.number))) or 0)
+
+
+def check_version(db: Session, version: int | None) -> int:
+    """``version`` when it exists (0 is the empty map before the first), the latest when None."""
+    latest = latest_version(db)
+    if version is None:
+        return latest
+    if version < 0 or version > latest:
+        raise NotFoundError(f"map version {version} does not exist (versions 0-{latest})")
+    return version
+
+
+def valid_at(version: int) -> ColumnElement[bool]:
+    """The condition on PoleState for the states valid at ``version``."""
+    return and_(
+        PoleState.version_from <= version,
+        or_(PoleState.version_to.is_(None), PoleState.version_to > version),
+    )
+
+
+def states_at(db: Session, version: int, present_only: bool = True) -> Sequence[PoleState]:
+    q = select(PoleState).where(valid_at(version)).order_by(PoleState.pole_id)
+    if present_only:
+        q = q.where(PoleState.present.is_(True))
+    return db.scalars(q).all()
+
+
+def current_state(db: Session, pole_id: int) -> PoleState | None:
+    return db.scalar(
+        select(PoleState).where(
+            PoleState.pole_id == pole_id, PoleState.version_to.is_(None), PoleState.present.is_(True)
+        )
+    )
+
+
+MAP_LOCK = 7_312_001  # PostgreSQL advisory lock: one writer of the map at a time across workers
+
+
+def lock_map(db: Session) -> None:
+    """Serialise map writers for the rest of the transaction (PostgreSQL; SQLite's BEGIN IMMEDIATE already
+    does, and its one process holds a lock of its own)."""
+    if db.get_bind().dialect.name == "postgresql":
+        db.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": MAP_LOCK})
+
+
+def publish(db: Session, author: str, note: str, changes: int) -> int:
+    """A new map version, numbered after the latest; two publishers at once cannot both take a number."""
+    lock_map(db)
+    number = latest_version(db) + 1
+    db.add(MapVersion(number=number, author=author, note=note, changes=changes))
+    try:
+        db.flush()
+    except Exception as e:  # the primary key refused a second version with this number
+        raise ConflictError(f"map version {number} was published at the same moment; retry") from e
+    return number
+
+
+def map_poles(
+    db: Session,
+    statuses: Sequence[str],
+    centre: tuple[float, float] | None = None,
+    radius_m: float = 0.0,
+    dim: int = 128,
+) -> tuple[MapPoles, list[Pole]]:
+    """Poles of the given statuses (within ``radius_m`` of ``centre`` when given) as arrays for matching;
+    mapped poles carry their current reference descriptor, the others NaN."""
+    q = (
+        select(Pole, PoleState)
+        .outerjoin(
+            PoleState,
+            and_(PoleState.pole_id == Pole.id, PoleState.version_to.is_(None), PoleState.present.is_(True)),
+        )
+        .where(Pole.status.in_(statuses))
+    )
+    if centre is not None:
+        cx, cy = centre
+        q = q.where(
+            Pole.x.between(cx - radius_m, cx + radius_m), Pole.y.between(cy - radius_m, cy + radius_m)
+        )
+    rows = db.execute(q.order_by(Pole.id)).all()
+    poles = [p for p, _ in rows]
+    desc = np.full((len(rows), dim), np.nan, np.float32)
+    for i, (_, st) in enumerate(rows):
+        if st is not None and st.descriptor is not None:
+            v = unpack_vector(st.descriptor)
+            if len(v) == dim:
+                desc[i] = v
+    xy = np.array([(p.x, p.y) for p in poles], dtype=np.float64).reshape(-1, 2)
+    return MapPoles(
+        np.array([p.id for p in poles], np.int64), xy, np.array([p.z for p in poles]), desc
+    ), poles

@@ -1,0 +1,1 @@
+"""Poles: listing, details, history, Pole-Images."""

@@ -1,0 +1,225 @@
+"""/v1/poles and /v1/observations: what the service knows of each pole, its history and its pictures."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Query, Response
+from pydantic import BaseModel
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from app.changes.router import PNG, ChangePublic, public
+from app.core.blobs import unpack_image, unpack_points
+from app.core.deps import RobotDep, SessionDep
+from app.core.errors import BadInputError, NotFoundError
+from app.core.models import Change, MapVersion, Observation, Pole, PoleState, Scan
+from app.core.render import pole_image_png, top_view_png
+from app.maps.service import check_version, current_state, valid_at
+
+router = APIRouter(tags=["poles"])
+
+
+class StatePublic(BaseModel):
+    id: int
+    version_from: int
+    version_to: int | None
+    present: bool
+    x: float
+    y: float
+    z: float
+    radius: float
+    encoder_version: str | None
+    change_id: int | None
+
+
+class PolePublic(BaseModel):
+    id: int
+    status: str
+    x: float
+    y: float
+    z: float
+    radius: float
+    created_at: datetime
+    last_seen_at: datetime | None
+    observation_count: int
+    state: StatePublic | None
+
+
+class PolesPublic(BaseModel):
+    data: list[PolePublic]
+    count: int
+
+
+class ObservationPublic(BaseModel):
+    id: int
+    scan_id: int
+    robot: str
+    session: str
+    at: datetime
+    pole_id: int | None
+    range_m: float
+    world_xy: tuple[float, float] | None
+    drift: float | None
+    threshold: float | None
+    exceeds: bool | None
+    residual_m: float | None
+    encoder_version: str
+
+
+class HistoryPublic(BaseModel):
+    pole: PolePublic
+    states: list[StatePublic]
+    observations: list[ObservationPublic]
+    changes: list[ChangePublic]
+    versions: dict[int, datetime]
+
+
+def get_pole(db: Session, pole_id: int) -> Pole:
+    pole = db.get(Pole, pole_id)
+    if pole is None:
+        raise NotFoundError(f"pole {pole_id} does not exist")
+    return pole
+
+
+def state_public(st: PoleState) -> dict[str, Any]:
+    return StatePublic.model_validate(st, from_attributes=True).model_dump()
+
+
+def pole_public(db: Session, pole: Pole) -> dict[str, Any]:
+    st = current_state(db, pole.id)
+    d = PolePublic.model_validate({**pole.__dict__, "state": None}).model_dump()
+    d["state"] = None if st is None else state_public(st)
+    return d
+
+
+def observation_public(o: Observation, s: Scan) -> dict[str, Any]:
+    return {
+        "id": o.id,
+        "scan_id": s.id,
+        "robot": s.robot,
+        "session": s.session,
+        "at": s.captured_at or s.received_at,
+        "pole_id": o.pole_id,
+        "range_m": o.range_m,
+        "world_xy": None if o.wx is None or o.wy is None else (o.wx, o.wy),
+        "drift": o.drift,
+        "threshold": o.threshold,
+        "exceeds": o.exceeds,
+        "residual_m": o.residual_m,
+        "encoder_version": o.encoder_version,
+    }
+
+
+def parse_bbox(bbox: str | None) -> tuple[float, float, float, float] | None:
+    if bbox is None:
+        return None
+    try:
+        x0, y0, x1, y1 = (float(v) for v in bbox.split(","))
+    except ValueError as e:
+        raise BadInputError("bbox must be four numbers: min_x,min_y,max_x,max_y") from e
+    if not (x0 <= x1 and y0 <= y1):
+        raise BadInputError("bbox must have min_x <= max_x and min_y <= max_y")
+    return x0, y0, x1, y1
+
+
+@router.get("/v1/poles", response_model=PolesPublic)
+def list_poles(
+    db: SessionDep,
+    _who: RobotDep,
+    bbox: Annotated[str | None, Query(description="min_x,min_y,max_x,max_y (world metres)")] = None,
+    status: Literal["candidate", "mapped", "removed", "rejected"] | None = None,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+    offset: Annotated[int, Query(ge=0)] = 0,
+) -> dict[str, Any]:
+    """Poles by bounding box and status, by id."""
+    q = select(Pole)
+    box = parse_bbox(bbox)
+    if box is not None:
+        q = q.where(Pole.x.between(box[0], box[2]), Pole.y.between(box[1], box[3]))
+    if status:
+        q = q.where(Pole.status == status)
+    count = db.scalar(select(func.count()).select_from(q.subquery())) or 0
+    rows = db.scalars(q.order_by(Pole.id).limit(limit).offset(offset)).all()
+    return {"data": [pole_public(db, p) for p in rows], "count": count}
+
+
+@router.get("/v1/poles/{pole_id}", response_model=PolePublic)
+def get_pole_detail(db: SessionDep, _who: RobotDep, pole_id: int) -> dict[str, Any]:
+    """One pole and its current map state."""
+    return pole_public(db, get_pole(db, pole_id))
+
+
+@router.get("/v1/poles/{pole_id}/history", response_model=HistoryPublic)
+def pole_history(
+    db: SessionDep,
+    _who: RobotDep,
+    pole_id: int,
+    limit: Annotated[int, Query(ge=1, le=5000, description="latest observations")] = 500,
+) -> dict[str, Any]:
+    """A pole's states by map version, its observations with their drift, and its changes with decisions."""
+    pole = get_pole(db, pole_id)
+    states = db.scalars(select(PoleState).where(PoleState.pole_id == pole_id).order_by(PoleState.id)).all()
+    obs = db.execute(
+        select(Observation, Scan)
+        .join(Scan, Scan.id == Observation.scan_id)
+        .where(Observation.pole_id == pole_id)
+        .order_by(Observation.id.desc())
+        .limit(limit)
+    ).all()[::-1]
+    changes = db.scalars(select(Change).where(Change.pole_id == pole_id).order_by(Change.id)).all()
+    numbers = {st.version_from for st in states} | {st.version_to for st in states if st.version_to}
+    versions = {
+        v.number: v.created_at for v in db.scalars(select(MapVersion).where(MapVersion.number.in_(numbers)))
+    }
+    return {
+        "pole": pole_public(db, pole),
+        "states": [state_public(s) for s in states],
+        "observations": [observation_public(o, s) for o, s in obs],
+        "changes": [public(c) for c in changes],
+        "versions": versions,
+    }
+
+
+@router.get("/v1/poles/{pole_id}/image.png", responses={200: PNG}, response_class=Response)
+def pole_reference_image(
+    db: SessionDep, _who: RobotDep, pole_id: int, version: Annotated[int | None, Query(ge=0)] = None
+) -> Response:
+    """The pole's reference Pole-Image in the map now, or at ``version``."""
+    get_pole(db, pole_id)
+    v = check_version(db, version)
+    st = db.scalar(
+        select(PoleState).where(PoleState.pole_id == pole_id, valid_at(v), PoleState.present.is_(True))
+    )
+    if st is None or st.image is None:
+        raise NotFoundError(f"pole {pole_id} has no reference image in map version {v}")
+    return Response(pole_image_png(unpack_image(st.image)), media_type="image/png")
+
+
+def get_observation(db: Session, observation_id: int) -> tuple[Observation, Scan]:
+    row = db.execute(
+        select(Observation, Scan)
+        .join(Scan, Scan.id == Observation.scan_id)
+        .where(Observation.id == observation_id)
+    ).first()
+    if row is None:
+        raise NotFoundError(f"observation {observation_id} does not exist")
+    return row[0], row[1]
+
+
+@router.get("/v1/observations/{observation_id}", response_model=ObservationPublic)
+def get_observation_detail(db: SessionDep, _who: RobotDep, observation_id: int) -> dict[str, Any]:
+    """One observation of a pole."""
+    return observation_public(*get_observation(db, observation_id))
+
+
+@router.get("/v1/observations/{observation_id}/{picture}.png", responses={200: PNG}, response_class=Response)
+def observation_picture(
+    db: SessionDep, _who: RobotDep, observation_id: int, picture: Literal["image", "points"]
+) -> Response:
+    """The observation's Pole-Image, or its local points seen from above."""
+    o, _ = get_observation(db, observation_id)
+    if picture == "image":
+        return Response(pole_image_png(unpack_image(o.image)), media_type="image/png")
+    return Response(top_view_png(unpack_points(o.local_points)), media_type="image/png")

@@ -1,0 +1,1 @@
+"""Scan upload: validation, the pipeline, identification, observations, change proposals."""

@@ -1,0 +1,107 @@
+"""/v1/scans: upload and read back scans."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, File, Form, Header, Query, UploadFile
+from pydantic import BaseModel, ValidationError
+from sqlalchemy import func, select
+
+from app.core.deps import RobotDep, SessionDep, StateDep
+from app.core.errors import BadInputError, NotFoundError, TooLargeError
+from app.core.models import Scan
+from app.scans.schemas import ScanMetadata, ScanPublic
+from app.scans.service import process_scan
+
+router = APIRouter(prefix="/v1/scans", tags=["scans"])
+
+
+def validation_message(e: ValidationError) -> str:
+    parts = []
+    for err in e.errors():
+        loc = ".".join(str(p) for p in err["loc"]) or "metadata"
+        parts.append(f"{loc}: {err['msg']}")
+    return "; ".join(parts)
+
+
+class ScanSummary(BaseModel):
+    id: int
+    robot: str
+    session: str
+    captured_at: str | None
+    received_at: str
+    points: int
+    detections: int
+    identified: int
+    pose_source: str
+
+
+class ScansPublic(BaseModel):
+    data: list[ScanSummary]
+    count: int
+
+
+@router.post("", response_model=ScanPublic, status_code=201)
+def upload_scan(
+    state: StateDep,
+    who: RobotDep,
+    file: Annotated[UploadFile, File(description="the scan: KITTI .bin, .pcd, .ply, .npy, .las or .laz")],
+    metadata: Annotated[str, Form(description="JSON: robot, session, captured_at, pose_prior, format")],
+    idempotency_key: Annotated[str | None, Header(max_length=200)] = None,
+) -> dict[str, Any]:
+    """Upload one scan: detect its poles, identify them, estimate the pose, store it, propose changes."""
+    try:
+        meta = ScanMetadata.model_validate_json(metadata)
+    except ValidationError as e:
+        raise BadInputError(f"metadata: {validation_message(e)}") from e
+    limit = state.settings.max_upload_bytes
+    raw = file.file.read(limit + 1)
+    if len(raw) > limit:
+        raise TooLargeError(f"scan file is over the limit of {limit} bytes")
+    return process_scan(state, who, meta, metadata, raw, file.filename or "scan", idempotency_key)
+
+
+@router.get("", response_model=ScansPublic)
+def list_scans(
+    db: SessionDep,
+    _who: RobotDep,
+    robot: str | None = None,
+    session: str | None = None,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+    offset: Annotated[int, Query(ge=0)] = 0,
+) -> dict[str, Any]:
+    """Scans, newest first, by robot and session."""
+    q = select(Scan)
+    if robot:
+        q = q.where(Scan.robot == robot)
+    if session:
+        q = q.where(Scan.session == session)
+    count = db.scalar(select(func.count()).select_from(q.subquery())) or 0
+    rows = db.scalars(q.order_by(Scan.id.desc()).limit(limit).offset(offset)).all()
+    return {
+        "data": [
+            {
+                "id": s.id,
+                "robot": s.robot,
+                "session": s.session,
+                "captured_at": None if s.captured_at is None else s.captured_at.isoformat(),
+                "received_at": s.received_at.isoformat(),
+                "points": s.points,
+                "detections": s.detections,
+                "identified": s.identified,
+                "pose_source": s.pose_source,
+            }
+            for s in rows
+        ],
+        "count": count,
+    }
+
+
+@router.get("/{scan_id}", response_model=ScanPublic)
+def get_scan(db: SessionDep, _who: RobotDep, scan_id: int) -> dict[str, Any]:
+    """One scan as its robot was answered."""
+    row = db.get(Scan, scan_id)
+    if row is None:
+        raise NotFoundError(f"scan {scan_id} does not exist")
+    return row.response

@@ -1,0 +1,122 @@
+"""Scan upload metadata and the answer a robot gets."""
+
+from __future__ import annotations
+
+import math
+from datetime import datetime
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+from pydantic import AwareDatetime, BaseModel, ConfigDict, Field, model_validator
+
+from poleimage.errors import ScanFormatError
+from poleimage.io.formats import ScanFormat
+from poleimage.matching import pose_from_xyyaw
+from poleimage.scan import validate_pose
+
+Name = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9._:-]+$")
+MAX_COORD_M = 1e7
+
+
+class PosePrior(BaseModel):
+    """Where the robot thinks it is: a 4x4 sensor-to-world ``matrix``, or ``x``, ``y`` (``z``) and
+    ``yaw_deg``; with 1-sigma uncertainties of position and heading."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    matrix: list[list[float]] | None = Field(None, description="4x4 row-major sensor-to-world transform")
+    x: float | None = None
+    y: float | None = None
+    z: float = 0.0
+    yaw_deg: float | None = None
+    sigma_xy_m: float = Field(1.0, ge=0.0, le=1000.0, description="1-sigma position uncertainty, metres")
+    sigma_yaw_deg: float = Field(5.0, ge=0.0, le=180.0, description="1-sigma heading uncertainty, degrees")
+
+    @model_validator(mode="after")
+    def _check(self) -> PosePrior:
+        has_xy = self.x is not None or self.y is not None or self.yaw_deg is not None
+        if (self.matrix is None) == (not has_xy):
+            raise ValueError("give either 'matrix' or 'x', 'y' and 'yaw_deg', not both or neither")
+        if self.matrix is None and (self.x is None or self.y is None or self.yaw_deg is None):
+            raise ValueError("'x', 'y' and 'yaw_deg' go together")
+        m = self.as_matrix()
+        if not np.isfinite(m).all():
+            raise ValueError("the pose holds NaN or infinite values")
+        if np.abs(m[:3, 3]).max() > MAX_COORD_M:
+            raise ValueError(f"the pose's position is beyond {MAX_COORD_M:.0e} m")
+        try:
+            validate_pose(m)
+        except ScanFormatError as e:
+            raise ValueError(str(e)) from e
+        return self
+
+    def as_matrix(self) -> npt.NDArray[np.float64]:
+        if self.matrix is not None:
+            m = np.asarray(self.matrix, dtype=np.float64)
+            if m.shape != (4, 4):
+                raise ValueError(f"'matrix' must be 4x4, got {m.shape}")
+            return m
+        assert self.x is not None and self.y is not None and self.yaw_deg is not None
+        if not all(math.isfinite(v) for v in (self.x, self.y, self.z, self.yaw_deg)):
+            raise ValueError("the pose holds NaN or infinite values")
+        return pose_from_xyyaw(self.x, self.y, self.z, math.radians(self.yaw_deg))
+
+
+class ScanMetadata(BaseModel):
+    """The JSON sent with a scan file (form field ``metadata``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    robot: str = Name
+    session: str = Name
+    captured_at: AwareDatetime | None = Field(None, description="when the scan was taken (with a timezone)")
+    pose_prior: PosePrior | None = None
+    format: ScanFormat | None = Field(None, description="the file's format; default: told from its bytes")
+
+
+class DetectionPublic(BaseModel):
+    index: int
+    x: float = Field(description="axis in the sensor frame, metres")
+    y: float
+    z: float = Field(description="the pole's base (local ground), sensor frame")
+    range_m: float
+    radius_m: float
+    height_m: float
+    score: float
+    world_xy: tuple[float, float] | None
+    status: Literal["identified", "candidate", "rejected", "unidentified"]
+    pole_id: int | None
+    observation_id: int
+    drift: float | None
+    threshold: float | None
+
+
+class PosePublic(BaseModel):
+    source: Literal["prior", "refined", "estimated", "none"]
+    matrix: list[float] | None = Field(description="16 numbers, row-major sensor-to-world")
+    x: float | None
+    y: float | None
+    yaw_deg: float | None
+    matched_poles: int
+
+
+class ChangeRef(BaseModel):
+    id: int
+    kind: str
+    pole_id: int
+
+
+class ScanPublic(BaseModel):
+    id: int
+    robot: str
+    session: str
+    captured_at: datetime | None
+    points: int
+    format: str
+    encoder_version: str
+    map_version: int
+    pose: PosePublic
+    detections: list[DetectionPublic]
+    changes_proposed: list[ChangeRef]
+    replayed: bool = Field(False, description="true when this answers a retried Idempotency-Key")

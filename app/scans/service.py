@@ -1,0 +1,340 @@
+"""One uploaded scan, end to end: validate, detect and encode (outside any transaction), then identify and
+store everything in one transaction: the scan, its observations, pole updates and change proposals."""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import math
+from datetime import UTC, datetime
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from sqlalchemy import select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from app.admin.service import latest_thresholds
+from app.changes.service import propose_changed, propose_new, propose_removed
+from app.core.blobs import pack_image, pack_points, pack_vector, unpack_vector
+from app.core.errors import BadInputError, ConflictError, TooLargeError
+from app.core.models import Change, Observation, Pole, PoleState, Scan
+from app.core.security import Principal
+from app.core.state import ServiceState
+from app.maps.service import latest_version, lock_map, map_poles
+from app.scans.schemas import ScanMetadata, ScanPublic
+from poleimage.change import CalibrationConfig
+from poleimage.errors import ScanFormatError
+from poleimage.io.formats import read_scan_bytes, sniff_format
+from poleimage.matching import (
+    Identification,
+    MatchConfig,
+    identify_with_prior,
+    identify_without_prior,
+    yaw_of,
+)
+from poleimage.pipeline import ScanPoles, roll_to_world
+
+logger = logging.getLogger(__name__)
+F64 = npt.NDArray[np.float64]
+REGION_STATUSES = ("mapped", "candidate", "rejected")
+IDEMPOTENCY_REUSED = "Idempotency-Key {key!r} was used before for a different scan"
+
+
+def request_digest(raw: bytes, metadata_json: str) -> str:
+    h = hashlib.sha256(raw)
+    h.update(b"\0")
+    h.update(metadata_json.encode())
+    return h.hexdigest()
+
+
+def replay(db: Session, who: Principal, key: str | None, digest: str) -> dict[str, Any] | None:
+    """The stored answer of an earlier upload with this Idempotency-Key, or None; 409 for another scan."""
+    if key is None:
+        return None
+    row = db.scalar(select(Scan).where(Scan.api_key_id == who.key_id, Scan.idempotency_key == key))
+    if row is None:
+        return None
+    if row.request_sha256 != digest:
+        raise ConflictError(IDEMPOTENCY_REUSED.format(key=key))
+    return {**row.response, "replayed": True}
+
+
+def parse_points(
+    state: ServiceState, raw: bytes, filename: str, meta: ScanMetadata
+) -> npt.NDArray[np.float32]:
+    s = state.settings
+    if len(raw) > s.max_upload_bytes:
+        raise TooLargeError(f"scan file is {len(raw)} bytes; the limit is {s.max_upload_bytes}")
+    try:
+        points = read_scan_bytes(raw, filename, meta.format)
+    except ScanFormatError as e:
+        raise BadInputError(str(e)) from e
+    if len(points) < s.min_points:
+        raise BadInputError(f"scan holds {len(points)} points; at least {s.min_points} are needed")
+    if len(points) > s.max_points:
+        raise TooLargeError(f"scan holds {len(points)} points; the limit is {s.max_points}")
+    return points
+
+
+def process_scan(
+    state: ServiceState,
+    who: Principal,
+    meta: ScanMetadata,
+    metadata_json: str,
+    raw: bytes,
+    filename: str,
+    idempotency_key: str | None,
+) -> dict[str, Any]:
+    """Everything ``POST /v1/scans`` does; returns the ScanPublic JSON (the same again for a retried key)."""
+    digest = request_digest(raw, metadata_json)
+    with state.sessions() as db:
+        earlier = replay(db, who, idempotency_key, digest)
+    if earlier is not None:
+        return earlier
+    points = parse_points(state, raw, filename, meta)
+    fmt = meta.format or sniff_format(raw, filename)
+    result = state.pipeline.process(points)  # the CPU work, before any lock or transaction
+    for stage, sec in result.seconds.items():
+        state.metrics.stage.labels(stage).observe(sec)
+    with state.write_lock, state.writes() as db:
+        earlier = replay(db, who, idempotency_key, digest)
+        if earlier is not None:
+            return earlier
+        try:
+            response = _store(
+                state, db, who, meta, result, digest, filename, fmt, idempotency_key, len(points)
+            )
+            db.commit()
+        except IntegrityError:  # another worker stored this Idempotency-Key first
+            db.rollback()
+            earlier = replay(db, who, idempotency_key, digest)
+            if earlier is None:
+                raise
+            return earlier
+    state.metrics.scans.labels("stored").inc()
+    state.metrics.poles.inc(len(result.poles))
+    for ch in response["changes_proposed"]:
+        state.metrics.proposals.labels(ch["kind"]).inc()
+    return response
+
+
+def _identify(
+    db: Session, state: ServiceState, meta: ScanMetadata, result: ScanPoles
+) -> tuple[Identification, list[Pole]]:
+    cfg = MatchConfig()
+    dim = state.encoder.config.dim
+    reach = state.pipeline.config.max_range_m + cfg.max_gate_m
+    xy, z, desc = result.xy, result.z, result.descriptors
+    if meta.pose_prior is not None:
+        prior = meta.pose_prior.as_matrix()
+        reach += 3.0 * meta.pose_prior.sigma_xy_m
+        poles, rows = map_poles(db, REGION_STATUSES, (prior[0, 3], prior[1, 3]), reach, dim)
+        ident = identify_with_prior(
+            xy, z, desc, poles, prior, meta.pose_prior.sigma_xy_m, meta.pose_prior.sigma_yaw_deg, cfg
+        )
+        return ident, rows
+    mapped, _ = map_poles(db, ("mapped",), dim=dim)
+    found = identify_without_prior(xy, z, desc, mapped, cfg)
+    if found.pose is None:
+        return found, []
+    # with the pose found, match again among everything near it (candidates included)
+    poles, rows = map_poles(db, REGION_STATUSES, (found.pose[0, 3], found.pose[1, 3]), reach, dim)
+    again = identify_with_prior(xy, z, desc, poles, found.pose, 0.2, 0.5, cfg)
+    return Identification(again.pose, "estimated", again.match, again.residual_m, again.inliers), rows
+
+
+def _store(
+    state: ServiceState,
+    db: Session,
+    who: Principal,
+    meta: ScanMetadata,
+    result: ScanPoles,
+    digest: str,
+    filename: str,
+    fmt: str,
+    idempotency_key: str | None,
+    n_points: int,
+) -> dict[str, Any]:
+    s = state.settings
+    enc = state.encoder.version
+    lock_map(db)
+    ident, region = _identify(db, state, meta, result)
+    pose = ident.pose
+    scan = Scan(
+        robot=meta.robot,
+        session=meta.session,
+        captured_at=meta.captured_at,
+        api_key_id=who.key_id,
+        idempotency_key=idempotency_key,
+        request_sha256=digest,
+        file_name=filename[:255],
+        file_format=fmt,
+        points=n_points,
+        pose=None if pose is None else [float(v) for v in pose.ravel()],
+        pose_source=ident.source,
+        pose_prior=None if meta.pose_prior is None else meta.pose_prior.model_dump(),
+        detections=len(result.poles),
+        identified=0,
+        encoder_version=enc,
+        response={},
+    )
+    db.add(scan)
+    db.flush()  # the Idempotency-Key's unique constraint speaks here
+    thresholds = latest_thresholds(db, enc)
+    cal_cfg = CalibrationConfig()
+    now = datetime.now(UTC)
+    touched: dict[int, Pole] = {}
+    images = result.images if pose is None else roll_to_world(result.images, yaw_of(pose))
+    detections: list[dict[str, Any]] = []
+    for i, det in enumerate(result.poles):
+        world = None if pose is None else pose[:3, :3] @ np.array([det.x, det.y, det.z]) + pose[:3, 3]
+        pole: Pole | None = None
+        if ident.match[i] >= 0:
+            pole = region[int(ident.match[i])]  # match indexes the map poles, in the order of ``region``
+        elif world is not None:
+            pole = Pole(
+                status="candidate", x=float(world[0]), y=float(world[1]), z=float(world[2]), radius=det.radius
+            )
+            db.add(pole)
+            db.flush()
+        local = result.local[i]
+        if pose is not None:
+            local = local @ pose[:3, :3].T.astype(np.float32)
+        drift = threshold = None
+        exceeds = None
+        if pole is not None and pole.status == "mapped":
+            ref = _reference_descriptor(db, pole.id)
+            if ref is not None:
+                drift = float(np.linalg.norm(result.descriptors[i].astype(np.float64) - ref))
+                if thresholds is not None:
+                    threshold = thresholds.threshold(pole.id, det.range_m)
+                    exceeds = drift > threshold
+        bearing = None
+        if world is not None and pose is not None:
+            bearing = math.degrees(math.atan2(pose[1, 3] - world[1], pose[0, 3] - world[0])) % 360.0
+        obs = Observation(
+            scan_id=scan.id,
+            pole_id=None if pole is None else pole.id,
+            detection=i,
+            sx=det.x,
+            sy=det.y,
+            sz=det.z,
+            wx=None if world is None else float(world[0]),
+            wy=None if world is None else float(world[1]),
+            wz=None if world is None else float(world[2]),
+            range_m=det.range_m,
+            radius=det.radius,
+            height=det.height,
+            score=det.score,
+            descriptor=pack_vector(result.descriptors[i]),
+            encoder_version=enc,
+            image=pack_image(images[i]),
+            image_frame="sensor" if pose is None else "world",
+            sensor_bearing_deg=bearing,
+            local_points=pack_points(local),
+            residual_m=None if math.isnan(ident.residual_m[i]) else float(ident.residual_m[i]),
+            drift=drift,
+            threshold=threshold,
+            exceeds=exceeds,
+        )
+        db.add(obs)
+        db.flush()
+        if pole is not None:
+            pole.observation_count += 1
+            pole.last_seen_at = now
+            if pole.status == "candidate" and world is not None:
+                # a candidate's position is the running mean of its sightings
+                k = pole.observation_count
+                pole.x += (float(world[0]) - pole.x) / k
+                pole.y += (float(world[1]) - pole.y) / k
+                pole.z += (float(world[2]) - pole.z) / k
+            if pole.status == "mapped":
+                pole.miss_count = 0
+            touched[pole.id] = pole
+        detections.append(
+            {
+                "index": i,
+                "x": det.x,
+                "y": det.y,
+                "z": det.z,
+                "range_m": det.range_m,
+                "radius_m": det.radius,
+                "height_m": det.height,
+                "score": det.score,
+                "world_xy": None if world is None else [float(world[0]), float(world[1])],
+                "status": _status(pole, ident.match[i] >= 0),
+                "pole_id": None if pole is None else pole.id,
+                "observation_id": obs.id,
+                "drift": drift,
+                "threshold": threshold,
+            }
+        )
+    missed = [] if pose is None else _count_misses(region, touched, pose, s.removal_range_m)
+    proposed: list[Change] = []
+    for pole in touched.values():
+        for ch in (propose_changed(db, pole, thresholds, cal_cfg), propose_new(db, pole, s)):
+            if ch is not None:
+                proposed.append(ch)
+    for pole in missed:
+        ch = propose_removed(db, pole, s)
+        if ch is not None:
+            proposed.append(ch)
+    scan.identified = int(sum(1 for d in detections if d["status"] == "identified"))
+    response = ScanPublic(
+        id=scan.id,
+        robot=scan.robot,
+        session=scan.session,
+        captured_at=meta.captured_at,
+        points=n_points,
+        format=fmt,
+        encoder_version=enc,
+        map_version=latest_version(db),
+        pose={
+            "source": ident.source,
+            "matrix": scan.pose,
+            "x": None if pose is None else float(pose[0, 3]),
+            "y": None if pose is None else float(pose[1, 3]),
+            "yaw_deg": None if pose is None else math.degrees(yaw_of(pose)),
+            "matched_poles": ident.matched,
+        },
+        detections=detections,
+        changes_proposed=[{"id": c.id, "kind": c.kind, "pole_id": c.pole_id} for c in proposed],
+    ).model_dump(mode="json")
+    scan.response = response
+    db.flush()
+    return response
+
+
+def _status(pole: Pole | None, matched: bool) -> str:
+    if pole is None:
+        return "unidentified"
+    if pole.status == "mapped" and matched:
+        return "identified"
+    if pole.status == "rejected":
+        return "rejected"
+    return "candidate"
+
+
+def _reference_descriptor(db: Session, pole_id: int) -> F64 | None:
+    raw = db.scalar(
+        select(PoleState.descriptor).where(
+            PoleState.pole_id == pole_id, PoleState.version_to.is_(None), PoleState.present.is_(True)
+        )
+    )
+    return None if raw is None else unpack_vector(raw).astype(np.float64)
+
+
+def _count_misses(region: list[Pole], seen: dict[int, Pole], pose: F64, reach_m: float) -> list[Pole]:
+    """Mapped poles within reach of the sensor that this scan did not detect count one miss more."""
+    missed = [
+        p
+        for p in region
+        if p.status == "mapped"
+        and p.id not in seen
+        and math.hypot(p.x - pose[0, 3], p.y - pose[1, 3]) <= reach_m
+    ]
+    for p in missed:
+        p.miss_count += 1
+    return missed

@@ -1,0 +1,279 @@
+"""Which known pole is each detected pole, and where is the robot.
+
+With a pose prior, map poles are gated by position around where the prior puts each detection and assigned
+one to one (Hungarian) on a cost of position and descriptor distance; the pose is then refined from the
+matched poles. Without a prior, each detection's nearest map descriptors propose correspondences, pairs of
+them whose pole-to-pole distances agree propose rigid 2-D transforms, and the transform that puts the most
+detections onto map poles wins (RANSAC over all hypotheses at once). Identity comes from that geometric
+consensus: a pole whose surroundings changed is still recognised by its position among its neighbours.
+
+Frames: detections are in the sensor frame, map poles in the world frame; poses are (4, 4) sensor-to-world.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+from pydantic import BaseModel, ConfigDict, Field
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
+
+from poleimage.errors import PoleImageError
+
+logger = logging.getLogger(__name__)
+F64 = npt.NDArray[np.float64]
+F32 = npt.NDArray[np.float32]
+I64 = npt.NDArray[np.int64]
+PoseSource = Literal["prior", "refined", "estimated", "none"]
+
+
+class MatchingError(PoleImageError):
+    """Inputs to identification are inconsistent (shapes, poses, uncertainties)."""
+
+
+class MatchConfig(BaseModel):
+    """Identification parameters (metres, degrees)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    gate_m: float = Field(0.8, gt=0.0, description="position gate once the pose is known well")
+    prior_sigmas: float = Field(3.0, gt=0.0, description="the gate also spans this many prior sigmas")
+    max_gate_m: float = Field(6.0, gt=0.0, description="widest gate, however loose the prior")
+    descriptor_weight: float = Field(
+        0.25, ge=0.0, description="cost of a descriptor distance of 1 (unit descriptors: 0..2), in gates"
+    )
+    top_k: int = Field(25, ge=1, description="map descriptors proposed per detection without a prior")
+    min_pair_m: float = Field(2.0, gt=0.0, description="shortest detection pair that proposes a transform")
+    inlier_m: float = Field(0.6, gt=0.0, description="a detection this close to a map pole agrees")
+    min_inliers: int = Field(3, ge=2, description="agreeing detections a pose without prior needs")
+    max_hypotheses: int = Field(200_000, ge=1, description="cap on transforms scored per scan")
+
+
+@dataclass(frozen=True)
+class MapPoles:
+    """The map poles considered for one scan: ids (M,), xy (M, 2) world metres, z (M,) base heights,
+    descriptors (M, D) float32 unit vectors (NaN rows for poles without a reference descriptor)."""
+
+    ids: I64
+    xy: F64
+    z: F64
+    descriptors: F32
+
+    def __post_init__(self) -> None:
+        m = len(self.ids)
+        if (
+            self.xy.shape != (m, 2)
+            or self.z.shape != (m,)
+            or self.descriptors.ndim != 2
+            or len(self.descriptors) != m
+        ):
+            raise MatchingError("map poles: ids, xy, z and descriptors disagree in length")
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    @classmethod
+    def empty(cls, dim: int = 128) -> MapPoles:
+        return cls(np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0), np.zeros((0, dim), np.float32))
+
+
+@dataclass(frozen=True)
+class Identification:
+    """The outcome for one scan: ``match[i]`` is the index into the map poles of detection i, or -1."""
+
+    pose: F64 | None
+    source: PoseSource
+    match: I64
+    residual_m: F64  # (N,) distance of each matched detection to its map pole after the final pose; NaN else
+    inliers: int
+
+    @property
+    def matched(self) -> int:
+        return int((self.match >= 0).sum())
+
+
+def yaw_of(pose: F64) -> float:
+    """Heading (radians) of a sensor-to-world pose: the bearing of the sensor's +x axis in the world."""
+    return float(np.arctan2(pose[1, 0], pose[0, 0]))
+
+
+def pose_from_xyyaw(x: float, y: float, z: float, yaw: float) -> F64:
+    c, s = np.cos(yaw), np.sin(yaw)
+    pose = np.eye(4)
+    pose[:2, :2] = [[c, -s], [s, c]]
+    pose[:3, 3] = (x, y, z)
+    return pose
+
+
+def rigid_2d(src: F64, dst: F64, weights: F64 | None = None) -> tuple[F64, F64]:
+    """Least-squares rotation R (2, 2) and translation t (2,) with ``dst ~ src @ R.T + t`` (Kabsch, 2-D)."""
+    w = np.ones(len(src)) if weights is None else weights
+    w = w / w.sum()
+    ms, md = w @ src, w @ dst
+    h = ((src - ms) * w[:, None]).T @ (dst - md)
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+    rot = vt.T @ np.diag([1.0, d]) @ u.T
+    return rot, md - ms @ rot.T
+
+
+def _to_world(pose: F64, det_xy: F64) -> F64:
+    out: F64 = det_xy @ pose[:2, :2].T + pose[:2, 3]
+    return out
+
+
+def _descriptor_distance(desc: F32, map_desc: F32) -> F64:
+    """(N, M) L2 distances of unit descriptors; map poles without a descriptor get the worst distance, 2."""
+    d2 = 2.0 - 2.0 * (desc.astype(np.float64) @ np.nan_to_num(map_desc, nan=0.0).astype(np.float64).T)
+    dist = np.sqrt(np.clip(d2, 0.0, 4.0))
+    dist[:, np.isnan(map_desc).any(axis=1)] = 2.0
+    return dist
+
+
+def _assign(det_world: F64, desc: F32, poles: MapPoles, gate: F64, cfg: MatchConfig) -> tuple[I64, F64]:
+    """One-to-one assignment within each detection's gate; returns (match (N,), distance (N,))."""
+    n = len(det_world)
+    match = np.full(n, -1, np.int64)
+    dist = np.full(n, np.nan)
+    if n == 0 or len(poles) == 0:
+        return match, dist
+    tree = cKDTree(poles.xy)
+    near = tree.query_ball_point(det_world, r=gate)
+    cand = sorted({j for js in near for j in js})
+    if not cand:
+        return match, dist
+    cj = np.array(cand)
+    pos = np.linalg.norm(det_world[:, None, :] - poles.xy[cj][None], axis=2)  # (N, C)
+    cost = pos / gate[:, None] + cfg.descriptor_weight * _descriptor_distance(desc, poles.descriptors[cj])
+    big = 1e6
+    cost[pos > gate[:, None]] = big
+    rows, cols = linear_sum_assignment(cost)
+    ok = cost[rows, cols] < big
+    match[rows[ok]] = cj[cols[ok]]
+    dist[rows[ok]] = pos[rows[ok], cols[ok]]
+    return match, dist
+
+
+def _refine(pose: F64, det: F64, poles: MapPoles, match: I64, det_z: F64) -> F64:
+    """The pose that best puts the matched detections onto their map poles (yaw, x, y; z from the bases)."""
+    m = match >= 0
+    rot, t = rigid_2d(det[m], poles.xy[match[m]])
+    out = pose.copy()
+    yaw = float(np.arctan2(rot[1, 0], rot[0, 0]))
+    # keep the prior's roll and pitch, replace its heading
+    dyaw = yaw - yaw_of(pose)
+    c, s = np.cos(dyaw), np.sin(dyaw)
+    turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    out[:3, :3] = turn @ pose[:3, :3]
+    out[:2, 3] = t
+    out[2, 3] = float(np.median(poles.z[match[m]] - det_z[m]))
+    return out
+
+
+def identify_with_prior(
+    det_xy: F64,
+    det_z: F64,
+    desc: F32,
+    poles: MapPoles,
+    prior: F64,
+    sigma_xy_m: float = 0.5,
+    sigma_yaw_deg: float = 2.0,
+    config: MatchConfig | None = None,
+) -> Identification:
+    """Identify detections (sensor frame, ``det_xy`` (N, 2), ``det_z`` (N,) base heights, ``desc`` (N, D))
+    against ``poles`` around the prior pose; the pose is refined when two or more poles agree."""
+    cfg = config or MatchConfig()
+    _check(det_xy, det_z, desc)
+    if sigma_xy_m < 0 or sigma_yaw_deg < 0:
+        raise MatchingError("prior uncertainties must be >= 0")
+    rng = np.hypot(det_xy[:, 0], det_xy[:, 1])
+    gate = np.minimum(
+        cfg.gate_m + cfg.prior_sigmas * (sigma_xy_m + rng * np.radians(sigma_yaw_deg)), cfg.max_gate_m
+    )
+    pose = prior.copy()
+    match, dist = _assign(_to_world(pose, det_xy), desc, poles, gate, cfg)
+    source: PoseSource = "prior"
+    # refine twice: a loose prior first matches by a wide gate, the refined pose then by the tight one
+    for _ in range(2):
+        if (match >= 0).sum() < 2:
+            break
+        pose = _refine(pose, det_xy, poles, match, det_z)
+        source = "refined"
+        match, dist = _assign(_to_world(pose, det_xy), desc, poles, np.full(len(det_xy), cfg.gate_m), cfg)
+    return Identification(pose, source, match, dist, int((match >= 0).sum()))
+
+
+def identify_without_prior(
+    det_xy: F64, det_z: F64, desc: F32, poles: MapPoles, config: MatchConfig | None = None
+) -> Identification:
+    """Identify detections with no pose: descriptor proposals, verified by a rigid 2-D transform that two or
+    more poles agree on (``min_inliers``); the pose comes out of it. Without agreement nothing is matched."""
+    cfg = config or MatchConfig()
+    _check(det_xy, det_z, desc)
+    n = len(det_xy)
+    none = Identification(None, "none", np.full(n, -1, np.int64), np.full(n, np.nan), 0)
+    have = ~np.isnan(poles.descriptors).any(axis=1)
+    if n < 2 or have.sum() < 2:
+        return none
+    usable = np.flatnonzero(have)
+    k = min(cfg.top_k, len(usable))
+    dd = _descriptor_distance(desc, poles.descriptors[usable])
+    top = usable[np.argsort(dd, axis=1)[:, :k]]  # (N, k) map indices
+    ii, jj = np.triu_indices(n, 1)
+    dij = np.linalg.norm(det_xy[ii] - det_xy[jj], axis=1)
+    keep = dij >= cfg.min_pair_m
+    ii, jj, dij = ii[keep], jj[keep], dij[keep]
+    if len(ii) == 0:
+        return none
+    # every (candidate of i, candidate of j) pair whose map distance agrees with the detections' distance
+    a = np.repeat(top[ii], k, axis=1).reshape(-1)  # (P * k * k,)
+    b = np.tile(top[jj], (1, k)).reshape(-1)
+    pi, pj = np.repeat(ii, k * k), np.repeat(jj, k * k)
+    dab = np.linalg.norm(poles.xy[a] - poles.xy[b], axis=1)
+    ok = (np.abs(dab - np.repeat(dij, k * k)) < cfg.inlier_m) & (a != b)
+    a, b, pi, pj = a[ok], b[ok], pi[ok], pj[ok]
+    if len(a) == 0:
+        return none
+    if len(a) > cfg.max_hypotheses:
+        sel = np.random.default_rng(0).choice(len(a), cfg.max_hypotheses, replace=False)
+        a, b, pi, pj = a[sel], b[sel], pi[sel], pj[sel]
+    # the transform of each hypothesis from its two correspondences
+    vs = det_xy[pj] - det_xy[pi]
+    vd = poles.xy[b] - poles.xy[a]
+    yaw = np.arctan2(vd[:, 1], vd[:, 0]) - np.arctan2(vs[:, 1], vs[:, 0])
+    c, s = np.cos(yaw), np.sin(yaw)
+    src = det_xy[pi]
+    tx = poles.xy[a, 0] - (c * src[:, 0] - s * src[:, 1])
+    ty = poles.xy[a, 1] - (s * src[:, 0] + c * src[:, 1])
+    # score each: how many detections land within inlier_m of some map pole
+    wx = c[:, None] * det_xy[None, :, 0] - s[:, None] * det_xy[None, :, 1] + tx[:, None]
+    wy = s[:, None] * det_xy[None, :, 0] + c[:, None] * det_xy[None, :, 1] + ty[:, None]
+    tree = cKDTree(poles.xy)
+    d, _ = tree.query(np.stack([wx.ravel(), wy.ravel()], axis=1), distance_upper_bound=cfg.inlier_m)
+    hit = np.isfinite(d).reshape(wx.shape)
+    score = hit.sum(axis=1) - np.where(hit, d.reshape(wx.shape), 0.0).sum(axis=1) / (cfg.inlier_m * n + 1)
+    best = int(np.argmax(score))
+    inliers = int(hit[best].sum())
+    if inliers < cfg.min_inliers:
+        logger.debug(
+            "no pose: best transform puts %d detections on map poles (need %d)", inliers, cfg.min_inliers
+        )
+        return none
+    z0 = float(np.median(poles.z[[a[best], b[best]]] - det_z[[pi[best], pj[best]]]))
+    guess = pose_from_xyyaw(float(tx[best]), float(ty[best]), z0, float(yaw[best]))
+    found = identify_with_prior(det_xy, det_z, desc, poles, guess, cfg.inlier_m / cfg.prior_sigmas, 0.5, cfg)
+    if found.matched < cfg.min_inliers:
+        return none
+    return Identification(found.pose, "estimated", found.match, found.residual_m, found.inliers)
+
+
+def _check(det_xy: F64, det_z: F64, desc: F32) -> None:
+    n = len(det_xy)
+    if det_xy.shape != (n, 2) or det_z.shape != (n,) or desc.ndim != 2 or len(desc) != n:
+        raise MatchingError(
+            f"detections: xy {det_xy.shape}, z {det_z.shape} and descriptors {desc.shape} disagree"
+        )
