@@ -22,6 +22,7 @@ from poleimage.scan import validate_points
 Points = npt.NDArray[np.float32]
 ScanFormat = Literal["kitti", "pcd", "ply", "npy", "las"]
 FORMATS: tuple[ScanFormat, ...] = ("kitti", "pcd", "ply", "npy", "las")
+MAX_SENSOR_RANGE_M = 1e6
 _SUFFIX: dict[str, ScanFormat] = {
     "bin": "kitti",
     "pcd": "pcd",
@@ -67,6 +68,10 @@ def read_scan_bytes(raw: bytes, filename: str | None = None, fmt: ScanFormat | N
     }
     points = readers[kind](raw, name)
     validate_points(points)
+    if len(points) and float(np.abs(points[:, :3]).max()) > MAX_SENSOR_RANGE_M:
+        raise ScanFormatError(
+            f"{name}: coordinates beyond {MAX_SENSOR_RANGE_M:.0e} m: not a sensor-frame scan in metres"
+        )
     return points
 
 
@@ -79,8 +84,6 @@ def _assemble(xyz: npt.NDArray[np.generic], intensity: npt.NDArray[np.generic] |
     if not np.isfinite(pts).all():
         bad = int((~np.isfinite(pts)).any(axis=1).sum())
         raise ScanFormatError(f"{name}: {bad} points have NaN or infinite coordinates")
-    if np.abs(pts).max(initial=0.0) > 1e6:
-        raise ScanFormatError(f"{name}: coordinates beyond 1e6 m: not a sensor-frame scan in metres")
     out = np.zeros((len(pts), 4), np.float32)
     out[:, :3] = pts
     if intensity is not None and len(pts):

@@ -1,0 +1,49 @@
+"""Keys and roles: 401 without a valid key, 403 for the wrong role, revoked keys stop working, and keys are
+never stored in clear."""
+
+from __future__ import annotations
+
+from sqlalchemy import select
+
+from app.core.errors import INVALID_KEY, MISSING_KEY
+from app.core.models import ApiKey
+from tests.app.conftest import Service
+
+
+def test_no_key_or_a_wrong_key_answers_401(service: Service) -> None:
+    res = service.client.get("/v1/poles")
+    assert res.status_code == 401 and res.json()["detail"] == MISSING_KEY
+    for bad in ("nonsense", "pik_00000000_guess", service.robot[:-1] + "x"):
+        res = service.client.get("/v1/poles", headers={"Authorization": f"Bearer {bad}"})
+        assert res.status_code == 401 and res.json()["detail"] == INVALID_KEY
+    assert service.client.get("/v1/poles", headers={"X-API-Key": service.robot}).status_code == 200
+
+
+def test_roles_rank_robot_operator_admin(service: Service) -> None:
+    body = {"kind": "new", "note": "x"}
+    res = service.post("/v1/changes/accept", body, key=service.robot)
+    assert res.status_code == 403 and "operator role" in res.json()["detail"]
+    assert service.post("/v1/calibrations", {}, key=service.operator).status_code == 403
+    assert service.post("/v1/keys", {"name": "r2", "role": "robot"}, key=service.operator).status_code == 403
+    assert service.get("/v1/audit", key=service.robot).status_code == 403
+    assert service.get("/v1/audit", key=service.admin).status_code == 200
+
+
+def test_created_key_works_once_revoked_it_does_not(service: Service) -> None:
+    made = service.post("/v1/keys", {"name": "robot-7", "role": "robot"}, key=service.admin)
+    assert made.status_code == 201
+    key = made.json()["key"]
+    assert service.get("/v1/poles", key=key).status_code == 200
+    assert service.client.delete(f"/v1/keys/{made.json()['id']}", headers=service.auth(service.admin)).status_code == 200
+    assert service.get("/v1/poles", key=key).status_code == 401
+    listed = service.get("/v1/keys", key=service.admin).json()
+    assert all("key" not in k and "key_hash" not in k for k in listed)
+
+
+def test_keys_are_stored_only_as_hashes(service: Service) -> None:
+    state = service.client.app.state.service  # type: ignore[attr-defined]
+    with state.sessions() as db:
+        rows = db.scalars(select(ApiKey)).all()
+    stored = {r.key_hash for r in rows} | {r.prefix for r in rows} | {r.name for r in rows}
+    for key in (service.robot, service.operator, service.admin):
+        assert key not in stored

@@ -1,0 +1,167 @@
+"""POST /v1/scans: a good scan is processed and stored once; bad input answers 4xx and stores nothing."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+
+from app.scans.service import IDEMPOTENCY_REUSED
+from poleimage.matching import yaw_of
+from poleimage.sim import Dataset
+from tests.app.conftest import Service
+
+
+def meta_for(ds: Dataset, session: int, i: int, **extra: Any) -> dict[str, Any]:
+    pose = ds.sessions[session].poses[i]
+    prior = {
+        "x": float(pose[0, 3]),
+        "y": float(pose[1, 3]),
+        "z": float(pose[2, 3]),
+        "yaw_deg": math.degrees(yaw_of(pose)),
+        "sigma_xy_m": 0.3,
+        "sigma_yaw_deg": 1.0,
+    }
+    return {"robot": "r1", "session": ds.sessions[session].name, "pose_prior": prior, **extra}
+
+
+def scan_bytes(ds: Dataset, session: int, i: int) -> bytes:
+    return ds.sessions[session].scan_path(i).read_bytes()
+
+
+def test_upload_detects_poles_and_stores_the_scan(service: Service, small_dataset: Dataset) -> None:
+    res = service.upload(scan_bytes(small_dataset, 0, 0), meta_for(small_dataset, 0, 0))
+    assert res.status_code == 201, res.text
+    body = res.json()
+    assert body["format"] == "kitti" and body["points"] == len(small_dataset.sessions[0].scan(0))
+    assert body["pose"]["source"] in ("prior", "refined")
+    assert len(body["detections"]) >= 1
+    # an empty map: every pole seen is a candidate at its world position
+    for d in body["detections"]:
+        assert d["status"] == "candidate" and d["pole_id"] is not None and d["world_xy"] is not None
+    assert service.count("/v1/scans") == 1
+    assert service.get(f"/v1/scans/{body['id']}").json() == body
+    obs = service.get(f"/v1/observations/{body['detections'][0]['observation_id']}")
+    assert obs.status_code == 200 and obs.json()["scan_id"] == body["id"]
+    png = service.get(f"/v1/observations/{body['detections'][0]['observation_id']}/image.png")
+    assert png.status_code == 200 and png.content[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_retried_idempotency_key_returns_the_first_answer_and_stores_once(
+    service: Service, small_dataset: Dataset
+) -> None:
+    raw, meta = scan_bytes(small_dataset, 0, 1), meta_for(small_dataset, 0, 1)
+    first = service.upload(raw, meta, idempotency_key="scan-0001")
+    again = service.upload(raw, meta, idempotency_key="scan-0001")
+    assert first.status_code == 201 and again.status_code == 201
+    assert again.json() == {**first.json(), "replayed": True}
+    assert service.count("/v1/scans") == 1
+    other = service.upload(scan_bytes(small_dataset, 0, 2), meta, idempotency_key="scan-0001")
+    assert other.status_code == 409
+    assert other.json()["detail"] == IDEMPOTENCY_REUSED.format(key="scan-0001")
+    assert service.count("/v1/scans") == 1
+
+
+def _npy(arr: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    np.save(buf, arr)
+    return buf.getvalue()
+
+
+def _bad_points(kind: str) -> bytes:
+    pts = np.random.default_rng(0).uniform(-20, 20, (5000, 4)).astype(np.float32)
+    if kind == "nan":
+        pts[17, 1] = np.nan
+    if kind == "inf":
+        pts[3, 0] = np.inf
+    if kind == "huge":
+        pts[5, 2] = 3e7
+    return pts.tobytes()
+
+
+BAD_INPUTS = [
+    ("truncated .bin", b"\x00" * 1000 + b"\x01\x02\x03", "000001.bin", 422, "16-byte points"),
+    ("empty file", b"", "000001.bin", 422, "empty"),
+    ("random bytes as .pcd", bytes(range(256)) * 8, "scan.pcd", 422, ".pcd"),
+    ("unknown extension", b"hello world, not a scan", "scan.txt", 422, "unknown scan format"),
+    ("NaN coordinates", _bad_points("nan"), "000001.bin", 422, "NaN"),
+    ("infinite coordinates", _bad_points("inf"), "000001.bin", 422, "NaN or infinite"),
+    ("huge coordinates", _bad_points("huge"), "000001.bin", 422, "1e+06 m"),
+    ("zero points", _npy(np.zeros((0, 4), np.float32)), "s.npy", 422, "at least"),
+    ("too few points", np.zeros((10, 4), np.float32).tobytes(), "000001.bin", 422, "at least 1000"),
+    ("wrong dtype", _npy(np.array(["a", "b"])), "s.npy", 422, "numeric"),
+    ("pickled object", b"\x93NUMPY\x01\x00v\x00{'descr': '|O', 'fortran_order': False, 'shape': (2,), }" + b" " * 50, "s.npy", 422, "npy"),
+]
+
+
+@pytest.mark.parametrize(("content", "filename", "status", "says"), [b[1:] for b in BAD_INPUTS], ids=[b[0] for b in BAD_INPUTS])
+def test_bad_scan_files_are_refused_and_nothing_is_stored(
+    service: Service, content: bytes, filename: str, status: int, says: str
+) -> None:
+    res = service.upload(content, {"robot": "r1", "session": "s1"}, filename=filename)
+    assert res.status_code == status, res.text
+    assert says in res.json()["detail"]
+    assert service.count("/v1/scans") == 0
+    assert service.count("/v1/poles") == 0
+
+
+BAD_METADATA: list[tuple[str, str, str]] = [
+    ("malformed JSON", '{"robot": "r1", "session": ', "metadata"),
+    ("missing robot", json.dumps({"session": "s1"}), "robot"),
+    ("bad robot name", json.dumps({"robot": "r 1/..", "session": "s1"}), "robot"),
+    ("unknown field", json.dumps({"robot": "r1", "session": "s1", "colour": "red"}), "colour"),
+    (
+        "non-orthonormal rotation",
+        json.dumps({"robot": "r1", "session": "s1", "pose_prior": {"matrix": [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}}),
+        "orthonormal",
+    ),
+    (
+        "pose matrix not 4x4",
+        json.dumps({"robot": "r1", "session": "s1", "pose_prior": {"matrix": [[1, 0], [0, 1]]}}),
+        "4x4",
+    ),
+    (
+        "position beyond the world",
+        json.dumps({"robot": "r1", "session": "s1", "pose_prior": {"x": 1e9, "y": 0, "yaw_deg": 0}}),
+        "beyond",
+    ),
+    (
+        "negative uncertainty",
+        json.dumps({"robot": "r1", "session": "s1", "pose_prior": {"x": 1, "y": 0, "yaw_deg": 0, "sigma_xy_m": -1}}),
+        "sigma_xy_m",
+    ),
+    ("half a pose", json.dumps({"robot": "r1", "session": "s1", "pose_prior": {"x": 1}}), "go together"),
+    ("NaN in the pose", '{"robot": "r1", "session": "s1", "pose_prior": {"x": NaN, "y": 0, "yaw_deg": 0}}', "metadata"),
+    ("time without zone", json.dumps({"robot": "r1", "session": "s1", "captured_at": "2026-01-01T10:00:00"}), "timezone"),
+]
+
+
+@pytest.mark.parametrize(("metadata", "says"), [b[1:] for b in BAD_METADATA], ids=[b[0] for b in BAD_METADATA])
+def test_bad_metadata_is_refused_and_nothing_is_stored(
+    service: Service, small_dataset: Dataset, metadata: str, says: str
+) -> None:
+    res = service.upload(scan_bytes(small_dataset, 0, 0), metadata)
+    assert res.status_code == 422, res.text
+    assert says in res.json()["detail"]
+    assert service.count("/v1/scans") == 0
+
+
+def test_scan_over_the_size_limit_answers_413(database_url: str, tmp_path: Any, small_dataset: Dataset) -> None:
+    from tests.app.conftest import make_service
+
+    for svc in make_service(database_url, tmp_path, max_upload_bytes=100_000):
+        res = svc.upload(scan_bytes(small_dataset, 0, 0), meta_for(small_dataset, 0, 0))
+        assert res.status_code == 413 and "limit" in res.json()["detail"]
+        assert svc.count("/v1/scans") == 0
+
+
+def test_unknown_ids_answer_404(service: Service) -> None:
+    for path in ("/v1/scans/99", "/v1/poles/99", "/v1/poles/99/history", "/v1/changes/99", "/v1/observations/99"):
+        res = service.get(path)
+        assert res.status_code == 404 and "does not exist" in res.json()["detail"], path
+    assert service.get("/v1/map", version=3).status_code == 404
+    assert service.post("/v1/changes/99/accept", {"note": ""}).status_code == 404
