@@ -168,13 +168,13 @@ def _read_pcd(raw: bytes, name: str) -> Points:
 
 
 def _read_ply(raw: bytes, name: str) -> Points:
-    from plyfile import PlyData, PlyHeaderParseError
+    from plyfile import PlyData, PlyElementParseError, PlyHeaderParseError
 
     try:
         ply = PlyData.read(io.BytesIO(raw))
         vertex = ply["vertex"]
         xyz = np.stack([np.asarray(vertex[a]) for a in "xyz"], axis=1)
-    except (PlyHeaderParseError, KeyError, ValueError, IndexError, EOFError) as e:
+    except (PlyHeaderParseError, PlyElementParseError, KeyError, ValueError, IndexError, EOFError) as e:
         raise ScanFormatError(f"{name}: not a readable PLY point cloud ({e})") from e
     names = vertex.data.dtype.names or ()
     inten = next(

@@ -34,7 +34,12 @@ def test_created_key_works_once_revoked_it_does_not(service: Service) -> None:
     assert made.status_code == 201
     key = made.json()["key"]
     assert service.get("/v1/poles", key=key).status_code == 200
-    assert service.client.delete(f"/v1/keys/{made.json()['id']}", headers=service.auth(service.admin)).status_code == 200
+    assert (
+        service.client.delete(
+            f"/v1/keys/{made.json()['id']}", headers=service.auth(service.admin)
+        ).status_code
+        == 200
+    )
     assert service.get("/v1/poles", key=key).status_code == 401
     listed = service.get("/v1/keys", key=service.admin).json()
     assert all("key" not in k and "key_hash" not in k for k in listed)

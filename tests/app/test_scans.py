@@ -94,11 +94,19 @@ BAD_INPUTS = [
     ("zero points", _npy(np.zeros((0, 4), np.float32)), "s.npy", 422, "at least"),
     ("too few points", np.zeros((10, 4), np.float32).tobytes(), "000001.bin", 422, "at least 1000"),
     ("wrong dtype", _npy(np.array(["a", "b"])), "s.npy", 422, "numeric"),
-    ("pickled object", b"\x93NUMPY\x01\x00v\x00{'descr': '|O', 'fortran_order': False, 'shape': (2,), }" + b" " * 50, "s.npy", 422, "npy"),
+    (
+        "pickled object",
+        b"\x93NUMPY\x01\x00v\x00{'descr': '|O', 'fortran_order': False, 'shape': (2,), }" + b" " * 50,
+        "s.npy",
+        422,
+        "npy",
+    ),
 ]
 
 
-@pytest.mark.parametrize(("content", "filename", "status", "says"), [b[1:] for b in BAD_INPUTS], ids=[b[0] for b in BAD_INPUTS])
+@pytest.mark.parametrize(
+    ("content", "filename", "status", "says"), [b[1:] for b in BAD_INPUTS], ids=[b[0] for b in BAD_INPUTS]
+)
 def test_bad_scan_files_are_refused_and_nothing_is_stored(
     service: Service, content: bytes, filename: str, status: int, says: str
 ) -> None:
@@ -116,7 +124,13 @@ BAD_METADATA: list[tuple[str, str, str]] = [
     ("unknown field", json.dumps({"robot": "r1", "session": "s1", "colour": "red"}), "colour"),
     (
         "non-orthonormal rotation",
-        json.dumps({"robot": "r1", "session": "s1", "pose_prior": {"matrix": [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}}),
+        json.dumps(
+            {
+                "robot": "r1",
+                "session": "s1",
+                "pose_prior": {"matrix": [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]},
+            }
+        ),
         "orthonormal",
     ),
     (
@@ -131,16 +145,28 @@ BAD_METADATA: list[tuple[str, str, str]] = [
     ),
     (
         "negative uncertainty",
-        json.dumps({"robot": "r1", "session": "s1", "pose_prior": {"x": 1, "y": 0, "yaw_deg": 0, "sigma_xy_m": -1}}),
+        json.dumps(
+            {"robot": "r1", "session": "s1", "pose_prior": {"x": 1, "y": 0, "yaw_deg": 0, "sigma_xy_m": -1}}
+        ),
         "sigma_xy_m",
     ),
     ("half a pose", json.dumps({"robot": "r1", "session": "s1", "pose_prior": {"x": 1}}), "go together"),
-    ("NaN in the pose", '{"robot": "r1", "session": "s1", "pose_prior": {"x": NaN, "y": 0, "yaw_deg": 0}}', "metadata"),
-    ("time without zone", json.dumps({"robot": "r1", "session": "s1", "captured_at": "2026-01-01T10:00:00"}), "timezone"),
+    (
+        "NaN in the pose",
+        '{"robot": "r1", "session": "s1", "pose_prior": {"x": NaN, "y": 0, "yaw_deg": 0}}',
+        "metadata",
+    ),
+    (
+        "time without zone",
+        json.dumps({"robot": "r1", "session": "s1", "captured_at": "2026-01-01T10:00:00"}),
+        "timezone",
+    ),
 ]
 
 
-@pytest.mark.parametrize(("metadata", "says"), [b[1:] for b in BAD_METADATA], ids=[b[0] for b in BAD_METADATA])
+@pytest.mark.parametrize(
+    ("metadata", "says"), [b[1:] for b in BAD_METADATA], ids=[b[0] for b in BAD_METADATA]
+)
 def test_bad_metadata_is_refused_and_nothing_is_stored(
     service: Service, small_dataset: Dataset, metadata: str, says: str
 ) -> None:
@@ -150,7 +176,9 @@ def test_bad_metadata_is_refused_and_nothing_is_stored(
     assert service.count("/v1/scans") == 0
 
 
-def test_scan_over_the_size_limit_answers_413(database_url: str, tmp_path: Any, small_dataset: Dataset) -> None:
+def test_scan_over_the_size_limit_answers_413(
+    database_url: str, tmp_path: Any, small_dataset: Dataset
+) -> None:
     from tests.app.conftest import make_service
 
     for svc in make_service(database_url, tmp_path, max_upload_bytes=100_000):
@@ -160,7 +188,13 @@ def test_scan_over_the_size_limit_answers_413(database_url: str, tmp_path: Any, 
 
 
 def test_unknown_ids_answer_404(service: Service) -> None:
-    for path in ("/v1/scans/99", "/v1/poles/99", "/v1/poles/99/history", "/v1/changes/99", "/v1/observations/99"):
+    for path in (
+        "/v1/scans/99",
+        "/v1/poles/99",
+        "/v1/poles/99/history",
+        "/v1/changes/99",
+        "/v1/observations/99",
+    ):
         res = service.get(path)
         assert res.status_code == 404 and "does not exist" in res.json()["detail"], path
     assert service.get("/v1/map", version=3).status_code == 404

@@ -1,0 +1,69 @@
+"""Calibration, persistence and change explanation on values computed by hand."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from poleimage.change import (
+    CalibrationConfig,
+    CalibrationError,
+    Thresholds,
+    calibrate,
+    drift,
+    explain,
+    persists,
+)
+
+
+def test_drift_is_the_l2_distance() -> None:
+    np.testing.assert_allclose(drift([[3.0, 4.0], [0.0, 0.0]], [0.0, 0.0]), [5.0, 0.0])
+
+
+def test_thresholds_are_quantiles_overall_per_band_and_per_pole() -> None:
+    # 100 observations at 2 m with drifts 0.01..1.00, 100 at 7 m with drifts 1.01..2.00
+    d = np.concatenate([np.arange(1, 101) / 100, 1 + np.arange(1, 101) / 100])
+    r = np.concatenate([np.full(100, 2.0), np.full(100, 7.0)])
+    ids = np.concatenate([np.zeros(100, int), np.ones(100, int)])
+    cfg = CalibrationConfig(false_alarm_rate=0.1, min_per_band=50, per_pole_min=200)
+    th = calibrate(d, r, ids, cfg)
+    assert th.overall == pytest.approx(np.quantile(d, 0.9))
+    assert th.by_range[0] == pytest.approx(0.901) and th.by_range[1] == pytest.approx(1.901)
+    assert th.by_range[2] is None  # no observations at 10-20 m: the overall threshold serves there
+    assert th.threshold(None, 15.0) == th.overall and th.threshold(None, 6.0) == pytest.approx(1.901)
+    assert th.per_pole == {}
+    per = calibrate(d, r, ids, CalibrationConfig(false_alarm_rate=0.1, per_pole_min=100))
+    z = 1.2815515655446004  # normal quantile of 0.9
+    sel = d[:100]
+    assert per.per_pole[0] == pytest.approx(sel.mean() + z * sel.std(ddof=1))
+    assert per.threshold(0, 7.0) == per.per_pole[0]
+    assert Thresholds.from_json(per.to_json()) == per
+
+
+def test_calibration_needs_enough_observations() -> None:
+    with pytest.raises(CalibrationError, match="at least 50"):
+        calibrate(np.ones(10), np.ones(10))
+
+
+def test_persistence_counts_the_last_n() -> None:
+    assert persists([True, True, False, True], 3, 4)
+    assert not persists([True, True, False, False, True], 3, 4)
+    assert not persists([True, True], 3, 4)
+
+
+def test_explain_finds_added_and_removed_regions_in_the_seen_half() -> None:
+    ref = np.zeros((80, 360), np.uint8)
+    ref[10:30, 100:120] = 1  # something at bearing 100-120 deg
+    ref[10:30, 280:300] = 1  # behind the pole, as the sensor sees it: never judged
+    obs = np.zeros_like(ref)
+    obs[40:50, 350:360] = 1
+    obs[40:50, 0:5] = 1  # a new object across 0 deg
+    ex = explain(ref, obs[None], [90.0])
+    kinds = sorted((r.kind, r.bearing_from_deg, r.bearing_to_deg) for r in ex.regions)
+    assert kinds == [("added", 350.0, 365.0), ("removed", 100.0, 120.0)]
+    removed = next(r for r in ex.regions if r.kind == "removed")
+    assert removed.cells == 400
+    assert removed.z_from_m == pytest.approx(0.2 + 10 * 0.05) and removed.z_to_m == pytest.approx(
+        0.2 + 30 * 0.05
+    )
+    assert "removed at bearing 100-120 deg, 0.7-1.7 m above the base (400 cells)" in ex.text

@@ -1,0 +1,95 @@
+"""Scan files by format: the same points come back from every format, and damaged files say what is wrong."""
+
+from __future__ import annotations
+
+import io
+
+import laspy
+import numpy as np
+import pytest
+from plyfile import PlyData, PlyElement
+
+from poleimage.errors import ScanFormatError
+from poleimage.io.formats import read_scan_bytes, sniff_format
+
+PTS = np.array([[1.5, -2.25, 0.5, 0.25], [10.0, 3.0, -1.75, 1.0], [-4.5, 0.125, 2.0, 0.5]], np.float32)
+
+
+def _pcd(data: str) -> bytes:
+    head = (
+        "# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS x y z intensity\nSIZE 4 4 4 4\n"
+        f"TYPE F F F F\nCOUNT 1 1 1 1\nWIDTH {len(PTS)}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\n"
+        f"POINTS {len(PTS)}\nDATA {data}\n"
+    ).encode()
+    if data == "binary":
+        return head + PTS.astype("<f4").tobytes()
+    return head + "".join(" ".join(f"{v:g}" for v in row) + "\n" for row in PTS).encode()
+
+
+def _ply() -> bytes:
+    v = np.array([tuple(r) for r in PTS], dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("intensity", "f4")])
+    buf = io.BytesIO()
+    PlyData([PlyElement.describe(v, "vertex")]).write(buf)
+    return buf.getvalue()
+
+
+def _npy() -> bytes:
+    buf = io.BytesIO()
+    np.save(buf, PTS)
+    return buf.getvalue()
+
+
+def _las(compressed: bool) -> bytes:
+    header = laspy.LasHeader(point_format=0, version="1.2")
+    header.scales = np.array([0.001, 0.001, 0.001])
+    header.offsets = np.zeros(3)
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = PTS[:, 0], PTS[:, 1], PTS[:, 2]
+    las.intensity = np.round(PTS[:, 3] * 65535).astype(np.uint16)
+    buf = io.BytesIO()
+    las.write(buf, do_compress=compressed)
+    return buf.getvalue()
+
+
+@pytest.mark.parametrize(
+    ("name", "make", "fmt"),
+    [
+        ("s.bin", lambda: PTS.astype("<f4").tobytes(), "kitti"),
+        ("s.pcd", lambda: _pcd("ascii"), "pcd"),
+        ("s.pcd", lambda: _pcd("binary"), "pcd"),
+        ("s.ply", _ply, "ply"),
+        ("s.npy", _npy, "npy"),
+        ("s.las", lambda: _las(False), "las"),
+        ("s.laz", lambda: _las(True), "las"),
+    ],
+    ids=["kitti", "pcd-ascii", "pcd-binary", "ply", "npy", "las", "laz"],
+)
+def test_every_format_reads_the_same_points(name: str, make: object, fmt: str) -> None:
+    raw = make()  # type: ignore[operator]
+    assert sniff_format(raw, name) == fmt
+    got = read_scan_bytes(raw, name)
+    assert got.dtype == np.float32 and got.shape == (3, 4)
+    np.testing.assert_allclose(got, PTS, atol=1e-3)
+
+
+def test_sniffing_goes_by_content_not_by_name() -> None:
+    assert sniff_format(_ply(), "scan.bin") == "ply"
+    assert sniff_format(_npy(), None) == "npy"
+
+
+@pytest.mark.parametrize(
+    ("raw", "name", "says"),
+    [
+        (_pcd("binary")[:-5], "s.pcd", "truncated"),
+        (_pcd("binary_compressed"), "s.pcd", "binary_compressed"),
+        (_pcd("ascii").replace(b"FIELDS x y z intensity", b"FIELDS a b c intensity"), "s.pcd", "no x, y, z"),
+        (_ply()[:-7], "s.ply", "PLY"),
+        (_las(False)[:200], "s.las", "LAS"),
+        (b"PK\x03\x04 zip", "s.zip", "unknown scan format"),
+        (b"", "s.bin", "empty"),
+    ],
+    ids=["pcd-truncated", "pcd-compressed", "pcd-no-xyz", "ply-truncated", "las-truncated", "zip", "empty"],
+)
+def test_damaged_files_raise_a_clear_error(raw: bytes, name: str, says: str) -> None:
+    with pytest.raises(ScanFormatError, match=says):
+        read_scan_bytes(raw, name)

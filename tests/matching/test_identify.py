@@ -1,0 +1,86 @@
+"""Identification on hand-made constellations: known answers with and without a pose prior."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from poleimage.matching import (
+    MapPoles,
+    identify_with_prior,
+    identify_without_prior,
+    pose_from_xyyaw,
+    rigid_2d,
+    yaw_of,
+)
+
+
+def test_rigid_2d_recovers_a_known_transform() -> None:
+    src = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 2.0]])
+    c, s = math.cos(0.5), math.sin(0.5)
+    dst = src @ np.array([[c, -s], [s, c]]).T + [3.0, -1.0]
+    rot, t = rigid_2d(src, dst)
+    np.testing.assert_allclose(rot, [[c, -s], [s, c]], atol=1e-12)
+    np.testing.assert_allclose(t, [3.0, -1.0], atol=1e-12)
+
+
+def _world(seed: int = 0, m: int = 400) -> tuple[MapPoles, np.random.Generator]:
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform(0, 400, (m, 2))
+    desc = rng.normal(size=(m, 16)).astype(np.float32)
+    desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+    return MapPoles(np.arange(100, 100 + m), xy, np.zeros(m), desc), rng
+
+
+def _observe(poles: MapPoles, pose: np.ndarray, rng: np.random.Generator, noise: float = 0.05):
+    near = np.flatnonzero(np.linalg.norm(poles.xy - pose[:2, 3], axis=1) < 20)
+    det = (poles.xy[near] - pose[:2, 3]) @ pose[:2, :2] + rng.normal(0, noise, (len(near), 2))
+    desc = poles.descriptors[near] + rng.normal(0, 0.05, (len(near), 16)).astype(np.float32)
+    desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+    return near, det, np.full(len(near), -pose[2, 3]), desc
+
+
+def test_prior_gating_identifies_every_pole_and_refines_the_pose() -> None:
+    poles, rng = _world()
+    true = pose_from_xyyaw(200.0, 180.0, 1.7, 0.8)
+    near, det, z, desc = _observe(poles, true, rng)
+    assert len(near) >= 3
+    prior = pose_from_xyyaw(201.0, 179.2, 1.7, 0.8 + math.radians(2.0))
+    r = identify_with_prior(det, z, desc, poles, prior, sigma_xy_m=1.0, sigma_yaw_deg=3.0)
+    np.testing.assert_array_equal(r.match, near)
+    assert r.source == "refined"
+    assert np.hypot(*(r.pose[:2, 3] - true[:2, 3])) < 0.1
+    assert abs(yaw_of(r.pose) - 0.8) < math.radians(0.5)
+    assert r.pose[2, 3] == pytest.approx(1.7)
+
+
+def test_a_pole_whose_descriptor_changed_is_still_identified_by_position() -> None:
+    poles, rng = _world(1)
+    true = pose_from_xyyaw(150.0, 150.0, 0.0, -1.0)
+    near, det, z, desc = _observe(poles, true, rng)
+    desc[0] = -desc[0]  # its surroundings changed beyond recognition
+    r = identify_with_prior(det, z, desc, poles, true, 0.3, 1.0)
+    np.testing.assert_array_equal(r.match, near)
+
+
+def test_without_a_prior_the_constellation_gives_identities_and_pose() -> None:
+    poles, rng = _world(2)
+    true = pose_from_xyyaw(220.0, 240.0, 1.7, 2.5)
+    near, det, z, desc = _observe(poles, true, rng)
+    assert len(near) >= 3
+    r = identify_without_prior(det, z, desc, poles)
+    assert r.source == "estimated"
+    np.testing.assert_array_equal(r.match, near)
+    assert np.hypot(*(r.pose[:2, 3] - true[:2, 3])) < 0.1
+
+
+def test_without_a_prior_nothing_is_claimed_when_descriptors_say_nothing() -> None:
+    poles, rng = _world(3)
+    true = pose_from_xyyaw(200.0, 200.0, 0.0, 0.3)
+    _, det, z, _ = _observe(poles, true, rng)
+    noise = rng.normal(size=(len(det), 16)).astype(np.float32)
+    noise /= np.linalg.norm(noise, axis=1, keepdims=True)
+    r = identify_without_prior(det, z, noise, poles)
+    assert r.pose is None and r.matched == 0 and r.source == "none"
