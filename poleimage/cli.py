@@ -33,11 +33,15 @@ app = typer.Typer(
     help="Pole-Image: pole-anchored LiDAR descriptors for fleet map maintenance.", no_args_is_help=True
 )
 eval_app = typer.Typer(
-    help="Measure: realism of simulated scans against real ones (more to come).", no_args_is_help=True
+    help="Measure: realism, detection, retrieval, the service end to end.", no_args_is_help=True
 )
 bench_app = typer.Typer(help="Speed benchmarks; the figures go into README.md.", no_args_is_help=True)
+keys_app = typer.Typer(
+    help="API keys of the service (database from POLEIMAGE_* settings).", no_args_is_help=True
+)
 app.add_typer(eval_app, name="eval")
 app.add_typer(bench_app, name="bench")
+app.add_typer(keys_app, name="keys")
 console = Console(stderr=True)
 out = Console()
 
@@ -575,6 +579,104 @@ def show_images(
             _fail(f"{obs_path}: no pole is tracked in two sessions with ground truth")
         draw_pole_images(rows, png)
     out.print(f"wrote {png}")
+
+
+def _service_module(name: str) -> object:
+    """A module of the service package, named by string: this library never imports the service itself."""
+    import importlib
+
+    try:
+        return importlib.import_module(name)
+    except ImportError as e:
+        _fail(f"the service package is not installed ({e})")
+
+
+class RoleChoice(StrEnum):
+    robot = "robot"
+    operator = "operator"
+    admin = "admin"
+
+
+@keys_app.command("create")
+def keys_create(
+    name: Annotated[str, typer.Option(help="who holds it: a robot's or a person's name")],
+    role: Annotated[RoleChoice, typer.Option(help="robot: upload and read; operator: decide; admin: all")],
+) -> None:
+    """Create an API key; it is printed once and stored only as a hash."""
+    mod = _service_module("app.admin.cli")
+    with _errors():
+        made = mod.create(name, role.value)  # type: ignore[attr-defined]
+    console.print(f"key {made['id']} ({made['role']}, {made['name']}); store it now, it is not shown again:")
+    out.print(made["key"], highlight=False)
+
+
+@keys_app.command("revoke")
+def keys_revoke(key_id: Annotated[int, typer.Argument(help="the key's id (poleimage keys list)")]) -> None:
+    """Revoke a key: it stops working at once."""
+    mod = _service_module("app.admin.cli")
+    try:
+        done = mod.revoke(key_id)  # type: ignore[attr-defined]
+    except Exception as e:  # the service's NotFoundError
+        _fail(str(e))
+    out.print(f"revoked key {done['id']} ({done['name']})")
+
+
+@keys_app.command("list")
+def keys_list() -> None:
+    """Every key: id, name, role, whether revoked (never the keys themselves)."""
+    mod = _service_module("app.admin.cli")
+    table = Table("id", "name", "role", "prefix", "revoked")
+    for k in mod.listing():  # type: ignore[attr-defined]
+        table.add_row(str(k["id"]), k["name"], k["role"], k["prefix"], "yes" if k["revoked"] else "")
+    out.print(table)
+
+
+@app.command()
+def calibrate(
+    server: Annotated[str, typer.Option(help="the service's base URL")] = "http://127.0.0.1:8000",
+    key: Annotated[str, typer.Option(envvar="POLEIMAGE_KEY", help="an admin key")] = "",
+    false_alarm_rate: Annotated[
+        float | None, typer.Option(help="target share of unchanged observations")
+    ] = None,
+    json_out: Annotated[Path | None, typer.Option("--json", help="write the calibration as JSON")] = None,
+) -> None:
+    """Calibrate the drift thresholds of a running service from its observations of unchanged poles."""
+    from poleimage.client import Client
+
+    if not key:
+        _fail("an admin key is needed: --key or POLEIMAGE_KEY")
+    with _errors():
+        cal = Client(server, key).calibrate(false_alarm_rate)
+    th = cal["thresholds"]
+    out.print(
+        f"calibration {cal['id']} for {cal['encoder_version']}: threshold {th['overall']:.4f} "
+        f"(false-alarm rate {cal['false_alarm_rate']}, {cal['observations']} observations; "
+        f"by range {th['by_range']}, {len(th['per_pole'])} poles with their own)"
+    )
+    _write_json(json_out, cal)
+
+
+@eval_app.command("service")
+def eval_service(
+    data: Annotated[Path, typer.Option(help="a simulated data set with three sessions")],
+    server: Annotated[str | None, typer.Option(help="an empty running service; default: start one")] = None,
+    robot_key: Annotated[str, typer.Option(help="with --server: a robot key")] = "",
+    operator_key: Annotated[str, typer.Option(help="with --server: an operator key")] = "",
+    admin_key: Annotated[str, typer.Option(help="with --server: an admin key")] = "",
+    every: Annotated[int, typer.Option(min=1, help="upload every k-th scan")] = 1,
+    json_out: Annotated[Path | None, typer.Option("--json", help="write the scores as JSON")] = None,
+) -> None:
+    """The service end to end over HTTP: map drive, first map, calibration, two sessions; scored against the
+    simulator's ground truth (identification, pose, change proposals, nuisance)."""
+    from poleimage.evaluation.service import run_against
+
+    _writable_file(json_out, "--json")
+    with _errors(), _progress("uploading") as tick:
+        scores = run_against(
+            data, server, (robot_key, operator_key, admin_key), every, lambda _s, d, t: tick(d, t)
+        )
+    out.print_json(data=scores)
+    _write_json(json_out, scores)
 
 
 @app.command()

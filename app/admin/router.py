@@ -9,11 +9,13 @@ from fastapi import APIRouter, Query
 from pydantic import BaseModel, Field
 from sqlalchemy import select
 
-from app.admin.service import audit, latest_calibration, run_calibration
+from app.admin.service import audit, judge_pending, latest_calibration, run_calibration
+from app.changes.service import propose_changed
 from app.core.deps import AdminDep, RobotDep, SessionDep, StateDep, WriteSessionDep
 from app.core.errors import NotFoundError
-from app.core.models import ApiKey, AuditEntry
+from app.core.models import ApiKey, AuditEntry, Pole
 from app.core.security import create_key, revoke_key
+from poleimage.change import CalibrationConfig, Thresholds
 
 router = APIRouter(tags=["admin"])
 
@@ -87,8 +89,15 @@ def delete_key(db: WriteSessionDep, who: AdminDep, key_id: int) -> Any:
 def calibrate_now(state: StateDep, db: WriteSessionDep, who: AdminDep, body: CalibrationCreate) -> Any:
     """Calibrate drift thresholds from the observations of unchanged mapped poles, for the running encoder."""
     far = body.false_alarm_rate or state.settings.false_alarm_rate
-    cal = run_calibration(db, state.encoder.version, who.name, far)
-    db.commit()
+    with state.write_lock:
+        cal = run_calibration(db, state.encoder.version, who.name, far)
+        # observations uploaded before any calibration are judged now, and may raise changes
+        th = Thresholds.from_json(cal.thresholds)
+        for pole_id in judge_pending(db, th, state.encoder.version):
+            pole = db.get(Pole, pole_id)
+            if pole is not None:
+                propose_changed(db, pole, th, CalibrationConfig())
+        db.commit()
     return cal
 
 

@@ -36,8 +36,9 @@ def latest_thresholds(db: Session, encoder_version: str) -> Thresholds | None:
 
 
 def unchanged_drifts(db: Session, encoder_version: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(drift, range, pole id) of every observation of a mapped pole against its current reference, for
-    poles with no change proposed or accepted since that reference: the observations of unchanged poles."""
+    """(drift, range, pole id) of the observations of mapped poles against their current reference, for
+    poles with no change proposed or accepted: the observations of unchanged poles. Observations that made
+    the reference (up to the pole's ``judged_until``) are left out: they would match it too well."""
     touched = select(Change.pole_id).where(Change.status != "rejected", Change.kind != "new")
     rows = db.execute(
         select(Observation.descriptor, Observation.range_m, Observation.pole_id, PoleState.descriptor)
@@ -52,6 +53,7 @@ def unchanged_drifts(db: Session, encoder_version: str) -> tuple[np.ndarray, np.
             PoleState.encoder_version == encoder_version,
             PoleState.descriptor.is_not(None),
             Pole.id.not_in(touched),
+            Observation.id > Pole.judged_until,
         )
     ).all()
     if not rows:
@@ -83,3 +85,27 @@ def run_calibration(db: Session, encoder_version: str, actor: str, false_alarm_r
         "calibrated %s: threshold %.4f from %d observations", encoder_version, th.overall, th.observations
     )
     return cal
+
+
+def judge_pending(db: Session, thresholds: Thresholds, encoder_version: str) -> list[int]:
+    """Give thresholds to the observations that had none (uploaded before this calibration) and are not yet
+    judged; returns the poles whose observations got one, for the caller to propose changes on."""
+    rows = db.execute(
+        select(Observation, Pole)
+        .join(Pole, Pole.id == Observation.pole_id)
+        .where(
+            Pole.status == "mapped",
+            Observation.drift.is_not(None),
+            Observation.threshold.is_(None),
+            Observation.encoder_version == encoder_version,
+            Observation.id > Pole.judged_until,
+        )
+    ).all()
+    poles: set[int] = set()
+    for obs, pole in rows:
+        assert obs.drift is not None
+        obs.threshold = thresholds.threshold(pole.id, obs.range_m)
+        obs.exceeds = obs.drift > obs.threshold
+        poles.add(pole.id)
+    db.flush()
+    return sorted(poles)

@@ -1,0 +1,319 @@
+"""The service end to end over HTTP on a simulated city, scored against the simulator's ground truth.
+
+1. The map drive (session 0) is uploaded with its poses as priors; every proposed new pole is accepted as map
+   version 1 (the documented path from an empty map).
+2. Session 1 is uploaded with noisy pose priors; thresholds are calibrated on its observations (the first
+   revisit: the map drive's own observations made the references and would match them too well), which
+   judges session 1 after the fact; then session 2 without any prior, scan by scan.
+3. Scored: identification of detected poles (against the ground-truth pole each detection and each map pole
+   is), the pose estimated without a prior, change proposals against the real static changes, and how often
+   unchanged poles raise a change (nuisance: parked cars, pedestrians, foliage).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import numpy.typing as npt
+from scipy.spatial import cKDTree
+
+from poleimage.client import Client
+from poleimage.errors import PoleImageError
+from poleimage.matching import yaw_of
+from poleimage.sim.dataset import Dataset
+
+logger = logging.getLogger(__name__)
+Progress = Callable[[str, int, int], None]
+GT_MATCH_M = 0.5
+
+
+@dataclass(frozen=True)
+class Keys:
+    robot: Client
+    operator: Client
+    admin: Client
+
+
+def _prior(
+    pose: npt.NDArray[np.float64], sigma_xy: float, sigma_yaw: float, rng: np.random.Generator
+) -> dict[str, Any]:
+    if sigma_xy == 0 and sigma_yaw == 0:
+        return {"matrix": pose.tolist(), "sigma_xy_m": 0.05, "sigma_yaw_deg": 0.2}
+    return {
+        "x": float(pose[0, 3] + rng.normal(0, sigma_xy)),
+        "y": float(pose[1, 3] + rng.normal(0, sigma_xy)),
+        "z": float(pose[2, 3]),
+        "yaw_deg": math.degrees(yaw_of(pose)) + float(rng.normal(0, sigma_yaw)),
+        "sigma_xy_m": sigma_xy,
+        "sigma_yaw_deg": sigma_yaw,
+    }
+
+
+def _upload_session(
+    keys: Keys,
+    ds: Dataset,
+    s: int,
+    prior: tuple[float, float] | None,
+    every: int,
+    rng: np.random.Generator,
+    progress: Progress | None,
+) -> list[tuple[int, dict[str, Any]]]:
+    sess = ds.sessions[s]
+    out = []
+    idx = list(range(0, len(sess), every))
+    for n, i in enumerate(idx):
+        meta: dict[str, Any] = {"robot": "eval-robot", "session": sess.name}
+        if prior is not None:
+            meta["pose_prior"] = _prior(sess.poses[i], prior[0], prior[1], rng)
+        res = keys.robot.upload_file(sess.scan_path(i), meta, idempotency_key=f"{sess.name}-{i:06d}")
+        out.append((i, res))
+        if progress:
+            progress(f"session {s}", n + 1, len(idx))
+    return out
+
+
+def run(
+    keys: Keys,
+    ds: Dataset,
+    every: int = 1,
+    prior_sigma: tuple[float, float] = (1.0, 2.0),
+    seed: int = 0,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Run the protocol against an empty service; returns the scores (JSON-ready)."""
+    if not ds.simulated or len(ds.sessions) < 3:
+        raise ValueError("the service benchmark needs a simulated data set with three sessions")
+    rng = np.random.default_rng(seed)
+    gt_all: dict[int, tuple[float, float]] = {}
+    for sess in ds.sessions:
+        for p in sess.poles:
+            gt_all[p.id] = (p.x, p.y)
+    _upload_session(keys, ds, 0, (0.0, 0.0), every, rng, progress)
+    first = keys.operator.accept_all("new", note="first map: the poles of the map drive")
+    map_poles = keys.robot.get("/v1/map")["poles"]
+    runs = {1: _upload_session(keys, ds, 1, prior_sigma, every, rng, progress)}
+    # thresholds from the first revisit: observations independent of the references they are judged by
+    cal = keys.admin.calibrate()
+    runs[2] = _upload_session(keys, ds, 2, None, every, rng, progress)
+    # ground truth of each map pole: the nearest pole of the map drive's world
+    s0 = ds.sessions[0]
+    tree0 = cKDTree(np.array([(p.x, p.y) for p in s0.poles]))
+    ids0 = [p.id for p in s0.poles]
+    map_gt: dict[int, int] = {}
+    for mp in map_poles:
+        d, j = tree0.query([mp["x"], mp["y"]])
+        if d <= GT_MATCH_M:
+            map_gt[mp["pole_id"]] = ids0[j]
+    mapped_gt = set(map_gt.values())
+    scores: dict[str, Any] = {
+        "map_version": first["map_version"],
+        "map_poles": len(map_poles),
+        "map_poles_true": len(map_gt),
+        "map_drive_true_poles": len(s0.poles),
+        "calibration": {"threshold": cal["thresholds"]["overall"], "observations": cal["observations"]},
+    }
+    unchanged_obs = exceed_obs = 0
+    changed_near = _changed_poles(ds)
+    for s, results in runs.items():
+        sess = ds.sessions[s]
+        tree = cKDTree(np.array([(p.x, p.y) for p in sess.poles]))
+        ids = [p.id for p in sess.poles]
+        answerable = correct = identified = wrong = 0
+        errs: list[tuple[float, float]] = []
+        for i, res in results:
+            pose = sess.poses[i]
+            if res["pose"]["matrix"] is not None:
+                est = np.array(res["pose"]["matrix"]).reshape(4, 4)
+                dyaw = math.degrees(abs((yaw_of(est) - yaw_of(pose) + math.pi) % (2 * math.pi) - math.pi))
+                errs.append((float(np.hypot(*(est[:2, 3] - pose[:2, 3]))), dyaw))
+            for det in res["detections"]:
+                w = pose[:3, :3] @ np.array([det["x"], det["y"], det["z"]]) + pose[:3, 3]
+                d, j = tree.query(w[:2])
+                truth = ids[j] if d <= GT_MATCH_M else None
+                said = map_gt.get(det["pole_id"]) if det["status"] == "identified" else None
+                if det["status"] == "identified":
+                    identified += 1
+                    wrong += int(said != truth)
+                if truth is not None and truth in mapped_gt:
+                    answerable += 1
+                    correct += int(said == truth)
+                judged = det["status"] == "identified" and det["threshold"] is not None
+                if judged and said is not None and said not in changed_near:
+                    unchanged_obs += 1
+                    exceed_obs += int(det["drift"] > det["threshold"])
+        e = np.array(errs).reshape(-1, 2)
+        scores[f"session_{s}"] = {
+            "prior": s == 1,
+            "scans": len(results),
+            "detections": sum(len(r["detections"]) for _, r in results),
+            "answerable": answerable,
+            "correct": correct,
+            "identification_rate": correct / answerable if answerable else None,
+            "identified": identified,
+            "identified_wrong": wrong,
+            "identification_precision": 1 - wrong / identified if identified else None,
+            "scans_posed": len(e),
+            "pose_error_median_m": float(np.median(e[:, 0])) if len(e) else None,
+            "yaw_error_median_deg": float(np.median(e[:, 1])) if len(e) else None,
+        }
+    scores["changes"] = _score_changes(keys, ds, map_gt, gt_all, mapped_gt)
+    scores["nuisance"] = {
+        "unchanged_observations": unchanged_obs,
+        "beyond_threshold": exceed_obs,
+        "rate": exceed_obs / unchanged_obs if unchanged_obs else None,
+        "target_rate": cal["false_alarm_rate"],
+    }
+    scores["nuisance"]["proposals_on_unchanged_poles"] = scores["changes"]["false_changed"]
+    scores["nuisance"]["proposal_rate"] = (
+        scores["changes"]["false_changed"] / unchanged_obs if unchanged_obs else None
+    )
+    return scores
+
+
+def _changed_poles(ds: Dataset) -> set[int]:
+    """Every ground-truth pole whose 3 m surroundings (or itself) changed in a later session."""
+    out: set[int] = set()
+    for ch in ds.changes:
+        out.add(ch.pole_id)
+        out.update(ch.poles_within_3m)
+    return out
+
+
+def _score_changes(
+    keys: Keys,
+    ds: Dataset,
+    map_gt: dict[int, int],
+    gt_all: dict[int, tuple[float, float]],
+    mapped_gt: set[int],
+) -> dict[str, Any]:
+    proposals = keys.robot.changes(status="pending")
+    poles = {c["pole_id"]: keys.robot.get(f"/v1/poles/{c['pole_id']}") for c in proposals}
+    gt_tree = cKDTree(np.array(list(gt_all.values())))
+    gt_ids = list(gt_all)
+    real = [c for c in ds.changes if c.session in (1, 2)]
+    # a change is observable when a pole it touches is in the map (or, for an added pole, it stands near one)
+    observable = [c for c in real if ({c.pole_id, *c.poles_within_3m} & mapped_gt)]
+    hit: set[int] = set()
+    true_props = false_changed = completion = false_new = 0
+    by_kind: dict[str, dict[str, int]] = {}
+    for p in proposals:
+        pole = poles[p["pole_id"]]
+        gt = map_gt.get(p["pole_id"])
+        if p["kind"] == "new":
+            d, j = gt_tree.query([pole["x"], pole["y"]])
+            gt = gt_ids[j] if d <= 1.0 else None
+        matches = [c.id for c in observable if gt is not None and gt in {c.pole_id, *c.poles_within_3m}]
+        k = by_kind.setdefault(p["kind"], {"proposed": 0, "true": 0})
+        k["proposed"] += 1
+        if matches:
+            hit.update(matches)
+            true_props += 1
+            k["true"] += 1
+        elif p["kind"] == "new" and gt is not None and gt not in mapped_gt:
+            completion += 1  # a pole the map drive missed: new to the map, not a change of the world
+        elif p["kind"] == "new":
+            false_new += 1
+        else:
+            false_changed += int(p["kind"] == "changed")
+    judged = len(proposals) - completion
+    return {
+        "real_changes": len(real),
+        "observable": len(observable),
+        "found": len(hit),
+        "recall": len(hit) / len(observable) if observable else None,
+        "proposals": len(proposals),
+        "map_completion": completion,
+        "true_proposals": true_props,
+        "precision": true_props / judged if judged else None,
+        "false_changed": false_changed,
+        "false_new": false_new,
+        "by_kind": by_kind,
+        "missed": [
+            {"id": c.id, "kind": c.kind, "session": c.session, "pole": c.pole_id, "volume_m3": c.volume_m3}
+            for c in observable
+            if c.id not in hit
+        ],
+    }
+
+
+def run_against(
+    data: str | Path,
+    server: str | None,
+    keys: tuple[str, str, str],
+    every: int = 1,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """``run`` on the data set at ``data`` against ``server`` with (robot, operator, admin) keys; with no
+    server, a fresh local one (``poleimage serve``, its own SQLite file) is started and stopped."""
+    from poleimage.sim.dataset import load_dataset
+
+    ds = load_dataset(data)
+    if server is not None:
+        if not all(keys):
+            raise PoleImageError("with a server, give a robot, an operator and an admin key")
+        clients = Keys(*(Client(server, k, timeout_s=120.0) for k in keys))
+        return run(clients, ds, every=every, progress=progress)
+    with (
+        tempfile.TemporaryDirectory(prefix="poleimage-eval-") as tmp,
+        _local_server(Path(tmp)) as (url, made),
+    ):
+        clients = Keys(*(Client(url, k, timeout_s=120.0) for k in made))
+        return run(clients, ds, every=every, progress=progress)
+
+
+@contextmanager
+def _local_server(data_dir: Path) -> Iterator[tuple[str, tuple[str, str, str]]]:
+    env = {**os.environ, "POLEIMAGE_DATA_DIR": str(data_dir), "POLEIMAGE_DATABASE_URL": ""}
+    exe = [sys.executable, "-m", "poleimage.cli"]
+    made = []
+    for role in ("robot", "operator", "admin"):
+        res = subprocess.run(
+            [*exe, "keys", "create", "--name", f"eval-{role}", "--role", role],
+            env=env,
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+        if res.returncode != 0:
+            raise PoleImageError(f"could not create a {role} key: {res.stderr.strip()}")
+        made.append(res.stdout.strip().splitlines()[-1])
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    proc = subprocess.Popen(
+        [*exe, "serve", "--port", str(port)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 60.0
+        while True:
+            try:
+                if httpx.get(f"{url}/readyz", timeout=2.0).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            if proc.poll() is not None or time.monotonic() > deadline:
+                err = proc.stderr.read().decode() if proc.stderr else ""
+                raise PoleImageError(f"the local server did not start: {err[-2000:]}")
+            time.sleep(0.3)
+        yield url, (made[0], made[1], made[2])
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()

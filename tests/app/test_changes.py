@@ -1,0 +1,112 @@
+"""From an empty map to versions: proposals from uploads, accepted and rejected, the map as it was, history,
+conflicting decisions."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from poleimage.sim import Dataset
+from tests.app.conftest import Service
+from tests.app.test_scans import meta_for, scan_bytes
+
+
+def _map_drive(service: Service, ds: Dataset, scans: int) -> None:
+    for i in range(scans):
+        res = service.upload(scan_bytes(ds, 0, i), meta_for(ds, 0, i), idempotency_key=f"s0-{i}")
+        assert res.status_code == 201, res.text
+
+
+def test_proposals_become_map_versions_and_history(service: Service, small_dataset: Dataset) -> None:
+    _map_drive(service, small_dataset, 15)
+    pending = service.get("/v1/changes", status="pending", kind="new").json()
+    assert pending["count"] >= 4
+    ids = [c["id"] for c in pending["data"]]
+    assert service.get("/v1/map").json() == {"version": 0, "poles": [], "count": 0}
+
+    # reject one: the map stays, the reason is kept, the pole is not proposed again
+    rej = service.post(f"/v1/changes/{ids[0]}/reject", {"reason": "a reflection on a shop window"})
+    assert rej.status_code == 200 and rej.json()["status"] == "rejected"
+    assert (
+        rej.json()["decision_note"] == "a reflection on a shop window"
+        and rej.json()["decided_by"] == "operator"
+    )
+    assert service.get("/v1/map").json()["version"] == 0
+    assert service.post(f"/v1/changes/{ids[0]}/reject", {"reason": "again"}).status_code == 409
+    assert service.post(f"/v1/changes/{ids[0]}/reject", {"reason": ""}).status_code == 422
+
+    # accept one: version 1 holds exactly that pole
+    acc = service.post(f"/v1/changes/{ids[1]}/accept", {"note": "checked on site"})
+    assert acc.status_code == 200 and acc.json()["map_version"] == 1
+    again = service.post(f"/v1/changes/{ids[1]}/accept", {"note": "twice"})
+    assert again.status_code == 409 and "already accepted" in again.json()["detail"]
+    v1 = service.get("/v1/map").json()
+    assert v1["version"] == 1 and [p["pole_id"] for p in v1["poles"]] == [acc.json()["pole_id"]]
+
+    # the rest at once: version 2; version 1 reads back as it was
+    batch = service.post("/v1/changes/accept", {"kind": "new", "note": "the rest of the map drive"})
+    assert batch.status_code == 200 and batch.json()["map_version"] == 2
+    assert sorted(batch.json()["accepted"]) == ids[2:]
+    assert service.get("/v1/map", version=1).json()["count"] == 1
+    assert service.get("/v1/map").json()["count"] == len(ids) - 1
+    diff = service.get("/v1/map/diff", **{"from": 1, "to": 2}).json()
+    assert len(diff["added"]) == len(ids) - 2 and diff["removed"] == [] and diff["changed"] == []
+    versions = service.get("/v1/map/versions").json()
+    assert [v["number"] for v in versions] == [1, 2] and versions[0]["note"] == "checked on site"
+    geo = service.get("/v1/map/geojson").json()
+    assert geo["type"] == "FeatureCollection" and len(geo["features"]) == len(ids) - 1
+
+    pole_id = acc.json()["pole_id"]
+    hist = service.get(f"/v1/poles/{pole_id}/history").json()
+    assert hist["pole"]["status"] == "mapped" and hist["pole"]["state"]["version_from"] == 1
+    assert [(s["version_from"], s["version_to"]) for s in hist["states"]] == [(1, None)]
+    assert [(c["kind"], c["status"], c["decided_by"]) for c in hist["changes"]] == [
+        ("new", "accepted", "operator")
+    ]
+    assert len(hist["observations"]) >= 3 and set(hist["versions"]) == {"1"}
+    img = service.get(f"/v1/poles/{pole_id}/image.png")
+    assert img.status_code == 200 and img.content.startswith(b"\x89PNG")
+    assert service.get(f"/v1/poles/{pole_id}/image.png", version=0).status_code == 404
+    rejected = service.get(f"/v1/poles/{rej.json()['pole_id']}").json()
+    assert rejected["status"] == "rejected"
+    audit = service.get("/v1/audit", key=service.admin).json()
+    assert {a["action"] for a in audit} == {"accept", "reject"}
+
+    # uploading the same stretch again: mapped poles are identified, nothing is proposed anew
+    res = service.upload(scan_bytes(small_dataset, 0, 5), meta_for(small_dataset, 0, 5))
+    statuses = {d["status"] for d in res.json()["detections"]}
+    assert "identified" in statuses
+    assert service.get("/v1/changes", status="pending", kind="new").json()["count"] == 0
+
+
+def test_change_evidence_is_served_as_pictures(service: Service, small_dataset: Dataset) -> None:
+    _map_drive(service, small_dataset, 8)
+    change = service.get("/v1/changes", status="pending").json()["data"][0]
+    detail = service.get(f"/v1/changes/{change['id']}").json()
+    assert detail["kind"] == "new" and len(detail["drift_series"]) >= 3
+    for name in ("observed", "difference", "drift"):
+        res = service.get(detail["images"][name])
+        assert res.status_code == 200 and res.headers["content-type"] == "image/png", name
+    assert service.get(detail["images"]["reference"]).status_code == 404  # a new pole has no reference yet
+
+
+def test_keys_cli_creates_a_working_key(tmp_path: Path, monkeypatch: object) -> None:
+    from typer.testing import CliRunner
+
+    from app.core.settings import get_settings
+    from poleimage.cli import app
+
+    mp = monkeypatch  # type: ignore[assignment]
+    mp.setenv("POLEIMAGE_DATA_DIR", str(tmp_path))  # type: ignore[attr-defined]
+    mp.delenv("POLEIMAGE_DATABASE_URL", raising=False)  # type: ignore[attr-defined]
+    get_settings.cache_clear()
+    try:
+        made = CliRunner().invoke(app, ["keys", "create", "--name", "robot-1", "--role", "robot"])
+        assert made.exit_code == 0, made.output
+        key = made.stdout.strip().splitlines()[-1]
+        assert key.startswith("pik_")
+        listed = CliRunner().invoke(app, ["keys", "list"])
+        assert "robot-1" in listed.stdout and key not in listed.stdout
+        assert CliRunner().invoke(app, ["keys", "revoke", "1"]).exit_code == 0
+        assert CliRunner().invoke(app, ["keys", "revoke", "7"]).exit_code == 2
+    finally:
+        get_settings.cache_clear()
