@@ -29,6 +29,7 @@ def make_engine(url: str, immediate: bool = False) -> Engine:
             cur.execute("PRAGMA journal_mode=WAL")
             cur.execute("PRAGMA foreign_keys=ON")
             cur.execute("PRAGMA synchronous=FULL")  # an acknowledged scan survives a power cut
+            cur.execute("PRAGMA journal_size_limit=67108864")  # the WAL shrinks back after checkpoints
             cur.close()
 
         @event.listens_for(engine, "begin")
