@@ -12,6 +12,7 @@ from sqlalchemy.orm import sessionmaker
 
 from app.core.settings import Settings
 from poleimage.descriptor.encoder import Encoder
+from poleimage.matching import MapPoles, PairIndex
 from poleimage.pipeline import ScanPipeline
 
 
@@ -63,3 +64,5 @@ class ServiceState:
     metrics: Metrics = field(default_factory=Metrics.create)
     # one writer at a time within a process: identification reads the map it then updates
     write_lock: threading.Lock = field(default_factory=threading.Lock)
+    # (map version, its mapped poles, their pair index): what identification without a prior searches
+    constellation: tuple[int, MapPoles, PairIndex] | None = None

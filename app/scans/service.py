@@ -30,6 +30,7 @@ from poleimage.io.formats import read_scan_bytes, sniff_format
 from poleimage.matching import (
     Identification,
     MatchConfig,
+    PairIndex,
     identify_with_prior,
     identify_without_prior,
     yaw_of,
@@ -135,8 +136,15 @@ def _identify(
             xy, z, desc, poles, prior, meta.pose_prior.sigma_xy_m, meta.pose_prior.sigma_yaw_deg, cfg
         )
         return ident, rows
-    mapped, _ = map_poles(db, ("mapped",), dim=dim)
-    found = identify_without_prior(xy, z, desc, mapped, cfg)
+    version = latest_version(db)
+    cached = state.constellation
+    if cached is None or cached[0] != version:
+        # the map only changes when a version is published: its pole pairs are built once per version
+        mapped, _ = map_poles(db, ("mapped",), dim=dim)
+        cached = (version, mapped, PairIndex.build(mapped))
+        state.constellation = cached
+    _, mapped, pairs = cached
+    found = identify_without_prior(xy, z, desc, mapped, cfg, pairs)
     if found.pose is None:
         return found, []
     # with the pose found, match again among everything near it (candidates included)

@@ -49,8 +49,14 @@ class MatchConfig(BaseModel):
     top_k: int = Field(25, ge=1, description="map descriptors proposed per detection without a prior")
     min_pair_m: float = Field(2.0, gt=0.0, description="shortest detection pair that proposes a transform")
     inlier_m: float = Field(0.6, gt=0.0, description="a detection this close to a map pole agrees")
+    pole_sigma_m: float = Field(0.1, gt=0.0, description="1-sigma error of a detected pole's position")
     min_inliers: int = Field(3, ge=2, description="agreeing detections a pose without prior needs")
-    max_hypotheses: int = Field(200_000, ge=1, description="cap on transforms scored per scan")
+    max_hypotheses: int = Field(60_000, ge=1, description="cap on transforms scored per scan")
+    pair_tolerance_m: float = Field(0.3, gt=0.0, description="pole pairs this much apart in length agree")
+    descriptor_bonus: float = Field(
+        0.2, ge=0.0, description="score of a perfect descriptor match, in inliers"
+    )
+    distinct_m: float = Field(3.0, gt=0.0, description="transforms this far apart are different places")
 
 
 @dataclass(frozen=True)
@@ -158,19 +164,44 @@ def _assign(det_world: F64, desc: F32, poles: MapPoles, gate: F64, cfg: MatchCon
     return match, dist
 
 
-def _refine(pose: F64, det: F64, poles: MapPoles, match: I64, det_z: F64) -> F64:
-    """The pose that best puts the matched detections onto their map poles (yaw, x, y; z from the bases)."""
+def _refine(
+    pose: F64,
+    det: F64,
+    poles: MapPoles,
+    match: I64,
+    det_z: F64,
+    sigma_xy_m: float,
+    sigma_yaw_deg: float,
+    pole_sigma_m: float,
+) -> F64:
+    """The pose that best agrees with both the prior and the matched poles: the least-squares fit of the
+    detections onto their map poles, fused with the prior by inverse variances (heading first, then the
+    position given the heading; z from the poles' bases the same way). An exact prior stays as it is."""
     m = match >= 0
-    rot, t = rigid_2d(det[m], poles.xy[match[m]])
+    src, dst = det[m], poles.xy[match[m]]
+    n = len(src)
+    yaw0 = yaw_of(pose)
+    yaw = yaw0
+    spread = float(np.sum((src - src.mean(axis=0)) ** 2))
+    if n >= 2 and spread > 1e-6:
+        rot, _ = rigid_2d(src, dst)
+        yaw_fit = float(np.arctan2(rot[1, 0], rot[0, 0]))
+        var_fit = pole_sigma_m**2 / spread
+        var_prior = np.radians(sigma_yaw_deg) ** 2
+        w = var_prior / (var_prior + var_fit)  # 0 when the prior is exact
+        yaw = yaw0 + w * float(np.angle(np.exp(1j * (yaw_fit - yaw0))))
+    c, s = np.cos(yaw), np.sin(yaw)
+    r2 = np.array([[c, -s], [s, c]])
+    t_fit = dst.mean(axis=0) - src.mean(axis=0) @ r2.T
+    z_fit = float(np.median(poles.z[match[m]] - det_z[m]))
+    var_t = pole_sigma_m**2 / n
+    wt = sigma_xy_m**2 / (sigma_xy_m**2 + var_t)
     out = pose.copy()
-    yaw = float(np.arctan2(rot[1, 0], rot[0, 0]))
-    # keep the prior's roll and pitch, replace its heading
-    dyaw = yaw - yaw_of(pose)
-    c, s = np.cos(dyaw), np.sin(dyaw)
-    turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    out[:3, :3] = turn @ pose[:3, :3]
-    out[:2, 3] = t
-    out[2, 3] = float(np.median(poles.z[match[m]] - det_z[m]))
+    dyaw = yaw - yaw0
+    turn = np.array([[np.cos(dyaw), -np.sin(dyaw), 0.0], [np.sin(dyaw), np.cos(dyaw), 0.0], [0.0, 0.0, 1.0]])
+    out[:3, :3] = turn @ pose[:3, :3]  # the prior's roll and pitch stay
+    out[:2, 3] = pose[:2, 3] + wt * (t_fit - pose[:2, 3])
+    out[2, 3] = pose[2, 3] + wt * (z_fit - pose[2, 3])
     return out
 
 
@@ -197,45 +228,103 @@ def identify_with_prior(
     pose = prior.copy()
     match, dist = _assign(_to_world(pose, det_xy), desc, poles, gate, cfg)
     source: PoseSource = "prior"
-    # refine twice: a loose prior first matches by a wide gate, the refined pose then by the tight one
+    # refine twice: a loose prior first matches by a wide gate, the refined pose then by a tighter one
+    sxy, syaw = sigma_xy_m, sigma_yaw_deg
     for _ in range(2):
-        if (match >= 0).sum() < 2:
+        if (match >= 0).sum() < 1:
             break
-        pose = _refine(pose, det_xy, poles, match, det_z)
+        pose = _refine(pose, det_xy, poles, match, det_z, sxy, syaw, cfg.pole_sigma_m)
         source = "refined"
-        match, dist = _assign(_to_world(pose, det_xy), desc, poles, np.full(len(det_xy), cfg.gate_m), cfg)
+        # what the refined pose is still unsure of: the fused uncertainties, roughly
+        sxy = float(np.sqrt(1.0 / (1.0 / max(sxy, 1e-9) ** 2 + (match >= 0).sum() / cfg.pole_sigma_m**2)))
+        syaw = min(syaw, 1.0)
+        gate = np.minimum(cfg.gate_m + cfg.prior_sigmas * (sxy + rng * np.radians(syaw)), cfg.max_gate_m)
+        match, dist = _assign(_to_world(pose, det_xy), desc, poles, gate, cfg)
     return Identification(pose, source, match, dist, int((match >= 0).sum()))
 
 
+@dataclass(frozen=True)
+class PairIndex:
+    """Every pair of map poles closer than ``max_m``, both ways round, sorted by their distance: the
+    constellation a scan's detection pairs are looked up in. Build once per map version."""
+
+    a: I64
+    b: I64
+    d: F64
+    max_m: float
+
+    @classmethod
+    def build(cls, poles: MapPoles, max_m: float = 40.0) -> PairIndex:
+        if len(poles) < 2:
+            z = np.zeros(0, np.int64)
+            return cls(z, z, np.zeros(0), max_m)
+        pairs = cKDTree(poles.xy).query_pairs(max_m, output_type="ndarray").astype(np.int64)
+        a = np.concatenate([pairs[:, 0], pairs[:, 1]])
+        b = np.concatenate([pairs[:, 1], pairs[:, 0]])
+        d = np.linalg.norm(poles.xy[a] - poles.xy[b], axis=1)
+        order = np.argsort(d, kind="stable")
+        return cls(a[order], b[order], d[order], max_m)
+
+    def near(self, dist: float, tol: float) -> slice:
+        lo, hi = np.searchsorted(self.d, [dist - tol, dist + tol])
+        return slice(int(lo), int(hi))
+
+
 def identify_without_prior(
-    det_xy: F64, det_z: F64, desc: F32, poles: MapPoles, config: MatchConfig | None = None
+    det_xy: F64,
+    det_z: F64,
+    desc: F32,
+    poles: MapPoles,
+    config: MatchConfig | None = None,
+    pairs: PairIndex | None = None,
 ) -> Identification:
-    """Identify detections with no pose: descriptor proposals, verified by a rigid 2-D transform that two or
-    more poles agree on (``min_inliers``); the pose comes out of it. Without agreement nothing is matched."""
+    """Identify detections with no pose. Hypotheses: each detection pair (i, j) against every map pole pair
+    (a, b) at the same distance (the constellation), and against the pairs of each detection's nearest map
+    descriptors; each gives a rigid 2-D transform. The transform that puts the most detections onto map poles
+    wins (descriptor similarity breaks ties) if at least ``min_inliers`` agree and no transform elsewhere
+    does as well (aliasing: then nothing is claimed). The pose comes out of it."""
     cfg = config or MatchConfig()
     _check(det_xy, det_z, desc)
     n = len(det_xy)
     none = Identification(None, "none", np.full(n, -1, np.int64), np.full(n, np.nan), 0)
-    have = ~np.isnan(poles.descriptors).any(axis=1)
-    if n < 2 or have.sum() < 2:
+    if n < cfg.min_inliers or len(poles) < 2:
         return none
-    usable = np.flatnonzero(have)
-    k = min(cfg.top_k, len(usable))
-    dd = _descriptor_distance(desc, poles.descriptors[usable])
-    top = usable[np.argsort(dd, axis=1)[:, :k]]  # (N, k) map indices
     ii, jj = np.triu_indices(n, 1)
     dij = np.linalg.norm(det_xy[ii] - det_xy[jj], axis=1)
     keep = dij >= cfg.min_pair_m
     ii, jj, dij = ii[keep], jj[keep], dij[keep]
     if len(ii) == 0:
         return none
-    # every (candidate of i, candidate of j) pair whose map distance agrees with the detections' distance
-    a = np.repeat(top[ii], k, axis=1).reshape(-1)  # (P * k * k,)
-    b = np.tile(top[jj], (1, k)).reshape(-1)
-    pi, pj = np.repeat(ii, k * k), np.repeat(jj, k * k)
-    dab = np.linalg.norm(poles.xy[a] - poles.xy[b], axis=1)
-    ok = (np.abs(dab - np.repeat(dij, k * k)) < cfg.inlier_m) & (a != b)
-    a, b, pi, pj = a[ok], b[ok], pi[ok], pj[ok]
+    index = pairs if pairs is not None else PairIndex.build(poles)
+    hyp_a, hyp_b, hyp_i, hyp_j = [], [], [], []
+    tol = cfg.pair_tolerance_m
+    for i, j, d in zip(ii, jj, dij, strict=True):
+        if d > index.max_m:
+            continue
+        sl = index.near(float(d), tol)
+        hyp_a.append(index.a[sl])
+        hyp_b.append(index.b[sl])
+        hyp_i.append(np.full(sl.stop - sl.start, i))
+        hyp_j.append(np.full(sl.stop - sl.start, j))
+    have: npt.NDArray[np.bool_] = np.asarray(~np.isnan(poles.descriptors).any(axis=1))
+    if have.sum() >= 2:
+        # the pairs of nearest descriptors, at any distance the pair index does not reach
+        usable = np.flatnonzero(have)
+        k = min(cfg.top_k, len(usable))
+        top = usable[np.argsort(_descriptor_distance(desc, poles.descriptors[usable]), axis=1)[:, :k]]
+        far = dij > index.max_m
+        if far.any():
+            a = np.repeat(top[ii[far]], k, axis=1).reshape(-1)
+            b = np.tile(top[jj[far]], (1, k)).reshape(-1)
+            pi, pj = np.repeat(ii[far], k * k), np.repeat(jj[far], k * k)
+            dab = np.linalg.norm(poles.xy[a] - poles.xy[b], axis=1)
+            ok = (np.abs(dab - np.repeat(dij[far], k * k)) < tol) & (a != b)
+            hyp_a.append(a[ok])
+            hyp_b.append(b[ok])
+            hyp_i.append(pi[ok])
+            hyp_j.append(pj[ok])
+    a, b = np.concatenate(hyp_a), np.concatenate(hyp_b)
+    pi, pj = np.concatenate(hyp_i), np.concatenate(hyp_j)
     if len(a) == 0:
         return none
     if len(a) > cfg.max_hypotheses:
@@ -249,13 +338,18 @@ def identify_without_prior(
     src = det_xy[pi]
     tx = poles.xy[a, 0] - (c * src[:, 0] - s * src[:, 1])
     ty = poles.xy[a, 1] - (s * src[:, 0] + c * src[:, 1])
-    # score each: how many detections land within inlier_m of some map pole
+    # score each: how many detections land within inlier_m of a map pole, and how alike their descriptors are
     wx = c[:, None] * det_xy[None, :, 0] - s[:, None] * det_xy[None, :, 1] + tx[:, None]
     wy = s[:, None] * det_xy[None, :, 0] + c[:, None] * det_xy[None, :, 1] + ty[:, None]
     tree = cKDTree(poles.xy)
-    d, _ = tree.query(np.stack([wx.ravel(), wy.ravel()], axis=1), distance_upper_bound=cfg.inlier_m)
+    d, nearest = tree.query(np.stack([wx.ravel(), wy.ravel()], axis=1), distance_upper_bound=cfg.inlier_m)
     hit = np.isfinite(d).reshape(wx.shape)
-    score = hit.sum(axis=1) - np.where(hit, d.reshape(wx.shape), 0.0).sum(axis=1) / (cfg.inlier_m * n + 1)
+    nearest = np.where(hit.ravel(), nearest, 0).reshape(wx.shape)
+    sim = np.zeros(hit.shape)
+    if have.any():
+        cos = desc @ np.nan_to_num(poles.descriptors, nan=0.0).T  # (N, M)
+        sim = np.where(hit & have[nearest], cos[np.arange(n)[None, :], nearest], 0.0)  # (H, N)
+    score = hit.sum(axis=1) + cfg.descriptor_bonus * sim.sum(axis=1)
     best = int(np.argmax(score))
     inliers = int(hit[best].sum())
     if inliers < cfg.min_inliers:
@@ -263,9 +357,14 @@ def identify_without_prior(
             "no pose: best transform puts %d detections on map poles (need %d)", inliers, cfg.min_inliers
         )
         return none
+    # aliasing: a transform elsewhere that puts as many detections on map poles leaves the answer open
+    elsewhere = np.hypot(tx - tx[best], ty - ty[best]) > cfg.distinct_m
+    if elsewhere.any() and hit[elsewhere].sum(axis=1).max() >= inliers:
+        logger.debug("no pose: %d detections agree with two places", inliers)
+        return none
     z0 = float(np.median(poles.z[[a[best], b[best]]] - det_z[[pi[best], pj[best]]]))
     guess = pose_from_xyyaw(float(tx[best]), float(ty[best]), z0, float(yaw[best]))
-    found = identify_with_prior(det_xy, det_z, desc, poles, guess, cfg.inlier_m / cfg.prior_sigmas, 0.5, cfg)
+    found = identify_with_prior(det_xy, det_z, desc, poles, guess, cfg.inlier_m / cfg.prior_sigmas, 1.0, cfg)
     if found.matched < cfg.min_inliers:
         return none
     return Identification(found.pose, "estimated", found.match, found.residual_m, found.inliers)

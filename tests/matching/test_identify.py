@@ -76,11 +76,30 @@ def test_without_a_prior_the_constellation_gives_identities_and_pose() -> None:
     assert np.hypot(*(r.pose[:2, 3] - true[:2, 3])) < 0.1
 
 
-def test_without_a_prior_nothing_is_claimed_when_descriptors_say_nothing() -> None:
+def test_without_a_prior_the_constellation_suffices_when_descriptors_say_nothing() -> None:
     poles, rng = _world(3)
     true = pose_from_xyyaw(200.0, 200.0, 0.0, 0.3)
-    _, det, z, _ = _observe(poles, true, rng)
+    near, det, z, _ = _observe(poles, true, rng)
     noise = rng.normal(size=(len(det), 16)).astype(np.float32)
     noise /= np.linalg.norm(noise, axis=1, keepdims=True)
     r = identify_without_prior(det, z, noise, poles)
+    np.testing.assert_array_equal(r.match, near)
+
+
+def test_without_a_prior_a_repeating_street_is_not_claimed() -> None:
+    # streetlights every 25 m on both sides of a straight street, all alike: every stretch looks the same
+    x = np.arange(0.0, 500.0, 25.0)
+    xy = np.concatenate([np.stack([x, np.full_like(x, 6.0)], 1), np.stack([x, np.full_like(x, -6.0)], 1)])
+    desc = np.tile(np.eye(16, dtype=np.float32)[0], (len(xy), 1))
+    poles = MapPoles(np.arange(len(xy)), xy, np.zeros(len(xy)), desc)
+    true = pose_from_xyyaw(240.0, 0.0, 0.0, 0.0)
+    near = np.flatnonzero(np.linalg.norm(xy - [240.0, 0.0], axis=1) < 20)
+    det = xy[near] - [240.0, 0.0]
+    r = identify_without_prior(det, np.zeros(len(det)), desc[near], poles)
     assert r.pose is None and r.matched == 0 and r.source == "none"
+    # one pole out of step (a sign post) makes the place unique
+    xy2 = np.concatenate([xy, [[243.0, 8.0]]])
+    poles2 = MapPoles(np.arange(len(xy2)), xy2, np.zeros(len(xy2)), np.concatenate([desc, desc[:1]]))
+    det2 = np.concatenate([det, [[3.0, 8.0]]])
+    r2 = identify_without_prior(det2, np.zeros(len(det2)), np.concatenate([desc[near], desc[:1]]), poles2)
+    assert r2.source == "estimated" and np.hypot(*(r2.pose[:2, 3] - true[:2, 3])) < 0.05
