@@ -93,7 +93,7 @@ class DetectionPublic(BaseModel):
 
 
 class PosePublic(BaseModel):
-    source: Literal["prior", "refined", "estimated", "none"]
+    source: Literal["prior", "refined", "estimated", "tracked", "none"]
     matrix: list[float] | None = Field(description="16 numbers, row-major sensor-to-world")
     x: float | None
     y: float | None

@@ -33,6 +33,7 @@ from poleimage.matching import (
     PairIndex,
     identify_with_prior,
     identify_without_prior,
+    pose_from_xyyaw,
     yaw_of,
 )
 from poleimage.pipeline import ScanPoles, roll_to_world
@@ -40,6 +41,9 @@ from poleimage.pipeline import ScanPoles, roll_to_world
 logger = logging.getLogger(__name__)
 F64 = npt.NDArray[np.float64]
 REGION_STATUSES = ("mapped", "candidate", "rejected")
+TRACK_SCANS = 6  # a robot is tracked from its posed scans among its last few of the session
+TRACK_RADIUS_M = 10.0  # how far from the predicted pose the robot may be
+TRACK_YAW_DEG = 30.0
 IDEMPOTENCY_REUSED = "Idempotency-Key {key!r} was used before for a different scan"
 
 
@@ -146,11 +150,49 @@ def _identify(
     _, mapped, pairs = cached
     found = identify_without_prior(xy, z, desc, mapped, cfg, pairs)
     if found.pose is None:
-        return found, []
+        # no unique place in the whole map: where the robot's last scans of this session put it now
+        guess = predicted_pose(db, meta.robot, meta.session)
+        if guess is None:
+            return found, []
+        local, _ = map_poles(db, ("mapped",), (guess[0, 3], guess[1, 3]), reach + TRACK_RADIUS_M, dim)
+        tracked_cfg = cfg.model_copy(update={"min_inliers": 2})
+        found = identify_without_prior(
+            xy, z, desc, local, tracked_cfg, around=(guess, TRACK_RADIUS_M, TRACK_YAW_DEG)
+        )
+        if found.pose is None:
+            return found, []
     # with the pose found, match again among everything near it (candidates included)
     poles, rows = map_poles(db, REGION_STATUSES, (found.pose[0, 3], found.pose[1, 3]), reach, dim)
     again = identify_with_prior(xy, z, desc, poles, found.pose, 0.2, 0.5, cfg)
-    return Identification(again.pose, "estimated", again.match, again.residual_m, again.inliers), rows
+    return Identification(again.pose, found.source, again.match, again.residual_m, again.inliers), rows
+
+
+def predicted_pose(db: Session, robot: str, session: str) -> F64 | None:
+    """Where the robot is now by its last posed scans of this session, moving on as it moved between the
+    last two of them (one step per scan since); None without a posed scan among its last few."""
+    recent = db.execute(
+        select(Scan.id, Scan.pose)
+        .where(Scan.robot == robot, Scan.session == session)
+        .order_by(Scan.id.desc())
+        .limit(TRACK_SCANS)
+    ).all()
+    posed = [
+        (k, np.array(p, dtype=np.float64).reshape(4, 4)) for k, (_, p) in enumerate(recent) if p is not None
+    ]
+    if not posed:
+        return None
+    k_last, last = posed[0]
+    steps = k_last + 1  # scans from the last posed one to this one
+    if len(posed) < 2:
+        return last
+    k_prev, prev = posed[1]
+    per_step = (k_prev - k_last) or 1
+    delta = np.linalg.inv(prev) @ last  # the motion over per_step scans, in the robot's frame
+    yaw = math.atan2(delta[1, 0], delta[0, 0]) * steps / per_step
+    move = delta[:2, 3] * steps / per_step
+    step = pose_from_xyyaw(float(move[0]), float(move[1]), 0.0, yaw)
+    out: F64 = last @ step
+    return out
 
 
 def _store(

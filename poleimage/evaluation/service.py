@@ -134,7 +134,9 @@ def run(
         ids = [p.id for p in sess.poles]
         answerable = correct = identified = wrong = 0
         errs: list[tuple[float, float]] = []
+        sources: dict[str, int] = {}
         for i, res in results:
+            sources[res["pose"]["source"]] = sources.get(res["pose"]["source"], 0) + 1
             pose = sess.poses[i]
             if res["pose"]["matrix"] is not None:
                 est = np.array(res["pose"]["matrix"]).reshape(4, 4)
@@ -167,6 +169,7 @@ def run(
             "identified_wrong": wrong,
             "identification_precision": 1 - wrong / identified if identified else None,
             "scans_posed": len(e),
+            "pose_sources": sources,
             "pose_error_median_m": float(np.median(e[:, 0])) if len(e) else None,
             "yaw_error_median_deg": float(np.median(e[:, 1])) if len(e) else None,
         }

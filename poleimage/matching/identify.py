@@ -28,7 +28,7 @@ logger = logging.getLogger(__name__)
 F64 = npt.NDArray[np.float64]
 F32 = npt.NDArray[np.float32]
 I64 = npt.NDArray[np.int64]
-PoseSource = Literal["prior", "refined", "estimated", "none"]
+PoseSource = Literal["prior", "refined", "estimated", "tracked", "none"]
 
 
 class MatchingError(PoleImageError):
@@ -277,12 +277,16 @@ def identify_without_prior(
     poles: MapPoles,
     config: MatchConfig | None = None,
     pairs: PairIndex | None = None,
+    around: tuple[F64, float, float] | None = None,
 ) -> Identification:
     """Identify detections with no pose. Hypotheses: each detection pair (i, j) against every map pole pair
     (a, b) at the same distance (the constellation), and against the pairs of each detection's nearest map
     descriptors; each gives a rigid 2-D transform. The transform that puts the most detections onto map poles
     wins (descriptor similarity breaks ties) if at least ``min_inliers`` agree and no transform elsewhere
-    does as well (aliasing: then nothing is claimed). The pose comes out of it."""
+    does as well (aliasing: then nothing is claimed). The pose comes out of it.
+
+    around: optional (pose, radius_m, yaw_deg): only transforms within that distance and heading of a rough
+    guess are tried (a robot tracked from its last scans); the source is then "tracked"."""
     cfg = config or MatchConfig()
     _check(det_xy, det_z, desc)
     n = len(det_xy)
@@ -327,9 +331,6 @@ def identify_without_prior(
     pi, pj = np.concatenate(hyp_i), np.concatenate(hyp_j)
     if len(a) == 0:
         return none
-    if len(a) > cfg.max_hypotheses:
-        sel = np.random.default_rng(0).choice(len(a), cfg.max_hypotheses, replace=False)
-        a, b, pi, pj = a[sel], b[sel], pi[sel], pj[sel]
     # the transform of each hypothesis from its two correspondences
     vs = det_xy[pj] - det_xy[pi]
     vd = poles.xy[b] - poles.xy[a]
@@ -338,6 +339,16 @@ def identify_without_prior(
     src = det_xy[pi]
     tx = poles.xy[a, 0] - (c * src[:, 0] - s * src[:, 1])
     ty = poles.xy[a, 1] - (s * src[:, 0] + c * src[:, 1])
+    if around is not None:
+        guess, radius, yaw_tol = around
+        dyaw = np.abs(np.angle(np.exp(1j * (yaw - yaw_of(guess)))))
+        ok = (np.hypot(tx - guess[0, 3], ty - guess[1, 3]) <= radius) & (dyaw <= np.radians(yaw_tol))
+        yaw, c, s, tx, ty, a, b, pi, pj = (v[ok] for v in (yaw, c, s, tx, ty, a, b, pi, pj))
+        if len(a) == 0:
+            return none
+    if len(a) > cfg.max_hypotheses:
+        sel = np.random.default_rng(0).choice(len(a), cfg.max_hypotheses, replace=False)
+        yaw, c, s, tx, ty, a, b, pi, pj = (v[sel] for v in (yaw, c, s, tx, ty, a, b, pi, pj))
     # score each: how many detections land within inlier_m of a map pole, and how alike their descriptors are
     wx = c[:, None] * det_xy[None, :, 0] - s[:, None] * det_xy[None, :, 1] + tx[:, None]
     wy = s[:, None] * det_xy[None, :, 0] + c[:, None] * det_xy[None, :, 1] + ty[:, None]
@@ -367,7 +378,8 @@ def identify_without_prior(
     found = identify_with_prior(det_xy, det_z, desc, poles, guess, cfg.inlier_m / cfg.prior_sigmas, 1.0, cfg)
     if found.matched < cfg.min_inliers:
         return none
-    return Identification(found.pose, "estimated", found.match, found.residual_m, found.inliers)
+    source: PoseSource = "estimated" if around is None else "tracked"
+    return Identification(found.pose, source, found.match, found.residual_m, found.inliers)
 
 
 def _check(det_xy: F64, det_z: F64, desc: F32) -> None:
