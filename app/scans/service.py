@@ -44,6 +44,7 @@ REGION_STATUSES = ("mapped", "candidate", "rejected")
 TRACK_SCANS = 6  # a robot is tracked from its posed scans among its last few of the session
 TRACK_RADIUS_M = 10.0  # how far from the predicted pose the robot may be
 TRACK_YAW_DEG = 30.0
+TRACK_SIGMA_M, TRACK_SIGMA_DEG = 1.0, 3.0  # the prediction's uncertainty when it serves as a prior
 IDEMPOTENCY_REUSED = "Idempotency-Key {key!r} was used before for a different scan"
 
 
@@ -160,7 +161,11 @@ def _identify(
             xy, z, desc, local, tracked_cfg, around=(guess, TRACK_RADIUS_M, TRACK_YAW_DEG)
         )
         if found.pose is None:
-            return found, []
+            # too few poles for a constellation: the prediction as a prior, the nearest poles to it
+            near = identify_with_prior(xy, z, desc, local, guess, TRACK_SIGMA_M, TRACK_SIGMA_DEG, cfg)
+            if near.matched == 0:
+                return found, []
+            found = Identification(near.pose, "tracked", near.match, near.residual_m, near.inliers)
     # with the pose found, match again among everything near it (candidates included)
     poles, rows = map_poles(db, REGION_STATUSES, (found.pose[0, 3], found.pose[1, 3]), reach, dim)
     again = identify_with_prior(xy, z, desc, poles, found.pose, 0.2, 0.5, cfg)
