@@ -167,8 +167,10 @@ def _identify(
                 return found, []
             found = Identification(near.pose, "tracked", near.match, near.residual_m, near.inliers)
     # with the pose found, match again among everything near it (candidates included)
-    poles, rows = map_poles(db, REGION_STATUSES, (found.pose[0, 3], found.pose[1, 3]), reach, dim)
-    again = identify_with_prior(xy, z, desc, poles, found.pose, 0.2, 0.5, cfg)
+    pose = found.pose
+    assert pose is not None
+    poles, rows = map_poles(db, REGION_STATUSES, (pose[0, 3], pose[1, 3]), reach, dim)
+    again = identify_with_prior(xy, z, desc, poles, pose, 0.2, 0.5, cfg)
     return Identification(again.pose, found.source, again.match, again.residual_m, again.inliers), rows
 
 
