@@ -24,7 +24,7 @@ from app.core.security import Principal
 from app.core.state import ServiceState
 from app.maps.service import latest_version, lock_map, map_poles
 from app.scans.schemas import ScanMetadata, ScanPublic
-from poleimage.change import CalibrationConfig
+from poleimage.change import CalibrationConfig, line_of_sight
 from poleimage.errors import ScanFormatError
 from poleimage.io.formats import read_scan_bytes, sniff_format
 from poleimage.matching import (
@@ -44,7 +44,6 @@ REGION_STATUSES = ("mapped", "candidate", "rejected")
 TRACK_SCANS = 6  # a robot is tracked from its posed scans among its last few of the session
 TRACK_RADIUS_M = 10.0  # how far from the predicted pose the robot may be
 TRACK_YAW_DEG = 30.0
-TRACK_SIGMA_M, TRACK_SIGMA_DEG = 1.0, 3.0  # the prediction's uncertainty when it serves as a prior
 IDEMPOTENCY_REUSED = "Idempotency-Key {key!r} was used before for a different scan"
 
 
@@ -109,9 +108,7 @@ def process_scan(
         if earlier is not None:
             return earlier
         try:
-            response = _store(
-                state, db, who, meta, result, digest, filename, fmt, idempotency_key, len(points)
-            )
+            response = _store(state, db, who, meta, result, points, digest, filename, fmt, idempotency_key)
             db.commit()
         except IntegrityError:  # another worker stored this Idempotency-Key first
             db.rollback()
@@ -161,11 +158,9 @@ def _identify(
             xy, z, desc, local, tracked_cfg, around=(guess, TRACK_RADIUS_M, TRACK_YAW_DEG)
         )
         if found.pose is None:
-            # too few poles for a constellation: the prediction as a prior, the nearest poles to it
-            near = identify_with_prior(xy, z, desc, local, guess, TRACK_SIGMA_M, TRACK_SIGMA_DEG, cfg)
-            if near.matched == 0:
-                return found, []
-            found = Identification(near.pose, "tracked", near.match, near.residual_m, near.inliers)
+            # one pole and a prediction are not enough: where the map is incomplete the nearest mapped pole
+            # to the prediction is too often another one (measured: precision 0.74 instead of 0.95)
+            return found, []
     # with the pose found, match again among everything near it (candidates included)
     pose = found.pose
     assert pose is not None
@@ -208,13 +203,14 @@ def _store(
     who: Principal,
     meta: ScanMetadata,
     result: ScanPoles,
+    points: npt.NDArray[np.float32],
     digest: str,
     filename: str,
     fmt: str,
     idempotency_key: str | None,
-    n_points: int,
 ) -> dict[str, Any]:
     s = state.settings
+    n_points = len(points)
     enc = state.encoder.version
     lock_map(db)
     ident, region = _identify(db, state, meta, result)
@@ -328,7 +324,7 @@ def _store(
                 "threshold": threshold,
             }
         )
-    missed = [] if pose is None else _count_misses(region, touched, pose, s.removal_range_m)
+    missed = [] if pose is None else _count_misses(region, touched, pose, points, s.removal_range_m)
     proposed: list[Change] = []
     for pole in touched.values():
         for ch in (propose_changed(db, pole, thresholds, cal_cfg), propose_new(db, pole, s)):
@@ -383,15 +379,27 @@ def _reference_descriptor(db: Session, pole_id: int) -> F64 | None:
     return None if raw is None else unpack_vector(raw).astype(np.float64)
 
 
-def _count_misses(region: list[Pole], seen: dict[int, Pole], pose: F64, reach_m: float) -> list[Pole]:
-    """Mapped poles within reach of the sensor that this scan did not detect count one miss more."""
-    missed = [
+def _count_misses(
+    region: list[Pole], seen: dict[int, Pole], pose: F64, points: npt.NDArray[np.float32], reach_m: float
+) -> list[Pole]:
+    """Mapped poles within reach that this scan did not detect: one miss more where the sensor saw through
+    their place, none where something hid it, and a clean slate where returns stand at their place."""
+    cand = [
         p
         for p in region
         if p.status == "mapped"
         and p.id not in seen
         and math.hypot(p.x - pose[0, 3], p.y - pose[1, 3]) <= reach_m
     ]
-    for p in missed:
-        p.miss_count += 1
+    if not cand:
+        return []
+    world = np.array([(p.x, p.y, p.z) for p in cand])
+    local = (world - pose[:3, 3]) @ pose[:3, :3]  # world -> sensor frame
+    missed = []
+    for p, sight in zip(cand, line_of_sight(points, local), strict=True):
+        if sight == "seen_through":
+            p.miss_count += 1
+            missed.append(p)
+        elif sight == "present":
+            p.miss_count = 0
     return missed

@@ -9,17 +9,20 @@ from poleimage.change.drift import (
     persists,
 )
 from poleimage.change.explain import Explanation, Region, difference_rgb, explain, visible_columns
+from poleimage.change.visibility import Sight, line_of_sight
 
 __all__ = [
     "CalibrationConfig",
     "CalibrationError",
     "Explanation",
     "Region",
+    "Sight",
     "Thresholds",
     "calibrate",
     "difference_rgb",
     "drift",
     "explain",
+    "line_of_sight",
     "persists",
     "visible_columns",
 ]

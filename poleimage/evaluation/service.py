@@ -135,6 +135,7 @@ def run(
         answerable = correct = identified = wrong = 0
         errs: list[tuple[float, float]] = []
         sources: dict[str, int] = {}
+        wrong_by: dict[str, int] = {}
         for i, res in results:
             sources[res["pose"]["source"]] = sources.get(res["pose"]["source"], 0) + 1
             pose = sess.poses[i]
@@ -150,6 +151,8 @@ def run(
                 if det["status"] == "identified":
                     identified += 1
                     wrong += int(said != truth)
+                    src = res["pose"]["source"]
+                    wrong_by[src] = wrong_by.get(src, 0) + int(said != truth)
                 if truth is not None and truth in mapped_gt:
                     answerable += 1
                     correct += int(said == truth)
@@ -168,6 +171,7 @@ def run(
             "identified": identified,
             "identified_wrong": wrong,
             "identification_precision": 1 - wrong / identified if identified else None,
+            "identified_wrong_by_pose_source": wrong_by,
             "scans_posed": len(e),
             "pose_sources": sources,
             "pose_error_median_m": float(np.median(e[:, 0])) if len(e) else None,

@@ -57,6 +57,9 @@ class MatchConfig(BaseModel):
         0.2, ge=0.0, description="score of a perfect descriptor match, in inliers"
     )
     distinct_m: float = Field(3.0, gt=0.0, description="transforms this far apart are different places")
+    verify_top: int = Field(200, ge=1, description="strongest transforms checked for map poles left unseen")
+    expect_m: float = Field(18.0, gt=0.0, description="map poles this near the sensor should be detected")
+    miss_weight: float = Field(0.5, ge=0.0, description="score lost per map pole near the sensor unseen")
 
 
 @dataclass(frozen=True)
@@ -361,16 +364,27 @@ def identify_without_prior(
         cos = desc @ np.nan_to_num(poles.descriptors, nan=0.0).T  # (N, M)
         sim = np.where(hit & have[nearest], cos[np.arange(n)[None, :], nearest], 0.0)  # (H, N)
     score = hit.sum(axis=1) + cfg.descriptor_bonus * sim.sum(axis=1)
-    best = int(np.argmax(score))
+    # negative evidence for the strongest hypotheses: map poles near the sensor that no detection explains
+    top = np.argsort(-score, kind="stable")[: cfg.verify_top]
+    near_lists = tree.query_ball_point(np.stack([tx[top], ty[top]], axis=1), r=cfg.expect_m)
+    misses = np.zeros(len(top))
+    for k, (h, near) in enumerate(zip(top, near_lists, strict=True)):
+        if near:
+            dets = np.stack([wx[h], wy[h]], axis=1)
+            gap = np.linalg.norm(poles.xy[near][:, None, :] - dets[None], axis=2).min(axis=1)
+            misses[k] = float((gap > 2 * cfg.inlier_m).sum())
+    final = score[top] - cfg.miss_weight * misses
+    order = np.argsort(-final, kind="stable")
+    best = int(top[order[0]])
     inliers = int(hit[best].sum())
-    if inliers < cfg.min_inliers:
+    if inliers < cfg.min_inliers or misses[order[0]] > inliers:
         logger.debug(
-            "no pose: best transform puts %d detections on map poles (need %d)", inliers, cfg.min_inliers
+            "no pose: best transform explains %d detections, misses %d map poles", inliers, misses[order[0]]
         )
         return none
-    # aliasing: a transform elsewhere that puts as many detections on map poles leaves the answer open
-    elsewhere = np.hypot(tx - tx[best], ty - ty[best]) > cfg.distinct_m
-    if elsewhere.any() and hit[elsewhere].sum(axis=1).max() >= inliers:
+    # aliasing: a transform elsewhere that scores as well leaves the answer open
+    elsewhere = np.hypot(tx[top] - tx[best], ty[top] - ty[best]) > cfg.distinct_m
+    if elsewhere.any() and final[elsewhere].max() >= final[order[0]]:
         logger.debug("no pose: %d detections agree with two places", inliers)
         return none
     z0 = float(np.median(poles.z[[a[best], b[best]]] - det_z[[pi[best], pj[best]]]))

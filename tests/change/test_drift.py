@@ -67,3 +67,18 @@ def test_explain_finds_added_and_removed_regions_in_the_seen_half() -> None:
         0.2 + 30 * 0.05
     )
     assert "removed at bearing 100-120 deg, 0.7-1.7 m above the base (400 cells)" in ex.text
+
+
+def test_line_of_sight_tells_present_occluded_seen_through_and_unknown() -> None:
+    from poleimage.change import line_of_sight
+
+    def column(x: float, y: float) -> np.ndarray:
+        z = np.linspace(-1.2, 0.8, 20)  # 0.5-2.5 m above a base at -1.7 m (sensor frame)
+        return np.stack([np.full(20, x), np.full(20, y), z], axis=1)
+
+    wall_behind = column(15.0, 0.0)  # behind a target at (10, 0)
+    box_in_front = column(0.0, 6.0)  # in front of a target at (0, 12)
+    pole_there = column(-8.0, 0.05)  # at a target at (-8, 0)
+    pts = np.concatenate([wall_behind, box_in_front, pole_there])
+    targets = np.array([[10.0, 0.0, -1.7], [0.0, 12.0, -1.7], [-8.0, 0.0, -1.7], [0.0, -9.0, -1.7]])
+    assert line_of_sight(pts, targets) == ["seen_through", "occluded", "present", "unknown"]
