@@ -22,7 +22,7 @@ class Settings(BaseSettings):
     max_points: int = Field(4_000_000, gt=0, description="most points a scan may hold")
     min_points: int = Field(1_000, ge=1, description="fewest points a scan must hold")
     torch_threads: int = Field(1, ge=1, description="threads the encoder uses per worker")
-    new_pole_observations: int = Field(3, ge=1, description="sightings before an unknown pole is proposed")
+    new_pole_observations: int = Field(5, ge=1, description="sightings before an unknown pole is proposed")
     removal_misses: int = Field(6, ge=1, description="missed sightings in view before a removal is proposed")
     removal_range_m: float = Field(12.0, gt=0.0, description="a map pole this close should be detected")
     false_alarm_rate: float = Field(0.01, gt=0.0, lt=0.5, description="default target of a calibration")

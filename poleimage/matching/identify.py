@@ -382,10 +382,15 @@ def identify_without_prior(
             "no pose: best transform explains %d detections, misses %d map poles", inliers, misses[order[0]]
         )
         return none
-    # aliasing: a transform elsewhere that scores as well leaves the answer open
-    elsewhere = np.hypot(tx[top] - tx[best], ty[top] - ty[best]) > cfg.distinct_m
-    if elsewhere.any() and final[elsewhere].max() >= final[order[0]]:
+    # aliasing: a transform elsewhere that explains as many detections, or scores as well with its unseen
+    # poles counted, leaves the answer open
+    elsewhere = np.hypot(tx - tx[best], ty - ty[best]) > cfg.distinct_m
+    if elsewhere.any() and hit[elsewhere].sum(axis=1).max() >= inliers:
         logger.debug("no pose: %d detections agree with two places", inliers)
+        return none
+    elsewhere_top = elsewhere[top]
+    if elsewhere_top.any() and final[elsewhere_top].max() >= final[order[0]]:
+        logger.debug("no pose: two places score alike")
         return none
     z0 = float(np.median(poles.z[[a[best], b[best]]] - det_z[[pi[best], pj[best]]]))
     guess = pose_from_xyyaw(float(tx[best]), float(ty[best]), z0, float(yaw[best]))

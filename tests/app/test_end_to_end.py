@@ -23,6 +23,6 @@ def test_map_drive_then_two_sessions_identify_poles(service: Service, small_data
     assert with_prior["identification_rate"] >= 0.9 and with_prior["identification_precision"] >= 0.97
     assert without["identification_rate"] >= 0.85 and without["identification_precision"] >= 0.9
     assert without["pose_error_median_m"] <= 0.3 and without["yaw_error_median_deg"] <= 2.0
-    assert scores["calibration"]["observations"] > 100
+    assert scores["calibration"]["observations"] >= 50  # the least a calibration takes
     versions = keys.robot.get("/v1/map/versions")
     assert [v["number"] for v in versions] == [1]
