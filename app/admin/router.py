@@ -11,7 +11,7 @@ from sqlalchemy import select
 
 from app.admin.service import audit, judge_pending, latest_calibration, run_calibration
 from app.changes.service import propose_changed
-from app.core.deps import AdminDep, RobotDep, SessionDep, StateDep, WriteSessionDep
+from app.core.deps import MAX_ID, AdminDep, IdPath, RobotDep, SessionDep, StateDep, WriteSessionDep
 from app.core.errors import NotFoundError
 from app.core.models import ApiKey, AuditEntry, Pole
 from app.core.security import create_key, revoke_key
@@ -77,7 +77,7 @@ def list_keys(db: SessionDep, _who: AdminDep) -> list[Any]:
 
 
 @router.delete("/v1/keys/{key_id}", response_model=KeyPublic)
-def delete_key(db: WriteSessionDep, who: AdminDep, key_id: int) -> Any:
+def delete_key(db: WriteSessionDep, who: AdminDep, key_id: IdPath) -> Any:
     """Revoke a key: it stops working at once."""
     row = revoke_key(db, key_id)
     audit(db, who.name, "key-revoke", f"key:{row.id}", name=row.name)
@@ -115,7 +115,7 @@ def list_audit(
     db: SessionDep,
     _who: AdminDep,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=MAX_ID)] = 0,
 ) -> list[Any]:
     """The audit log, newest first: decisions, calibrations, keys."""
     return list(db.scalars(select(AuditEntry).order_by(AuditEntry.id.desc()).limit(limit).offset(offset)))

@@ -13,7 +13,7 @@ from sqlalchemy.orm import Session
 
 from app.changes.service import accept, get_change, reject, world_images
 from app.core.blobs import unpack_image
-from app.core.deps import OperatorDep, RobotDep, SessionDep, StateDep, WriteSessionDep
+from app.core.deps import MAX_ID, IdPath, OperatorDep, RobotDep, SessionDep, StateDep, WriteSessionDep
 from app.core.errors import BadInputError, NotFoundError
 from app.core.models import Change, Observation, PoleState, Scan
 from app.core.render import drift_png, png, pole_image_png
@@ -80,7 +80,9 @@ class Rejection(BaseModel):
 
 
 class BatchAccept(BaseModel):
-    ids: list[int] | None = Field(None, description="the changes to accept; or all pending of a kind")
+    ids: list[Annotated[int, Field(ge=0, le=MAX_ID)]] | None = Field(
+        None, max_length=100_000, description="the changes to accept; or all pending of a kind"
+    )
     kind: Literal["changed", "new", "removed"] | None = None
     note: str = Field("", max_length=2000)
 
@@ -100,9 +102,9 @@ def list_changes(
     _who: RobotDep,
     status: Literal["pending", "accepted", "rejected"] | None = None,
     kind: Literal["changed", "new", "removed"] | None = None,
-    pole_id: int | None = None,
+    pole_id: Annotated[int | None, Query(ge=0, le=MAX_ID)] = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=MAX_ID)] = 0,
 ) -> dict[str, Any]:
     """Proposed map updates, oldest first, by status and kind."""
     q = select(Change)
@@ -134,7 +136,7 @@ def _evidence(db: Session, ch: Change) -> tuple[PoleState | None, list[Observati
 
 
 @router.get("/{change_id}", response_model=ChangeDetail)
-def get_change_detail(db: SessionDep, _who: RobotDep, change_id: int) -> dict[str, Any]:
+def get_change_detail(db: SessionDep, _who: RobotDep, change_id: IdPath) -> dict[str, Any]:
     """A proposal with its evidence: drift series against the threshold, what changed where, the pictures."""
     ch = get_change(db, change_id)
     ref, evidence, rows = _evidence(db, ch)
@@ -179,7 +181,7 @@ def _pictures(db: Session, change_id: int) -> tuple[Change, np.ndarray, np.ndarr
 def change_picture(
     db: SessionDep,
     _who: RobotDep,
-    change_id: int,
+    change_id: IdPath,
     picture: Literal["reference", "observed", "difference", "drift"],
 ) -> Response:
     """The reference or observed Pole-Image, their difference (green added, red removed), or the drift."""
@@ -227,7 +229,7 @@ def accept_many(state: StateDep, db: WriteSessionDep, who: OperatorDep, body: Ba
 
 @router.post("/{change_id}/accept", response_model=ChangePublic)
 def accept_one(
-    state: StateDep, db: WriteSessionDep, who: OperatorDep, change_id: int, body: Decision
+    state: StateDep, db: WriteSessionDep, who: OperatorDep, change_id: IdPath, body: Decision
 ) -> dict[str, Any]:
     """Accept a pending change: a new map version with the pole's new state. 409 if already decided."""
     get_change(db, change_id)
@@ -237,7 +239,7 @@ def accept_one(
 
 
 @router.post("/{change_id}/reject", response_model=ChangePublic)
-def reject_one(db: WriteSessionDep, who: OperatorDep, change_id: int, body: Rejection) -> dict[str, Any]:
+def reject_one(db: WriteSessionDep, who: OperatorDep, change_id: IdPath, body: Rejection) -> dict[str, Any]:
     """Reject a pending change with a reason; the map stays. 409 if already decided."""
     get_change(db, change_id)
     ch = reject(db, change_id, who, body.reason)

@@ -5,11 +5,14 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 from typing import Annotated
 
-from fastapi import Depends, Header, Request
+from fastapi import Depends, Header, Path, Request
 from sqlalchemy.orm import Session
 
 from app.core.security import Principal, authenticate, require_role
 from app.core.state import ServiceState
+
+MAX_ID = 2**53  # ids and offsets beyond this are no row's: refused as input, before any query
+IdPath = Annotated[int, Path(ge=0, le=MAX_ID)]
 
 
 def get_state(request: Request) -> ServiceState:

@@ -15,7 +15,7 @@ from app.core.models import MapVersion, PoleState
 from app.maps.service import check_version, states_at
 
 router = APIRouter(prefix="/v1/map", tags=["map"])
-VersionQuery = Annotated[int | None, Query(ge=0, description="a map version; default: the latest")]
+VersionQuery = Annotated[int | None, Query(ge=0, le=2**31, description="a map version; default: the latest")]
 
 
 class MapPole(BaseModel):
@@ -82,8 +82,8 @@ def list_versions(db: SessionDep, _who: RobotDep) -> list[Any]:
 def diff_versions(
     db: SessionDep,
     _who: RobotDep,
-    from_version: Annotated[int, Query(alias="from", ge=0)],
-    to_version: Annotated[int | None, Query(alias="to", ge=0)] = None,
+    from_version: Annotated[int, Query(alias="from", ge=0, le=2**31)],
+    to_version: Annotated[int | None, Query(alias="to", ge=0, le=2**31)] = None,
 ) -> dict[str, Any]:
     """What differs between two map versions: poles added, removed, and with a new state."""
     a = check_version(db, from_version)

@@ -12,7 +12,7 @@ from sqlalchemy.orm import Session
 
 from app.changes.router import PNG, ChangePublic, public
 from app.core.blobs import unpack_image, unpack_points
-from app.core.deps import RobotDep, SessionDep
+from app.core.deps import MAX_ID, IdPath, RobotDep, SessionDep
 from app.core.errors import BadInputError, NotFoundError
 from app.core.models import Change, MapVersion, Observation, Pole, PoleState, Scan
 from app.core.render import pole_image_png, top_view_png
@@ -131,7 +131,7 @@ def list_poles(
     bbox: Annotated[str | None, Query(description="min_x,min_y,max_x,max_y (world metres)")] = None,
     status: Literal["candidate", "mapped", "removed", "rejected"] | None = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=MAX_ID)] = 0,
 ) -> dict[str, Any]:
     """Poles by bounding box and status, by id."""
     q = select(Pole)
@@ -146,7 +146,7 @@ def list_poles(
 
 
 @router.get("/v1/poles/{pole_id}", response_model=PolePublic)
-def get_pole_detail(db: SessionDep, _who: RobotDep, pole_id: int) -> dict[str, Any]:
+def get_pole_detail(db: SessionDep, _who: RobotDep, pole_id: IdPath) -> dict[str, Any]:
     """One pole and its current map state."""
     return pole_public(db, get_pole(db, pole_id))
 
@@ -155,7 +155,7 @@ def get_pole_detail(db: SessionDep, _who: RobotDep, pole_id: int) -> dict[str, A
 def pole_history(
     db: SessionDep,
     _who: RobotDep,
-    pole_id: int,
+    pole_id: IdPath,
     limit: Annotated[int, Query(ge=1, le=5000, description="latest observations")] = 500,
 ) -> dict[str, Any]:
     """A pole's states by map version, its observations with their drift, and its changes with decisions."""
@@ -184,7 +184,10 @@ def pole_history(
 
 @router.get("/v1/poles/{pole_id}/image.png", responses={200: PNG}, response_class=Response)
 def pole_reference_image(
-    db: SessionDep, _who: RobotDep, pole_id: int, version: Annotated[int | None, Query(ge=0)] = None
+    db: SessionDep,
+    _who: RobotDep,
+    pole_id: IdPath,
+    version: Annotated[int | None, Query(ge=0, le=2**31)] = None,
 ) -> Response:
     """The pole's reference Pole-Image in the map now, or at ``version``."""
     get_pole(db, pole_id)
@@ -209,14 +212,14 @@ def get_observation(db: Session, observation_id: int) -> tuple[Observation, Scan
 
 
 @router.get("/v1/observations/{observation_id}", response_model=ObservationPublic)
-def get_observation_detail(db: SessionDep, _who: RobotDep, observation_id: int) -> dict[str, Any]:
+def get_observation_detail(db: SessionDep, _who: RobotDep, observation_id: IdPath) -> dict[str, Any]:
     """One observation of a pole."""
     return observation_public(*get_observation(db, observation_id))
 
 
 @router.get("/v1/observations/{observation_id}/{picture}.png", responses={200: PNG}, response_class=Response)
 def observation_picture(
-    db: SessionDep, _who: RobotDep, observation_id: int, picture: Literal["image", "points"]
+    db: SessionDep, _who: RobotDep, observation_id: IdPath, picture: Literal["image", "points"]
 ) -> Response:
     """The observation's Pole-Image, or its local points seen from above."""
     o, _ = get_observation(db, observation_id)

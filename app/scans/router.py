@@ -8,7 +8,7 @@ from fastapi import APIRouter, File, Form, Header, Query, UploadFile
 from pydantic import BaseModel, ValidationError
 from sqlalchemy import func, select
 
-from app.core.deps import RobotDep, SessionDep, StateDep
+from app.core.deps import MAX_ID, IdPath, RobotDep, SessionDep, StateDep
 from app.core.errors import BadInputError, NotFoundError, TooLargeError
 from app.core.models import Scan
 from app.scans.schemas import ScanMetadata, ScanPublic
@@ -69,7 +69,7 @@ def list_scans(
     robot: str | None = None,
     session: str | None = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=MAX_ID)] = 0,
 ) -> dict[str, Any]:
     """Scans, newest first, by robot and session."""
     q = select(Scan)
@@ -99,7 +99,7 @@ def list_scans(
 
 
 @router.get("/{scan_id}", response_model=ScanPublic)
-def get_scan(db: SessionDep, _who: RobotDep, scan_id: int) -> dict[str, Any]:
+def get_scan(db: SessionDep, _who: RobotDep, scan_id: IdPath) -> dict[str, Any]:
     """One scan as its robot was answered."""
     row = db.get(Scan, scan_id)
     if row is None:
