@@ -29,6 +29,7 @@ from poleimage.errors import ScanFormatError
 from poleimage.io.formats import read_scan_bytes, sniff_format
 from poleimage.matching import (
     Identification,
+    MapPoles,
     MatchConfig,
     PairIndex,
     identify_with_prior,
@@ -41,7 +42,7 @@ from poleimage.pipeline import ScanPoles, roll_to_world
 logger = logging.getLogger(__name__)
 F64 = npt.NDArray[np.float64]
 REGION_STATUSES = ("mapped", "candidate", "rejected")
-TRACK_SCANS = 6  # a robot is tracked from its posed scans among its last few of the session
+TRACK_SCANS = 12  # a robot is tracked from its posed scans among its last few of the session
 TRACK_RADIUS_M = 10.0  # how far from the predicted pose the robot may be
 TRACK_YAW_DEG = 30.0
 IDEMPOTENCY_REUSED = "Idempotency-Key {key!r} was used before for a different scan"
@@ -149,18 +150,28 @@ def _identify(
     found = identify_without_prior(xy, z, desc, mapped, cfg, pairs)
     if found.pose is None:
         # no unique place in the whole map: where the robot's last scans of this session put it now
-        guess = predicted_pose(db, meta.robot, meta.session)
-        if guess is None:
+        predicted = predicted_pose(db, meta.robot, meta.session)
+        if predicted is None:
             return found, []
-        local, _ = map_poles(db, ("mapped",), (guess[0, 3], guess[1, 3]), reach + TRACK_RADIUS_M, dim)
+        guess, steps, moving = predicted
+        radius = TRACK_RADIUS_M
+        local, _ = map_poles(db, ("mapped",), (guess[0, 3], guess[1, 3]), reach + radius, dim)
         tracked_cfg = cfg.model_copy(update={"min_inliers": 2})
         found = identify_without_prior(
-            xy, z, desc, local, tracked_cfg, around=(guess, TRACK_RADIUS_M, TRACK_YAW_DEG)
+            xy,
+            z,
+            desc,
+            local,
+            tracked_cfg,
+            around=(guess, radius, min(TRACK_YAW_DEG + 5.0 * (steps - 1), 60.0)),
         )
         if found.pose is None:
-            # one pole and a prediction are not enough: where the map is incomplete the nearest mapped pole
-            # to the prediction is too often another one (measured: precision 0.74 instead of 0.95)
-            return found, []
+            # one pole fixes the pose only right after a posed scan and where no other map pole is near: a
+            # looser rule matched the nearest mapped pole where the map is incomplete (precision 0.74)
+            one = _one_pole_fix(xy, z, desc, local, guess, cfg) if steps == 1 and moving else None
+            if one is None:
+                return found, []
+            found = Identification(one.pose, "tracked", one.match, one.residual_m, one.inliers)
     # with the pose found, match again among everything near it (candidates included)
     pose = found.pose
     assert pose is not None
@@ -169,9 +180,10 @@ def _identify(
     return Identification(again.pose, found.source, again.match, again.residual_m, again.inliers), rows
 
 
-def predicted_pose(db: Session, robot: str, session: str) -> F64 | None:
+def predicted_pose(db: Session, robot: str, session: str) -> tuple[F64, int, bool] | None:
     """Where the robot is now by its last posed scans of this session, moving on as it moved between the
-    last two of them (one step per scan since); None without a posed scan among its last few."""
+    last two of them: (pose, scans since the last posed one, whether a motion was known); None without a
+    posed scan among its last few."""
     recent = db.execute(
         select(Scan.id, Scan.pose)
         .where(Scan.robot == robot, Scan.session == session)
@@ -186,7 +198,7 @@ def predicted_pose(db: Session, robot: str, session: str) -> F64 | None:
     k_last, last = posed[0]
     steps = k_last + 1  # scans from the last posed one to this one
     if len(posed) < 2:
-        return last
+        return last, steps, False
     k_prev, prev = posed[1]
     per_step = (k_prev - k_last) or 1
     delta = np.linalg.inv(prev) @ last  # the motion over per_step scans, in the robot's frame
@@ -194,7 +206,23 @@ def predicted_pose(db: Session, robot: str, session: str) -> F64 | None:
     move = delta[:2, 3] * steps / per_step
     step = pose_from_xyyaw(float(move[0]), float(move[1]), 0.0, yaw)
     out: F64 = last @ step
-    return out
+    return out, steps, True
+
+
+def _one_pole_fix(
+    xy: F64, z: F64, desc: npt.NDArray[np.float32], local: MapPoles, guess: F64, cfg: MatchConfig
+) -> Identification | None:
+    """Right after a posed scan, with the robot's motion known, one detected pole may fix the pose: when
+    the prediction puts it within 1.5 m of a map pole and no other map pole stands within 4 m of it."""
+    found = identify_with_prior(xy, z, desc, local, guess, 0.7, 2.0, cfg)
+    if found.matched != 1 or len(local) == 0:
+        return None
+    i = int(np.flatnonzero(found.match >= 0)[0])
+    w = xy[i] @ guess[:2, :2].T + guess[:2, 3]
+    d = np.sort(np.linalg.norm(local.xy - w, axis=1))
+    if d[0] > 1.5 or (len(d) > 1 and d[1] < 4.0):
+        return None
+    return found
 
 
 def _store(
