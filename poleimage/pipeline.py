@@ -26,7 +26,7 @@ class PipelineConfig(BaseModel):
 
     detection: DetectionConfig = DetectionConfig()
     image: PoleImageConfig = PoleImageConfig()
-    max_range_m: float = Field(20.0, gt=0.0, description="poles farther from the sensor are left out")
+    max_range_m: float = Field(25.0, gt=0.0, description="poles farther from the sensor are left out")
 
 
 @dataclass

@@ -60,6 +60,9 @@ class MatchConfig(BaseModel):
     verify_top: int = Field(200, ge=1, description="strongest transforms checked for map poles left unseen")
     expect_m: float = Field(18.0, gt=0.0, description="map poles this near the sensor should be detected")
     miss_weight: float = Field(0.5, ge=0.0, description="score lost per map pole near the sensor unseen")
+    min_explained: float = Field(
+        0.5, ge=0.0, le=1.0, description="share of the detections a pose found without prior must explain"
+    )
 
 
 @dataclass(frozen=True)
@@ -377,7 +380,7 @@ def identify_without_prior(
     order = np.argsort(-final, kind="stable")
     best = int(top[order[0]])
     inliers = int(hit[best].sum())
-    if inliers < cfg.min_inliers or misses[order[0]] > inliers:
+    if inliers < max(cfg.min_inliers, cfg.min_explained * n) or misses[order[0]] > inliers:
         logger.debug(
             "no pose: best transform explains %d detections, misses %d map poles", inliers, misses[order[0]]
         )

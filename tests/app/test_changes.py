@@ -110,3 +110,56 @@ def test_keys_cli_creates_a_working_key(tmp_path: Path, monkeypatch: object) -> 
         assert CliRunner().invoke(app, ["keys", "revoke", "7"]).exit_code == 2
     finally:
         get_settings.cache_clear()
+
+
+def _propose(service: Service, pole_id: int, kind: str) -> int:
+    """A proposal as the service would raise it, written straight into its database."""
+    from sqlalchemy import select
+
+    from app.core.models import Change, Observation
+    from app.maps.service import current_state
+
+    state = service.client.app.state.service  # type: ignore[attr-defined]
+    with state.writes() as db:
+        obs = list(db.scalars(select(Observation.id).where(Observation.pole_id == pole_id)))
+        ref = current_state(db, pole_id)
+        ch = Change(
+            pole_id=pole_id,
+            kind=kind,
+            status="pending",
+            reference_state_id=None if ref is None else ref.id,
+            observation_ids=obs[-3:] if kind == "changed" else [],
+            description="test",
+        )
+        db.add(ch)
+        db.commit()
+        return ch.id
+
+
+def test_accepting_a_change_or_a_removal_versions_the_pole(service: Service, small_dataset: Dataset) -> None:
+    _map_drive(service, small_dataset, 12)
+    assert service.post("/v1/changes/accept", {"kind": "new", "note": "first map"}).json()["map_version"] == 1
+    poles = service.get("/v1/map").json()["poles"]
+    changed, removed = poles[0]["pole_id"], poles[1]["pole_id"]
+    old_state = poles[0]["state_id"]
+
+    cid = _propose(service, changed, "changed")
+    acc = service.post(f"/v1/changes/{cid}/accept", {"note": "a new bench"})
+    assert acc.status_code == 200 and acc.json()["map_version"] == 2
+    hist = service.get(f"/v1/poles/{changed}/history").json()
+    assert [(s["version_from"], s["version_to"]) for s in hist["states"]] == [(1, 2), (2, None)]
+    assert [c["kind"] for c in hist["changes"]] == ["new", "changed"]
+    at1 = {p["pole_id"]: p["state_id"] for p in service.get("/v1/map", version=1).json()["poles"]}
+    at2 = {p["pole_id"]: p["state_id"] for p in service.get("/v1/map", version=2).json()["poles"]}
+    assert at1[changed] == old_state and at2[changed] != old_state
+    diff = service.get("/v1/map/diff", **{"from": 1, "to": 2}).json()
+    assert [d["to"]["pole_id"] for d in diff["changed"]] == [changed]
+
+    rid = _propose(service, removed, "removed")
+    assert service.post(f"/v1/changes/{rid}/accept", {"note": "pole taken down"}).json()["map_version"] == 3
+    assert removed not in {p["pole_id"] for p in service.get("/v1/map").json()["poles"]}
+    assert removed in {p["pole_id"] for p in service.get("/v1/map", version=2).json()["poles"]}
+    assert service.get(f"/v1/poles/{removed}").json()["status"] == "removed"
+    assert [d["pole_id"] for d in service.get("/v1/map/diff", **{"from": 2, "to": 3}).json()["removed"]] == [
+        removed
+    ]
