@@ -55,7 +55,7 @@ class CalibrationConfig(BaseModel):
 @dataclass(frozen=True)
 class Thresholds:
     """Calibrated drift thresholds: one overall, one per range band where it had enough observations, one per
-    pole where that pole had enough; ``threshold`` picks the most specific."""
+    pole where that pole had enough; ``threshold`` combines them."""
 
     overall: float
     false_alarm_rate: float
@@ -65,12 +65,17 @@ class Thresholds:
     per_pole: dict[int, float] = field(default_factory=dict)
 
     def threshold(self, pole_id: int | None, range_m: float) -> float:
-        if pole_id is not None and pole_id in self.per_pole:
-            return self.per_pole[pole_id]
+        """The band's threshold (the overall one where the band had too few observations), raised to the
+        pole's own where that is higher: a pole whose drift runs high (a parking spot beside it) gets more
+        room, but a few dozen observations never vouch for less than the band's (measured: the per-pole
+        thresholds alone let 3.9 % of the next session's unchanged observations through, the bands 2.3 %)."""
         band = int(np.searchsorted(self.range_edges_m, range_m, side="right")) - 1
+        value = self.overall
         if 0 <= band < len(self.by_range) and self.by_range[band] is not None:
-            return float(self.by_range[band])  # type: ignore[arg-type]
-        return self.overall
+            value = float(self.by_range[band])  # type: ignore[arg-type]
+        if pole_id is not None and pole_id in self.per_pole:
+            value = max(value, self.per_pole[pole_id])
+        return value
 
     def to_json(self) -> dict[str, Any]:
         return {
