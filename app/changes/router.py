@@ -8,7 +8,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from fastapi import APIRouter, Query, Response
 from pydantic import BaseModel, Field
-from sqlalchemy import func, select
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.changes.service import accept, get_change, reject, world_images
@@ -16,6 +16,7 @@ from app.core.blobs import unpack_image
 from app.core.deps import MAX_ID, IdPath, OperatorDep, RobotDep, SessionDep, StateDep, WriteSessionDep
 from app.core.errors import BadInputError, NotFoundError
 from app.core.models import Change, Observation, PoleState, Scan
+from app.core.paging import page
 from app.core.render import drift_png, png, pole_image_png
 from poleimage.change import difference_rgb, explain
 
@@ -114,8 +115,7 @@ def list_changes(
         q = q.where(Change.kind == kind)
     if pole_id is not None:
         q = q.where(Change.pole_id == pole_id)
-    count = db.scalar(select(func.count()).select_from(q.subquery())) or 0
-    rows = db.scalars(q.order_by(Change.id).limit(limit).offset(offset)).all()
+    rows, count = page(db, q, Change.id, limit, offset)
     return {"data": [public(c) for c in rows], "count": count}
 
 

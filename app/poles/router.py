@@ -7,7 +7,7 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query, Response
 from pydantic import BaseModel
-from sqlalchemy import func, select
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.changes.router import PNG, ChangePublic, public
@@ -15,6 +15,7 @@ from app.core.blobs import unpack_image, unpack_points
 from app.core.deps import MAX_ID, IdPath, RobotDep, SessionDep
 from app.core.errors import BadInputError, NotFoundError
 from app.core.models import Change, MapVersion, Observation, Pole, PoleState, Scan
+from app.core.paging import page
 from app.core.render import pole_image_png, top_view_png
 from app.maps.service import check_version, current_state, valid_at
 
@@ -140,8 +141,7 @@ def list_poles(
         q = q.where(Pole.x.between(box[0], box[2]), Pole.y.between(box[1], box[3]))
     if status:
         q = q.where(Pole.status == status)
-    count = db.scalar(select(func.count()).select_from(q.subquery())) or 0
-    rows = db.scalars(q.order_by(Pole.id).limit(limit).offset(offset)).all()
+    rows, count = page(db, q, Pole.id, limit, offset)
     return {"data": [pole_public(db, p) for p in rows], "count": count}
 
 

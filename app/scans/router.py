@@ -6,11 +6,12 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, File, Form, Header, Query, UploadFile
 from pydantic import BaseModel, ValidationError
-from sqlalchemy import func, select
+from sqlalchemy import select
 
 from app.core.deps import MAX_ID, IdPath, RobotDep, SessionDep, StateDep
 from app.core.errors import BadInputError, NotFoundError, TooLargeError
 from app.core.models import Scan
+from app.core.paging import page
 from app.scans.schemas import ScanMetadata, ScanPublic
 from app.scans.service import process_scan
 
@@ -77,8 +78,7 @@ def list_scans(
         q = q.where(Scan.robot == robot)
     if session:
         q = q.where(Scan.session == session)
-    count = db.scalar(select(func.count()).select_from(q.subquery())) or 0
-    rows = db.scalars(q.order_by(Scan.id.desc()).limit(limit).offset(offset)).all()
+    rows, count = page(db, q, Scan.id.desc(), limit, offset)
     return {
         "data": [
             {

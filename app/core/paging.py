@@ -1,0 +1,16 @@
+"""One page of a query and the count of all its rows: the list endpoints' ``{"data": [...], "count": N}``."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, TypeVar
+
+from sqlalchemy import Select, func, select
+from sqlalchemy.orm import Session
+
+T = TypeVar("T")
+
+
+def page(db: Session, q: Select[T], order: Any, limit: int, offset: int) -> tuple[Sequence[T], int]:
+    count = db.scalar(select(func.count()).select_from(q.subquery())) or 0
+    return db.scalars(q.order_by(order).limit(limit).offset(offset)).all(), int(count)
