@@ -163,3 +163,30 @@ def test_accepting_a_change_or_a_removal_versions_the_pole(service: Service, sma
     assert [d["pole_id"] for d in service.get("/v1/map/diff", **{"from": 2, "to": 3}).json()["removed"]] == [
         removed
     ]
+
+
+def test_two_operators_deciding_at_once_one_wins(service: Service, small_dataset: Dataset) -> None:
+    import threading
+
+    _map_drive(service, small_dataset, 8)
+    cid = service.get("/v1/changes", status="pending").json()["data"][0]["id"]
+    barrier = threading.Barrier(4)
+    codes: list[int] = []
+
+    def decide(i: int) -> None:
+        barrier.wait()
+        if i % 2:
+            res = service.post(f"/v1/changes/{cid}/accept", {"note": f"operator {i}"})
+        else:
+            res = service.post(f"/v1/changes/{cid}/reject", {"reason": f"operator {i}"})
+        codes.append(res.status_code)
+
+    threads = [threading.Thread(target=decide, args=(i,)) for i in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert sorted(codes) == [200, 409, 409, 409]
+    status = service.get(f"/v1/changes/{cid}").json()["status"]
+    versions = service.get("/v1/map/versions").json()
+    assert len(versions) == (1 if status == "accepted" else 0)
