@@ -9,11 +9,11 @@ from fastapi import APIRouter, Query
 from pydantic import BaseModel, Field
 from sqlalchemy import select
 
-from app.admin.service import audit, judge_pending, latest_calibration, run_calibration
+from app.admin.service import audit, judge_pending, latest_calibration, reembed, run_calibration
 from app.changes.service import propose_changed
 from app.core.deps import MAX_ID, AdminDep, IdPath, RobotDep, SessionDep, StateDep, WriteSessionDep
 from app.core.errors import NotFoundError
-from app.core.models import ApiKey, AuditEntry, Pole
+from app.core.models import ApiKey, AuditEntry, EncoderVersion, Pole
 from app.core.security import create_key, revoke_key
 from poleimage.change import CalibrationConfig, Thresholds
 
@@ -108,6 +108,40 @@ def get_calibration(state: StateDep, db: SessionDep, _who: RobotDep) -> Any:
     if cal is None:
         raise NotFoundError(f"no calibration for encoder {state.encoder.version} yet: POST /v1/calibrations")
     return cal
+
+
+class ReembedPublic(BaseModel):
+    encoder_version: str
+    map_version: int = Field(description="the version with the re-embedded states; 0 when none needed it")
+    states: int
+    observations: int
+
+
+class EncoderPublic(BaseModel):
+    id: str
+    created_at: datetime
+    meta: dict[str, Any]
+    running: bool
+
+
+@router.get("/v1/encoders", response_model=list[EncoderPublic])
+def list_encoders(state: StateDep, db: SessionDep, _who: RobotDep) -> list[dict[str, Any]]:
+    """Every encoder that made descriptors here; ``running`` marks the one this service uses."""
+    rows = db.scalars(select(EncoderVersion).order_by(EncoderVersion.created_at)).all()
+    return [
+        {"id": e.id, "created_at": e.created_at, "meta": e.meta, "running": e.id == state.encoder.version}
+        for e in rows
+    ]
+
+
+@router.post("/v1/encoders/reembed", response_model=ReembedPublic)
+def reembed_now(state: StateDep, db: WriteSessionDep, who: AdminDep) -> dict[str, Any]:
+    """Re-encode the map and all observations with the running encoder from the stored Pole-Images (after
+    a model upgrade); calibrate again afterwards."""
+    with state.write_lock:
+        done = reembed(db, state.encoder, who.name)
+        db.commit()
+    return {"encoder_version": state.encoder.version, **done}
 
 
 @router.get("/v1/audit", response_model=list[AuditPublic])

@@ -9,10 +9,11 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from app.core.blobs import unpack_vector
+from app.core.blobs import pack_vector, unpack_image, unpack_vector
 from app.core.errors import BadInputError
 from app.core.models import AuditEntry, Calibration, Change, Observation, Pole, PoleState
 from poleimage.change import CalibrationConfig, CalibrationError, Thresholds, calibrate
+from poleimage.descriptor.encoder import Encoder
 
 logger = logging.getLogger(__name__)
 
@@ -109,3 +110,68 @@ def judge_pending(db: Session, thresholds: Thresholds, encoder_version: str) -> 
         poles.add(pole.id)
     db.flush()
     return sorted(poles)
+
+
+def reembed(db: Session, encoder: Encoder, actor: str, batch: int = 512) -> dict[str, int]:
+    """Re-encode the map and every observation with ``encoder`` from their stored Pole-Images, without
+    driving again. The map's states made by another encoder are replaced in one new map version (the old
+    ones stay readable at the old versions); observations get new descriptors, and their drift is cleared
+    until the next calibration, which must follow (thresholds belong to an encoder)."""
+    from app.maps.service import publish
+
+    enc = encoder.version
+    states = list(
+        db.scalars(
+            select(PoleState).where(
+                PoleState.version_to.is_(None),
+                PoleState.present.is_(True),
+                PoleState.image.is_not(None),
+                (PoleState.encoder_version != enc) | PoleState.encoder_version.is_(None),
+            )
+        )
+    )
+    number = 0
+    if states:
+        number = publish(db, actor, f"re-embedded with {enc}", len(states))
+        images = np.stack([unpack_image(st.image or b"") for st in states])
+        desc = encoder.encode(images)
+        for st, d in zip(states, desc, strict=True):
+            st.version_to = number
+            db.add(
+                PoleState(
+                    pole_id=st.pole_id,
+                    version_from=number,
+                    present=True,
+                    x=st.x,
+                    y=st.y,
+                    z=st.z,
+                    radius=st.radius,
+                    descriptor=pack_vector(d),
+                    image=st.image,
+                    encoder_version=enc,
+                    change_id=st.change_id,
+                )
+            )
+    done = 0
+    while True:
+        rows = list(
+            db.scalars(
+                select(Observation)
+                .where(Observation.encoder_version != enc)
+                .order_by(Observation.id)
+                .limit(batch)
+            )
+        )
+        if not rows:
+            break
+        desc = encoder.encode(np.stack([unpack_image(o.image) for o in rows]))  # rolls do not matter to it
+        for o, d in zip(rows, desc, strict=True):
+            o.descriptor = pack_vector(d)
+            o.encoder_version = enc
+            o.drift = o.threshold = None
+            o.exceeds = None
+        done += len(rows)
+        db.flush()
+    audit(db, actor, "reembed", f"encoder:{enc}", map_version=number, states=len(states), observations=done)
+    db.flush()
+    return {"map_version": number, "states": len(states), "observations": done}

@@ -79,9 +79,11 @@ def map_poles(
     centre: tuple[float, float] | None = None,
     radius_m: float = 0.0,
     dim: int = 128,
+    encoder_version: str | None = None,
 ) -> tuple[MapPoles, list[Pole]]:
     """Poles of the given statuses (within ``radius_m`` of ``centre`` when given) as arrays for matching;
-    mapped poles carry their current reference descriptor, the others NaN."""
+    mapped poles carry their current reference descriptor (if made by ``encoder_version``, when given: two
+    encoders' descriptors cannot be compared), the others NaN."""
     q = (
         select(Pole, PoleState)
         .outerjoin(
@@ -99,7 +101,8 @@ def map_poles(
     poles = [p for p, _ in rows]
     desc = np.full((len(rows), dim), np.nan, np.float32)
     for i, (_, st) in enumerate(rows):
-        if st is not None and st.descriptor is not None:
+        same_encoder = encoder_version is None or (st is not None and st.encoder_version == encoder_version)
+        if st is not None and st.descriptor is not None and same_encoder:
             v = unpack_vector(st.descriptor)
             if len(v) == dim:
                 desc[i] = v

@@ -129,12 +129,13 @@ def _identify(
 ) -> tuple[Identification, list[Pole]]:
     cfg = MatchConfig()
     dim = state.encoder.config.dim
+    enc = state.encoder.version
     reach = state.pipeline.config.max_range_m + cfg.max_gate_m
     xy, z, desc = result.xy, result.z, result.descriptors
     if meta.pose_prior is not None:
         prior = meta.pose_prior.as_matrix()
         reach += 3.0 * meta.pose_prior.sigma_xy_m
-        poles, rows = map_poles(db, REGION_STATUSES, (prior[0, 3], prior[1, 3]), reach, dim)
+        poles, rows = map_poles(db, REGION_STATUSES, (prior[0, 3], prior[1, 3]), reach, dim, enc)
         ident = identify_with_prior(
             xy, z, desc, poles, prior, meta.pose_prior.sigma_xy_m, meta.pose_prior.sigma_yaw_deg, cfg
         )
@@ -143,7 +144,7 @@ def _identify(
     cached = state.constellation
     if cached is None or cached[0] != version:
         # the map only changes when a version is published: its pole pairs are built once per version
-        mapped, _ = map_poles(db, ("mapped",), dim=dim)
+        mapped, _ = map_poles(db, ("mapped",), dim=dim, encoder_version=enc)
         cached = (version, mapped, PairIndex.build(mapped))
         state.constellation = cached
     _, mapped, pairs = cached
@@ -155,7 +156,7 @@ def _identify(
             return found, []
         guess, steps, moving = predicted
         radius = TRACK_RADIUS_M
-        local, _ = map_poles(db, ("mapped",), (guess[0, 3], guess[1, 3]), reach + radius, dim)
+        local, _ = map_poles(db, ("mapped",), (guess[0, 3], guess[1, 3]), reach + radius, dim, enc)
         tracked_cfg = cfg.model_copy(update={"min_inliers": 2})
         found = identify_without_prior(
             xy,
@@ -175,7 +176,7 @@ def _identify(
     # with the pose found, match again among everything near it (candidates included)
     pose = found.pose
     assert pose is not None
-    poles, rows = map_poles(db, REGION_STATUSES, (pose[0, 3], pose[1, 3]), reach, dim)
+    poles, rows = map_poles(db, REGION_STATUSES, (pose[0, 3], pose[1, 3]), reach, dim, enc)
     again = identify_with_prior(xy, z, desc, poles, pose, 0.2, 0.5, cfg)
     return Identification(again.pose, found.source, again.match, again.residual_m, again.inliers), rows
 
@@ -286,7 +287,7 @@ def _store(
         drift = threshold = None
         exceeds = None
         if pole is not None and pole.status == "mapped":
-            ref = _reference_descriptor(db, pole.id)
+            ref = _reference_descriptor(db, pole.id, enc)
             if ref is not None:
                 drift = float(np.linalg.norm(result.descriptors[i].astype(np.float64) - ref))
                 if thresholds is not None:
@@ -398,10 +399,13 @@ def _status(pole: Pole | None, matched: bool) -> str:
     return "candidate"
 
 
-def _reference_descriptor(db: Session, pole_id: int) -> F64 | None:
+def _reference_descriptor(db: Session, pole_id: int, encoder_version: str) -> F64 | None:
     raw = db.scalar(
         select(PoleState.descriptor).where(
-            PoleState.pole_id == pole_id, PoleState.version_to.is_(None), PoleState.present.is_(True)
+            PoleState.pole_id == pole_id,
+            PoleState.version_to.is_(None),
+            PoleState.present.is_(True),
+            PoleState.encoder_version == encoder_version,
         )
     )
     return None if raw is None else unpack_vector(raw).astype(np.float64)

@@ -190,3 +190,41 @@ def test_two_operators_deciding_at_once_one_wins(service: Service, small_dataset
     status = service.get(f"/v1/changes/{cid}").json()["status"]
     versions = service.get("/v1/map/versions").json()
     assert len(versions) == (1 if status == "accepted" else 0)
+
+
+def test_a_new_encoder_re_embeds_the_map_from_its_stored_images(
+    database_url: str, tmp_path: Path, small_dataset: Dataset
+) -> None:
+    import torch
+
+    from poleimage.descriptor.encoder import make_checkpoint
+    from poleimage.descriptor.model import EncoderConfig, IrisEncoder
+    from tests.app.conftest import make_service
+
+    for old in make_service(database_url, tmp_path):
+        _map_drive(old, small_dataset, 8)
+        assert old.post("/v1/changes/accept", {"kind": "new", "note": "first map"}).status_code == 200
+        before = old.get("/v1/map").json()
+        observations = len(
+            old.get(f"/v1/poles/{before['poles'][0]['pole_id']}/history").json()["observations"]
+        )
+    torch.manual_seed(5)
+    other = tmp_path / "other.pt"
+    torch.save(make_checkpoint(IrisEncoder(EncoderConfig())), other)
+    for new in make_service(database_url, tmp_path, model_path=other):
+        encoders = new.get("/v1/encoders").json()
+        running = [e["id"] for e in encoders if e["running"]]
+        assert len(encoders) == 2 and running == [e["id"] for e in encoders][1:]
+        # the map's descriptors are the old encoder's: without a prior nothing can be matched by them
+        res = new.post("/v1/encoders/reembed", {}, key=new.admin)
+        assert res.status_code == 200, res.text
+        done = res.json()
+        assert done["map_version"] == 2 and done["states"] == before["count"]
+        assert done["observations"] >= observations
+        now = new.get("/v1/map").json()
+        assert {p["encoder_version"] for p in now["poles"]} == set(running)
+        assert [p["pole_id"] for p in now["poles"]] == [p["pole_id"] for p in before["poles"]]
+        assert new.get("/v1/map", version=1).json() == {**before, "version": 1}
+        again = new.post("/v1/encoders/reembed", {}, key=new.admin).json()
+        assert (again["map_version"], again["states"], again["observations"]) == (0, 0, 0)
+        assert new.post("/v1/encoders/reembed", {}, key=new.operator).status_code == 403
