@@ -5,20 +5,16 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-import numpy as np
 from fastapi import APIRouter, Query, Response
 from pydantic import BaseModel, Field
 from sqlalchemy import select
-from sqlalchemy.orm import Session
 
-from app.changes.service import accept, get_change, reject, world_images
-from app.core.blobs import unpack_image
+from app.changes.evidence import PICTURES, Picture, evidence, picture_png
+from app.changes.service import accept, get_change, reject
 from app.core.deps import MAX_ID, IdPath, OperatorDep, RobotDep, SessionDep, StateDep, WriteSessionDep
 from app.core.errors import BadInputError, NotFoundError
-from app.core.models import Change, Observation, PoleState, Scan
+from app.core.models import Change
 from app.core.paging import page
-from app.core.render import drift_png, png, pole_image_png
-from poleimage.change import difference_rgb, explain
 
 router = APIRouter(prefix="/v1/changes", tags=["changes"])
 PNG = {"content": {"image/png": {}}, "description": "a PNG picture"}
@@ -119,93 +115,18 @@ def list_changes(
     return {"data": [public(c) for c in rows], "count": count}
 
 
-def _evidence(db: Session, ch: Change) -> tuple[PoleState | None, list[Observation], list[Any]]:
-    """The reference state, the evidence observations, and the pole's observations with their scans (the
-    drift series, the latest 200)."""
-    ref = None if ch.reference_state_id is None else db.get(PoleState, ch.reference_state_id)
-    rows = db.execute(
-        select(Observation, Scan)
-        .join(Scan, Scan.id == Observation.scan_id)
-        .where(Observation.pole_id == ch.pole_id)
-        .order_by(Observation.id.desc())
-        .limit(200)
-    ).all()[::-1]
-    ids = set(ch.observation_ids)
-    evidence = list(db.scalars(select(Observation).where(Observation.id.in_(ids)).order_by(Observation.id)))
-    return ref, evidence, list(rows)
-
-
 @router.get("/{change_id}", response_model=ChangeDetail)
 def get_change_detail(db: SessionDep, _who: RobotDep, change_id: IdPath) -> dict[str, Any]:
     """A proposal with its evidence: drift series against the threshold, what changed where, the pictures."""
     ch = get_change(db, change_id)
-    ref, evidence, rows = _evidence(db, ch)
-    regions: list[dict[str, Any]] = []
-    if ref is not None and ref.image is not None and evidence:
-        imgs, bearings = world_images(evidence)
-        if len(imgs):
-            regions = [r.__dict__ for r in explain(unpack_image(ref.image), imgs, bearings).regions]
-    ids = set(ch.observation_ids)
-    series = [
-        {
-            "observation_id": o.id,
-            "scan_id": s.id,
-            "robot": s.robot,
-            "session": s.session,
-            "at": s.captured_at or s.received_at,
-            "drift": o.drift,
-            "threshold": o.threshold,
-            "exceeds": o.exceeds,
-            "evidence": o.id in ids,
-        }
-        for o, s in rows
-    ]
     base = f"/v1/changes/{ch.id}"
-    return {
-        **public(ch),
-        "regions": regions,
-        "drift_series": series,
-        "images": {k: f"{base}/{k}.png" for k in ("reference", "observed", "difference", "drift")},
-    }
-
-
-def _pictures(db: Session, change_id: int) -> tuple[Change, np.ndarray, np.ndarray, np.ndarray]:
-    ch = get_change(db, change_id)
-    ref, evidence, _ = _evidence(db, ch)
-    imgs, bearings = world_images(evidence)
-    ref_img = np.zeros((80, 360), np.uint8) if ref is None or ref.image is None else unpack_image(ref.image)
-    return ch, ref_img, imgs, bearings
+    return {**public(ch), **evidence(db, ch), "images": {k: f"{base}/{k}.png" for k in PICTURES}}
 
 
 @router.get("/{change_id}/{picture}.png", responses={200: PNG}, response_class=Response)
-def change_picture(
-    db: SessionDep,
-    _who: RobotDep,
-    change_id: IdPath,
-    picture: Literal["reference", "observed", "difference", "drift"],
-) -> Response:
+def change_picture(db: SessionDep, _who: RobotDep, change_id: IdPath, picture: Picture) -> Response:
     """The reference or observed Pole-Image, their difference (green added, red removed), or the drift."""
-    if picture == "drift":
-        ch = get_change(db, change_id)
-        _, _, rows = _evidence(db, ch)
-        data = [(o, s) for o, s in rows if o.drift is not None]
-        body = drift_png(
-            [o.drift for o, _ in data],
-            [o.threshold for o, _ in data],
-            [f"{s.session}#{s.id}" for _, s in data],
-            f"pole {ch.pole_id}: drift of its observations",
-        )
-        return Response(body, media_type="image/png")
-    ch, ref_img, imgs, bearings = _pictures(db, change_id)
-    observed = imgs.max(axis=0) if len(imgs) else np.zeros_like(ref_img)
-    if picture == "reference":
-        if ch.reference_state_id is None:
-            raise NotFoundError(f"change {change_id} ({ch.kind}) has no reference image")
-        return Response(pole_image_png(ref_img), media_type="image/png")
-    if picture == "observed":
-        return Response(pole_image_png(observed), media_type="image/png")
-    ex = explain(ref_img, imgs if len(imgs) else observed[None], bearings if len(imgs) else [0.0])
-    return Response(png(difference_rgb(ref_img, observed, ex)), media_type="image/png")
+    return Response(picture_png(db, change_id, picture), media_type="image/png")
 
 
 @router.post("/accept", response_model=Published)

@@ -1,0 +1,86 @@
+"""A proposal's evidence as data and as pictures: what the API serves and what the console shows."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import numpy as np
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from app.changes.service import get_change, world_images
+from app.core.blobs import unpack_image
+from app.core.errors import NotFoundError
+from app.core.models import Change, Observation, PoleState, Scan
+from app.core.render import drift_png, png, pole_image_png
+from poleimage.change import difference_rgb, explain
+
+Picture = Literal["reference", "observed", "difference", "drift"]
+PICTURES: tuple[Picture, ...] = ("reference", "observed", "difference", "drift")
+
+
+def evidence_rows(db: Session, ch: Change) -> tuple[PoleState | None, list[Observation], list[Any]]:
+    """The reference state, the evidence observations, and the pole's observations with their scans (the
+    drift series, the latest 200)."""
+    ref = None if ch.reference_state_id is None else db.get(PoleState, ch.reference_state_id)
+    rows = db.execute(
+        select(Observation, Scan)
+        .join(Scan, Scan.id == Observation.scan_id)
+        .where(Observation.pole_id == ch.pole_id)
+        .order_by(Observation.id.desc())
+        .limit(200)
+    ).all()[::-1]
+    ids = set(ch.observation_ids)
+    evidence = list(db.scalars(select(Observation).where(Observation.id.in_(ids)).order_by(Observation.id)))
+    return ref, evidence, list(rows)
+
+
+def evidence(db: Session, ch: Change) -> dict[str, Any]:
+    """The regions added and removed, and the drift series of the pole's observations."""
+    ref, obs, rows = evidence_rows(db, ch)
+    regions: list[dict[str, Any]] = []
+    if ref is not None and ref.image is not None and obs:
+        imgs, bearings = world_images(obs)
+        if len(imgs):
+            regions = [r.__dict__ for r in explain(unpack_image(ref.image), imgs, bearings).regions]
+    ids = set(ch.observation_ids)
+    series = [
+        {
+            "observation_id": o.id,
+            "scan_id": s.id,
+            "robot": s.robot,
+            "session": s.session,
+            "at": s.captured_at or s.received_at,
+            "drift": o.drift,
+            "threshold": o.threshold,
+            "exceeds": o.exceeds,
+            "evidence": o.id in ids,
+        }
+        for o, s in rows
+    ]
+    return {"regions": regions, "drift_series": series}
+
+
+def picture_png(db: Session, change_id: int, picture: Picture) -> bytes:
+    """The reference or observed Pole-Image, their difference (green added, red removed), or the drift."""
+    ch = get_change(db, change_id)
+    ref, obs, rows = evidence_rows(db, ch)
+    if picture == "drift":
+        data = [(o, s) for o, s in rows if o.drift is not None]
+        return drift_png(
+            [o.drift for o, _ in data],
+            [o.threshold for o, _ in data],
+            [f"{s.session}#{s.id}" for _, s in data],
+            f"pole {ch.pole_id}: drift of its observations",
+        )
+    imgs, bearings = world_images(obs)
+    ref_img = np.zeros((80, 360), np.uint8) if ref is None or ref.image is None else unpack_image(ref.image)
+    observed = imgs.max(axis=0) if len(imgs) else np.zeros_like(ref_img)
+    if picture == "reference":
+        if ref is None or ref.image is None:
+            raise NotFoundError(f"change {change_id} ({ch.kind}) has no reference image")
+        return pole_image_png(ref_img)
+    if picture == "observed":
+        return pole_image_png(observed)
+    ex = explain(ref_img, imgs if len(imgs) else observed[None], bearings if len(imgs) else [0.0])
+    return png(difference_rgb(ref_img, observed, ex))
