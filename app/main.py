@@ -3,18 +3,23 @@
 from __future__ import annotations
 
 import logging
+import secrets
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
+from pathlib import Path
 
 from fastapi import FastAPI, Request, Response
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, RedirectResponse
+from fastapi.staticfiles import StaticFiles
 from sqlalchemy.exc import DataError, OperationalError
 from sqlalchemy.orm import sessionmaker
 
 import poleimage
 from app.admin.router import router as admin_router
 from app.changes.router import router as changes_router
+from app.console.auth import SignInRequiredError
+from app.console.router import router as console_router
 from app.core.db import make_engine, upgrade
 from app.core.errors import ServiceError, service_error_handler
 from app.core.models import EncoderVersion
@@ -53,6 +58,8 @@ def _open(cfg: Settings) -> ServiceState:
         writes=sessionmaker(write_engine, expire_on_commit=False),
         encoder=encoder,
         pipeline=ScanPipeline(encoder),
+        # console sessions are signed with this; without a configured one they last as long as the process
+        console_secret=cfg.console_secret.encode() if cfg.console_secret else secrets.token_bytes(32),
     )
     try:
         with state.writes() as db:
@@ -89,6 +96,18 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         lifespan=lifespan,
     )
     app.add_exception_handler(ServiceError, service_error_handler)
+
+    @app.exception_handler(SignInRequiredError)
+    async def _sign_in(_request: Request, _exc: SignInRequiredError) -> RedirectResponse:
+        return RedirectResponse("/console/signin", status_code=303)
+
+    @app.get("/", include_in_schema=False)
+    def _root() -> RedirectResponse:
+        return RedirectResponse("/console")
+
+    app.mount(
+        "/console/static", StaticFiles(directory=Path(__file__).parent / "console" / "static"), name="static"
+    )
 
     @app.exception_handler(OperationalError)
     async def _db_busy(_request: Request, exc: OperationalError) -> JSONResponse:
@@ -127,6 +146,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             state.metrics.latency.labels(path).observe(time.perf_counter() - t0)
         return response
 
-    for r in (ops_router, scans_router, poles_router, changes_router, maps_router, admin_router):
+    for r in (
+        ops_router,
+        scans_router,
+        poles_router,
+        changes_router,
+        maps_router,
+        admin_router,
+        console_router,
+    ):
         app.include_router(r)
     return app

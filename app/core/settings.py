@@ -25,6 +25,9 @@ class Settings(BaseSettings):
     new_pole_observations: int = Field(5, ge=1, description="sightings before an unknown pole is proposed")
     removal_misses: int = Field(6, ge=1, description="missed sightings in view before a removal is proposed")
     removal_range_m: float = Field(12.0, gt=0.0, description="a map pole this close should be detected")
+    console_secret: str | None = Field(
+        None, description="signs console sessions (several workers need the same); default: one per process"
+    )
     false_alarm_rate: float = Field(0.01, gt=0.0, lt=0.5, description="default target of a calibration")
 
     @field_validator("database_url", mode="before")

@@ -61,6 +61,7 @@ class ServiceState:
     writes: sessionmaker[Any]
     encoder: Encoder
     pipeline: ScanPipeline
+    console_secret: bytes
     metrics: Metrics = field(default_factory=Metrics.create)
     # one writer at a time within a process: identification reads the map it then updates
     write_lock: threading.Lock = field(default_factory=threading.Lock)

@@ -1,0 +1,356 @@
+"""/console: the operator's pages. Every page reads through the same services as the API; decisions go
+through the same accept and reject (one transaction, 409 when someone decided first)."""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Form, Request, Response
+from fastapi.responses import HTMLResponse, RedirectResponse
+from fastapi.templating import Jinja2Templates
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from app.changes.evidence import PICTURES, Picture, evidence, picture_png
+from app.changes.service import accept, get_change, reject
+from app.console.auth import (
+    COOKIE,
+    LIFETIME_S,
+    ConsoleSession,
+    csrf_token,
+    make_cookie,
+    same_origin,
+    session_of,
+)
+from app.core.blobs import unpack_image, unpack_points
+from app.core.deps import IdPath, SessionDep, StateDep, WriteSessionDep
+from app.core.errors import ForbiddenError, ServiceError, UnauthorizedError
+from app.core.models import Change, MapVersion, Observation, Pole, PoleState, Scan
+from app.core.render import pole_image_png, top_view_png
+from app.core.security import authenticate
+from app.core.state import ServiceState
+from app.maps.service import current_state, latest_version
+
+router = APIRouter(prefix="/console", include_in_schema=False)
+templates = Jinja2Templates(directory=str(Path(__file__).parent / "templates"))
+PNG_HEADERS = {"Cache-Control": "private, max-age=60"}
+STATUS_OF_KIND = {"changed": "pending", "new": "new", "removed": "removal"}
+
+
+def _session(request: Request, state: ServiceState, db: Session) -> ConsoleSession:
+    return session_of(request, db, state.console_secret)
+
+
+def _page(request: Request, name: str, sess: ConsoleSession | None, **ctx: Any) -> HTMLResponse:
+    return templates.TemplateResponse(
+        request,
+        name,
+        {"me": None if sess is None else sess.principal, "csrf": None if sess is None else sess.csrf, **ctx},
+    )
+
+
+@router.get("/signin", response_class=HTMLResponse)
+def signin_form(request: Request, msg: str = "") -> HTMLResponse:
+    return _page(request, "signin.html", None, msg=msg)
+
+
+@router.post("/signin")
+def signin(request: Request, state: StateDep, db: SessionDep, key: Annotated[str, Form()] = "") -> Response:
+    if not same_origin(request):
+        return _page(request, "signin.html", None, msg="sign-in refused: the form came from another site")
+    try:
+        who = authenticate(db, key.strip())
+    except UnauthorizedError:
+        return _page(request, "signin.html", None, msg="that key is not valid (or was revoked)")
+    if not who.allows("operator"):
+        return _page(
+            request,
+            "signin.html",
+            None,
+            msg=f"key '{who.name}' has the {who.role} role: the console is for operators",
+        )
+    res = RedirectResponse("/console", status_code=303)
+    res.set_cookie(
+        COOKIE,
+        make_cookie(state.console_secret, who.key_id),
+        max_age=LIFETIME_S,
+        httponly=True,
+        samesite="strict",
+    )
+    return res
+
+
+@router.post("/signout")
+def signout() -> Response:
+    res = RedirectResponse("/console/signin", status_code=303)
+    res.delete_cookie(COOKIE)
+    return res
+
+
+@router.get("", response_class=HTMLResponse)
+def overview(request: Request, state: StateDep, db: SessionDep) -> Response:
+    sess = _session(request, state, db)
+    poles = dict(db.execute(select(Pole.status, func.count()).group_by(Pole.status)).all())
+    pending = dict(
+        db.execute(
+            select(Change.kind, func.count()).where(Change.status == "pending").group_by(Change.kind)
+        ).all()
+    )
+    robots = db.execute(
+        select(Scan.robot, Scan.session, func.count(), func.max(Scan.received_at))
+        .group_by(Scan.robot, Scan.session)
+        .order_by(func.max(Scan.received_at).desc())
+        .limit(20)
+    ).all()
+    versions = db.scalars(select(MapVersion).order_by(MapVersion.number.desc()).limit(5)).all()
+    return _page(
+        request,
+        "overview.html",
+        sess,
+        version=latest_version(db),
+        poles=poles,
+        pending=pending,
+        robots=robots,
+        versions=versions,
+        calibrated=_calibrated(db, state),
+    )
+
+
+def _calibrated(db: Session, state: ServiceState) -> bool:
+    from app.admin.service import latest_calibration
+
+    return latest_calibration(db, state.encoder.version) is not None
+
+
+@router.get("/map", response_class=HTMLResponse)
+def map_page(request: Request, state: StateDep, db: SessionDep) -> Response:
+    sess = _session(request, state, db)
+    kinds = dict(db.execute(select(Change.pole_id, Change.kind).where(Change.status == "pending")).all())
+    poles = db.scalars(select(Pole).where(Pole.status.in_(("mapped", "candidate")))).all()
+    marks: list[dict[str, Any]] = []
+    for p in poles:
+        if p.id in kinds:
+            status = STATUS_OF_KIND[kinds[p.id]]
+        elif p.status == "mapped":
+            status = "stable"
+        else:
+            continue  # a candidate seen too few times is not worth a mark yet
+        marks.append({"id": p.id, "x": p.x, "y": p.y, "status": status})
+    tracks: dict[tuple[str, str], list[tuple[float, float]]] = {}
+    for robot, session, pose in db.execute(
+        select(Scan.robot, Scan.session, Scan.pose)
+        .where(Scan.pose.is_not(None))
+        .order_by(Scan.id.desc())
+        .limit(3000)
+    ).all():
+        if pose is not None:
+            tracks.setdefault((robot, session), []).append((float(pose[3]), float(pose[7])))
+    xs = [float(m["x"]) for m in marks] + [x for t in tracks.values() for x, _ in t]
+    ys = [float(m["y"]) for m in marks] + [y for t in tracks.values() for _, y in t]
+    box = (
+        min(xs, default=0) - 10,
+        min(ys, default=0) - 10,
+        max(xs, default=100) + 10,
+        max(ys, default=100) + 10,
+    )
+    return _page(
+        request,
+        "map.html",
+        sess,
+        marks=marks,
+        tracks=[{"robot": r, "session": s, "points": pts[::-1]} for (r, s), pts in list(tracks.items())[:12]],
+        box=box,
+        counts=Counter(m["status"] for m in marks),
+    )
+
+
+def _queue(db: Session) -> list[int]:
+    return list(db.scalars(select(Change.id).where(Change.status == "pending").order_by(Change.id)))
+
+
+@router.get("/changes", response_class=HTMLResponse)
+def queue_page(request: Request, state: StateDep, db: SessionDep) -> Response:
+    sess = _session(request, state, db)
+    pending = db.scalars(
+        select(Change).where(Change.status == "pending").order_by(Change.id).limit(500)
+    ).all()
+    recent = db.scalars(
+        select(Change).where(Change.status != "pending").order_by(Change.decided_at.desc()).limit(20)
+    ).all()
+    return _page(request, "changes.html", sess, pending=pending, recent=recent)
+
+
+@router.get("/changes/{change_id}", response_class=HTMLResponse)
+def review_page(
+    request: Request, state: StateDep, db: SessionDep, change_id: IdPath, msg: str = ""
+) -> Response:
+    sess = _session(request, state, db)
+    ch = get_change(db, change_id)
+    ev = evidence(db, ch)
+    queue = _queue(db)
+    pos = queue.index(ch.id) if ch.id in queue else None
+    prev_id = queue[pos - 1] if pos else None
+    next_id = (
+        queue[pos + 1]
+        if pos is not None and pos + 1 < len(queue)
+        else (queue[0] if pos is None and queue else None)
+    )
+    seen_by = Counter((p["robot"], p["session"]) for p in ev["drift_series"])
+    last_obs = (
+        ch.observation_ids[-1]
+        if ch.observation_ids
+        else (ev["drift_series"][-1]["observation_id"] if ev["drift_series"] else None)
+    )
+    pictures = [p for p in PICTURES if p != "reference" or ch.reference_state_id is not None]
+    return _page(
+        request,
+        "review.html",
+        sess,
+        ch=ch,
+        pole=db.get(Pole, ch.pole_id),
+        ev=ev,
+        pictures=pictures,
+        prev_id=prev_id,
+        next_id=next_id,
+        position=None if pos is None else pos + 1,
+        queue_len=len(queue),
+        seen_by=sorted(seen_by.items()),
+        last_obs=last_obs,
+        msg=msg,
+    )
+
+
+@router.post("/changes/{change_id}/decide")
+def decide(
+    request: Request,
+    state: StateDep,
+    db: WriteSessionDep,
+    change_id: IdPath,
+    action: Annotated[str, Form()],
+    csrf: Annotated[str, Form()] = "",
+    note: Annotated[str, Form(max_length=2000)] = "",
+) -> Response:
+    sess = _session(request, state, db)
+    if not same_origin(request) or csrf != csrf_token(state.console_secret, sess.cookie):
+        raise ForbiddenError("the form's CSRF token is missing or wrong: reload the page")
+    nxt = [i for i in _queue(db) if i > change_id]
+    try:
+        if action == "accept":
+            accept(db, [change_id], sess.principal, note, state.encoder)
+        elif action == "reject":
+            reject(db, change_id, sess.principal, note)
+        else:
+            raise ServiceError(f"unknown action {action!r}")
+        db.commit()
+    except ServiceError as e:
+        db.rollback()
+        return RedirectResponse(f"/console/changes/{change_id}?msg={e.detail}", status_code=303)
+    target = f"/console/changes/{nxt[0]}" if nxt else "/console/changes"
+    return RedirectResponse(target, status_code=303)
+
+
+@router.get("/poles/{pole_id}", response_class=HTMLResponse)
+def pole_page(request: Request, state: StateDep, db: SessionDep, pole_id: IdPath) -> Response:
+    sess = _session(request, state, db)
+    pole = db.get(Pole, pole_id)
+    if pole is None:
+        return _page(request, "missing.html", sess, what=f"pole {pole_id}")
+    events: list[dict[str, Any]] = []
+    for st in db.scalars(select(PoleState).where(PoleState.pole_id == pole_id)):
+        v = db.get(MapVersion, st.version_from)
+        events.append(
+            {
+                "at": v.created_at if v else None,
+                "kind": "version",
+                "text": f"map version {st.version_from}: {'state' if st.present else 'removed'} at "
+                f"({st.x:.2f}, {st.y:.2f}), encoder {st.encoder_version}",
+            }
+        )
+    for ch in db.scalars(select(Change).where(Change.pole_id == pole_id)):
+        events.append(
+            {
+                "at": ch.created_at,
+                "kind": "proposal",
+                "text": f"proposed: {ch.kind} — {ch.description}",
+                "link": f"/console/changes/{ch.id}",
+            }
+        )
+        if ch.decided_at is not None:
+            events.append(
+                {
+                    "at": ch.decided_at,
+                    "kind": "decision",
+                    "text": f"{ch.status} by {ch.decided_by}: {ch.decision_note or ''}",
+                    "link": f"/console/changes/{ch.id}",
+                }
+            )
+    obs = db.execute(
+        select(Observation, Scan)
+        .join(Scan, Scan.id == Observation.scan_id)
+        .where(Observation.pole_id == pole_id)
+        .order_by(Observation.id.desc())
+        .limit(100)
+    ).all()
+    for o, s in obs:
+        drift = (
+            ""
+            if o.drift is None
+            else f", drift {o.drift:.3f}" + ("" if o.threshold is None else f" / {o.threshold:.3f}")
+        )
+        events.append(
+            {
+                "at": s.captured_at or s.received_at,
+                "kind": "observation",
+                "text": f"seen by {s.robot} ({s.session}) at {o.range_m:.1f} m{drift}",
+                "exceeds": bool(o.exceeds),
+            }
+        )
+    events.sort(key=lambda e: (e["at"] is None, e["at"]))
+    ref = current_state(db, pole_id)
+    return _page(
+        request,
+        "pole.html",
+        sess,
+        pole=pole,
+        events=events[::-1],
+        has_ref=ref is not None and ref.image is not None,
+        last_obs=obs[0][0].id if obs else None,
+    )
+
+
+# pictures, behind the console's own session (the API's need a key in a header)
+
+
+@router.get("/img/changes/{change_id}/{picture}.png")
+def change_picture(
+    request: Request, state: StateDep, db: SessionDep, change_id: IdPath, picture: Picture
+) -> Response:
+    _session(request, state, db)
+    return Response(picture_png(db, change_id, picture), media_type="image/png", headers=PNG_HEADERS)
+
+
+@router.get("/img/observations/{observation_id}/{picture}.png")
+def observation_picture(
+    request: Request, state: StateDep, db: SessionDep, observation_id: IdPath, picture: str
+) -> Response:
+    _session(request, state, db)
+    o = db.get(Observation, observation_id)
+    if o is None or picture not in ("image", "points"):
+        return Response(status_code=404)
+    body = (
+        pole_image_png(unpack_image(o.image))
+        if picture == "image"
+        else top_view_png(unpack_points(o.local_points))
+    )
+    return Response(body, media_type="image/png", headers=PNG_HEADERS)
+
+
+@router.get("/img/poles/{pole_id}/reference.png")
+def pole_picture(request: Request, state: StateDep, db: SessionDep, pole_id: IdPath) -> Response:
+    _session(request, state, db)
+    st = current_state(db, pole_id)
+    if st is None or st.image is None:
+        return Response(status_code=404)
+    return Response(pole_image_png(unpack_image(st.image)), media_type="image/png", headers=PNG_HEADERS)

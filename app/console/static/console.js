@@ -1,0 +1,42 @@
+// The console's few behaviours: zoom and pan of the map, keyboard shortcuts on the review page.
+(function () {
+  const svg = document.getElementById("map");
+  if (svg) {
+    let [x, y, w, h] = svg.dataset.box.split(" ").map(Number);
+    // marks keep their size on screen whatever the zoom
+    const set = () => {
+      svg.setAttribute("viewBox", `${x} ${y} ${w} ${h}`);
+      svg.querySelectorAll("circle.pole").forEach((c) => c.setAttribute("r", (c.classList.contains("stable") ? 0.004 : 0.007) * Math.max(w, h)));
+    };
+    set();
+    svg.addEventListener("wheel", (e) => {
+      e.preventDefault();
+      const r = svg.getBoundingClientRect();
+      const fx = (e.clientX - r.left) / r.width, fy = (e.clientY - r.top) / r.height;
+      const k = e.deltaY < 0 ? 0.8 : 1.25;
+      x += fx * w * (1 - k); y += fy * h * (1 - k); w *= k; h *= k; set();
+    }, { passive: false });
+    let drag = null;
+    svg.addEventListener("mousedown", (e) => { drag = [e.clientX, e.clientY]; svg.style.cursor = "grabbing"; });
+    window.addEventListener("mouseup", () => { drag = null; svg.style.cursor = "grab"; });
+    window.addEventListener("mousemove", (e) => {
+      if (!drag) return;
+      const r = svg.getBoundingClientRect();
+      x -= (e.clientX - drag[0]) * w / r.width; y -= (e.clientY - drag[1]) * h / r.height;
+      drag = [e.clientX, e.clientY]; set();
+    });
+  }
+  const nav = document.querySelector(".queue-nav");
+  const form = document.getElementById("decide");
+  document.addEventListener("keydown", (e) => {
+    if (e.target.tagName === "TEXTAREA" || e.target.tagName === "INPUT" || e.ctrlKey || e.metaKey || e.altKey) return;
+    if (nav && (e.key === "j" || e.key === "ArrowRight") && nav.dataset.next) location.href = `/console/changes/${nav.dataset.next}`;
+    if (nav && (e.key === "k" || e.key === "ArrowLeft") && nav.dataset.prev) location.href = `/console/changes/${nav.dataset.prev}`;
+    if (form && e.key === "a") { e.preventDefault(); document.getElementById("accept").click(); }
+    if (form && e.key === "r") {
+      e.preventDefault();
+      const note = document.getElementById("note");
+      if (!note.value.trim()) { note.focus(); note.placeholder = "a reason, then Reject"; } else document.getElementById("reject").click();
+    }
+  });
+})();

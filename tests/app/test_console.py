@@ -1,0 +1,155 @@
+"""The operator console in a real browser: Debian's chromium driven by Playwright, against the real app served
+by uvicorn on a real SQLite file. Screenshots of each page go to var/test-artifacts/console/."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import httpx
+import pytest
+import uvicorn
+
+from app.core.security import create_key
+from app.core.settings import Settings
+from app.main import create_app
+from poleimage.sim import Dataset
+from tests.app.test_scans import meta_for, scan_bytes
+
+ARTIFACTS = Path(__file__).resolve().parents[2] / "var" / "test-artifacts" / "console"
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@dataclass
+class Live:
+    url: str
+    robot: str
+    operator: str
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory: pytest.TempPathFactory, small_dataset: Dataset) -> Iterator[Live]:
+    app = create_app(Settings(data_dir=tmp_path_factory.mktemp("console")))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 60
+    while not server.started:
+        assert time.monotonic() < deadline, "the server did not start"
+        time.sleep(0.05)
+    with app.state.service.writes() as db:
+        robot, operator = (create_key(db, r, r)[1] for r in ("robot", "operator"))
+        db.commit()
+    url = f"http://127.0.0.1:{port}"
+    with httpx.Client(base_url=url, timeout=60) as http:
+        for i in range(10):  # a stretch of map drive: a handful of proposed new poles
+            res = http.post(
+                "/v1/scans",
+                files={"file": ("s.bin", scan_bytes(small_dataset, 0, i))},
+                data={"metadata": json.dumps(meta_for(small_dataset, 0, i))},
+                headers={"Authorization": f"Bearer {robot}"},
+            )
+            assert res.status_code == 201, res.text
+    yield Live(url, robot, operator)
+    server.should_exit = True
+    thread.join(timeout=10)
+
+
+@pytest.fixture
+def page(live: Live) -> Iterator[object]:
+    if CHROMIUM is None:
+        pytest.skip("Debian's chromium is not installed (scripts/setup.sh installs it)")
+    from playwright.sync_api import sync_playwright
+
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=["--no-sandbox"])
+        pg = browser.new_page(viewport={"width": 1280, "height": 900})
+        yield pg
+        browser.close()
+
+
+def _sign_in(page: object, live: Live, key: str) -> None:
+    page.goto(f"{live.url}/console/signin")  # type: ignore[attr-defined]
+    page.fill("#key", key)  # type: ignore[attr-defined]
+    page.click("#signin")  # type: ignore[attr-defined]
+
+
+def _images_loaded(page: object) -> list[int]:
+    return page.eval_on_selector_all("img.evidence", "els => els.map(e => e.complete ? e.naturalWidth : 0)")  # type: ignore[attr-defined,no-any-return]
+
+
+def test_a_robot_key_cannot_sign_in(page: object, live: Live) -> None:
+    _sign_in(page, live, live.robot)
+    assert "/console/signin" in page.url  # type: ignore[attr-defined]
+    assert "the console is for operators" in page.inner_text(".msg")  # type: ignore[attr-defined]
+    page.goto(f"{live.url}/console")  # type: ignore[attr-defined]
+    assert page.url.endswith("/console/signin")  # type: ignore[attr-defined]
+
+
+def test_operator_reviews_accepts_and_rejects(page: object, live: Live) -> None:
+    pg = page
+    _sign_in(pg, live, live.operator)
+    assert pg.url.endswith("/console")  # type: ignore[attr-defined]
+    assert pg.inner_text("#map-version") == "0"  # type: ignore[attr-defined]
+    pending = int(pg.inner_text("#pending-total"))  # type: ignore[attr-defined]
+    assert pending >= 2
+    pg.screenshot(path=str(ARTIFACTS / "overview.png"), full_page=True)  # type: ignore[attr-defined]
+
+    pg.goto(f"{live.url}/console/changes")  # type: ignore[attr-defined]
+    pg.screenshot(path=str(ARTIFACTS / "queue.png"), full_page=True)  # type: ignore[attr-defined]
+    first = pg.inner_text("a.open-change >> nth=0")  # type: ignore[attr-defined]
+    pg.click("a.open-change >> nth=0")  # type: ignore[attr-defined]
+    pg.wait_for_load_state("networkidle")  # type: ignore[attr-defined]
+    widths = _images_loaded(pg)
+    assert len(widths) >= 3 and all(w > 0 for w in widths), widths
+    pg.screenshot(path=str(ARTIFACTS / "review.png"), full_page=True)  # type: ignore[attr-defined]
+
+    pg.fill("#note", "checked on the street view")  # type: ignore[attr-defined]
+    pg.click("#accept")  # type: ignore[attr-defined]
+    pg.wait_for_load_state("networkidle")  # type: ignore[attr-defined]
+    pg.goto(f"{live.url}/console")  # type: ignore[attr-defined]
+    assert pg.inner_text("#map-version") == "1"  # type: ignore[attr-defined]
+    assert int(pg.inner_text("#pending-total")) == pending - 1  # type: ignore[attr-defined]
+    pg.goto(f"{live.url}/console/changes")  # type: ignore[attr-defined]
+    assert first not in pg.eval_on_selector_all("a.open-change", "els => els.map(e => e.textContent)")  # type: ignore[attr-defined]
+
+    # a rejection with a reason, reached by the keyboard from the queue's first proposal
+    pg.click("a.open-change >> nth=0")  # type: ignore[attr-defined]
+    url = pg.url  # type: ignore[attr-defined]
+    pg.fill("#note", "a reflection, not a pole")  # type: ignore[attr-defined]
+    pg.click("body")  # type: ignore[attr-defined]
+    pg.keyboard.press("r")  # type: ignore[attr-defined]
+    pg.wait_for_load_state("networkidle")  # type: ignore[attr-defined]
+    pg.goto(url)  # type: ignore[attr-defined]
+    assert "rejected" in pg.inner_text("#status") and "a reflection" in pg.inner_text("#status")  # type: ignore[attr-defined]
+    pg.goto(f"{live.url}/console")  # type: ignore[attr-defined]
+    assert pg.inner_text("#map-version") == "1"  # type: ignore[attr-defined]
+
+
+def test_map_and_pole_pages(page: object, live: Live) -> None:
+    pg = page
+    _sign_in(pg, live, live.operator)
+    pg.goto(f"{live.url}/console/map")  # type: ignore[attr-defined]
+    assert pg.locator("circle.pole").count() >= 2  # type: ignore[attr-defined]
+    assert pg.locator("polyline.track").count() >= 1  # type: ignore[attr-defined]
+    box = pg.locator("#map").get_attribute("viewBox")  # type: ignore[attr-defined]
+    pg.mouse.move(600, 400)  # type: ignore[attr-defined]
+    pg.mouse.wheel(0, -300)  # type: ignore[attr-defined]
+    assert pg.locator("#map").get_attribute("viewBox") != box  # type: ignore[attr-defined]
+    pg.screenshot(path=str(ARTIFACTS / "map.png"), full_page=True)  # type: ignore[attr-defined]
+    href = pg.locator("a:has(circle.pole)").first.get_attribute("href")  # type: ignore[attr-defined]
+    pg.locator("circle.pole").first.dispatch_event("click")  # type: ignore[attr-defined]
+    pg.wait_for_url(f"{live.url}{href}")  # type: ignore[attr-defined]
+    assert pg.locator("#timeline li").count() >= 3  # type: ignore[attr-defined]
+    assert all(w > 0 for w in _images_loaded(pg))
+    pg.screenshot(path=str(ARTIFACTS / "pole.png"), full_page=True)  # type: ignore[attr-defined]
