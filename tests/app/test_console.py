@@ -89,6 +89,8 @@ def _images_loaded(page: object) -> list[int]:
 
 
 def test_a_robot_key_cannot_sign_in(page: object, live: Live) -> None:
+    page.goto(f"{live.url}/console/signin")  # type: ignore[attr-defined]
+    page.screenshot(path=str(ARTIFACTS / "signin.png"))  # type: ignore[attr-defined]
     _sign_in(page, live, live.robot)
     assert "/console/signin" in page.url  # type: ignore[attr-defined]
     assert "the console is for operators" in page.inner_text(".msg")  # type: ignore[attr-defined]
@@ -153,3 +155,33 @@ def test_map_and_pole_pages(page: object, live: Live) -> None:
     assert pg.locator("#timeline li").count() >= 3  # type: ignore[attr-defined]
     assert all(w > 0 for w in _images_loaded(pg))
     pg.screenshot(path=str(ARTIFACTS / "pole.png"), full_page=True)  # type: ignore[attr-defined]
+
+
+def test_a_decision_without_the_csrf_token_or_from_another_site_is_refused(live: Live) -> None:
+    with httpx.Client(base_url=live.url, timeout=30, follow_redirects=False) as http:
+        res = http.post("/console/signin", data={"key": live.operator})
+        assert res.status_code == 303 and "poleimage_console" in res.cookies
+        pending = httpx.get(
+            f"{live.url}/v1/changes",
+            params={"status": "pending"},
+            headers={"Authorization": f"Bearer {live.robot}"},
+        ).json()["data"]
+        cid = pending[0]["id"]
+        forged = http.post(f"/console/changes/{cid}/decide", data={"action": "accept", "note": "x"})
+        assert forged.status_code == 403 and "CSRF" in forged.json()["detail"]
+        page = http.get(f"/console/changes/{cid}").text
+        token = page.split('name="csrf" value="')[1].split('"')[0]
+        elsewhere = http.post(
+            f"/console/changes/{cid}/decide",
+            data={"action": "accept", "note": "x", "csrf": token},
+            headers={"Origin": "http://evil.example"},
+        )
+        assert elsewhere.status_code == 403
+        other = http.post(
+            "/console/signin", data={"key": live.operator}, headers={"Origin": "http://evil.example"}
+        )
+        assert "another site" in other.text
+        still = httpx.get(
+            f"{live.url}/v1/changes/{cid}", headers={"Authorization": f"Bearer {live.robot}"}
+        ).json()
+        assert still["status"] == "pending"
