@@ -23,8 +23,8 @@ class Settings(BaseSettings):
     min_points: int = Field(1_000, ge=1, description="fewest points a scan must hold")
     torch_threads: int = Field(1, ge=1, description="threads the encoder uses per worker")
     new_pole_observations: int = Field(5, ge=1, description="sightings before an unknown pole is proposed")
-    removal_misses: int = Field(6, ge=1, description="missed sightings in view before a removal is proposed")
-    removal_range_m: float = Field(12.0, gt=0.0, description="a map pole this close should be detected")
+    removal_misses: int = Field(4, ge=1, description="missed sightings in view before a removal is proposed")
+    removal_range_m: float = Field(15.0, gt=0.0, description="a map pole this close should be detected")
     console_secret: str | None = Field(
         None, description="signs console sessions (several workers need the same); default: one per process"
     )

@@ -212,10 +212,29 @@ def _score_changes(
     gt_tree = cKDTree(np.array(list(gt_all.values())))
     gt_ids = list(gt_all)
     real = [c for c in ds.changes if c.session in (1, 2)]
-    # a change is observable when a pole it touches is in the map (or, for an added pole, it stands near one)
-    observable = [c for c in real if ({c.pole_id, *c.poles_within_3m} & mapped_gt)]
+
+    def driven_by(c: Any) -> bool:  # a later session came within 20 m of where it changed
+        return any(
+            bool(
+                (
+                    np.hypot(
+                        ds.sessions[k].poses[:, 0, 3] - c.position[0],
+                        ds.sessions[k].poses[:, 1, 3] - c.position[1],
+                    )
+                    < 20.0
+                ).any()
+            )
+            for k in range(c.session, len(ds.sessions))
+        )
+
+    # a change is observable when a pole it touches is in the map, or when it is a new pole driven by
+    observable = [
+        c
+        for c in real
+        if ({c.pole_id, *c.poles_within_3m} & mapped_gt) or (c.kind == "pole_added" and driven_by(c))
+    ]
     hit: set[int] = set()
-    true_props = false_changed = completion = false_new = 0
+    true_props = false_changed = completion = correction = false_new = 0
     by_kind: dict[str, dict[str, int]] = {}
     for p in proposals:
         pole = poles[p["pole_id"]]
@@ -232,11 +251,13 @@ def _score_changes(
             k["true"] += 1
         elif p["kind"] == "new" and gt is not None and gt not in mapped_gt:
             completion += 1  # a pole the map drive missed: new to the map, not a change of the world
+        elif p["kind"] == "removed" and gt is None:
+            correction += 1  # a map pole that was never a real one: removing it corrects the map
         elif p["kind"] == "new":
             false_new += 1
         else:
             false_changed += int(p["kind"] == "changed")
-    judged = len(proposals) - completion
+    judged = len(proposals) - completion - correction
     return {
         "real_changes": len(real),
         "observable": len(observable),
@@ -244,6 +265,7 @@ def _score_changes(
         "recall": len(hit) / len(observable) if observable else None,
         "proposals": len(proposals),
         "map_completion": completion,
+        "map_correction": correction,
         "true_proposals": true_props,
         "precision": true_props / judged if judged else None,
         "false_changed": false_changed,
