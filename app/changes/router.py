@@ -97,7 +97,7 @@ def public(ch: Change) -> dict[str, Any]:
 def list_changes(
     db: SessionDep,
     _who: RobotDep,
-    status: Literal["pending", "accepted", "rejected"] | None = None,
+    status: Literal["pending", "accepted", "rejected", "withdrawn"] | None = None,
     kind: Literal["changed", "new", "removed"] | None = None,
     pole_id: Annotated[int | None, Query(ge=0, le=MAX_ID)] = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,

@@ -131,6 +131,25 @@ def propose_removed(db: Session, pole: Pole, settings: Settings) -> Change | Non
     return change
 
 
+def withdraw_removal(db: Session, pole: Pole, why: str) -> Change | None:
+    """A pending removal of a pole that is seen again is withdrawn by the service itself (recorded as such,
+    with the reason): the evidence it rested on no longer holds."""
+    ch = pending_change(db, pole.id)
+    if ch is None or ch.kind != "removed":
+        return None
+    res = db.execute(
+        update(Change)
+        .where(Change.id == ch.id, Change.status == "pending")
+        .values(status="withdrawn", decided_by="service", decided_at=datetime.now(UTC), decision_note=why)
+        .execution_options(synchronize_session=False)
+    )
+    if res.rowcount != 1:  # type: ignore[attr-defined]
+        return None  # an operator decided it a moment ago
+    db.refresh(ch)
+    audit(db, "service", "withdraw", f"change:{ch.id}", kind=ch.kind, pole=pole.id, reason=why)
+    return ch
+
+
 # ---------------------------------------------------------------------------------------------------------
 # Decisions.
 

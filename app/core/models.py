@@ -32,7 +32,7 @@ from app.core.db import Base
 ROLES = ("robot", "operator", "admin")
 POLE_STATUSES = ("candidate", "mapped", "removed", "rejected")
 CHANGE_KINDS = ("changed", "new", "removed")
-CHANGE_STATUSES = ("pending", "accepted", "rejected")
+CHANGE_STATUSES = ("pending", "accepted", "rejected", "withdrawn")
 
 
 def _now() -> Mapped[datetime]:

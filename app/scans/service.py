@@ -16,7 +16,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from app.admin.service import latest_thresholds
-from app.changes.service import propose_changed, propose_new, propose_removed
+from app.changes.service import propose_changed, propose_new, propose_removed, withdraw_removal
 from app.core.blobs import pack_image, pack_points, pack_vector, unpack_vector
 from app.core.errors import BadInputError, ConflictError, TooLargeError
 from app.core.models import Change, Observation, Pole, PoleState, Scan
@@ -334,6 +334,7 @@ def _store(
                 pole.z += (float(world[2]) - pole.z) / k
             if pole.status == "mapped":
                 pole.miss_count = 0
+                withdraw_removal(db, pole, f"detected again in scan {scan.id}")
             touched[pole.id] = pole
         detections.append(
             {
@@ -353,7 +354,11 @@ def _store(
                 "threshold": threshold,
             }
         )
-    missed = [] if pose is None else _count_misses(region, touched, pose, points, s.removal_range_m)
+    missed, present = (
+        ([], []) if pose is None else _count_misses(region, touched, pose, points, s.removal_range_m)
+    )
+    for pole in present:
+        withdraw_removal(db, pole, f"returns at its place in scan {scan.id}")
     proposed: list[Change] = []
     for pole in touched.values():
         for ch in (propose_changed(db, pole, thresholds, cal_cfg), propose_new(db, pole, s)):
@@ -413,9 +418,10 @@ def _reference_descriptor(db: Session, pole_id: int, encoder_version: str) -> F6
 
 def _count_misses(
     region: list[Pole], seen: dict[int, Pole], pose: F64, points: npt.NDArray[np.float32], reach_m: float
-) -> list[Pole]:
+) -> tuple[list[Pole], list[Pole]]:
     """Mapped poles within reach that this scan did not detect: one miss more where the sensor saw through
-    their place, none where something hid it, and a clean slate where returns stand at their place."""
+    their place, none where something hid it, and a clean slate where returns stand at their place.
+    Returns (missed, present)."""
     cand = [
         p
         for p in region
@@ -424,14 +430,15 @@ def _count_misses(
         and math.hypot(p.x - pose[0, 3], p.y - pose[1, 3]) <= reach_m
     ]
     if not cand:
-        return []
+        return [], []
     world = np.array([(p.x, p.y, p.z) for p in cand])
     local = (world - pose[:3, 3]) @ pose[:3, :3]  # world -> sensor frame
-    missed = []
+    missed, present = [], []
     for p, sight in zip(cand, line_of_sight(points, local), strict=True):
         if sight == "seen_through":
             p.miss_count += 1
             missed.append(p)
         elif sight == "present":
             p.miss_count = 0
-    return missed
+            present.append(p)
+    return missed, present

@@ -228,3 +228,20 @@ def test_a_new_encoder_re_embeds_the_map_from_its_stored_images(
         again = new.post("/v1/encoders/reembed", {}, key=new.admin).json()
         assert (again["map_version"], again["states"], again["observations"]) == (0, 0, 0)
         assert new.post("/v1/encoders/reembed", {}, key=new.operator).status_code == 403
+
+
+def test_a_pending_removal_is_withdrawn_when_the_pole_is_seen_again(
+    service: Service, small_dataset: Dataset
+) -> None:
+    _map_drive(service, small_dataset, 12)
+    assert service.post("/v1/changes/accept", {"kind": "new", "note": "first map"}).status_code == 200
+    again = service.upload(scan_bytes(small_dataset, 0, 6), meta_for(small_dataset, 0, 6)).json()
+    seen = [d["pole_id"] for d in again["detections"] if d["status"] == "identified"]
+    assert seen
+    rid = _propose(service, seen[0], "removed")
+    service.upload(scan_bytes(small_dataset, 0, 6), {**meta_for(small_dataset, 0, 6), "session": "later"})
+    ch = service.get(f"/v1/changes/{rid}").json()
+    assert ch["status"] == "withdrawn" and ch["decided_by"] == "service"
+    assert "again" in ch["decision_note"] or "returns at its place" in ch["decision_note"]
+    assert service.post(f"/v1/changes/{rid}/accept", {"note": "too late"}).status_code == 409
+    assert service.get("/v1/changes", status="withdrawn").json()["count"] == 1
