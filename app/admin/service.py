@@ -117,7 +117,7 @@ def reembed(db: Session, encoder: Encoder, actor: str, batch: int = 512) -> dict
     driving again. The map's states made by another encoder are replaced in one new map version (the old
     ones stay readable at the old versions); observations get new descriptors, and their drift is cleared
     until the next calibration, which must follow (thresholds belong to an encoder)."""
-    from app.maps.service import publish
+    from app.maps.service import open_state, publish
 
     enc = encoder.version
     states = list(
@@ -137,21 +137,7 @@ def reembed(db: Session, encoder: Encoder, actor: str, batch: int = 512) -> dict
         desc = encoder.encode(images)
         for st, d in zip(states, desc, strict=True):
             st.version_to = number
-            db.add(
-                PoleState(
-                    pole_id=st.pole_id,
-                    version_from=number,
-                    present=True,
-                    x=st.x,
-                    y=st.y,
-                    z=st.z,
-                    radius=st.radius,
-                    descriptor=pack_vector(d),
-                    image=st.image,
-                    encoder_version=enc,
-                    change_id=st.change_id,
-                )
-            )
+            open_state(db, st, number, pack_vector(d), st.image, enc, st.change_id)
     done = 0
     while True:
         rows = list(

@@ -23,7 +23,7 @@ from app.core.errors import BadInputError, ConflictError, NotFoundError
 from app.core.models import Change, Observation, Pole, PoleState
 from app.core.security import Principal
 from app.core.settings import Settings
-from app.maps.service import current_state, publish
+from app.maps.service import current_state, open_state, publish
 from poleimage.change import CalibrationConfig, Thresholds, explain, persists
 from poleimage.descriptor.encoder import Encoder
 
@@ -268,18 +268,6 @@ def _apply(db: Session, ch: Change, number: int, encoder: Encoder) -> None:
     pole.status = "mapped"
     pole.miss_count = 0
     pole.judged_until = max((o.id for o in obs), default=pole.judged_until)
-    db.add(
-        PoleState(
-            pole_id=pole.id,
-            version_from=number,
-            present=True,
-            x=pole.x,
-            y=pole.y,
-            z=pole.z,
-            radius=pole.radius,
-            descriptor=descriptor,
-            image=image,
-            encoder_version=encoder.version if descriptor is not None else None,
-            change_id=ch.id,
-        )
+    open_state(
+        db, pole, number, descriptor, image, encoder.version if descriptor is not None else None, ch.id
     )

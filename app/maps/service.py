@@ -73,6 +73,34 @@ def publish(db: Session, author: str, note: str, changes: int) -> int:
     return number
 
 
+def open_state(
+    db: Session,
+    place: Pole | PoleState,
+    number: int,
+    descriptor: bytes | None,
+    image: bytes | None,
+    encoder_version: str | None,
+    change_id: int | None,
+) -> PoleState:
+    """A pole's new present state from map version ``number`` on, at the position of ``place`` (the pole, or
+    the state it follows); the caller closes the state before it."""
+    st = PoleState(
+        pole_id=place.id if isinstance(place, Pole) else place.pole_id,
+        version_from=number,
+        present=True,
+        x=place.x,
+        y=place.y,
+        z=place.z,
+        radius=place.radius,
+        descriptor=descriptor,
+        image=image,
+        encoder_version=encoder_version,
+        change_id=change_id,
+    )
+    db.add(st)
+    return st
+
+
 def map_poles(
     db: Session,
     statuses: Sequence[str],
