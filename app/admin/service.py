@@ -67,6 +67,9 @@ def unchanged_drifts(db: Session, encoder_version: str) -> tuple[np.ndarray, np.
 
 def run_calibration(db: Session, encoder_version: str, actor: str, false_alarm_rate: float) -> Calibration:
     """Thresholds for ``encoder_version`` from the observations of unchanged mapped poles (flushed)."""
+    from app.maps.service import lock_map
+
+    lock_map(db)
     drift, rng, ids = unchanged_drifts(db, encoder_version)
     try:
         th = calibrate(drift, rng, ids, CalibrationConfig(false_alarm_rate=false_alarm_rate))
@@ -117,8 +120,9 @@ def reembed(db: Session, encoder: Encoder, actor: str, batch: int = 512) -> dict
     driving again. The map's states made by another encoder are replaced in one new map version (the old
     ones stay readable at the old versions); observations get new descriptors, and their drift is cleared
     until the next calibration, which must follow (thresholds belong to an encoder)."""
-    from app.maps.service import open_state, publish
+    from app.maps.service import lock_map, open_state, publish
 
+    lock_map(db)
     enc = encoder.version
     states = list(
         db.scalars(

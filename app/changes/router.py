@@ -78,7 +78,7 @@ class Rejection(BaseModel):
 
 class BatchAccept(BaseModel):
     ids: list[Annotated[int, Field(ge=0, le=MAX_ID)]] | None = Field(
-        None, max_length=100_000, description="the changes to accept; or all pending of a kind"
+        None, max_length=10_000, description="the changes to accept; or all pending of a kind"
     )
     kind: Literal["changed", "new", "removed"] | None = None
     note: str = Field("", max_length=2000)

@@ -23,7 +23,7 @@ from app.core.errors import BadInputError, ConflictError, NotFoundError
 from app.core.models import Change, Observation, Pole, PoleState
 from app.core.security import Principal
 from app.core.settings import Settings
-from app.maps.service import current_state, open_state, publish
+from app.maps.service import current_state, lock_map, open_state, publish
 from poleimage.change import CalibrationConfig, Thresholds, explain, persists
 from poleimage.descriptor.encoder import Encoder
 
@@ -189,6 +189,7 @@ def accept(
     """Accept pending changes and publish them as one new map version (flushed; the caller commits)."""
     if not change_ids:
         raise BadInputError("no changes to accept")
+    lock_map(db)  # before any row lock: scans take the map lock first, so must everyone
     changes = _claim(db, change_ids, "accepted", who, note)
     number = publish(db, who.name, note, len(changes))
     for ch in changes:
@@ -211,6 +212,7 @@ def accept(
 def reject(db: Session, change_id: int, who: Principal, reason: str) -> Change:
     if not reason.strip():
         raise BadInputError("a rejection needs a reason")
+    lock_map(db)
     (ch,) = _claim(db, [change_id], "rejected", who, reason)
     pole = db.get(Pole, ch.pole_id)
     assert pole is not None

@@ -42,10 +42,18 @@ def csrf_token(secret: bytes, cookie: str) -> str:
     return _sign(secret, f"csrf.{cookie}")[:32]
 
 
+def csrf_ok(secret: bytes, cookie: str, token: str) -> bool:
+    return hmac.compare_digest(token.encode(), csrf_token(secret, cookie).encode())
+
+
 def session_of(request: Request, db: Session, secret: bytes) -> ConsoleSession:
     cookie = request.cookies.get(COOKIE, "")
     parts = cookie.split(".")
-    if len(parts) != 3 or not parts[0].isdigit() or not parts[1].isdigit():
+    if len(parts) != 3 or not (
+        parts[0].isascii() and parts[0].isdigit() and parts[1].isascii() and parts[1].isdigit()
+    ):
+        raise SignInRequiredError
+    if len(parts[2]) != 64 or any(c not in "0123456789abcdef" for c in parts[2]):
         raise SignInRequiredError
     payload = f"{parts[0]}.{parts[1]}"
     if not hmac.compare_digest(parts[2], _sign(secret, payload)) or int(parts[1]) < time.time():

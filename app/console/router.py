@@ -6,6 +6,7 @@ from __future__ import annotations
 from collections import Counter
 from pathlib import Path
 from typing import Annotated, Any
+from urllib.parse import quote
 
 from fastapi import APIRouter, Form, Request, Response
 from fastapi.responses import HTMLResponse, RedirectResponse
@@ -19,7 +20,7 @@ from app.console.auth import (
     COOKIE,
     LIFETIME_S,
     ConsoleSession,
-    csrf_token,
+    csrf_ok,
     make_cookie,
     same_origin,
     session_of,
@@ -233,7 +234,7 @@ def decide(
     note: Annotated[str, Form(max_length=2000)] = "",
 ) -> Response:
     sess = _session(request, state, db)
-    if not same_origin(request) or csrf != csrf_token(state.console_secret, sess.cookie):
+    if not same_origin(request) or not csrf_ok(state.console_secret, sess.cookie, csrf):
         raise ForbiddenError("the form's CSRF token is missing or wrong: reload the page")
     nxt = [i for i in _queue(db) if i > change_id]
     try:
@@ -246,7 +247,7 @@ def decide(
         db.commit()
     except ServiceError as e:
         db.rollback()
-        return RedirectResponse(f"/console/changes/{change_id}?msg={e.detail}", status_code=303)
+        return RedirectResponse(f"/console/changes/{change_id}?msg={quote(e.detail)}", status_code=303)
     target = f"/console/changes/{nxt[0]}" if nxt else "/console/changes"
     return RedirectResponse(target, status_code=303)
 

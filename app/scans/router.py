@@ -60,7 +60,8 @@ def upload_scan(
     raw = file.file.read(limit + 1)
     if len(raw) > limit:
         raise TooLargeError(f"scan file is over the limit of {limit} bytes")
-    return process_scan(state, who, meta, metadata, raw, file.filename or "scan", idempotency_key)
+    key = (idempotency_key or "").strip() or None  # an empty header is no key
+    return process_scan(state, who, meta, metadata, raw, file.filename or "scan", key)
 
 
 @router.get("", response_model=ScansPublic)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from datetime import datetime
+from datetime import UTC, datetime, timedelta
 from typing import Literal
 
 import numpy as np
@@ -17,6 +17,7 @@ from poleimage.scan import validate_pose
 
 Name = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9._:-]+$")
 MAX_COORD_M = 1e7
+EARLIEST = datetime(1970, 1, 1, tzinfo=UTC)
 
 
 class PosePrior(BaseModel):
@@ -73,6 +74,16 @@ class ScanMetadata(BaseModel):
     captured_at: AwareDatetime | None = Field(None, description="when the scan was taken (with a timezone)")
     pose_prior: PosePrior | None = None
     format: ScanFormat | None = Field(None, description="the file's format; default: told from its bytes")
+
+    @model_validator(mode="after")
+    def _plausible_time(self) -> ScanMetadata:
+        if self.captured_at is not None:
+            at = self.captured_at.astimezone(UTC)
+            if not (EARLIEST <= at <= datetime.now(UTC) + timedelta(days=1)):
+                raise ValueError(
+                    f"captured_at {self.captured_at.isoformat()} is not between 1970 and tomorrow"
+                )
+        return self
 
 
 class DetectionPublic(BaseModel):

@@ -66,7 +66,14 @@ def read_scan_bytes(raw: bytes, filename: str | None = None, fmt: ScanFormat | N
         "npy": _read_npy,
         "las": _read_las,
     }
-    points = readers[kind](raw, name)
+    if kind == "las":
+        _check_las_header(raw, name)
+    try:
+        points = readers[kind](raw, name)
+    except ScanFormatError:
+        raise
+    except (Exception, MemoryError) as e:  # a damaged file can trip any reader in its own way
+        raise ScanFormatError(f"{name}: not a readable {kind} file ({type(e).__name__}: {e})") from e
     validate_points(points)
     if len(points) and float(np.abs(points[:, :3]).max()) > MAX_SENSOR_RANGE_M:
         raise ScanFormatError(
@@ -81,6 +88,10 @@ def _assemble(xyz: npt.NDArray[np.generic], intensity: npt.NDArray[np.generic] |
         pts = np.asarray(xyz, dtype=np.float64)
     except (TypeError, ValueError) as e:
         raise ScanFormatError(f"{name}: coordinates are not numbers ({e})") from e
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ScanFormatError(f"{name}: coordinates must be (N, 3), got {pts.shape}")
+    if intensity is not None and np.shape(intensity) != (len(pts),):
+        raise ScanFormatError(f"{name}: intensity must be one number per point, got {np.shape(intensity)}")
     if not np.isfinite(pts).all():
         bad = int((~np.isfinite(pts)).any(axis=1).sum())
         raise ScanFormatError(f"{name}: {bad} points have NaN or infinite coordinates")
@@ -127,6 +138,8 @@ def _read_pcd(raw: bytes, name: str) -> Points:
         data = header["DATA"][0].lower()
     except (KeyError, IndexError, ValueError) as e:
         raise ScanFormatError(f"{name}: PCD header is incomplete or malformed ({e})") from e
+    if n < 0 or any(c < 1 for c in counts) or len(set(fields)) != len(fields):
+        raise ScanFormatError(f"{name}: PCD header: negative POINTS, a COUNT under 1 or a repeated field")
     if not (len(fields) == len(sizes) == len(types) == len(counts)):
         raise ScanFormatError(f"{name}: PCD header's FIELDS, SIZE, TYPE and COUNT differ in length")
     missing = {"x", "y", "z"} - set(fields)
@@ -188,6 +201,8 @@ def _read_npy(raw: bytes, name: str) -> Points:
         arr = np.load(io.BytesIO(raw), allow_pickle=False)
     except (ValueError, EOFError, OSError) as e:
         raise ScanFormatError(f"{name}: not a readable .npy array ({e})") from e
+    if not isinstance(arr, np.ndarray):
+        raise ScanFormatError(f"{name}: an .npz archive, not one .npy array")
     if arr.dtype.names:
         if not {"x", "y", "z"} <= set(arr.dtype.names):
             raise ScanFormatError(f"{name}: structured .npy needs fields x, y, z, has {arr.dtype.names}")
@@ -198,6 +213,25 @@ def _read_npy(raw: bytes, name: str) -> Points:
             f"{name}: .npy must be a numeric (N, 3) or (N, 4) array, got {arr.dtype} {arr.shape}"
         )
     return _assemble(arr[:, :3], arr[:, 3] if arr.shape[1] == 4 else None, name)
+
+
+def _check_las_header(raw: bytes, name: str) -> None:
+    """Refuse LAS headers that claim more records than the file can hold, before a reader believes them
+    (a 2 KB file claiming 4e9 variable-length records would keep a reader busy for hours)."""
+    if len(raw) < 227:
+        raise ScanFormatError(f"{name}: LAS header is truncated ({len(raw)} bytes)")
+    n_vlr = int.from_bytes(raw[100:104], "little")
+    fmt, rec_len = raw[104], int.from_bytes(raw[105:107], "little")
+    n_points = int.from_bytes(raw[107:111], "little")
+    if n_vlr * 54 > len(raw):
+        raise ScanFormatError(
+            f"{name}: LAS header claims {n_vlr} records, more than its {len(raw)} bytes hold"
+        )
+    compressed = bool(fmt & 0x80)
+    if not compressed and n_points * rec_len > len(raw):
+        raise ScanFormatError(
+            f"{name}: LAS header claims {n_points} points, more than its {len(raw)} bytes hold"
+        )
 
 
 def _read_las(raw: bytes, name: str) -> Points:

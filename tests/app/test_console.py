@@ -185,3 +185,13 @@ def test_a_decision_without_the_csrf_token_or_from_another_site_is_refused(live:
             f"{live.url}/v1/changes/{cid}", headers={"Authorization": f"Bearer {live.robot}"}
         ).json()
         assert still["status"] == "pending"
+
+
+def test_a_forged_or_garbled_session_cookie_sends_to_sign_in(live: Live) -> None:
+    for cookie in ("1.2.\u00e9", "1.9999999999.abc", "x.y.z", "1." + "9" * 12 + "." + "0" * 64):
+        res = httpx.get(
+            f"{live.url}/console",
+            headers={"Cookie": f"poleimage_console={cookie}".encode()},
+            follow_redirects=False,
+        )  # type: ignore[arg-type]
+        assert res.status_code == 303 and res.headers["location"] == "/console/signin", cookie

@@ -87,9 +87,30 @@ def test_sniffing_goes_by_content_not_by_name() -> None:
         (_las(False)[:200], "s.las", "LAS"),
         (b"PK\x03\x04 zip", "s.zip", "unknown scan format"),
         (b"", "s.bin", "empty"),
+        (_pcd("ascii").replace(b"COUNT 1 1 1 1", b"COUNT 0 1 1 1"), "s.pcd", "pcd"),
+        (_pcd("binary").replace(b"POINTS 3", b"POINTS -1"), "s.pcd", "pcd"),
+        (_las(False)[:100] + (4_000_000_000).to_bytes(4, "little") + _las(False)[104:], "s.las", "claims"),
     ],
-    ids=["pcd-truncated", "pcd-compressed", "pcd-no-xyz", "ply-truncated", "las-truncated", "zip", "empty"],
+    ids=[
+        "pcd-truncated",
+        "pcd-compressed",
+        "pcd-no-xyz",
+        "ply-truncated",
+        "las-truncated",
+        "zip",
+        "empty",
+        "pcd-count-0",
+        "pcd-negative-points",
+        "las-huge-vlr-count",
+    ],
 )
 def test_damaged_files_raise_a_clear_error(raw: bytes, name: str, says: str) -> None:
     with pytest.raises(ScanFormatError, match=says):
         read_scan_bytes(raw, name)
+
+
+def test_an_npz_archive_is_not_a_scan() -> None:
+    buf = io.BytesIO()
+    np.savez(buf, points=PTS)
+    with pytest.raises(ScanFormatError, match="npz"):
+        read_scan_bytes(buf.getvalue(), "s.npy", fmt="npy")
