@@ -12,6 +12,7 @@ from sqlalchemy.orm import Session
 from app.core.blobs import pack_vector, unpack_image, unpack_vector
 from app.core.errors import BadInputError
 from app.core.models import AuditEntry, Calibration, Change, Observation, Pole, PoleState
+from app.maps.service import is_current
 from poleimage.change import CalibrationConfig, CalibrationError, Thresholds, calibrate
 from poleimage.descriptor.encoder import Encoder
 
@@ -46,7 +47,7 @@ def unchanged_drifts(db: Session, encoder_version: str) -> tuple[np.ndarray, np.
         .join(Pole, Pole.id == Observation.pole_id)
         .join(
             PoleState,
-            (PoleState.pole_id == Pole.id) & PoleState.version_to.is_(None) & PoleState.present.is_(True),
+            (PoleState.pole_id == Pole.id) & is_current(),
         )
         .where(
             Pole.status == "mapped",
@@ -127,8 +128,7 @@ def reembed(db: Session, encoder: Encoder, actor: str, batch: int = 512) -> dict
     states = list(
         db.scalars(
             select(PoleState).where(
-                PoleState.version_to.is_(None),
-                PoleState.present.is_(True),
+                is_current(),
                 PoleState.image.is_not(None),
                 (PoleState.encoder_version != enc) | PoleState.encoder_version.is_(None),
             )

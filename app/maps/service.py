@@ -36,6 +36,11 @@ def valid_at(version: int) -> ColumnElement[bool]:
     )
 
 
+def is_current() -> ColumnElement[bool]:
+    """The condition on PoleState for a pole's state in the map now."""
+    return and_(PoleState.version_to.is_(None), PoleState.present.is_(True))
+
+
 def states_at(db: Session, version: int, present_only: bool = True) -> Sequence[PoleState]:
     q = select(PoleState).where(valid_at(version)).order_by(PoleState.pole_id)
     if present_only:
@@ -44,11 +49,7 @@ def states_at(db: Session, version: int, present_only: bool = True) -> Sequence[
 
 
 def current_state(db: Session, pole_id: int) -> PoleState | None:
-    return db.scalar(
-        select(PoleState).where(
-            PoleState.pole_id == pole_id, PoleState.version_to.is_(None), PoleState.present.is_(True)
-        )
-    )
+    return db.scalar(select(PoleState).where(PoleState.pole_id == pole_id, is_current()))
 
 
 MAP_LOCK = 7_312_001  # PostgreSQL advisory lock: one writer of the map at a time across workers
@@ -116,7 +117,7 @@ def map_poles(
         select(Pole, PoleState)
         .outerjoin(
             PoleState,
-            and_(PoleState.pole_id == Pole.id, PoleState.version_to.is_(None), PoleState.present.is_(True)),
+            and_(PoleState.pole_id == Pole.id, is_current()),
         )
         .where(Pole.status.in_(statuses))
     )

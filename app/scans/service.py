@@ -17,9 +17,9 @@ from sqlalchemy.orm import Session
 
 from app.admin.service import latest_thresholds
 from app.changes.service import propose_changed, propose_new, propose_removed, withdraw_removal
-from app.core.blobs import pack_image, pack_points, pack_vector, unpack_vector
+from app.core.blobs import pack_image, pack_points, pack_vector
 from app.core.errors import BadInputError, ConflictError, TooLargeError
-from app.core.models import Change, Observation, Pole, PoleState, Scan
+from app.core.models import Change, Observation, Pole, Scan
 from app.core.security import Principal
 from app.core.state import ServiceState
 from app.maps.service import latest_version, lock_map, map_poles
@@ -126,7 +126,8 @@ def process_scan(
 
 def _identify(
     db: Session, state: ServiceState, meta: ScanMetadata, result: ScanPoles
-) -> tuple[Identification, list[Pole]]:
+) -> tuple[Identification, list[Pole], MapPoles]:
+    """The identification, the poles it matched against and their arrays (``match`` indexes both)."""
     cfg = MatchConfig()
     dim = state.encoder.config.dim
     enc = state.encoder.version
@@ -139,7 +140,7 @@ def _identify(
         ident = identify_with_prior(
             xy, z, desc, poles, prior, meta.pose_prior.sigma_xy_m, meta.pose_prior.sigma_yaw_deg, cfg
         )
-        return ident, rows
+        return ident, rows, poles
     version = latest_version(db)
     cached = state.constellation
     if cached is None or cached[0] != version:
@@ -153,7 +154,7 @@ def _identify(
         # no unique place in the whole map: where the robot's last scans of this session put it now
         predicted = predicted_pose(db, meta.robot, meta.session)
         if predicted is None:
-            return found, []
+            return found, [], MapPoles.empty(dim)
         guess, steps, moving = predicted
         radius = TRACK_RADIUS_M
         local, _ = map_poles(db, ("mapped",), (guess[0, 3], guess[1, 3]), reach + radius, dim, enc)
@@ -171,14 +172,14 @@ def _identify(
             # looser rule matched the nearest mapped pole where the map is incomplete (precision 0.74)
             one = _one_pole_fix(xy, z, desc, local, guess, cfg) if steps == 1 and moving else None
             if one is None:
-                return found, []
+                return found, [], MapPoles.empty(dim)
             found = Identification(one.pose, "tracked", one.match, one.residual_m, one.inliers)
     # with the pose found, match again among everything near it (candidates included)
     pose = found.pose
     assert pose is not None
     poles, rows = map_poles(db, REGION_STATUSES, (pose[0, 3], pose[1, 3]), reach, dim, enc)
     again = identify_with_prior(xy, z, desc, poles, pose, 0.2, 0.5, cfg)
-    return Identification(again.pose, found.source, again.match, again.residual_m, again.inliers), rows
+    return Identification(again.pose, found.source, again.match, again.residual_m, again.inliers), rows, poles
 
 
 def predicted_pose(db: Session, robot: str, session: str) -> tuple[F64, int, bool] | None:
@@ -242,7 +243,7 @@ def _store(
     n_points = len(points)
     enc = state.encoder.version
     lock_map(db)
-    ident, region = _identify(db, state, meta, result)
+    ident, region, arrays = _identify(db, state, meta, result)
     pose = ident.pose
     scan = Scan(
         robot=meta.robot,
@@ -287,8 +288,9 @@ def _store(
         drift = threshold = None
         exceeds = None
         if pole is not None and pole.status == "mapped":
-            ref = _reference_descriptor(db, pole.id, enc)
-            if ref is not None:
+            # the reference as identification loaded it: NaN where there is none by the running encoder
+            ref = arrays.descriptors[int(ident.match[i])].astype(np.float64)
+            if not np.isnan(ref).any():
                 drift = float(np.linalg.norm(result.descriptors[i].astype(np.float64) - ref))
                 if thresholds is not None:
                     threshold = thresholds.threshold(pole.id, det.range_m)
@@ -402,18 +404,6 @@ def _status(pole: Pole | None, matched: bool) -> str:
     if pole.status == "rejected":
         return "rejected"
     return "candidate"
-
-
-def _reference_descriptor(db: Session, pole_id: int, encoder_version: str) -> F64 | None:
-    raw = db.scalar(
-        select(PoleState.descriptor).where(
-            PoleState.pole_id == pole_id,
-            PoleState.version_to.is_(None),
-            PoleState.present.is_(True),
-            PoleState.encoder_version == encoder_version,
-        )
-    )
-    return None if raw is None else unpack_vector(raw).astype(np.float64)
 
 
 def _count_misses(
