@@ -7,6 +7,7 @@ import logging
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from datetime import UTC, datetime
 from enum import StrEnum
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Literal, NoReturn
@@ -677,6 +678,106 @@ def eval_service(
         )
     out.print_json(data=scores)
     _write_json(json_out, scores)
+
+
+@app.command()
+def upload(
+    folder: Annotated[
+        Path, typer.Argument(help="a session folder: velodyne/NNNNNN.bin (poses.txt, times.txt)")
+    ],
+    server: Annotated[str, typer.Option(help="the service's base URL")] = "http://127.0.0.1:8000",
+    key: Annotated[str, typer.Option(envvar="POLEIMAGE_KEY", help="a robot key")] = "",
+    robot: Annotated[str, typer.Option(help="this robot's name")] = "robot",
+    session: Annotated[str | None, typer.Option(help="the session's name; default: the folder's")] = None,
+    workers: Annotated[int, typer.Option(min=1, max=64, help="uploads in flight")] = 4,
+    prior_sigma_m: Annotated[
+        float | None, typer.Option(help="send poses.txt as pose priors with this 1-sigma position error")
+    ] = None,
+    prior_sigma_deg: Annotated[float, typer.Option(help="their 1-sigma heading error")] = 2.0,
+    start: Annotated[
+        datetime | None, typer.Option(help="when frame 0 was taken (with times.txt: per frame), UTC")
+    ] = None,
+    journal: Annotated[
+        Path | None, typer.Option(help="where acknowledged scans are recorded; default: in the folder")
+    ] = None,
+    json_out: Annotated[Path | None, typer.Option("--json", help="write the report as JSON")] = None,
+) -> None:
+    """Upload a session folder: several scans in flight, retries with backoff, one Idempotency-Key per scan;
+    run it again after an interruption and it sends only what was not acknowledged."""
+    import dataclasses
+    import threading
+
+    from poleimage.client import Client
+    from poleimage.upload import upload_session
+
+    if not key:
+        _fail("a robot key is needed: --key or POLEIMAGE_KEY")
+    _writable_file(json_out, "--json")
+    stop = threading.Event()
+    prior = None if prior_sigma_m is None else (prior_sigma_m, prior_sigma_deg)
+    when = None if start is None else (start if start.tzinfo else start.replace(tzinfo=UTC))
+    try:
+        with _errors(), _progress("uploading") as tick:
+            report = upload_session(
+                Client(server, key, timeout_s=120.0),
+                folder,
+                robot,
+                session,
+                prior=prior,
+                start=when,
+                workers=workers,
+                journal=journal,
+                progress=tick,
+                stop=stop,
+            )
+    except KeyboardInterrupt:
+        _fail("interrupted; run the same command again to send the rest")
+    for frame, message in sorted(report.failed.items()):
+        console.print(f"[yellow]frame {frame} refused:[/yellow] {message}", highlight=False, soft_wrap=True)
+    out.print(
+        f"{report.sent} sent ({report.replayed} already on the server), {report.skipped} done before, "
+        f"{len(report.failed)} refused, of {report.frames}; {report.poles_detected} poles detected, "
+        f"{report.poles_identified} identified, {report.changes_proposed} changes proposed"
+    )
+    _write_json(json_out, {**dataclasses.asdict(report), "complete": report.complete})
+    if report.aborted:
+        _fail(f"stopped: {report.aborted}; run the same command again to resume")
+    if report.failed:
+        raise typer.Exit(1)
+
+
+@eval_app.command("crash")
+def eval_crash(
+    folder: Annotated[Path, typer.Argument(help="a session folder (velodyne/, poses.txt) to upload")],
+    kills: Annotated[int, typer.Option(min=1, help="how many times the server is SIGKILLed")] = 20,
+    robots: Annotated[int, typer.Option(min=1, max=32, help="robots uploading at once")] = 4,
+    database_url: Annotated[
+        str, typer.Option(help="a PostgreSQL database to run on; default: SQLite in a temporary folder")
+    ] = "",
+    seed: Annotated[int, typer.Option(help="random seed of the kill times")] = 0,
+    json_out: Annotated[Path | None, typer.Option("--json", help="write the report as JSON")] = None,
+) -> None:
+    """SIGKILL a local server again and again during concurrent uploads; then check that every acknowledged
+    scan is stored whole and once, and that the database is sound. Exit code 1 when anything is lost."""
+    import dataclasses
+    import tempfile
+
+    from poleimage.evaluation.faults import crash_run
+    from poleimage.evaluation.server import LocalServer
+
+    _writable_file(json_out, "--json")
+    with (
+        _errors(),
+        tempfile.TemporaryDirectory(prefix="poleimage-crash-") as tmp,
+        LocalServer(tmp, database_url) as srv,
+        _progress("kills") as tick,
+    ):
+        report = crash_run(srv, folder, kills=kills, robots=robots, seed=seed, progress=tick)
+    payload = {**dataclasses.asdict(report), "ok": report.ok}
+    out.print_json(data=payload)
+    _write_json(json_out, payload)
+    if not report.ok:
+        raise typer.Exit(1)
 
 
 @app.command()

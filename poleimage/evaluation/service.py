@@ -14,25 +14,19 @@ from __future__ import annotations
 
 import logging
 import math
-import os
-import socket
-import subprocess
-import sys
 import tempfile
-import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import httpx
 import numpy as np
 import numpy.typing as npt
 from scipy.spatial import cKDTree
 
 from poleimage.client import Client
 from poleimage.errors import PoleImageError
+from poleimage.evaluation.server import ROLES, LocalServer
 from poleimage.matching import yaw_of
 from poleimage.sim.dataset import Dataset
 
@@ -298,51 +292,7 @@ def run_against(
         return run(clients, ds, every=every, progress=progress)
     with (
         tempfile.TemporaryDirectory(prefix="poleimage-eval-") as tmp,
-        _local_server(Path(tmp)) as (url, made),
+        LocalServer(Path(tmp)) as srv,
     ):
-        clients = Keys(*(Client(url, k, timeout_s=120.0) for k in made))
+        clients = Keys(*(Client(srv.url, srv.keys[role], timeout_s=120.0) for role in ROLES))
         return run(clients, ds, every=every, progress=progress)
-
-
-@contextmanager
-def _local_server(data_dir: Path) -> Iterator[tuple[str, tuple[str, str, str]]]:
-    env = {**os.environ, "POLEIMAGE_DATA_DIR": str(data_dir), "POLEIMAGE_DATABASE_URL": ""}
-    exe = [sys.executable, "-m", "poleimage.cli"]
-    made = []
-    for role in ("robot", "operator", "admin"):
-        res = subprocess.run(
-            [*exe, "keys", "create", "--name", f"eval-{role}", "--role", role],
-            env=env,
-            capture_output=True,
-            text=True,
-            check=False,
-        )
-        if res.returncode != 0:
-            raise PoleImageError(f"could not create a {role} key: {res.stderr.strip()}")
-        made.append(res.stdout.strip().splitlines()[-1])
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        port = sock.getsockname()[1]
-    proc = subprocess.Popen(
-        [*exe, "serve", "--port", str(port)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
-    )
-    url = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 60.0
-        while True:
-            try:
-                if httpx.get(f"{url}/readyz", timeout=2.0).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            if proc.poll() is not None or time.monotonic() > deadline:
-                err = proc.stderr.read().decode() if proc.stderr else ""
-                raise PoleImageError(f"the local server did not start: {err[-2000:]}")
-            time.sleep(0.3)
-        yield url, (made[0], made[1], made[2])
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()

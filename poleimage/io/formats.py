@@ -31,6 +31,7 @@ _SUFFIX: dict[str, ScanFormat] = {
     "las": "las",
     "laz": "las",
 }
+SUFFIXES = tuple(f".{s}" for s in _SUFFIX)  # the file name endings read here
 
 
 def sniff_format(raw: bytes, filename: str | None = None) -> ScanFormat:

@@ -1,0 +1,248 @@
+"""Uploading a robot's session folder to the service: several scans in flight, retries, and a journal that
+lets an interrupted upload resume without sending anything twice.
+
+A session folder has the KITTI layout: ``velodyne/NNNNNN.<ext>`` (any scan format the service reads),
+optionally ``poses.txt`` (one 3x4 sensor-to-world pose per frame, sent as pose priors when asked) and
+``times.txt`` (seconds since ``start`` per frame). Each scan goes with an Idempotency-Key made of the
+robot, the session, the frame and the file's SHA-256: a scan sent again, after a crash of the robot, of the
+network or of the server, gets its first answer back and is never stored twice, even when the journal did
+not record it. The journal (one JSON line per acknowledged scan, fsync'ed) only spares the resend.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import threading
+from collections.abc import Callable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
+from dataclasses import dataclass, field
+from datetime import datetime, timedelta
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from poleimage.client import Client, ServiceError
+from poleimage.errors import PoleImageError
+from poleimage.io.formats import SUFFIXES
+from poleimage.io.kitti import read_poses
+
+logger = logging.getLogger(__name__)
+JOURNAL_NAME = ".poleimage-upload.jsonl"
+SCAN_EXTENSIONS = set(SUFFIXES)
+
+
+class UploadError(PoleImageError):
+    """The session folder or the journal cannot be used."""
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One scan of the session folder."""
+
+    number: int
+    path: Path
+    pose: npt.NDArray[np.float64] | None = None
+    captured_at: datetime | None = None
+
+
+@dataclass
+class UploadReport:
+    """What an upload did: ``sent`` acknowledged now, ``skipped`` acknowledged by an earlier run (journal),
+    ``replayed`` answered from the server's record of an earlier send, ``failed`` refused by the service
+    (frame -> its message), ``aborted`` when the server stayed unreachable and the rest was not sent."""
+
+    frames: int = 0
+    sent: int = 0
+    skipped: int = 0
+    replayed: int = 0
+    failed: dict[int, str] = field(default_factory=dict)
+    aborted: str | None = None
+    poles_detected: int = 0
+    poles_identified: int = 0
+    changes_proposed: int = 0
+
+    @property
+    def complete(self) -> bool:
+        return not self.failed and self.aborted is None
+
+
+def session_frames(folder: Path, start: datetime | None = None) -> list[Frame]:
+    """The scans of a KITTI-layout session folder, with their poses and times where the folder has them."""
+    vel = folder / "velodyne"
+    if not vel.is_dir():
+        raise UploadError(f"{folder}: no velodyne/ folder (a session folder holds velodyne/NNNNNN.bin)")
+    paths = sorted(
+        (p for p in vel.iterdir() if p.suffix.lower() in SCAN_EXTENSIONS and p.stem.isdigit()),
+        key=lambda p: int(p.stem),
+    )
+    if not paths:
+        raise UploadError(f"{vel}: no NNNNNN scan files ({', '.join(sorted(SCAN_EXTENSIONS))})")
+    numbers = [int(p.stem) for p in paths]
+    if len(set(numbers)) != len(numbers):
+        raise UploadError(f"{vel}: two files share a frame number")
+    poses = None
+    if (folder / "poses.txt").exists():
+        poses = read_poses(folder / "poses.txt")
+        if max(numbers) >= len(poses):
+            raise UploadError(f"{folder}/poses.txt: {len(poses)} poses but frame {max(numbers)} exists")
+    times = None
+    if start is not None and (folder / "times.txt").exists():
+        try:
+            times = np.loadtxt(folder / "times.txt", ndmin=1, dtype=np.float64)
+        except ValueError as e:
+            raise UploadError(f"{folder}/times.txt: not one number per line ({e})") from e
+        if max(numbers) >= len(times) or not np.isfinite(times).all():
+            raise UploadError(
+                f"{folder}/times.txt: {len(times)} finite times needed for frame {max(numbers)}"
+            )
+    return [
+        Frame(
+            n,
+            p,
+            None if poses is None else poses[n],
+            None if start is None else start + timedelta(seconds=float(times[n]) if times is not None else 0),
+        )
+        for n, p in zip(numbers, paths, strict=True)
+    ]
+
+
+def idempotency_key(robot: str, session: str, frame: int, content: bytes) -> str:
+    return f"{robot}:{session}:{frame:06d}:{hashlib.sha256(content).hexdigest()[:32]}"
+
+
+class Journal:
+    """Acknowledged frames of one (robot, session), appended and fsync'ed one line at a time."""
+
+    def __init__(self, path: Path, robot: str, session: str) -> None:
+        self.path, self.robot, self.session = path, robot, session
+        self.done: set[int] = set()
+        self._lock = threading.Lock()
+        if path.exists():
+            for k, line in enumerate(path.read_text().splitlines()):
+                try:
+                    row = json.loads(line)
+                except json.JSONDecodeError:
+                    # a line cut by a crash while it was written: only the last one can be
+                    logger.warning("%s line %d is incomplete; that frame will be sent again", path, k + 1)
+                    continue
+                if row.get("robot") == robot and row.get("session") == session:
+                    self.done.add(int(row["frame"]))
+        try:
+            self._fh = path.open("a", encoding="utf-8")
+        except OSError as e:
+            raise UploadError(
+                f"journal {path}: cannot write ({e.strerror}); give another with --journal"
+            ) from e
+
+    def record(self, frame: int, scan_id: int) -> None:
+        line = json.dumps({"robot": self.robot, "session": self.session, "frame": frame, "scan_id": scan_id})
+        with self._lock:
+            self._fh.write(line + "\n")
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
+            self.done.add(frame)
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+def _metadata(frame: Frame, robot: str, session: str, prior: tuple[float, float] | None) -> dict[str, Any]:
+    meta: dict[str, Any] = {"robot": robot, "session": session}
+    if frame.captured_at is not None:
+        meta["captured_at"] = frame.captured_at.isoformat()
+    if prior is not None and frame.pose is not None:
+        meta["pose_prior"] = {
+            "matrix": frame.pose.tolist(),
+            "sigma_xy_m": prior[0],
+            "sigma_yaw_deg": prior[1],
+        }
+    return meta
+
+
+def upload_session(
+    client: Client,
+    folder: str | Path,
+    robot: str,
+    session: str | None = None,
+    *,
+    prior: tuple[float, float] | None = None,
+    start: datetime | None = None,
+    workers: int = 4,
+    journal: str | Path | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    stop: threading.Event | None = None,
+) -> UploadReport:
+    """Upload every scan of ``folder`` not yet acknowledged, ``workers`` at a time, in frame order.
+
+    ``prior`` = (sigma_xy_m, sigma_yaw_deg) sends the folder's poses as pose priors with that uncertainty.
+    A scan the service refuses (4xx) is reported and the others go on; when the server stays unreachable
+    after the client's retries, no more scans are sent (``aborted``) and a later call resumes. Setting
+    ``stop`` lets the scans in flight finish and sends no more.
+    """
+    root = Path(folder)
+    session = session or root.resolve().name
+    frames = session_frames(root, start)
+    if prior is not None and frames[0].pose is None:
+        raise UploadError(f"{root}: pose priors asked for but there is no poses.txt")
+    book = Journal(Path(journal) if journal else root / JOURNAL_NAME, robot, session)
+    report = UploadReport(frames=len(frames))
+    todo = [f for f in frames if f.number not in book.done]
+    report.skipped = len(frames) - len(todo)
+    done = report.skipped
+    if progress:
+        progress(done, len(frames))
+
+    def send(frame: Frame) -> dict[str, Any]:
+        content = frame.path.read_bytes()
+        return client.upload_scan(
+            content,
+            frame.path.name,
+            _metadata(frame, robot, session, prior),
+            idempotency_key=idempotency_key(robot, session, frame.number, content),
+        )
+
+    try:
+        with ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="upload") as pool:
+            pending: dict[Future[dict[str, Any]], Frame] = {}
+            queue: Iterator[Frame] = iter(todo)
+            while True:
+                while report.aborted is None and len(pending) < workers and not (stop and stop.is_set()):
+                    nxt = next(queue, None)
+                    if nxt is None:
+                        break
+                    pending[pool.submit(send, nxt)] = nxt
+                if not pending:
+                    break
+                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    frame = pending.pop(fut)
+                    try:
+                        res = fut.result()
+                    except ServiceError as e:
+                        if e.status == 0 or e.status >= 500:
+                            report.aborted = report.aborted or f"frame {frame.number}: {e}"
+                            logger.error("upload stopped at frame %d: %s", frame.number, e)
+                        else:
+                            report.failed[frame.number] = str(e)
+                            logger.warning("frame %d refused: %s", frame.number, e)
+                        continue
+                    except OSError as e:
+                        report.failed[frame.number] = f"{frame.path}: {e.strerror or e}"
+                        continue
+                    book.record(frame.number, int(res["id"]))
+                    report.sent += 1
+                    report.replayed += bool(res.get("replayed"))
+                    report.poles_detected += len(res["detections"])
+                    report.poles_identified += sum(d.get("pole_id") is not None for d in res["detections"])
+                    report.changes_proposed += len(res["changes_proposed"])
+                    done += 1
+                    if progress:
+                        progress(done, len(frames))
+    finally:
+        book.close()
+    return report

@@ -1,0 +1,116 @@
+"""A real server in a child process: the robot uploader (resume, refusals, an unreachable server) and SIGKILLs
+during concurrent uploads, on SQLite and PostgreSQL. The long runs (20 kills and more) are
+``poleimage eval crash``; their figures are in README.md."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from poleimage.cli import app
+from poleimage.client import Client
+from poleimage.evaluation.faults import crash_run
+from poleimage.evaluation.server import LocalServer
+from poleimage.sim import Dataset
+from poleimage.upload import JOURNAL_NAME, upload_session
+
+FRAMES = 12
+
+
+@pytest.fixture
+def session_folder(small_dataset: Dataset, tmp_path: Path) -> Path:
+    """The first 12 scans of the small town's map drive, as a robot's session folder."""
+    src = small_dataset.sessions[0]
+    dst = tmp_path / "drive"
+    (dst / "velodyne").mkdir(parents=True)
+    shutil.copy(src.root / "poses.txt", dst / "poses.txt")
+    for i in range(FRAMES):
+        shutil.copy(src.scan_path(i), dst / "velodyne")
+    return dst
+
+
+@pytest.fixture
+def server(database_url: str, tmp_path: Path) -> Iterator[LocalServer]:
+    with LocalServer(tmp_path / "server", database_url) as srv:
+        yield srv
+
+
+def _scans(srv: LocalServer) -> list[dict[str, object]]:
+    page = Client(srv.url, srv.keys["admin"]).get("/v1/scans", limit=1000)
+    rows: list[dict[str, object]] = page["data"]
+    return rows
+
+
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+def test_upload_resumes_without_sending_twice(server: LocalServer, session_folder: Path) -> None:
+    robot = Client(server.url, server.keys["robot"])
+    seen: list[tuple[int, int]] = []
+    first = upload_session(
+        robot, session_folder, "r1", prior=(0.5, 2.0), workers=3, progress=lambda d, t: seen.append((d, t))
+    )
+    assert (first.sent, first.skipped, first.replayed, first.complete) == (FRAMES, 0, 0, True)
+    assert seen[-1] == (FRAMES, FRAMES)
+    assert first.poles_detected > 0
+    journal = (session_folder / JOURNAL_NAME).read_text().splitlines()
+    assert len(journal) == FRAMES
+    again = upload_session(robot, session_folder, "r1", prior=(0.5, 2.0))
+    assert (again.sent, again.skipped) == (0, FRAMES)
+    # the journal lost (the robot's disk replaced, or a crash before it was written): the server remembers
+    (session_folder / JOURNAL_NAME).write_text("\n".join(journal[:5]) + '\n{"robot": "r1", "sess')
+    resumed = upload_session(robot, session_folder, "r1", prior=(0.5, 2.0))
+    assert (resumed.sent, resumed.skipped, resumed.replayed) == (FRAMES - 5, 5, FRAMES - 5)
+    scans = _scans(server)
+    assert len(scans) == FRAMES
+    assert {s["session"] for s in scans} == {"drive"}
+
+
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+def test_upload_cli_reports_a_refused_scan_and_sends_the_rest(
+    server: LocalServer, session_folder: Path
+) -> None:
+    (session_folder / "velodyne" / "000003.bin").write_bytes(b"\x00" * 10)  # not a multiple of 16 bytes
+    journal = session_folder.parent / "journal.jsonl"
+    report = session_folder.parent / "report.json"
+    args = ["upload", str(session_folder), "--server", server.url, "--key", server.keys["robot"]]
+    args += ["--robot", "r2", "--session", "s-1", "--journal", str(journal), "--json", str(report)]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 1, res.output
+    assert "frame 3 refused" in res.output
+    got = json.loads(report.read_text())
+    assert (got["sent"], got["complete"]) == (FRAMES - 1, False)
+    assert "3" in got["failed"] and "422" in got["failed"]["3"]
+    assert len(_scans(server)) == FRAMES - 1
+    assert not (session_folder / JOURNAL_NAME).exists()
+
+
+def test_upload_stops_when_the_server_is_gone(session_folder: Path, tmp_path: Path) -> None:
+    robot = Client("http://127.0.0.1:9", "pik_00000000_x", retries=1)  # a port nothing listens on
+    report = upload_session(robot, session_folder, "r3", workers=2, journal=tmp_path / "j.jsonl")
+    assert report.aborted is not None and "ConnectError" in report.aborted
+    assert report.sent == 0 and not report.complete
+    assert (tmp_path / "j.jsonl").read_text() == ""
+
+
+def test_upload_refuses_a_folder_without_scans(tmp_path: Path) -> None:
+    res = CliRunner().invoke(app, ["upload", str(tmp_path), "--key", "k"])
+    assert res.exit_code == 2
+    assert "no velodyne/ folder" in res.output
+
+
+@pytest.mark.slow
+def test_sigkill_during_uploads_loses_nothing(server: LocalServer, session_folder: Path) -> None:
+    report = crash_run(server, session_folder, kills=4, robots=4, uptime_s=(0.5, 2.0), seed=1)
+    assert report.problems == []
+    assert report.kills == 4
+    assert report.uploads_acknowledged >= 10
+    # stored and not acknowledged: only uploads whose answer a kill cut (the robot sends those again)
+    assert report.scans_stored == report.uploads_acknowledged + report.stored_unacknowledged
+    assert report.stored_unacknowledged <= report.answers_lost
+    assert (report.acknowledged_missing, report.duplicates, report.half_stored) == (0, 0, 0)
+    if server.env["POLEIMAGE_DATABASE_URL"].startswith("sqlite"):
+        assert report.integrity == "ok"
