@@ -562,6 +562,33 @@ def bench_encode(
     _write_json(json_path, res)
 
 
+@bench_app.command("pipeline")
+def bench_pipeline(
+    data: Annotated[Path, typer.Option("--data", help="a KITTI-layout folder or simulated data set")],
+    model: Annotated[Path | None, typer.Option(help="checkpoint (default: the bundled model)")] = None,
+    scans: Annotated[int, typer.Option(min=1, help="scans to time, spread over the data")] = 50,
+    json_path: Annotated[Path | None, typer.Option("--json", help="write the timings as JSON")] = None,
+) -> None:
+    """Time one scan stage by stage on one thread: read, ground, detect, image, encode, identify (with a pose
+    prior, against the data set's surveyed poles)."""
+    from poleimage.evaluation.speed import bench_pipeline as run
+
+    _writable_file(json_path, "--json")
+    with _errors(), _progress("timing scans") as update:
+        from poleimage.sim import load_dataset
+
+        res = run(load_dataset(data), None if model is None else str(model), scans, progress=update)
+    table = Table("stage", "median ms", "p90 ms")
+    for stage in ("read", "ground", "detect", "image", "encode", "identify", "total"):
+        table.add_row(stage, f"{res[f'{stage}_median_ms']:.1f}", f"{res[f'{stage}_p90_ms']:.1f}")
+    out.print(table)
+    out.print(
+        f"{res['scans']} scans, median {res['median_points']:.0f} points, {res['median_poles']:.0f} poles; "
+        f"{res['identified_share']:.2f} of detections identified among {res['map_poles']} map poles"
+    )
+    _write_json(json_path, res)
+
+
 @app.command("show-images")
 def show_images(
     obs_path: Annotated[Path, typer.Option("--obs", help="observations file (from collect)")],

@@ -13,7 +13,7 @@ import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 
 from poleimage.descriptor.image import PoleImageConfig, image_from_local, local_point_sets
-from poleimage.detection import DetectionConfig, Pole, detect_poles
+from poleimage.detection import DetectionConfig, Pole, detect_poles, pole_ground
 
 if TYPE_CHECKING:
     from poleimage.descriptor.encoder import Encoder
@@ -61,7 +61,9 @@ class ScanPipeline:
         """points: (N, 4) float32 sensor frame, metres."""
         cfg = self.config
         t0 = time.perf_counter()
-        poles = [p for p in detect_poles(points, cfg.detection) if p.range_m <= cfg.max_range_m]
+        ground = pole_ground(points, cfg.detection)
+        tg = time.perf_counter()
+        poles = [p for p in detect_poles(points, cfg.detection, ground) if p.range_m <= cfg.max_range_m]
         t1 = time.perf_counter()
         local = local_point_sets(points, poles, cfg.image)
         images = np.zeros((len(poles), cfg.image.rows, cfg.image.cols), np.uint8)
@@ -75,7 +77,7 @@ class ScanPipeline:
             images,
             desc,
             [r.astype(np.float32) for r in local],
-            {"detect": t1 - t0, "image": t2 - t1, "encode": t3 - t2},
+            {"ground": tg - t0, "detect": t1 - tg, "image": t2 - t1, "encode": t3 - t2},
         )
 
 

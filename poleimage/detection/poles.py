@@ -135,17 +135,32 @@ def _isolated_slices(
     return block, np.asarray(block & free, dtype=np.uint16)
 
 
-def detect_poles(points: npt.NDArray[np.float32], config: DetectionConfig | None = None) -> list[Pole]:
+def pole_ground(
+    points: npt.NDArray[np.float32], config: DetectionConfig | None = None
+) -> tuple[GroundModel, npt.NDArray[np.bool_]]:
+    """The ground as far as ``detect_poles`` needs it (its search range plus the margin of the free ring):
+    the model and the ground mask of the points."""
+    cfg = config or DetectionConfig()
+    ground_cfg = cfg.ground.model_copy(
+        update={"max_range_m": min(cfg.ground.max_range_m, cfg.max_range_m + 4.0)}
+    )
+    return estimate_ground(points, ground_cfg)
+
+
+def detect_poles(
+    points: npt.NDArray[np.float32],
+    config: DetectionConfig | None = None,
+    ground_fit: tuple[GroundModel, npt.NDArray[np.bool_]] | None = None,
+) -> list[Pole]:
     """Find the poles in one scan.
 
-    points: (N, 4) float32, x, y, z in metres in the sensor frame, then intensity. Returns the poles, best
-    score first.
+    points: (N, 4) float32, x, y, z in metres in the sensor frame, then intensity; ``ground_fit``: what
+    ``pole_ground`` gives for these points and config (computed here when not given). Returns the poles,
+    best score first.
     """
     cfg = config or DetectionConfig()
     r = cfg.max_range_m
-    # the ground is needed only as far as poles are searched, plus the margin of the free ring
-    ground_cfg = cfg.ground.model_copy(update={"max_range_m": min(cfg.ground.max_range_m, r + 4.0)})
-    ground, is_ground = estimate_ground(points, ground_cfg)
+    ground, is_ground = ground_fit if ground_fit is not None else pole_ground(points, cfg)
     xyz = np.asarray(points[:, :3], dtype=np.float64)
     near = (~is_ground) & (np.abs(xyz[:, 0]) < r) & (np.abs(xyz[:, 1]) < r)
     idx = np.flatnonzero(near)

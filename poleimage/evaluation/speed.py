@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -129,3 +130,110 @@ def bench_encode_scans(
         "encode_p90_ms": float(np.percentile(t_enc, 90) * 1000),
         "parameters": enc.model.n_params(),
     }
+
+
+def bench_pipeline(
+    ds: Dataset,
+    model: str | None = None,
+    n_scans: int = 50,
+    prior: tuple[float, float] = (1.0, 2.0),
+    seed: int = 0,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
+    """Time every stage of one scan on one thread, as the service runs it: read (the file's bytes to points),
+    ground, detect, image, encode, and identify (against a map of the data set's surveyed poles, each with
+    the descriptor of a detection of it, from a pose prior of ``prior`` = (sigma_xy_m, sigma_yaw_deg)).
+    ``n_scans`` spread over all sessions. Returns the median, p90 and max per stage in milliseconds."""
+    import torch
+
+    from poleimage.descriptor.encoder import Encoder
+    from poleimage.io.formats import read_scan_bytes
+    from poleimage.matching import identify_with_prior, pose_from_xyyaw, yaw_of
+    from poleimage.pipeline import ScanPipeline
+
+    torch.set_num_threads(1)
+    enc = Encoder.load(model)
+    pipe = ScanPipeline(enc)
+    jobs = [(s, i) for s in ds.sessions for i in range(len(s))]
+    step = max(1, len(jobs) // n_scans)
+    jobs = jobs[::step][:n_scans]
+    raw = [(s.scan_path(i).read_bytes(), s.scan_path(i).name, s.poses[i]) for s, i in jobs]
+    # warm-up: the first call per batch size prepares oneDNN's kernels, as in a service's first minutes
+    first = pipe.process(read_scan_bytes(raw[0][0], raw[0][1]))
+    for n in range(1, max(len(first.poles), 1) + 24):
+        enc.encode(np.zeros((n, enc.config.rows, enc.config.cols), np.uint8))
+    stages: dict[str, list[float]] = {k: [] for k in ("read", "ground", "detect", "image", "encode")}
+    results, counts = [], []
+    for k, (content, name, pose) in enumerate(raw):
+        t0 = time.perf_counter()
+        points = read_scan_bytes(content, name)
+        counts.append(len(points))
+        stages["read"].append(time.perf_counter() - t0)
+        res = pipe.process(points)
+        for key, sec in res.seconds.items():
+            stages[key].append(sec)
+        results.append((res, pose))
+        if progress is not None:
+            progress(k + 1, 2 * len(raw))
+    poles = _surveyed_map(ds, results, enc.config.dim)
+    rng = np.random.default_rng(seed)
+    stages["identify"] = []
+    identified, detected = 0, 0
+    for k, (res, pose) in enumerate(results):
+        noisy = pose_from_xyyaw(
+            pose[0, 3] + rng.normal(0, prior[0]),
+            pose[1, 3] + rng.normal(0, prior[0]),
+            pose[2, 3],
+            yaw_of(pose) + np.radians(rng.normal(0, prior[1])),
+        )
+        t0 = time.perf_counter()
+        ident = identify_with_prior(res.xy, res.z, res.descriptors, poles, noisy, prior[0], prior[1])
+        stages["identify"].append(time.perf_counter() - t0)
+        identified += ident.matched
+        detected += len(res.poles)
+        if progress is not None:
+            progress(len(raw) + k + 1, 2 * len(raw))
+    total = np.sum([np.array(v) for v in stages.values()], axis=0) * 1000
+    out: dict[str, Any] = {
+        "data": str(ds.root),
+        "model": enc.version,
+        "scans": len(raw),
+        "median_points": float(np.median(counts)),
+        "median_poles": float(np.median([len(r.poles) for r, _ in results])),
+        "map_poles": len(poles),
+        "identified_share": identified / max(detected, 1),
+        "total_median_ms": float(np.median(total)),
+        "total_p90_ms": float(np.percentile(total, 90)),
+    }
+    for key, times in stages.items():
+        ms = np.array(times) * 1000
+        out[f"{key}_median_ms"] = float(np.median(ms))
+        out[f"{key}_p90_ms"] = float(np.percentile(ms, 90))
+    return out
+
+
+def _surveyed_map(ds: Dataset, results: list[tuple[Any, Any]], dim: int) -> Any:
+    """The data set's surveyed poles (all sessions) as a map; each takes the descriptor of the nearest
+    detection within 0.5 m (NaN where none came that close)."""
+    from scipy.spatial import cKDTree
+
+    from poleimage.matching import MapPoles
+
+    seen: dict[tuple[float, float], float] = {}
+    for s in ds.sessions:
+        for p in s.poles:
+            seen[(round(p.x, 2), round(p.y, 2))] = p.z if np.isfinite(p.z) else 0.0
+    xy = np.array(list(seen), np.float64).reshape(-1, 2)
+    z = np.array(list(seen.values()), np.float64)
+    desc = np.full((len(xy), dim), np.nan, np.float32)
+    best = np.full(len(xy), np.inf)
+    tree = cKDTree(xy)
+    for res, pose in results:
+        if not len(res.poles):
+            continue
+        world = res.xy @ pose[:2, :2].T + pose[:2, 3]
+        d, j = tree.query(world)
+        for k in np.flatnonzero(d < np.minimum(0.5, best[j])):
+            best[j[k]] = d[k]
+            desc[j[k]] = res.descriptors[k]
+    return MapPoles(np.arange(len(xy), dtype=np.int64), xy, z, desc)
