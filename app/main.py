@@ -29,6 +29,7 @@ from app.maps.router import router as maps_router
 from app.ops.router import router as ops_router
 from app.poles.router import router as poles_router
 from app.scans.router import router as scans_router
+from poleimage.pipeline import PipelinePool, PipelineUnavailableError
 
 logger = logging.getLogger(__name__)
 
@@ -51,13 +52,19 @@ def _open(cfg: Settings) -> ServiceState:
             logger.warning("database not reachable at start, not migrated (%s)", type(e).__name__)
     torch.set_num_threads(cfg.torch_threads)
     encoder = Encoder.load(cfg.model_path)
+    processes = cfg.resolved_pipeline_processes
+    pipeline: ScanPipeline | PipelinePool = ScanPipeline(encoder)
+    if processes:
+        pipeline = PipelinePool(encoder, cfg.model_path, processes=processes, torch_threads=cfg.torch_threads)
+        pipeline.start()
+        logger.info("scan pipeline in %d worker processes", processes)
     state = ServiceState(
         settings=cfg,
         engine=engine,
         sessions=sessionmaker(engine, expire_on_commit=False),
         writes=sessionmaker(write_engine, expire_on_commit=False),
         encoder=encoder,
-        pipeline=ScanPipeline(encoder),
+        pipeline=pipeline,
         # console sessions are signed with this; without a configured one they last as long as the process
         console_secret=cfg.console_secret.encode() if cfg.console_secret else secrets.token_bytes(32),
     )
@@ -85,6 +92,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         finally:
             state.engine.dispose()
             state.writes.kw["bind"].dispose()
+            if isinstance(state.pipeline, PipelinePool):
+                state.pipeline.close()
 
     app = FastAPI(
         title="poleimage",
@@ -116,6 +125,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             {"detail": "the database is busy or unreachable; retry"},
             status_code=503,
             headers={"Retry-After": "1"},
+        )
+
+    @app.exception_handler(PipelineUnavailableError)
+    async def _pipeline_down(_request: Request, exc: PipelineUnavailableError) -> JSONResponse:
+        logger.error("%s", exc)
+        return JSONResponse(
+            {"detail": "the scan pipeline is restarting; retry"},
+            status_code=503,
+            headers={"Retry-After": "2"},
         )
 
     @app.exception_handler(OverflowError)

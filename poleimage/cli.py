@@ -589,6 +589,62 @@ def bench_pipeline(
     _write_json(json_path, res)
 
 
+@bench_app.command("service")
+def bench_service(
+    data: Annotated[
+        Path, typer.Option("--data", help="a simulated data set (the map from its first session)")
+    ],
+    robots: Annotated[int, typer.Option(min=1, max=64, help="robots uploading at once")] = 8,
+    seconds: Annotated[float, typer.Option(min=1.0, help="how long they upload")] = 30.0,
+    operator: Annotated[bool, typer.Option(help="an operator decides pending proposals meanwhile")] = False,
+    server: Annotated[str | None, typer.Option(help="a running service; default: start one")] = None,
+    robot_key: Annotated[str, typer.Option(help="with --server: a robot key")] = "",
+    operator_key: Annotated[str, typer.Option(help="with --server: an operator key")] = "",
+    admin_key: Annotated[str, typer.Option(help="with --server: an admin key")] = "",
+    workers: Annotated[int, typer.Option(min=1, max=16, help="without --server: web worker processes")] = 1,
+    database_url: Annotated[
+        str,
+        typer.Option(help="without --server: a PostgreSQL database; default: SQLite, temporary"),
+    ] = "",
+    map_every: Annotated[
+        int, typer.Option(min=1, help="build the map from every k-th scan of session 0")
+    ] = 1,
+    json_out: Annotated[Path | None, typer.Option("--json", help="write the figures as JSON")] = None,
+) -> None:
+    """Robots uploading at once against a service: scans per second, latency, errors, and that nothing
+    acknowledged is lost. The map is built first from the data set's first session (not timed)."""
+    import tempfile
+
+    from poleimage.evaluation.load import bench_service as run
+    from poleimage.evaluation.server import LocalServer
+    from poleimage.sim import load_dataset
+
+    _writable_file(json_out, "--json")
+    with _errors():
+        ds = load_dataset(data)
+        if server is not None:
+            if not (robot_key and operator_key and admin_key):
+                _fail("with --server, give --robot-key, --operator-key and --admin-key")
+            keys = {"robot": robot_key, "operator": operator_key, "admin": admin_key}
+            with _progress("seconds") as tick:
+                res = run(server, keys, ds, robots, seconds, operator, map_every=map_every, progress=tick)
+        else:
+            with (
+                tempfile.TemporaryDirectory(prefix="poleimage-load-") as tmp,
+                LocalServer(tmp, database_url, workers=workers) as srv,
+                _progress("seconds") as tick,
+            ):
+                res = run(
+                    srv.url, srv.keys, ds, robots, seconds, operator, map_every=map_every, progress=tick
+                )
+                res["workers"] = workers
+        res["database"] = "postgresql" if database_url else ("sqlite" if server is None else "server's")
+    out.print_json(data=res)
+    _write_json(json_out, res)
+    if res["server_errors"] or res["lost"]:
+        raise typer.Exit(1)
+
+
 @app.command("show-images")
 def show_images(
     obs_path: Annotated[Path, typer.Option("--obs", help="observations file (from collect)")],

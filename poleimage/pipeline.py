@@ -4,8 +4,14 @@ benchmarks use this one pipeline; identification and change detection come after
 
 from __future__ import annotations
 
+import logging
+import multiprocessing
+import threading
 import time
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -14,9 +20,12 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from poleimage.descriptor.image import PoleImageConfig, image_from_local, local_point_sets
 from poleimage.detection import DetectionConfig, Pole, detect_poles, pole_ground
+from poleimage.errors import PoleImageError
 
 if TYPE_CHECKING:
     from poleimage.descriptor.encoder import Encoder
+
+logger = logging.getLogger(__name__)
 
 
 class PipelineConfig(BaseModel):
@@ -87,3 +96,97 @@ def roll_to_world(images: npt.NDArray[np.uint8], yaw_rad: float) -> npt.NDArray[
     cols = images.shape[-1]
     shift = round(float(np.degrees(yaw_rad)) * cols / 360.0) % cols
     return np.roll(images, shift, axis=-1)
+
+
+class PipelineUnavailableError(PoleImageError):
+    """The pipeline's worker processes could not run a scan (they died twice in a row, or never started)."""
+
+
+_WORKER: ScanPipeline | None = None
+
+
+def _start_worker(model_path: str | None, config_json: str, torch_threads: int) -> None:
+    import torch
+
+    from poleimage.descriptor.encoder import Encoder
+
+    torch.set_num_threads(torch_threads)
+    global _WORKER
+    _WORKER = ScanPipeline(Encoder.load(model_path), PipelineConfig.model_validate_json(config_json))
+
+
+def _run_in_worker(points: npt.NDArray[np.float32] | None) -> ScanPoles | str:
+    assert _WORKER is not None, "worker not initialised"
+    if points is None:  # the warm-up call: which encoder this worker runs
+        return _WORKER.encoder.version
+    return _WORKER.process(points)
+
+
+class PipelinePool:
+    """``ScanPipeline.process`` in worker processes: a web worker that receives scans hands their CPU work
+    to ``processes`` processes (all cores, whatever the connections do), and is left with the parsing and
+    the database. Workers are spawned (not forked: the caller has threads); a worker that dies is replaced
+    and its scan run once more."""
+
+    def __init__(
+        self,
+        encoder: Encoder,
+        model_path: str | Path | None = None,
+        config: PipelineConfig | None = None,
+        processes: int = 2,
+        torch_threads: int = 1,
+    ) -> None:
+        self.encoder = encoder  # the same checkpoint as the workers'; checked by ``start``
+        self.config = config or PipelineConfig()
+        self.processes = max(1, processes)
+        self._args = (
+            None if model_path is None else str(model_path),
+            self.config.model_dump_json(),
+            torch_threads,
+        )
+        self._pool: ProcessPoolExecutor | None = None
+        self._lock = threading.Lock()
+
+    def _executor(self) -> ProcessPoolExecutor:
+        with self._lock:
+            if self._pool is None:
+                self._pool = ProcessPoolExecutor(
+                    self.processes,
+                    mp_context=multiprocessing.get_context("spawn"),
+                    initializer=_start_worker,
+                    initargs=self._args,
+                )
+            return self._pool
+
+    def start(self) -> None:
+        """Spawn every worker now (each loads torch and the encoder: seconds) and check their encoder."""
+        pool = self._executor()
+        for version in pool.map(_run_in_worker, [None] * self.processes):
+            if version != self.encoder.version:
+                raise PipelineUnavailableError(f"a worker runs encoder {version}, not {self.encoder.version}")
+
+    def process(self, points: npt.NDArray[np.float32]) -> ScanPoles:
+        for attempt in range(2):
+            pool = self._executor()
+            try:
+                out = pool.submit(_run_in_worker, points).result()
+            except BrokenProcessPool as e:
+                logger.error("a pipeline worker died (%s); starting new ones", e)
+                with self._lock:
+                    if self._pool is pool:
+                        self._pool = None
+                pool.shutdown(wait=False, cancel_futures=True)
+                if attempt == 1:
+                    raise PipelineUnavailableError(
+                        f"the pipeline workers died twice running a scan: {e}"
+                    ) from e
+                continue
+            assert isinstance(out, ScanPoles)
+            return out
+        raise AssertionError("unreachable")
+
+    def close(self) -> None:
+        with self._lock:
+            pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from functools import lru_cache
 from pathlib import Path
 
@@ -22,6 +23,13 @@ class Settings(BaseSettings):
     max_points: int = Field(4_000_000, gt=0, description="most points a scan may hold")
     min_points: int = Field(1_000, ge=1, description="fewest points a scan must hold")
     torch_threads: int = Field(1, ge=1, description="threads the encoder uses per worker")
+    pipeline_processes: int = Field(
+        -1,
+        ge=-1,
+        le=64,
+        description="processes running the scan pipeline for each web worker; 0: in the web worker itself; "
+        "-1: one per CPU core (0 on a single core)",
+    )
     new_pole_observations: int = Field(5, ge=1, description="sightings before an unknown pole is proposed")
     removal_misses: int = Field(4, ge=1, description="missed sightings in view before a removal is proposed")
     removal_range_m: float = Field(15.0, gt=0.0, description="a map pole this close should be detected")
@@ -34,6 +42,13 @@ class Settings(BaseSettings):
     @classmethod
     def _empty_is_default(cls, v: object) -> object:
         return None if v == "" else v
+
+    @property
+    def resolved_pipeline_processes(self) -> int:
+        if self.pipeline_processes >= 0:
+            return self.pipeline_processes
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        return cores if cores > 1 else 0
 
     @property
     def resolved_database_url(self) -> str:

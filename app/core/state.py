@@ -13,7 +13,7 @@ from sqlalchemy.orm import sessionmaker
 from app.core.settings import Settings
 from poleimage.descriptor.encoder import Encoder
 from poleimage.matching import MapPoles, PairIndex
-from poleimage.pipeline import ScanPipeline
+from poleimage.pipeline import PipelinePool, ScanPipeline
 
 
 @dataclass
@@ -60,7 +60,7 @@ class ServiceState:
     # then writes waits for the write lock up front, instead of failing when another writer committed first
     writes: sessionmaker[Any]
     encoder: Encoder
-    pipeline: ScanPipeline
+    pipeline: ScanPipeline | PipelinePool  # the pool: the CPU work in processes of its own
     console_secret: bytes
     metrics: Metrics = field(default_factory=Metrics.create)
     # one writer at a time within a process: identification reads the map it then updates

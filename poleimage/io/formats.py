@@ -164,7 +164,11 @@ def _read_pcd(raw: bytes, name: str) -> Points:
         rows = np.frombuffer(body, dtype=dtype, count=n)
     elif data == "ascii":
         try:
-            table = np.loadtxt(io.BytesIO(body), dtype=np.float64, ndmin=2)
+            table = (
+                np.loadtxt(io.BytesIO(body), dtype=np.float64, ndmin=2)
+                if body.strip()
+                else np.zeros((0, sum(counts)))
+            )
         except ValueError as e:
             raise ScanFormatError(f"{name}: PCD ascii rows are malformed ({e})") from e
         if table.shape[0] != n or (n and table.shape[1] != sum(counts)):

@@ -110,6 +110,8 @@ class Service:
 
 
 def make_service(database_url: str, tmp_path: Path, **settings: Any) -> Iterator[Service]:
+    # the pipeline in the test's own process (its worker processes are tested on a real server)
+    settings.setdefault("pipeline_processes", 0)
     app = create_app(Settings(data_dir=tmp_path, database_url=database_url, **settings))
     with TestClient(app) as client:
         with app.state.service.writes() as db:

@@ -1,8 +1,11 @@
 """Keys and roles: 401 without a valid key, 403 for the wrong role, revoked keys stop working, and keys are
-never stored in clear."""
+never stored in clear nor logged."""
 
 from __future__ import annotations
 
+import logging
+
+import pytest
 from sqlalchemy import select
 
 from app.core.errors import INVALID_KEY, MISSING_KEY
@@ -52,3 +55,16 @@ def test_keys_are_stored_only_as_hashes(service: Service) -> None:
     stored = {r.key_hash for r in rows} | {r.prefix for r in rows} | {r.name for r in rows}
     for key in (service.robot, service.operator, service.admin):
         assert key not in stored
+
+
+def test_keys_are_never_logged(service: Service, caplog: pytest.LogCaptureFixture) -> None:
+    caplog.set_level(logging.DEBUG)
+    made = service.post("/v1/keys", {"name": "robot-9", "role": "robot"}, key=service.admin).json()["key"]
+    for key in (made, service.robot, service.robot[:-1] + "x", "pik_deadbeef_nonsense"):
+        service.get("/v1/poles", key=key)
+        service.client.get("/v1/poles", headers={"X-API-Key": key})
+    service.post("/v1/changes/accept", {"kind": "new", "note": "x"}, key=service.robot)  # 403
+    logged = "\n".join(r.getMessage() for r in caplog.records)
+    for key in (made, service.robot, service.operator, service.admin):
+        secret = key.rsplit("_", 1)[1]
+        assert secret not in logged

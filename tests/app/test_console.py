@@ -35,7 +35,7 @@ class Live:
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory: pytest.TempPathFactory, small_dataset: Dataset) -> Iterator[Live]:
-    app = create_app(Settings(data_dir=tmp_path_factory.mktemp("console")))
+    app = create_app(Settings(data_dir=tmp_path_factory.mktemp("console"), pipeline_processes=0))
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]

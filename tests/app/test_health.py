@@ -7,7 +7,7 @@ from app.main import create_app
 
 
 def test_healthz_and_readyz_answer_on_embedded_sqlite(tmp_path: Path) -> None:
-    app = create_app(Settings(data_dir=tmp_path))
+    app = create_app(Settings(data_dir=tmp_path, pipeline_processes=0))
     with TestClient(app) as client:
         assert client.get("/healthz").json()["status"] == "ok"
         assert client.get("/readyz").json()["status"] == "ok"
@@ -16,7 +16,13 @@ def test_healthz_and_readyz_answer_on_embedded_sqlite(tmp_path: Path) -> None:
 
 
 def test_readyz_reports_unreachable_database(tmp_path: Path) -> None:
-    app = create_app(Settings(data_dir=tmp_path, database_url="postgresql+psycopg://nobody@127.0.0.1:1/none"))
+    app = create_app(
+        Settings(
+            data_dir=tmp_path,
+            database_url="postgresql+psycopg://nobody@127.0.0.1:1/none",
+            pipeline_processes=0,
+        )
+    )
     with TestClient(app) as client:
         res = client.get("/readyz")
     assert res.status_code == 503 and res.json()["status"] == "unavailable"

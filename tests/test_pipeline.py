@@ -1,0 +1,44 @@
+"""The scan pipeline in worker processes gives what it gives here, and outlives the death of a worker."""
+
+from __future__ import annotations
+
+import os
+import signal
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from poleimage.descriptor.encoder import Encoder
+from poleimage.pipeline import PipelinePool, ScanPipeline
+from poleimage.sim import Dataset
+
+
+@pytest.fixture(scope="module")
+def pool() -> Iterator[PipelinePool]:
+    p = PipelinePool(Encoder.load(), processes=2)
+    p.start()
+    yield p
+    p.close()
+
+
+def test_pool_gives_the_same_poles_images_and_descriptors(pool: PipelinePool, small_dataset: Dataset) -> None:
+    here = ScanPipeline(pool.encoder)
+    for i in (0, 7, 30):
+        pts = small_dataset.sessions[1].scan(i).points
+        a, b = here.process(pts), pool.process(pts)
+        assert a.poles == b.poles
+        assert np.array_equal(a.images, b.images)
+        np.testing.assert_array_equal(a.descriptors, b.descriptors)
+        assert set(b.seconds) == {"ground", "detect", "image", "encode"}
+
+
+def test_a_killed_worker_is_replaced_and_the_scan_runs(pool: PipelinePool, small_dataset: Dataset) -> None:
+    pts = small_dataset.sessions[0].scan(3).points
+    before = pool.process(pts)
+    executor = pool._executor()
+    for pid in list(executor._processes):
+        os.kill(pid, signal.SIGKILL)
+    after = pool.process(pts)
+    assert after.poles == before.poles
+    assert pool._executor() is not executor
