@@ -645,6 +645,40 @@ def bench_service(
         raise typer.Exit(1)
 
 
+@bench_app.command("map")
+def bench_map(
+    data: Annotated[Path, typer.Option("--data", help="a simulated data set with three sessions")],
+    poles: Annotated[
+        int, typer.Option(min=1000, help="poles in the map (the city and distractors)")
+    ] = 1_000_000,
+    queries: Annotated[int, typer.Option(min=1, help="scans of session 1 to identify")] = 200,
+    every: Annotated[
+        int, typer.Option(min=1, help="every k-th scan of sessions 0 and 2 for descriptors")
+    ] = 2,
+    hnsw_m: Annotated[int, typer.Option(min=4, help="HNSW graph degree")] = 48,
+    ef_search: Annotated[int, typer.Option(min=8, help="HNSW search effort")] = 512,
+    json_path: Annotated[Path | None, typer.Option("--json", help="write the figures as JSON")] = None,
+) -> None:
+    """Identification in a map of a million poles: with a pose prior (k-d tree region) and without (HNSW
+    descriptor search); time per scan, accuracy, recall of the approximate search, memory."""
+    from poleimage.evaluation.scale import bench_map_scale
+    from poleimage.matching.large import AnnConfig
+    from poleimage.sim import load_dataset
+
+    _writable_file(json_path, "--json")
+    with _errors():
+        res = bench_map_scale(
+            load_dataset(data),
+            poles,
+            queries,
+            every,
+            AnnConfig(m=hnsw_m, ef_search=ef_search),
+            progress=lambda m: console.print(m, highlight=False),
+        )
+    out.print_json(data=res)
+    _write_json(json_path, res)
+
+
 @app.command("show-images")
 def show_images(
     obs_path: Annotated[Path, typer.Option("--obs", help="observations file (from collect)")],
