@@ -679,6 +679,44 @@ def bench_map(
     _write_json(json_path, res)
 
 
+@bench_app.command("train")
+def bench_train(
+    data: Annotated[Path | None, typer.Option("--data", help="data set to track poles in")] = None,
+    obs_path: Annotated[Path | None, typer.Option("--obs", help="observations file (from collect)")] = None,
+    epochs: Annotated[int, typer.Option(min=1, help="epochs to time")] = 3,
+    threads: Annotated[int, typer.Option(min=1, help="torch threads")] = 2,
+    json_path: Annotated[Path | None, typer.Option("--json", help="write the figures as JSON")] = None,
+) -> None:
+    """Time the epochs of ``poleimage train`` (default settings) and report this process's peak memory."""
+    import resource
+    import statistics
+    import tempfile
+
+    from poleimage.training.trainer import TrainConfig
+    from poleimage.training.trainer import train as run_training
+
+    _writable_file(json_path, "--json")
+    with _errors():
+        obs = _observations(data, obs_path, 1)
+        rss_data = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+        with tempfile.TemporaryDirectory(prefix="poleimage-train-") as tmp, _progress("epochs") as update:
+            best = run_training(
+                obs, tmp, TrainConfig(epochs=epochs, threads=threads), progress=lambda d, t, _m: update(d, t)
+            )
+    seconds = [e["seconds"] for e in best["history"]]
+    res = {
+        "observations": len(obs),
+        "epochs": len(seconds),
+        "epoch_seconds": seconds,
+        "epoch_median_s": statistics.median(seconds),
+        "threads": threads,
+        "peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+        "peak_rss_before_training_bytes": rss_data,
+    }
+    out.print_json(data=res)
+    _write_json(json_path, res)
+
+
 @app.command("show-images")
 def show_images(
     obs_path: Annotated[Path, typer.Option("--obs", help="observations file (from collect)")],

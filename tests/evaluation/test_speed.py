@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from poleimage.evaluation.scale import bench_map_scale
 from poleimage.evaluation.speed import bench_pipeline
 from poleimage.sim import Dataset
 
@@ -22,3 +23,14 @@ def test_pipeline_bench_times_every_stage(small_dataset: Dataset) -> None:
     assert res["map_poles"] == len(surveyed)
     # the poles a scan detects are found in the map of surveyed poles from a 1 m / 2 deg prior
     assert 0.75 <= res["identified_share"] <= 1.0
+
+
+def test_map_scale_bench_fills_the_map_with_distractor_cities(small_dataset: Dataset) -> None:
+    res = bench_map_scale(small_dataset, poles=6000, queries=6, every=4)
+    assert res["map_poles"] == 6000
+    assert res["distractor_cities"] == -(-(6000 - res["real_city_poles"]) // res["real_city_poles"])
+    assert res["scans"] >= 5 and res["detections"] > 0
+    assert res["with_prior"]["identified_correctly"] >= 0.9
+    assert res["with_prior"]["median_ms"] > 0 and res["without_prior"]["median_ms"] > 0
+    assert 0.95 <= res["ann_recall_at_k"] <= 1.0
+    assert res["index_bytes"] > 6000 * 128 * 4
