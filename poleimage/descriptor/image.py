@@ -134,7 +134,15 @@ def local_point_sets(
     if not anchors or len(pts) == 0:
         return [np.zeros((0, 3)) for _ in anchors]
     size = cfg.radius_m
-    lo = pts[:, :2].min(axis=0).astype(np.float64)
+    # only the returns within the radius of the anchors' bounding box can count
+    ax = np.array([a.x for a in anchors], np.float64)
+    ay = np.array([a.y for a in anchors], np.float64)
+    lo = np.array([ax.min() - size, ay.min() - size])
+    x, y = pts[:, 0], pts[:, 1]
+    inside = np.flatnonzero((x >= lo[0]) & (x < ax.max() + size) & (y >= lo[1]) & (y < ay.max() + size))
+    pts = pts[inside]
+    if len(pts) == 0:
+        return [np.zeros((0, 3)) for _ in anchors]
     ij = ((pts[:, :2] - lo) / size).astype(np.int64)
     n_i, n_j = int(ij[:, 0].max()) + 1, int(ij[:, 1].max()) + 1
     key = ij[:, 0] * n_j + ij[:, 1]
