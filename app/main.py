@@ -19,6 +19,7 @@ import poleimage
 from app.admin.router import router as admin_router
 from app.changes.router import router as changes_router
 from app.console.auth import SignInRequiredError
+from app.console.router import error_page as console_error_page
 from app.console.router import router as console_router
 from app.core.db import make_engine, upgrade
 from app.core.errors import ServiceError, service_error_handler
@@ -104,7 +105,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         "Authenticate with `Authorization: Bearer <key>` (roles: robot, operator, admin).",
         lifespan=lifespan,
     )
-    app.add_exception_handler(ServiceError, service_error_handler)
+
+    @app.exception_handler(ServiceError)
+    async def _service_error(request: Request, exc: ServiceError) -> Response:
+        # the console's pages answer an HTML page; its pictures and the API answer JSON
+        path = request.url.path
+        if path.startswith("/console") and not path.startswith("/console/img/"):
+            return console_error_page(request, exc)
+        return await service_error_handler(request, exc)
 
     @app.exception_handler(SignInRequiredError)
     async def _sign_in(_request: Request, _exc: SignInRequiredError) -> RedirectResponse:

@@ -4,11 +4,12 @@ through the same accept and reject (one transaction, 409 when someone decided fi
 from __future__ import annotations
 
 from collections import Counter
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Annotated, Any
 from urllib.parse import quote
 
-from fastapi import APIRouter, Form, Request, Response
+from fastapi import APIRouter, Form, Query, Request, Response
 from fastapi.responses import HTMLResponse, RedirectResponse
 from fastapi.templating import Jinja2Templates
 from sqlalchemy import func, select
@@ -38,6 +39,8 @@ router = APIRouter(prefix="/console", include_in_schema=False)
 templates = Jinja2Templates(directory=str(Path(__file__).parent / "templates"))
 PNG_HEADERS = {"Cache-Control": "private, max-age=60"}
 STATUS_OF_KIND = {"changed": "pending", "new": "new", "removed": "removal"}
+MAX_BATCH = 500  # the queue page lists this many
+TIMELINE_PAGE = 100  # observations per page of a pole's timeline
 
 
 def _session(request: Request, state: ServiceState, db: Session) -> ConsoleSession:
@@ -172,15 +175,15 @@ def _queue(db: Session) -> list[int]:
 
 
 @router.get("/changes", response_class=HTMLResponse)
-def queue_page(request: Request, state: StateDep, db: SessionDep) -> Response:
+def queue_page(request: Request, state: StateDep, db: SessionDep, msg: str = "") -> Response:
     sess = _session(request, state, db)
     pending = db.scalars(
-        select(Change).where(Change.status == "pending").order_by(Change.id).limit(500)
+        select(Change).where(Change.status == "pending").order_by(Change.id).limit(MAX_BATCH)
     ).all()
     recent = db.scalars(
         select(Change).where(Change.status != "pending").order_by(Change.decided_at.desc()).limit(20)
     ).all()
-    return _page(request, "changes.html", sess, pending=pending, recent=recent)
+    return _page(request, "changes.html", sess, pending=pending, recent=recent, msg=msg)
 
 
 @router.get("/changes/{change_id}", response_class=HTMLResponse)
@@ -204,7 +207,12 @@ def review_page(
         if ch.observation_ids
         else (ev["drift_series"][-1]["observation_id"] if ev["drift_series"] else None)
     )
-    pictures = [p for p in PICTURES if p != "reference" or ch.reference_state_id is not None]
+    has_drift = any(p.get("drift") is not None for p in ev["drift_series"])
+    pictures = [
+        p
+        for p in PICTURES
+        if (p != "reference" or ch.reference_state_id is not None) and (p != "drift" or has_drift)
+    ]
     return _page(
         request,
         "review.html",
@@ -252,12 +260,80 @@ def decide(
     return RedirectResponse(target, status_code=303)
 
 
+@router.post("/changes/decide")
+def decide_many(
+    request: Request,
+    state: StateDep,
+    db: WriteSessionDep,
+    action: Annotated[str, Form()],
+    ids: Annotated[list[int] | None, Form()] = None,
+    csrf: Annotated[str, Form()] = "",
+    note: Annotated[str, Form(max_length=2000)] = "",
+) -> Response:
+    """The proposals ticked in the queue, accepted together (one map version) or rejected with one reason;
+    all or none: when one was decided meanwhile, nothing is and the queue says which."""
+    sess = _session(request, state, db)
+    if not same_origin(request) or not csrf_ok(state.console_secret, sess.cookie, csrf):
+        raise ForbiddenError("the form's CSRF token is missing or wrong: reload the page")
+    chosen = sorted(set(ids or []))
+    if not chosen:
+        return RedirectResponse("/console/changes?msg=" + quote("tick the proposals to decide"), 303)
+    if len(chosen) > MAX_BATCH:
+        return RedirectResponse("/console/changes?msg=" + quote(f"at most {MAX_BATCH} at once"), 303)
+    try:
+        if action == "accept":
+            accept(db, chosen, sess.principal, note, state.encoder)
+        elif action == "reject":
+            for cid in chosen:
+                reject(db, cid, sess.principal, note)
+        else:
+            raise ServiceError(f"unknown action {action!r}")
+        db.commit()
+    except ServiceError as e:
+        db.rollback()
+        return RedirectResponse(f"/console/changes?msg={quote(e.detail)}", status_code=303)
+    done = f"{len(chosen)} proposals {'accepted' if action == 'accept' else 'rejected'}"
+    return RedirectResponse(f"/console/changes?msg={quote(done)}", status_code=303)
+
+
 @router.get("/poles/{pole_id}", response_class=HTMLResponse)
-def pole_page(request: Request, state: StateDep, db: SessionDep, pole_id: IdPath) -> Response:
+def pole_page(
+    request: Request,
+    state: StateDep,
+    db: SessionDep,
+    pole_id: IdPath,
+    page: Annotated[int, Query(ge=0, le=100_000)] = 0,
+) -> Response:
+    """A pole's timeline, newest first: ``TIMELINE_PAGE`` observations a page, with the map versions,
+    proposals and decisions of the same span of time."""
     sess = _session(request, state, db)
     pole = db.get(Pole, pole_id)
     if pole is None:
         return _page(request, "missing.html", sess, what=f"pole {pole_id}")
+    obs = db.execute(
+        select(Observation, Scan)
+        .join(Scan, Scan.id == Observation.scan_id)
+        .where(Observation.pole_id == pole_id)
+        .order_by(Observation.id.desc())
+        .offset(page * TIMELINE_PAGE)
+        .limit(TIMELINE_PAGE + 1)
+    ).all()
+    older = len(obs) > TIMELINE_PAGE
+    obs = obs[:TIMELINE_PAGE]
+    newer_than = None  # the span this page covers: from its oldest observation (none: the beginning)
+    if older and obs:
+        newer_than = obs[-1][1].captured_at or obs[-1][1].received_at
+    until = None  # to the newest observation of the page before (none: now)
+    if page > 0:
+        prev = db.execute(
+            select(Scan)
+            .join(Observation, Observation.scan_id == Scan.id)
+            .where(Observation.pole_id == pole_id)
+            .order_by(Observation.id.desc())
+            .offset(page * TIMELINE_PAGE - 1)
+            .limit(1)
+        ).scalar()
+        until = None if prev is None else (prev.captured_at or prev.received_at)
     events: list[dict[str, Any]] = []
     for st in db.scalars(select(PoleState).where(PoleState.pole_id == pole_id)):
         v = db.get(MapVersion, st.version_from)
@@ -287,13 +363,6 @@ def pole_page(request: Request, state: StateDep, db: SessionDep, pole_id: IdPath
                     "link": f"/console/changes/{ch.id}",
                 }
             )
-    obs = db.execute(
-        select(Observation, Scan)
-        .join(Scan, Scan.id == Observation.scan_id)
-        .where(Observation.pole_id == pole_id)
-        .order_by(Observation.id.desc())
-        .limit(100)
-    ).all()
     for o, s in obs:
         drift = (
             ""
@@ -308,7 +377,15 @@ def pole_page(request: Request, state: StateDep, db: SessionDep, pole_id: IdPath
                 "exceeds": bool(o.exceeds),
             }
         )
-    events.sort(key=lambda e: (e["at"] is None, e["at"]))
+
+    def in_span(e: dict[str, Any]) -> bool:
+        if e["kind"] == "observation" or e["at"] is None:
+            return e["kind"] == "observation" or page == 0
+        at = _aware(e["at"])
+        return (newer_than is None or at >= _aware(newer_than)) and (until is None or at < _aware(until))
+
+    events = [e for e in events if in_span(e)]
+    events.sort(key=lambda e: (e["at"] is None, None if e["at"] is None else _aware(e["at"])))
     ref = current_state(db, pole_id)
     return _page(
         request,
@@ -317,7 +394,30 @@ def pole_page(request: Request, state: StateDep, db: SessionDep, pole_id: IdPath
         pole=pole,
         events=events[::-1],
         has_ref=ref is not None and ref.image is not None,
-        last_obs=obs[0][0].id if obs else None,
+        last_obs=obs[0][0].id if obs and page == 0 else None,
+        page=page,
+        older=older,
+    )
+
+
+def _aware(t: datetime) -> datetime:
+    """SQLite gives naive UTC datetimes back, PostgreSQL aware ones: compare them as aware."""
+    return t if t.tzinfo is not None else t.replace(tzinfo=UTC)
+
+
+def error_page(request: Request, exc: ServiceError) -> HTMLResponse:
+    """A console page for an error (the API answers JSON): what went wrong and the way back."""
+    titles = {403: "Not allowed", 404: "Not found", 409: "Already decided", 413: "Too large"}
+    return templates.TemplateResponse(
+        request,
+        "error.html",
+        {
+            "me": None,
+            "csrf": None,
+            "title": titles.get(exc.status_code, "Cannot do that"),
+            "detail": exc.detail,
+        },
+        status_code=exc.status_code,
     )
 
 

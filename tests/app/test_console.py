@@ -51,7 +51,7 @@ def live(tmp_path_factory: pytest.TempPathFactory, small_dataset: Dataset) -> It
         db.commit()
     url = f"http://127.0.0.1:{port}"
     with httpx.Client(base_url=url, timeout=60) as http:
-        for i in range(10):  # a stretch of map drive: a handful of proposed new poles
+        for i in range(16):  # a stretch of map drive: a handful of proposed new poles
             res = http.post(
                 "/v1/scans",
                 files={"file": ("s.bin", scan_bytes(small_dataset, 0, i))},
@@ -114,6 +114,8 @@ def test_operator_reviews_accepts_and_rejects(page: object, live: Live) -> None:
     pg.wait_for_load_state("networkidle")  # type: ignore[attr-defined]
     widths = _images_loaded(pg)
     assert len(widths) >= 3 and all(w > 0 for w in widths), widths
+    # a new pole has no reference: no drift plot, a line that says why
+    assert "no reference in the map yet" in pg.inner_text("#no-drift")  # type: ignore[attr-defined]
     pg.screenshot(path=str(ARTIFACTS / "review.png"), full_page=True)  # type: ignore[attr-defined]
 
     pg.fill("#note", "checked on the street view")  # type: ignore[attr-defined]
@@ -168,7 +170,8 @@ def test_a_decision_without_the_csrf_token_or_from_another_site_is_refused(live:
         ).json()["data"]
         cid = pending[0]["id"]
         forged = http.post(f"/console/changes/{cid}/decide", data={"action": "accept", "note": "x"})
-        assert forged.status_code == 403 and "CSRF" in forged.json()["detail"]
+        assert forged.status_code == 403 and "CSRF" in forged.text
+        assert forged.headers["content-type"].startswith("text/html")  # the console's own error page
         page = http.get(f"/console/changes/{cid}").text
         token = page.split('name="csrf" value="')[1].split('"')[0]
         elsewhere = http.post(
@@ -195,3 +198,70 @@ def test_a_forged_or_garbled_session_cookie_sends_to_sign_in(live: Live) -> None
             follow_redirects=False,
         )  # type: ignore[arg-type]
         assert res.status_code == 303 and res.headers["location"] == "/console/signin", cookie
+
+
+def _api(live: Live, path: str, **params: object) -> dict[str, object]:
+    res = httpx.get(f"{live.url}{path}", params=params, headers={"Authorization": f"Bearer {live.robot}"})
+    out: dict[str, object] = res.json()
+    return out
+
+
+def test_batch_review_rejects_and_accepts_the_ticked_ones(page: object, live: Live) -> None:
+    pg = page
+    _sign_in(pg, live, live.operator)
+    version = len(_api(live, "/v1/map/versions"))  # type: ignore[arg-type]
+    pending = [c["id"] for c in _api(live, "/v1/changes", status="pending")["data"]]  # type: ignore[index]
+    assert len(pending) >= 4, pending
+    pg.goto(f"{live.url}/console/changes")  # type: ignore[attr-defined]
+    pg.check(f"input.pick[value='{pending[0]}']")  # type: ignore[attr-defined]
+    pg.check(f"input.pick[value='{pending[1]}']")  # type: ignore[attr-defined]
+    assert pg.inner_text("#picked") == "2 ticked"  # type: ignore[attr-defined]
+    pg.click("#reject-selected")  # type: ignore[attr-defined]  # no reason: refused, nothing decided
+    assert "reason" in pg.inner_text(".msg")  # type: ignore[attr-defined]
+    assert _api(live, f"/v1/changes/{pending[0]}")["status"] == "pending"
+    pg.check(f"input.pick[value='{pending[0]}']")  # type: ignore[attr-defined]
+    pg.check(f"input.pick[value='{pending[1]}']")  # type: ignore[attr-defined]
+    pg.fill("#batch-note", "two halves of one tree")  # type: ignore[attr-defined]
+    pg.click("#reject-selected")  # type: ignore[attr-defined]
+    assert pg.inner_text(".msg") == "2 proposals rejected"  # type: ignore[attr-defined]
+    for cid in pending[:2]:
+        got = _api(live, f"/v1/changes/{cid}")
+        assert (got["status"], got["decision_note"]) == ("rejected", "two halves of one tree")
+    pg.check("#select-all")  # type: ignore[attr-defined]
+    ticked = pg.locator("input.pick:checked").count()  # type: ignore[attr-defined]
+    assert ticked == len(pending) - 2
+    pg.screenshot(path=str(ARTIFACTS / "queue_batch.png"), full_page=True)  # type: ignore[attr-defined]
+    pg.click("#accept-selected")  # type: ignore[attr-defined]
+    assert pg.inner_text(".msg") == f"{ticked} proposals accepted"  # type: ignore[attr-defined]
+    assert pg.locator("#queue-empty").count() == 1  # type: ignore[attr-defined]
+    versions = _api(live, "/v1/map/versions")
+    assert len(versions) == version + 1  # type: ignore[arg-type]  # the batch is one map version
+
+
+def test_pole_timeline_pages_and_error_pages(
+    page: object, live: Live, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import app.console.router as console
+
+    monkeypatch.setattr(console, "TIMELINE_PAGE", 3)
+    pg = page
+    _sign_in(pg, live, live.operator)
+    poles = _api(live, "/v1/poles", limit=1000)["data"]
+    pole = max(poles, key=lambda p: p["observation_count"])  # type: ignore[index]
+    assert pole["observation_count"] >= 4
+    pg.goto(f"{live.url}/console/poles/{pole['id']}")  # type: ignore[attr-defined]
+    first = pg.eval_on_selector_all("#timeline li.observation", "els => els.map(e => e.textContent)")  # type: ignore[attr-defined]
+    assert len(first) == 3
+    pg.click("#older")  # type: ignore[attr-defined]
+    assert pg.url.endswith("?page=1")  # type: ignore[attr-defined]
+    second = pg.eval_on_selector_all("#timeline li.observation", "els => els.map(e => e.textContent)")  # type: ignore[attr-defined]
+    assert 1 <= len(second) <= 3
+    assert pg.locator("#newer").count() == 1  # type: ignore[attr-defined]
+    pages = -(-int(pole["observation_count"]) // 3)
+    pg.goto(f"{live.url}/console/poles/{pole['id']}?page={pages - 1}")  # type: ignore[attr-defined]
+    assert pg.locator("#older").count() == 0  # type: ignore[attr-defined]
+    # errors are pages of the console, not JSON
+    res = pg.goto(f"{live.url}/console/changes/987654")  # type: ignore[attr-defined]
+    assert res.status == 404
+    assert pg.inner_text("#error-title") == "Not found"  # type: ignore[attr-defined]
+    pg.screenshot(path=str(ARTIFACTS / "error.png"), full_page=True)  # type: ignore[attr-defined]

@@ -1,4 +1,5 @@
-// The console's few behaviours: zoom and pan of the map, keyboard shortcuts on the review page.
+// The console's few behaviours: zoom and pan of the map, ticking in the queue, keyboard shortcuts on the
+// review page.
 (function () {
   const svg = document.getElementById("map");
   if (svg) {
@@ -26,6 +27,16 @@
       drag = [e.clientX, e.clientY]; set();
     });
   }
+  // the queue's batch form: tick all, and how many are ticked
+  const all = document.getElementById("select-all");
+  const picks = document.querySelectorAll("input.pick");
+  const count = () => {
+    const n = [...picks].filter((p) => p.checked).length;
+    const label = document.getElementById("picked");
+    if (label) label.textContent = `${n} ticked`;
+  };
+  if (all) all.addEventListener("change", () => { picks.forEach((p) => { p.checked = all.checked; }); count(); });
+  picks.forEach((p) => p.addEventListener("change", count));
   const nav = document.querySelector(".queue-nav");
   const form = document.getElementById("decide");
   document.addEventListener("keydown", (e) => {
