@@ -48,6 +48,7 @@ def bench_map_scale(
     queries: int = 200,
     every: int = 2,
     ann: AnnConfig | None = None,
+    ef_searches: tuple[int, ...] = (64, 128, 256),
     seed: int = 0,
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
@@ -105,16 +106,14 @@ def bench_map_scale(
     sess = ds.sessions[1]
     step = max(1, len(sess) // queries)
     cfg = MatchConfig()
-    rows_prior, rows_none = [], []
-    t_prior, t_none, recalls = [], [], []
-    pose_err: list[float] = []
+    scans = []
     for i in range(0, len(sess), step)[:queries]:
         res = pipe.process(sess.scan(i).points)
-        pose = sess.poses[i]
-        if len(res.poles) == 0:
-            continue
-        d, j = tree.query(_world(res, pose))
-        truth = np.where(d < 0.5, j, -1)  # rows of the real city are its first rows
+        if len(res.poles):
+            d, j = tree.query(_world(res, sess.poses[i]))
+            scans.append((res, sess.poses[i], np.where(d < 0.5, j, -1)))  # the real city's rows come first
+    rows_prior, t_prior = [], []
+    for res, pose, truth in scans:
         noisy = pose_from_xyyaw(
             pose[0, 3] + rng.normal(0, 1.0),
             pose[1, 3] + rng.normal(0, 1.0),
@@ -124,16 +123,24 @@ def bench_map_scale(
         t = time.perf_counter()
         with_prior = lm.identify_with_prior(res.xy, res.z, res.descriptors, noisy, 1.0, 2.0, cfg)
         t_prior.append(time.perf_counter() - t)
-        t = time.perf_counter()
-        without = lm.identify_without_prior(res.xy, res.z, res.descriptors, cfg)
-        t_none.append(time.perf_counter() - t)
         rows_prior.append((truth, with_prior.match))
-        rows_none.append((truth, without.match))
-        if without.pose is not None:
-            pose_err.append(float(np.hypot(*(without.pose[:2, 3] - pose[:2, 3]))))
-        approx = lm.neighbours(res.descriptors, cfg.top_k)
-        exact = lm.exact_neighbours(res.descriptors, cfg.top_k)
-        recalls += [len(set(a) & set(e)) / cfg.top_k for a, e in zip(approx, exact, strict=True)]
+    exact = [lm.exact_neighbours(res.descriptors, cfg.top_k) for res, _, _ in scans]
+    by_ef: dict[int, dict[str, Any]] = {}
+    for ef in sorted({*ef_searches, lm.ann_config.ef_search}):
+        lm.index.hnsw.efSearch = ef
+        rows_none, t_none, recalls = [], [], []
+        pose_err: list[float] = []
+        for (res, pose, truth), ex in zip(scans, exact, strict=True):
+            t = time.perf_counter()
+            found = lm.identify_without_prior(res.xy, res.z, res.descriptors, cfg)
+            t_none.append(time.perf_counter() - t)
+            rows_none.append((truth, found.match))
+            if found.pose is not None:
+                pose_err.append(float(np.hypot(*(found.pose[:2, 3] - pose[:2, 3]))))
+            approx = lm.neighbours(res.descriptors, cfg.top_k)
+            recalls += [len(set(a) & set(e)) / cfg.top_k for a, e in zip(approx, ex, strict=True)]
+        by_ef[ef] = {"t": np.array(t_none) * 1000, "rows": rows_none, "pose_err": pose_err, "recall": recalls}
+    lm.index.hnsw.efSearch = lm.ann_config.ef_search
 
     def score(pairs: list[tuple[Any, Any]]) -> dict[str, float]:
         truth = np.concatenate([t for t, _ in pairs])
@@ -146,13 +153,24 @@ def bench_map_scale(
             else 0.0,
         }
 
-    ms_p, ms_n = np.array(t_prior) * 1000, np.array(t_none) * 1000
+    def without(ef: int) -> dict[str, Any]:
+        r = by_ef[ef]
+        return {
+            "median_ms": float(np.median(r["t"])),
+            "p90_ms": float(np.percentile(r["t"], 90)),
+            **score(r["rows"]),
+            "scans_posed": len(r["pose_err"]),
+            "pose_error_median_m": float(np.median(r["pose_err"])) if r["pose_err"] else None,
+            "ann_recall_at_k": float(np.mean(r["recall"])),
+        }
+
+    ms_p = np.array(t_prior) * 1000
     return {
         "data": str(ds.root),
         "map_poles": len(big),
         "real_city_poles": len(city),
         "distractor_cities": len(cells),
-        "scans": len(t_prior),
+        "scans": len(scans),
         "detections": int(sum(len(t) for t, _ in rows_prior)),
         "build_s": build_s,
         "index_bytes": lm.nbytes(),
@@ -163,13 +181,7 @@ def bench_map_scale(
             "p90_ms": float(np.percentile(ms_p, 90)),
             **score(rows_prior),
         },
-        "without_prior": {
-            "median_ms": float(np.median(ms_n)),
-            "p90_ms": float(np.percentile(ms_n, 90)),
-            **score(rows_none),
-            "scans_posed": len(pose_err),
-            "pose_error_median_m": float(np.median(pose_err)) if pose_err else None,
-        },
-        "ann_recall_at_k": float(np.mean(recalls)),
+        "without_prior": without(lm.ann_config.ef_search),
+        "without_prior_by_ef_search": {str(ef): without(ef) for ef in sorted(by_ef)},
         "k": cfg.top_k,
     }

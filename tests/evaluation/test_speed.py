@@ -32,5 +32,6 @@ def test_map_scale_bench_fills_the_map_with_distractor_cities(small_dataset: Dat
     assert res["scans"] >= 5 and res["detections"] > 0
     assert res["with_prior"]["identified_correctly"] >= 0.9
     assert res["with_prior"]["median_ms"] > 0 and res["without_prior"]["median_ms"] > 0
-    assert 0.95 <= res["ann_recall_at_k"] <= 1.0
+    assert 0.95 <= res["without_prior"]["ann_recall_at_k"] <= 1.0
+    assert set(res["without_prior_by_ef_search"]) == {"64", "128", "256", "512"}
     assert res["index_bytes"] > 6000 * 128 * 4
