@@ -10,6 +10,8 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 
 from fastapi import FastAPI, Request, Response
+from fastapi.exception_handlers import request_validation_exception_handler
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, RedirectResponse
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy.exc import DataError, OperationalError
@@ -22,7 +24,7 @@ from app.console.auth import SignInRequiredError
 from app.console.router import error_page as console_error_page
 from app.console.router import router as console_router
 from app.core.db import make_engine, upgrade
-from app.core.errors import ServiceError, service_error_handler
+from app.core.errors import BadInputError, ServiceError, service_error_handler
 from app.core.models import EncoderVersion
 from app.core.settings import Settings, get_settings
 from app.core.state import ServiceState
@@ -30,7 +32,7 @@ from app.maps.router import router as maps_router
 from app.ops.router import router as ops_router
 from app.poles.router import router as poles_router
 from app.scans.router import router as scans_router
-from poleimage.pipeline import PipelinePool, PipelineUnavailableError
+from poleimage.pipeline import PipelinePool, PipelineUnavailableError, ScanCrashedError
 
 logger = logging.getLogger(__name__)
 
@@ -80,6 +82,12 @@ def _open(cfg: Settings) -> ServiceState:
     return state
 
 
+def _console_page(request: Request) -> bool:
+    """A console page (HTML errors); its pictures and the API answer JSON."""
+    path = request.url.path
+    return path.startswith("/console") and not path.startswith(("/console/img/", "/console/static/"))
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """Build the service. ``settings`` default to the ``POLEIMAGE_*`` environment."""
     cfg = settings or get_settings()
@@ -108,9 +116,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @app.exception_handler(ServiceError)
     async def _service_error(request: Request, exc: ServiceError) -> Response:
-        # the console's pages answer an HTML page; its pictures and the API answer JSON
-        path = request.url.path
-        if path.startswith("/console") and not path.startswith("/console/img/"):
+        if _console_page(request):
             return console_error_page(request, exc)
         return await service_error_handler(request, exc)
 
@@ -143,6 +149,19 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             status_code=503,
             headers={"Retry-After": "2"},
         )
+
+    @app.exception_handler(ScanCrashedError)
+    async def _scan_crashed(_request: Request, exc: ScanCrashedError) -> JSONResponse:
+        logger.error("%s", exc)
+        return JSONResponse({"detail": str(exc)}, status_code=422)
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(request: Request, exc: RequestValidationError) -> Response:
+        if _console_page(request):  # a console page: a page that says what was wrong
+            first = exc.errors()[0] if exc.errors() else {}
+            where = ".".join(str(p) for p in first.get("loc", ()))
+            return console_error_page(request, BadInputError(f"{where}: {first.get('msg', 'invalid')}"))
+        return await request_validation_exception_handler(request, exc)
 
     @app.exception_handler(OverflowError)
     async def _overflow(_request: Request, exc: OverflowError) -> JSONResponse:

@@ -942,8 +942,14 @@ def serve(
     workers: Annotated[int, typer.Option(help="worker processes")] = 1,
 ) -> None:
     """Run the map-maintenance web service (settings from POLEIMAGE_* environment variables)."""
+    import os
+
     import uvicorn
 
+    if workers > 1 and "POLEIMAGE_PIPELINE_PROCESSES" not in os.environ:
+        # each web worker runs its own pipeline processes: share the cores out rather than multiply them
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        os.environ["POLEIMAGE_PIPELINE_PROCESSES"] = str(max(1, cores // workers))
     # The service is a separate package; it is named by string so that this library never imports it.
     uvicorn.run("app.main:create_app", factory=True, host=host, port=port, workers=workers)
 

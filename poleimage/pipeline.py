@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
+import os
+import signal
 import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -99,13 +101,30 @@ def roll_to_world(images: npt.NDArray[np.uint8], yaw_rad: float) -> npt.NDArray[
 
 
 class PipelineUnavailableError(PoleImageError):
-    """The pipeline's worker processes could not run a scan (they died twice in a row, or never started)."""
+    """The pipeline's worker processes could not run a scan: they never started, or the pool is closed."""
+
+
+class ScanCrashedError(PoleImageError):
+    """A scan made the pipeline's worker process die twice (out of memory, a crash in native code): it is not
+    processed, and sending it again would not help."""
 
 
 _WORKER: ScanPipeline | None = None
 
 
-def _start_worker(model_path: str | None, config_json: str, torch_threads: int) -> None:
+def _start_worker(model_path: str | None, config_json: str, torch_threads: int, parent: int) -> None:
+    # Ctrl-C or SIGTERM to the whole process group is for the web worker: it closes the pool itself.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+    # a worker whose web worker was killed (SIGKILL, out of memory) would wait on its queue for ever; the
+    # parent's pid comes from the parent, since it may be gone before this line runs
+    def orphaned() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(0)
+
+    threading.Thread(target=orphaned, daemon=True, name="orphan-watch").start()
     import torch
 
     from poleimage.descriptor.encoder import Encoder
@@ -139,16 +158,16 @@ class PipelinePool:
         self.encoder = encoder  # the same checkpoint as the workers'; checked by ``start``
         self.config = config or PipelineConfig()
         self.processes = max(1, processes)
-        self._args = (
-            None if model_path is None else str(model_path),
-            self.config.model_dump_json(),
-            torch_threads,
-        )
+        path = None if model_path is None else str(model_path)
+        self._args = (path, self.config.model_dump_json(), torch_threads, os.getpid())
         self._pool: ProcessPoolExecutor | None = None
         self._lock = threading.Lock()
+        self._closed = False
 
     def _executor(self) -> ProcessPoolExecutor:
         with self._lock:
+            if self._closed:
+                raise PipelineUnavailableError("the scan pipeline is shut down")
             if self._pool is None:
                 self._pool = ProcessPoolExecutor(
                     self.processes,
@@ -188,5 +207,6 @@ class PipelinePool:
     def close(self) -> None:
         with self._lock:
             pool, self._pool = self._pool, None
+            self._closed = True
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)

@@ -33,6 +33,9 @@ from poleimage.io.kitti import read_poses
 
 logger = logging.getLogger(__name__)
 JOURNAL_NAME = ".poleimage-upload.jsonl"
+# answers after which no other scan would fare better: the key (401, 403), or the server asking to slow
+# down beyond the client's retries (408, 429)
+STOP_STATUS = {401, 403, 408, 429}
 SCAN_EXTENSIONS = set(SUFFIXES)
 
 
@@ -127,13 +130,15 @@ class Journal:
                 try:
                     row = json.loads(line)
                 except json.JSONDecodeError:
-                    # a line cut by a crash while it was written: only the last one can be
+                    # a line cut by a crash while it was written (ended by the next run)
                     logger.warning("%s line %d is incomplete; that frame will be sent again", path, k + 1)
                     continue
                 if row.get("robot") == robot and row.get("session") == session:
                     self.done.add(int(row["frame"]))
         try:
             self._fh = path.open("a", encoding="utf-8")
+            if path.stat().st_size and not path.read_bytes().endswith(b"\n"):
+                self._fh.write("\n")  # end the line a crash cut, so that the next record stands alone
         except OSError as e:
             raise UploadError(
                 f"journal {path}: cannot write ({e.strerror}); give another with --journal"
@@ -181,8 +186,9 @@ def upload_session(
 
     ``prior`` = (sigma_xy_m, sigma_yaw_deg) sends the folder's poses as pose priors with that uncertainty.
     A scan the service refuses (4xx) is reported and the others go on; when the server stays unreachable
-    after the client's retries, no more scans are sent (``aborted``) and a later call resumes. Setting
-    ``stop`` lets the scans in flight finish and sends no more.
+    after the client's retries, refuses the key (401, 403) or keeps asking to slow down (408, 429), no more
+    scans are sent (``aborted``) and a later call resumes. Setting ``stop`` lets the scans in flight finish
+    and sends no more; so does a first Ctrl-C (KeyboardInterrupt is raised once they are recorded).
     """
     root = Path(folder)
     session = session or root.resolve().name
@@ -206,43 +212,57 @@ def upload_session(
             idempotency_key=idempotency_key(robot, session, frame.number, content),
         )
 
+    stop = stop or threading.Event()
+    interrupted = False
+    pool = ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="upload")
+    pending: dict[Future[dict[str, Any]], Frame] = {}
+    queue: Iterator[Frame] = iter(todo)
     try:
-        with ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="upload") as pool:
-            pending: dict[Future[dict[str, Any]], Frame] = {}
-            queue: Iterator[Frame] = iter(todo)
-            while True:
-                while report.aborted is None and len(pending) < workers and not (stop and stop.is_set()):
-                    nxt = next(queue, None)
-                    if nxt is None:
-                        break
-                    pending[pool.submit(send, nxt)] = nxt
-                if not pending:
+        while True:
+            while report.aborted is None and len(pending) < workers and not stop.is_set():
+                nxt = next(queue, None)
+                if nxt is None:
                     break
+                pending[pool.submit(send, nxt)] = nxt
+            if not pending:
+                break
+            try:
                 finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in finished:
-                    frame = pending.pop(fut)
-                    try:
-                        res = fut.result()
-                    except ServiceError as e:
-                        if e.status == 0 or e.status >= 500:
-                            report.aborted = report.aborted or f"frame {frame.number}: {e}"
-                            logger.error("upload stopped at frame %d: %s", frame.number, e)
-                        else:
-                            report.failed[frame.number] = str(e)
-                            logger.warning("frame %d refused: %s", frame.number, e)
-                        continue
-                    except OSError as e:
-                        report.failed[frame.number] = f"{frame.path}: {e.strerror or e}"
-                        continue
-                    book.record(frame.number, int(res["id"]))
-                    report.sent += 1
-                    report.replayed += bool(res.get("replayed"))
-                    report.poles_detected += len(res["detections"])
-                    report.poles_identified += sum(d.get("pole_id") is not None for d in res["detections"])
-                    report.changes_proposed += len(res["changes_proposed"])
-                    done += 1
-                    if progress:
-                        progress(done, len(frames))
+            except KeyboardInterrupt:
+                if interrupted:  # a second Ctrl-C: leave now; what is in flight is replayed next time
+                    raise
+                # the first: send no more, but record what the server acknowledges of the scans in flight
+                interrupted = True
+                stop.set()
+                logger.warning("interrupted: waiting for the %d uploads in flight", len(pending))
+                continue
+            for fut in finished:
+                frame = pending.pop(fut)
+                try:
+                    res = fut.result()
+                except ServiceError as e:
+                    if e.status == 0 or e.status >= 500 or e.status in STOP_STATUS:
+                        report.aborted = report.aborted or f"frame {frame.number}: {e}"
+                        logger.error("upload stopped at frame %d: %s", frame.number, e)
+                    else:
+                        report.failed[frame.number] = str(e)
+                        logger.warning("frame %d refused: %s", frame.number, e)
+                    continue
+                except OSError as e:
+                    report.failed[frame.number] = f"{frame.path}: {e.strerror or e}"
+                    continue
+                book.record(frame.number, int(res["id"]))
+                report.sent += 1
+                report.replayed += bool(res.get("replayed"))
+                report.poles_detected += len(res["detections"])
+                report.poles_identified += sum(d.get("pole_id") is not None for d in res["detections"])
+                report.changes_proposed += len(res["changes_proposed"])
+                done += 1
+                if progress:
+                    progress(done, len(frames))
     finally:
+        pool.shutdown(wait=not interrupted or not pending, cancel_futures=True)
         book.close()
+    if interrupted:
+        raise KeyboardInterrupt
     return report

@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
+import sys
+import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -42,3 +46,39 @@ def test_a_killed_worker_is_replaced_and_the_scan_runs(pool: PipelinePool, small
     after = pool.process(pts)
     assert after.poles == before.poles
     assert pool._executor() is not executor
+
+
+def test_workers_leave_when_their_web_worker_is_killed(tmp_path: Path) -> None:
+    script = tmp_path / "owner.py"
+    script.write_text(
+        "import sys, time\n"
+        "from poleimage.descriptor.encoder import Encoder\n"
+        "from poleimage.pipeline import PipelinePool\n"
+        "if __name__ == '__main__':\n"
+        "    p = PipelinePool(Encoder.load(), processes=2)\n"
+        "    p.start()\n"
+        "    print(*p._executor()._processes, flush=True)\n"
+        "    time.sleep(120)\n"
+    )
+    owner = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    assert owner.stdout is not None
+    pids = [int(p) for p in owner.stdout.readline().split()]
+    assert len(pids) == 2
+    owner.kill()  # SIGKILL: no shutdown code runs in the owner
+    owner.wait()
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and any(_alive(p) for p in pids):
+        time.sleep(0.2)
+    assert not any(_alive(p) for p in pids)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie that nobody reaps is gone for our purpose
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except OSError:
+        return False

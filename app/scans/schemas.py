@@ -83,6 +83,8 @@ class ScanMetadata(BaseModel):
                 raise ValueError(
                     f"captured_at {self.captured_at.isoformat()} is not between 1970 and tomorrow"
                 )
+            # stored as UTC: SQLite keeps no offset, and the same instant must read back alike everywhere
+            self.captured_at = at
         return self
 
 

@@ -94,7 +94,8 @@ def crash_run(
                 session, frame = work.get(timeout=0.2)
             except queue.Empty:
                 continue
-            key = idempotency_key(f"robot{k}", session, frame, content[frame])
+            # the key belongs to the scan, whichever robot thread sends it again after a kill
+            key = idempotency_key("crash-robot", session, frame, content[frame])
             meta: dict[str, Any] = {"robot": "crash-robot", "session": session}
             pose = poses[frame]
             if pose is not None:
@@ -167,7 +168,7 @@ def _check(
             rows = db.execute(
                 text(
                     "SELECT s.id, s.idempotency_key, s.detections, "
-                    "(SELECT count(*) FROM observations o WHERE o.scan_id = s.id) "
+                    "(SELECT count(*) FROM observations o WHERE o.scan_id = s.id), s.session, s.file_name "
                     "FROM scans s WHERE s.session LIKE :tag"
                 ),
                 {"tag": f"{tag}-%"},
@@ -176,12 +177,14 @@ def _check(
         eng.dispose()
     report.scans_stored = len(rows)
     by_key: dict[str, list[tuple[int, int, int]]] = {}
-    for sid, key, det, obs in rows:
+    by_scan: dict[tuple[str, str], int] = {}  # one scan of one session stored twice, under any key
+    for sid, key, det, obs, session, file_name in rows:
         by_key.setdefault(key, []).append((sid, det, obs))
+        by_scan[(session, file_name)] = by_scan.get((session, file_name), 0) + 1
         if det != obs:
             report.half_stored += 1
             report.problems.append(f"scan {sid}: {det} detections but {obs} observations")
-    report.duplicates = sum(len(v) - 1 for v in by_key.values())
+    report.duplicates = sum(n - 1 for n in by_scan.values())
     if report.duplicates:
         report.problems.append(f"{report.duplicates} scans stored twice")
     for key, (sid, det) in acked.items():

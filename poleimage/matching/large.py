@@ -81,17 +81,26 @@ class LargeMap:
 
     def near(self, xy: F64, radius_m: float) -> I64:
         """Rows of the poles within ``radius_m`` of any of the points ``xy`` (K, 2), sorted."""
-        lists = self.tree.query_ball_point(np.atleast_2d(xy), r=radius_m)
+        pts = np.atleast_2d(np.asarray(xy, np.float64))
+        if len(pts) == 0 or len(self.poles) == 0:
+            return np.zeros(0, np.int64)
+        lists = self.tree.query_ball_point(pts, r=radius_m)
         rows = np.unique(np.concatenate([np.asarray(r, np.int64) for r in lists]))
         return rows.astype(np.int64)
 
     def neighbours(self, desc: F32, k: int) -> I64:
         """(N, k) rows of the map poles with the nearest descriptors (approximate), -1 where fewer exist."""
+        if len(self.described) == 0 or len(desc) == 0:
+            return np.full((len(desc), k), -1, np.int64)
         _, found = self.index.search(np.ascontiguousarray(desc, np.float32), k)
         return np.where(found >= 0, self.described[np.clip(found, 0, None)], -1).astype(np.int64)
 
     def exact_neighbours(self, desc: F32, k: int) -> I64:
-        """The same by brute force: what the approximate search is measured against."""
+        """The same by brute force: what the approximate search is measured against (at most as many as
+        there are described poles)."""
+        k = min(k, len(self.described))
+        if k == 0 or len(desc) == 0:
+            return np.zeros((len(desc), k), np.int64)
         sims = np.ascontiguousarray(desc, np.float32) @ self.poles.descriptors[self.described].T
         top = np.argpartition(-sims, k - 1, axis=1)[:, :k]
         order = np.take_along_axis(sims, top, axis=1).argsort(axis=1)[:, ::-1]
@@ -124,9 +133,12 @@ class LargeMap:
         cfg = config or MatchConfig()
         if len(det_xy) < cfg.min_inliers:
             return identify_without_prior(det_xy, det_z, desc, MapPoles.empty(desc.shape[1]), cfg)
-        top = self.neighbours(desc, cfg.top_k)
+        usable = ~np.isnan(desc).any(axis=1)
+        top = self.neighbours(desc[usable], cfg.top_k)
         cand = np.unique(top[top >= 0])
         rows = self.near(self.poles.xy[cand], self.reach_m + cfg.expect_m)
+        if len(rows) < 2:
+            return identify_without_prior(det_xy, det_z, desc, MapPoles.empty(desc.shape[1]), cfg)
         found = identify_without_prior(det_xy, det_z, desc, self.subset(rows), cfg, self._empty_pairs)
         return _whole(found, rows)
 

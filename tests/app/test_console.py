@@ -264,4 +264,6 @@ def test_pole_timeline_pages_and_error_pages(
     res = pg.goto(f"{live.url}/console/changes/987654")  # type: ignore[attr-defined]
     assert res.status == 404
     assert pg.inner_text("#error-title") == "Not found"  # type: ignore[attr-defined]
+    res = pg.goto(f"{live.url}/console/poles/{pole['id']}?page=-1")  # type: ignore[attr-defined]
+    assert res.status == 422 and "page" in pg.inner_text("#error-detail")  # type: ignore[attr-defined]
     pg.screenshot(path=str(ARTIFACTS / "error.png"), full_page=True)  # type: ignore[attr-defined]

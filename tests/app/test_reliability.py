@@ -64,6 +64,8 @@ def test_upload_resumes_without_sending_twice(server: LocalServer, session_folde
     (session_folder / JOURNAL_NAME).write_text("\n".join(journal[:5]) + '\n{"robot": "r1", "sess')
     resumed = upload_session(robot, session_folder, "r1", prior=(0.5, 2.0))
     assert (resumed.sent, resumed.skipped, resumed.replayed) == (FRAMES - 5, 5, FRAMES - 5)
+    # the cut line was ended before the new records: none of them was glued to it and lost
+    assert upload_session(robot, session_folder, "r1", prior=(0.5, 2.0)).skipped == FRAMES
     scans = _scans(server)
     assert len(scans) == FRAMES
     assert {s["session"] for s in scans} == {"drive"}
@@ -94,6 +96,13 @@ def test_upload_stops_when_the_server_is_gone(session_folder: Path, tmp_path: Pa
     assert report.aborted is not None and "ConnectError" in report.aborted
     assert report.sent == 0 and not report.complete
     assert (tmp_path / "j.jsonl").read_text() == ""
+
+
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+def test_upload_stops_at_a_key_the_server_refuses(server: LocalServer, session_folder: Path) -> None:
+    report = upload_session(Client(server.url, "pik_00000000_wrong"), session_folder, "r4", workers=2)
+    assert report.aborted is not None and "401" in report.aborted
+    assert report.sent == 0 and not report.failed  # not one refusal per frame: the key is wrong for all
 
 
 def test_upload_refuses_a_folder_without_scans(tmp_path: Path) -> None:

@@ -67,3 +67,26 @@ def test_approximate_neighbours_agree_with_the_exact_ones(big: LargeMap) -> None
     recall = np.mean([len(set(a) & set(e)) / 25 for a, e in zip(approx, exact, strict=True)])
     assert recall >= 0.95
     assert big.nbytes() > big.poles.descriptors.nbytes
+
+
+def test_a_map_without_descriptors_or_queries_without_them_find_nothing_by_descriptor() -> None:
+    rng = np.random.default_rng(4)
+    xy = rng.uniform(0, 500, (300, 2))
+    bare = LargeMap(
+        MapPoles(np.arange(300, dtype=np.int64), xy, np.zeros(300), np.full((300, 128), np.nan, np.float32))
+    )
+    desc = rng.normal(size=(5, 128)).astype(np.float32)
+    assert (bare.neighbours(desc, 25) == -1).all()
+    assert bare.exact_neighbours(desc, 25).shape == (5, 0)
+    found = bare.identify_without_prior(
+        xy[:5] - xy[0], np.zeros(5), desc / np.linalg.norm(desc, axis=1)[:, None]
+    )
+    assert found.pose is None and (found.match == -1).all()
+    assert len(bare.near(np.zeros((0, 2)), 10.0)) == 0
+
+
+def test_queries_without_usable_descriptors_claim_no_place(big: LargeMap) -> None:
+    _pose, _rows, xy, z, desc = _scan(big, 1500.0, 1200.0, 0.7, 1)
+    desc[:] = np.nan
+    found = big.identify_without_prior(xy, z, desc)
+    assert found.pose is None and (found.match == -1).all()
