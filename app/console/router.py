@@ -245,19 +245,31 @@ def decide(
     if not same_origin(request) or not csrf_ok(state.console_secret, sess.cookie, csrf):
         raise ForbiddenError("the form's CSRF token is missing or wrong: reload the page")
     nxt = [i for i in _queue(db) if i > change_id]
+    failed = _decide(db, state, sess, [change_id], action, note)
+    if failed is not None:
+        return RedirectResponse(f"/console/changes/{change_id}?msg={quote(failed)}", status_code=303)
+    target = f"/console/changes/{nxt[0]}" if nxt else "/console/changes"
+    return RedirectResponse(target, status_code=303)
+
+
+def _decide(
+    db: Session, state: ServiceState, sess: ConsoleSession, ids: list[int], action: str, note: str
+) -> str | None:
+    """Accept (one map version) or reject ``ids`` in one transaction; None, or what went wrong (nothing
+    decided then)."""
     try:
         if action == "accept":
-            accept(db, [change_id], sess.principal, note, state.encoder)
+            accept(db, ids, sess.principal, note, state.encoder)
         elif action == "reject":
-            reject(db, change_id, sess.principal, note)
+            for cid in ids:
+                reject(db, cid, sess.principal, note)
         else:
             raise ServiceError(f"unknown action {action!r}")
         db.commit()
     except ServiceError as e:
         db.rollback()
-        return RedirectResponse(f"/console/changes/{change_id}?msg={quote(e.detail)}", status_code=303)
-    target = f"/console/changes/{nxt[0]}" if nxt else "/console/changes"
-    return RedirectResponse(target, status_code=303)
+        return e.detail
+    return None
 
 
 @router.post("/changes/decide")
@@ -280,18 +292,9 @@ def decide_many(
         return RedirectResponse("/console/changes?msg=" + quote("tick the proposals to decide"), 303)
     if len(chosen) > MAX_BATCH:
         return RedirectResponse("/console/changes?msg=" + quote(f"at most {MAX_BATCH} at once"), 303)
-    try:
-        if action == "accept":
-            accept(db, chosen, sess.principal, note, state.encoder)
-        elif action == "reject":
-            for cid in chosen:
-                reject(db, cid, sess.principal, note)
-        else:
-            raise ServiceError(f"unknown action {action!r}")
-        db.commit()
-    except ServiceError as e:
-        db.rollback()
-        return RedirectResponse(f"/console/changes?msg={quote(e.detail)}", status_code=303)
+    failed = _decide(db, state, sess, chosen, action, note)
+    if failed is not None:
+        return RedirectResponse(f"/console/changes?msg={quote(failed)}", status_code=303)
     done = f"{len(chosen)} proposals {'accepted' if action == 'accept' else 'rejected'}"
     return RedirectResponse(f"/console/changes?msg={quote(done)}", status_code=303)
 
