@@ -13,10 +13,19 @@ from app.core.models import ApiKey
 from tests.app.conftest import Service
 
 
+def _altered(key: str) -> str:
+    """The key with its last character changed (to another one, whatever it was)."""
+    return key[:-1] + ("y" if key.endswith("x") else "x")
+
+
 def test_no_key_or_a_wrong_key_answers_401(service: Service) -> None:
     res = service.client.get("/v1/poles")
     assert res.status_code == 401 and res.json()["detail"] == MISSING_KEY
-    for bad in ("nonsense", "pik_00000000_guess", service.robot[:-1] + "x"):
+    for bad in (
+        "nonsense",
+        "pik_00000000_guess",
+        service.robot[:-1] + ("y" if service.robot.endswith("x") else "x"),
+    ):
         res = service.client.get("/v1/poles", headers={"Authorization": f"Bearer {bad}"})
         assert res.status_code == 401 and res.json()["detail"] == INVALID_KEY
     assert service.client.get("/v1/poles", headers={"X-API-Key": service.robot}).status_code == 200
@@ -60,7 +69,12 @@ def test_keys_are_stored_only_as_hashes(service: Service) -> None:
 def test_keys_are_never_logged(service: Service, caplog: pytest.LogCaptureFixture) -> None:
     caplog.set_level(logging.DEBUG)
     made = service.post("/v1/keys", {"name": "robot-9", "role": "robot"}, key=service.admin).json()["key"]
-    for key in (made, service.robot, service.robot[:-1] + "x", "pik_deadbeef_nonsense"):
+    for key in (
+        made,
+        service.robot,
+        service.robot[:-1] + ("y" if service.robot.endswith("x") else "x"),
+        "pik_deadbeef_nonsense",
+    ):
         service.get("/v1/poles", key=key)
         service.client.get("/v1/poles", headers={"X-API-Key": key})
     service.post("/v1/changes/accept", {"kind": "new", "note": "x"}, key=service.robot)  # 403
