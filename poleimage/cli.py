@@ -860,7 +860,6 @@ def upload(
     """Upload a session folder: several scans in flight, retries with backoff, one Idempotency-Key per scan;
     run it again after an interruption and it sends only what was not acknowledged."""
     import dataclasses
-    import threading
 
     from poleimage.client import Client
     from poleimage.upload import upload_session
@@ -868,7 +867,6 @@ def upload(
     if not key:
         _fail("a robot key is needed: --key or POLEIMAGE_KEY")
     _writable_file(json_out, "--json")
-    stop = threading.Event()
     prior = None if prior_sigma_m is None else (prior_sigma_m, prior_sigma_deg)
     when = None if start is None else (start if start.tzinfo else start.replace(tzinfo=UTC))
     try:
@@ -883,7 +881,6 @@ def upload(
                 workers=workers,
                 journal=journal,
                 progress=tick,
-                stop=stop,
             )
     except KeyboardInterrupt:
         _fail("interrupted; run the same command again to send the rest")
@@ -948,8 +945,9 @@ def serve(
 
     if workers > 1 and "POLEIMAGE_PIPELINE_PROCESSES" not in os.environ:
         # each web worker runs its own pipeline processes: share the cores out rather than multiply them
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-        os.environ["POLEIMAGE_PIPELINE_PROCESSES"] = str(max(1, cores // workers))
+        from poleimage.pipeline import usable_cores
+
+        os.environ["POLEIMAGE_PIPELINE_PROCESSES"] = str(max(1, usable_cores() // workers))
     # The service is a separate package; it is named by string so that this library never imports it.
     uvicorn.run("app.main:create_app", factory=True, host=host, port=port, workers=workers)
 

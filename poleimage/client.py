@@ -100,14 +100,18 @@ class Client:
         p = Path(path)
         return self.upload_scan(p.read_bytes(), p.name, metadata, idempotency_key)
 
-    def changes(self, **params: Any) -> list[dict[str, Any]]:
-        """Every change matching the filters (status, kind, pole_id), all pages."""
+    def every(self, path: str, **params: Any) -> list[dict[str, Any]]:
+        """Every row of a paged list (``/v1/changes``, ``/v1/scans``, ``/v1/poles``, ...), all pages."""
         out: list[dict[str, Any]] = []
         while True:
-            page = self.get("/v1/changes", limit=1000, offset=len(out), **params)
+            page = self.get(path, limit=1000, offset=len(out), **params)
             out += page["data"]
             if len(out) >= page["count"] or not page["data"]:
                 return out
+
+    def changes(self, **params: Any) -> list[dict[str, Any]]:
+        """Every change matching the filters (status, kind, pole_id), all pages."""
+        return self.every("/v1/changes", **params)
 
     def accept(self, change_id: int, note: str = "") -> dict[str, Any]:
         out: dict[str, Any] = self.post(f"/v1/changes/{change_id}/accept", {"note": note})

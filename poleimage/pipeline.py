@@ -5,6 +5,7 @@ benchmarks use this one pipeline; identification and change detection come after
 from __future__ import annotations
 
 import logging
+import math
 import multiprocessing
 import os
 import signal
@@ -98,6 +99,18 @@ def roll_to_world(images: npt.NDArray[np.uint8], yaw_rad: float) -> npt.NDArray[
     cols = images.shape[-1]
     shift = round(float(np.degrees(yaw_rad)) * cols / 360.0) % cols
     return np.roll(images, shift, axis=-1)
+
+
+def usable_cores() -> int:
+    """The cores this process may use: its CPU affinity, capped by a container's CPU quota (cgroup v2)."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    try:
+        quota, period = Path("/sys/fs/cgroup/cpu.max").read_text().split()[:2]
+        if quota != "max":
+            cores = min(cores, max(1, math.ceil(int(quota) / int(period))))
+    except (OSError, ValueError):
+        pass
+    return cores
 
 
 class PipelineUnavailableError(PoleImageError):

@@ -125,8 +125,9 @@ class Journal:
         self.path, self.robot, self.session = path, robot, session
         self.done: set[int] = set()
         self._lock = threading.Lock()
-        if path.exists():
-            for k, line in enumerate(path.read_text().splitlines()):
+        text = path.read_text() if path.exists() else ""
+        if text:
+            for k, line in enumerate(text.splitlines()):
                 try:
                     row = json.loads(line)
                 except json.JSONDecodeError:
@@ -137,7 +138,7 @@ class Journal:
                     self.done.add(int(row["frame"]))
         try:
             self._fh = path.open("a", encoding="utf-8")
-            if path.stat().st_size and not path.read_bytes().endswith(b"\n"):
+            if text and not text.endswith("\n"):
                 self._fh.write("\n")  # end the line a crash cut, so that the next record stands alone
         except OSError as e:
             raise UploadError(

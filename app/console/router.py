@@ -47,6 +47,14 @@ def _session(request: Request, state: ServiceState, db: Session) -> ConsoleSessi
     return session_of(request, db, state.console_secret)
 
 
+def _form_session(request: Request, state: ServiceState, db: Session, csrf: str) -> ConsoleSession:
+    """The session of a decision form: from the console's own page (same origin, the session's CSRF token)."""
+    sess = _session(request, state, db)
+    if not same_origin(request) or not csrf_ok(state.console_secret, sess.cookie, csrf):
+        raise ForbiddenError("the form's CSRF token is missing or wrong: reload the page")
+    return sess
+
+
 def _page(request: Request, name: str, sess: ConsoleSession | None, **ctx: Any) -> HTMLResponse:
     return templates.TemplateResponse(
         request,
@@ -241,9 +249,7 @@ def decide(
     csrf: Annotated[str, Form()] = "",
     note: Annotated[str, Form(max_length=2000)] = "",
 ) -> Response:
-    sess = _session(request, state, db)
-    if not same_origin(request) or not csrf_ok(state.console_secret, sess.cookie, csrf):
-        raise ForbiddenError("the form's CSRF token is missing or wrong: reload the page")
+    sess = _form_session(request, state, db, csrf)
     nxt = [i for i in _queue(db) if i > change_id]
     failed = _decide(db, state, sess, [change_id], action, note)
     if failed is not None:
@@ -284,9 +290,7 @@ def decide_many(
 ) -> Response:
     """The proposals ticked in the queue, accepted together (one map version) or rejected with one reason;
     all or none: when one was decided meanwhile, nothing is and the queue says which."""
-    sess = _session(request, state, db)
-    if not same_origin(request) or not csrf_ok(state.console_secret, sess.cookie, csrf):
-        raise ForbiddenError("the form's CSRF token is missing or wrong: reload the page")
+    sess = _form_session(request, state, db, csrf)
     chosen = sorted(set(ids or []))
     if not chosen:
         return RedirectResponse("/console/changes?msg=" + quote("tick the proposals to decide"), 303)

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import math
-import os
 from functools import lru_cache
 from pathlib import Path
 
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from poleimage.pipeline import usable_cores
 
 
 class Settings(BaseSettings):
@@ -56,18 +56,6 @@ class Settings(BaseSettings):
         if self.database_url:
             return self.database_url
         return f"sqlite:///{(self.data_dir / 'poleimage.db').resolve()}"
-
-
-def usable_cores() -> int:
-    """The cores this process may use: its CPU affinity, capped by a container's CPU quota (cgroup v2)."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    try:
-        quota, period = Path("/sys/fs/cgroup/cpu.max").read_text().split()[:2]
-        if quota != "max":
-            cores = min(cores, max(1, math.ceil(int(quota) / int(period))))
-    except (OSError, ValueError):
-        pass
-    return cores
 
 
 @lru_cache

@@ -24,6 +24,7 @@ from typing import Any
 from sqlalchemy import create_engine, text
 
 from poleimage.client import Client, ServiceError
+from poleimage.evaluation.priors import EXACT
 from poleimage.evaluation.server import LocalServer
 from poleimage.upload import idempotency_key, session_frames
 
@@ -99,7 +100,7 @@ def crash_run(
             meta: dict[str, Any] = {"robot": "crash-robot", "session": session}
             pose = poses[frame]
             if pose is not None:
-                meta["pose_prior"] = {"matrix": pose.tolist(), "sigma_xy_m": 0.05, "sigma_yaw_deg": 0.2}
+                meta["pose_prior"] = {"matrix": pose.tolist(), **EXACT}
             try:
                 res = client.upload_scan(content[frame], f"{frame:06d}.bin", meta, idempotency_key=key)
             except ServiceError as e:

@@ -10,7 +10,6 @@ latency percentiles, answers by status; afterwards every acknowledged scan is lo
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
 import uuid
@@ -22,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from poleimage.client import Client, ServiceError
-from poleimage.matching import yaw_of
+from poleimage.evaluation.priors import EXACT, prior_json
 from poleimage.sim.dataset import Dataset
 
 logger = logging.getLogger(__name__)
@@ -59,17 +58,6 @@ class LoadReport:
         }
 
 
-def _prior(pose: Any, rng: np.random.Generator, sigma: tuple[float, float]) -> dict[str, Any]:
-    return {
-        "x": float(pose[0, 3] + rng.normal(0, sigma[0])),
-        "y": float(pose[1, 3] + rng.normal(0, sigma[0])),
-        "z": float(pose[2, 3]),
-        "yaw_deg": math.degrees(yaw_of(pose)) + float(rng.normal(0, sigma[1])),
-        "sigma_xy_m": sigma[0],
-        "sigma_yaw_deg": sigma[1],
-    }
-
-
 def build_map(robot: Client, operator: Client, ds: Dataset, every: int = 1) -> int:
     """Upload session 0 with exact priors and accept every new pole; returns the poles of the map."""
     sess = ds.sessions[0]
@@ -78,7 +66,7 @@ def build_map(robot: Client, operator: Client, ds: Dataset, every: int = 1) -> i
         meta = {
             "robot": "map-robot",
             "session": f"map-{tag}",
-            "pose_prior": {"matrix": sess.poses[i].tolist(), "sigma_xy_m": 0.05, "sigma_yaw_deg": 0.2},
+            "pose_prior": {"matrix": sess.poses[i].tolist(), **EXACT},
         }
         robot.upload_file(sess.scan_path(i), meta, idempotency_key=f"map-{tag}-{i}")
     operator.accept_all("new", note="first map (load benchmark)")
@@ -120,7 +108,7 @@ def bench_service(
             meta: dict[str, Any] = {
                 "robot": f"load-{k}",
                 "session": f"{tag}-{k}-{n // len(jobs)}",
-                "pose_prior": _prior(sess.poses[i], rng, prior),
+                "pose_prior": prior_json(sess.poses[i], prior[0], prior[1], rng),
             }
             t0 = time.perf_counter()
             try:
@@ -167,17 +155,6 @@ def bench_service(
     report.seconds = time.monotonic() - start
     report.uploads = len(acked)
     # nothing acknowledged is lost: every scan id the robots were given is there
-    stored = _stored_ids(setup, tag)
+    stored = {int(s["id"]) for s in setup.every("/v1/scans") if str(s["session"]).startswith(tag)}
     report.lost = len(set(acked) - stored)
     return report.summary()
-
-
-def _stored_ids(client: Client, tag: str) -> set[int]:
-    ids: set[int] = set()
-    offset = 0
-    while True:
-        page = client.get("/v1/scans", limit=1000, offset=offset)
-        ids |= {int(s["id"]) for s in page["data"] if str(s["session"]).startswith(tag)}
-        offset += len(page["data"])
-        if not page["data"] or offset >= page["count"]:
-            return ids

@@ -21,7 +21,9 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from poleimage.matching import MapPoles, MatchConfig, pose_from_xyyaw, yaw_of
+from poleimage.evaluation.priors import noisy_pose
+from poleimage.evaluation.speed import descriptors_of_nearest, world_xy
+from poleimage.matching import MapPoles, MatchConfig
 from poleimage.matching.large import AnnConfig, LargeMap
 from poleimage.sim.dataset import Dataset
 
@@ -36,10 +38,6 @@ def _rss_bytes() -> int:
 def _detections(ds: Dataset, session: int, every: int, pipe: Any) -> list[tuple[Any, Any]]:
     sess = ds.sessions[session]
     return [(pipe.process(sess.scan(i).points), sess.poses[i]) for i in range(0, len(sess), every)]
-
-
-def _world(res: Any, pose: Any) -> Any:
-    return res.xy @ pose[:2, :2].T + pose[:2, 3]
 
 
 def bench_map_scale(
@@ -69,14 +67,8 @@ def bench_map_scale(
     gt = ds.sessions[0].poles
     city = np.array([(p.x, p.y) for p in gt])
     city_z = np.array([p.z for p in gt])
-    desc = np.full((len(gt), pool.shape[1]), np.nan, np.float32)
-    best = np.full(len(gt), np.inf)
+    desc = descriptors_of_nearest(city, map_runs, pool.shape[1])
     tree = cKDTree(city)
-    for res, pose in map_runs:
-        if len(res.poles):
-            d, j = tree.query(_world(res, pose))
-            for k in np.flatnonzero(d < np.minimum(0.5, best[j])):
-                best[j[k]], desc[j[k]] = d[k], res.descriptors[k]
     # distractor cities on a grid around the real one, each turned about its centre
     centre = city.mean(axis=0)
     extent = float(np.ptp(city, axis=0).max()) + 200.0
@@ -110,16 +102,11 @@ def bench_map_scale(
     for i in range(0, len(sess), step)[:queries]:
         res = pipe.process(sess.scan(i).points)
         if len(res.poles):
-            d, j = tree.query(_world(res, sess.poses[i]))
+            d, j = tree.query(world_xy(res, sess.poses[i]))
             scans.append((res, sess.poses[i], np.where(d < 0.5, j, -1)))  # the real city's rows come first
     rows_prior, t_prior = [], []
     for res, pose, truth in scans:
-        noisy = pose_from_xyyaw(
-            pose[0, 3] + rng.normal(0, 1.0),
-            pose[1, 3] + rng.normal(0, 1.0),
-            pose[2, 3],
-            yaw_of(pose) + np.radians(rng.normal(0, 2.0)),
-        )
+        noisy = noisy_pose(pose, 1.0, 2.0, rng)
         t = time.perf_counter()
         with_prior = lm.identify_with_prior(res.xy, res.z, res.descriptors, noisy, 1.0, 2.0, cfg)
         t_prior.append(time.perf_counter() - t)

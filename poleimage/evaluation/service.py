@@ -21,11 +21,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 from scipy.spatial import cKDTree
 
 from poleimage.client import Client
 from poleimage.errors import PoleImageError
+from poleimage.evaluation.priors import prior_json
 from poleimage.evaluation.server import ROLES, LocalServer
 from poleimage.matching import yaw_of
 from poleimage.sim.dataset import Dataset
@@ -40,21 +40,6 @@ class Keys:
     robot: Client
     operator: Client
     admin: Client
-
-
-def _prior(
-    pose: npt.NDArray[np.float64], sigma_xy: float, sigma_yaw: float, rng: np.random.Generator
-) -> dict[str, Any]:
-    if sigma_xy == 0 and sigma_yaw == 0:
-        return {"matrix": pose.tolist(), "sigma_xy_m": 0.05, "sigma_yaw_deg": 0.2}
-    return {
-        "x": float(pose[0, 3] + rng.normal(0, sigma_xy)),
-        "y": float(pose[1, 3] + rng.normal(0, sigma_xy)),
-        "z": float(pose[2, 3]),
-        "yaw_deg": math.degrees(yaw_of(pose)) + float(rng.normal(0, sigma_yaw)),
-        "sigma_xy_m": sigma_xy,
-        "sigma_yaw_deg": sigma_yaw,
-    }
 
 
 def _upload_session(
@@ -72,7 +57,7 @@ def _upload_session(
     for n, i in enumerate(idx):
         meta: dict[str, Any] = {"robot": "eval-robot", "session": sess.name}
         if prior is not None:
-            meta["pose_prior"] = _prior(sess.poses[i], prior[0], prior[1], rng)
+            meta["pose_prior"] = prior_json(sess.poses[i], prior[0], prior[1], rng)
         res = keys.robot.upload_file(sess.scan_path(i), meta, idempotency_key=f"{sess.name}-{i:06d}")
         out.append((i, res))
         if progress:

@@ -147,8 +147,9 @@ def bench_pipeline(
     import torch
 
     from poleimage.descriptor.encoder import Encoder
+    from poleimage.evaluation.priors import noisy_pose
     from poleimage.io.formats import read_scan_bytes
-    from poleimage.matching import identify_with_prior, pose_from_xyyaw, yaw_of
+    from poleimage.matching import identify_with_prior
     from poleimage.pipeline import ScanPipeline
 
     torch.set_num_threads(1)
@@ -180,12 +181,7 @@ def bench_pipeline(
     stages["identify"] = []
     identified, detected = 0, 0
     for k, (res, pose) in enumerate(results):
-        noisy = pose_from_xyyaw(
-            pose[0, 3] + rng.normal(0, prior[0]),
-            pose[1, 3] + rng.normal(0, prior[0]),
-            pose[2, 3],
-            yaw_of(pose) + np.radians(rng.normal(0, prior[1])),
-        )
+        noisy = noisy_pose(pose, prior[0], prior[1], rng)
         t0 = time.perf_counter()
         ident = identify_with_prior(res.xy, res.z, res.descriptors, poles, noisy, prior[0], prior[1])
         stages["identify"].append(time.perf_counter() - t0)
@@ -215,8 +211,6 @@ def bench_pipeline(
 def _surveyed_map(ds: Dataset, results: list[tuple[Any, Any]], dim: int) -> Any:
     """The data set's surveyed poles (all sessions) as a map; each takes the descriptor of the nearest
     detection within 0.5 m (NaN where none came that close)."""
-    from scipy.spatial import cKDTree
-
     from poleimage.matching import MapPoles
 
     seen: dict[tuple[float, float], float] = {}
@@ -225,15 +219,28 @@ def _surveyed_map(ds: Dataset, results: list[tuple[Any, Any]], dim: int) -> Any:
             seen[(round(p.x, 2), round(p.y, 2))] = p.z if np.isfinite(p.z) else 0.0
     xy = np.array(list(seen), np.float64).reshape(-1, 2)
     z = np.array(list(seen.values()), np.float64)
+    desc = descriptors_of_nearest(xy, results, dim)
+    return MapPoles(np.arange(len(xy), dtype=np.int64), xy, z, desc)
+
+
+def world_xy(res: Any, pose: Any) -> Any:
+    """The detections of a ``ScanPoles`` in the world frame of ``pose``: (P, 2)."""
+    return res.xy @ pose[:2, :2].T + pose[:2, 3]
+
+
+def descriptors_of_nearest(xy: Any, results: list[tuple[Any, Any]], dim: int) -> Any:
+    """For each pole at ``xy`` (M, 2), the descriptor of the nearest detection of ``results`` ((ScanPoles,
+    pose) pairs) within 0.5 m; NaN rows where none came that close."""
+    from scipy.spatial import cKDTree
+
     desc = np.full((len(xy), dim), np.nan, np.float32)
     best = np.full(len(xy), np.inf)
     tree = cKDTree(xy)
     for res, pose in results:
         if not len(res.poles):
             continue
-        world = res.xy @ pose[:2, :2].T + pose[:2, 3]
-        d, j = tree.query(world)
+        d, j = tree.query(world_xy(res, pose))
         for k in np.flatnonzero(d < np.minimum(0.5, best[j])):
             best[j[k]] = d[k]
             desc[j[k]] = res.descriptors[k]
-    return MapPoles(np.arange(len(xy), dtype=np.int64), xy, z, desc)
+    return desc

@@ -4,18 +4,19 @@ from __future__ import annotations
 
 import io
 
-import laspy
 import numpy as np
 import pytest
-from plyfile import PlyData, PlyElement
 
 from poleimage.errors import ScanFormatError
+from poleimage.evaluation.fuzz import write_las, write_npy, write_ply
 from poleimage.io.formats import read_scan_bytes, sniff_format
 
 PTS = np.array([[1.5, -2.25, 0.5, 0.25], [10.0, 3.0, -1.75, 1.0], [-4.5, 0.125, 2.0, 0.5]], np.float32)
 
 
 def _pcd(data: str) -> bytes:
+    """A PCD of PTS with any DATA kind, even ones the reader refuses (the fuzzer's writer makes the two it
+    reads)."""
     head = (
         "# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS x y z intensity\nSIZE 4 4 4 4\n"
         f"TYPE F F F F\nCOUNT 1 1 1 1\nWIDTH {len(PTS)}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\n"
@@ -27,28 +28,15 @@ def _pcd(data: str) -> bytes:
 
 
 def _ply() -> bytes:
-    v = np.array([tuple(r) for r in PTS], dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("intensity", "f4")])
-    buf = io.BytesIO()
-    PlyData([PlyElement.describe(v, "vertex")]).write(buf)
-    return buf.getvalue()
+    return write_ply(PTS)
 
 
 def _npy() -> bytes:
-    buf = io.BytesIO()
-    np.save(buf, PTS)
-    return buf.getvalue()
+    return write_npy(PTS)
 
 
 def _las(compressed: bool) -> bytes:
-    header = laspy.LasHeader(point_format=0, version="1.2")
-    header.scales = np.array([0.001, 0.001, 0.001])
-    header.offsets = np.zeros(3)
-    las = laspy.LasData(header)
-    las.x, las.y, las.z = PTS[:, 0], PTS[:, 1], PTS[:, 2]
-    las.intensity = np.round(PTS[:, 3] * 65535).astype(np.uint16)
-    buf = io.BytesIO()
-    las.write(buf, do_compress=compressed)
-    return buf.getvalue()
+    return write_las(PTS, compressed)
 
 
 @pytest.mark.parametrize(
