@@ -1,26 +1,31 @@
 """Visibility-aware change evidence around a pole: what a pass saw occupied or free, against the reference.
 
 A pole's 3 m cylinder is a voxel grid in world coordinates, its base at the pole's foot. Every scan votes in
-it: the static returns it holds are *hits*; every ray from the sensor to a return (any return: a ray that
-ends on a parked car has still crossed free space on its way) marks the cells it crosses before its end as
-*free*; foliage returns are counted apart, because leaves move with the wind and the season. A cell is
-occupied, free or unknown (never seen, or seen only behind something) by the rule of ``cell_states``.
+it once per cell: a cell holding one of its static returns is *hit*; a cell whose centre the sensor saw
+through (its pixel of the scan's range image holds a return farther away: any return, since a ray that
+ends on a parked car has still crossed free space on its way) is *free*; foliage returns are counted
+apart, because leaves move with the wind and the season; a cell behind something, out of the field of
+view or toward a pixel without a return gets no vote. This is Removert's and Khronos's projective test
+(each map cell looked up in the scan's range image), and costs a lookup per cell, not a walk per ray.
+A set of votes makes each cell occupied, free or unknown by the one rule of ``cell_states``.
 
 Two sets of votes (the reference, accumulated over the accepted passes, and one pass) are compared only
 where both saw, as Khronos's rays vote present, absent, occluded or no overlap, and as LT-mapper keeps
 positive and negative changes as two maps: *added* = occupied now where the reference saw free space,
 *removed* = occupied in the reference where the pass now sees free space; a cell next to an occupied one of
-the other side is no evidence (a surface a little off, a voxel boundary); neither is a cell next to foliage.
+the other side is no evidence (a surface a little off, a voxel boundary); neither is a foliage cell.
 Connected added or removed cells make a region with its volume, height range and bearing from the pole.
 
     grid = CylinderGrid.around(pole_xyz)                       # (nx, ny, nz) cells, world frame
-    ref = Votes.empty(grid); ref += grid.votes(points, labels, origin)   # one scan's votes
+    ref = Votes.empty(grid.shape)
+    ref += grid.votes(ScanView.of_scan(points, labels, pose))  # one scan's votes
     evidence = compare(grid, ref, current)                     # regions, score, what was unknown
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
@@ -30,6 +35,8 @@ from scipy import ndimage
 
 from poleimage.errors import PoleImageError
 from poleimage.segmentation.classes import FOLIAGE, STATIC
+from poleimage.segmentation.range_image import ProjectionConfig, pixel_of, project
+from poleimage.segmentation.segmenter import sensor_elevations, tell_sensor
 
 U16 = npt.NDArray[np.uint16]
 BoolGrid = npt.NDArray[np.bool_]
@@ -45,11 +52,16 @@ class EvidenceConfig(BaseModel):
     voxel_m: float = Field(0.2, gt=0.01, description="cell edge, metres")
     z_from_m: float = Field(0.25, description="the grid's bottom above the pole's base (the ground left out)")
     z_to_m: float = Field(3.85, description="the grid's top above the pole's base, metres")
-    max_range_m: float = Field(25.0, gt=0.0, description="returns farther from the sensor do not vote")
     min_hits: int = Field(1, ge=1, description="hits an occupied cell needs ...")
     occupied_share: float = Field(0.2, gt=0.0, le=1.0, description="... and their share of its votes")
     min_free: int = Field(2, ge=1, description="rays a free cell needs, none of them ending in it")
+    free_margin_m: float = Field(
+        0.25, ge=0.0, description="a return this far beyond a cell's centre sees through it, metres"
+    )
     clearance_cells: int = Field(1, ge=0, description="cells next to the other side's returns: no evidence")
+    foliage_clearance_cells: int = Field(
+        0, ge=0, description="cells this near foliage of either side: no evidence (0: the foliage cells only)"
+    )
     min_region_cells: int = Field(2, ge=1, description="smaller regions are dropped")
 
     @model_validator(mode="after")
@@ -104,6 +116,57 @@ class CellStates:
 
 
 @dataclass(frozen=True)
+class ScanView:
+    """One scan as its sensor saw it. pose: (4, 4) sensor to world; image: the range image's grid;
+    nearest: (rows, cols) metres, the nearest return of each pixel (inf where none came back); points:
+    (N, 3) world frame, the returns within ``max_range_m``; labels: (N,) their classes."""
+
+    pose: npt.NDArray[np.float64]
+    image: ProjectionConfig
+    nearest: npt.NDArray[np.float32]
+    points: npt.NDArray[np.float64]
+    labels: npt.NDArray[np.uint8]
+    max_range_m: float
+
+    @classmethod
+    def of_scan(
+        cls,
+        points: npt.NDArray[np.floating],
+        labels: npt.NDArray[np.uint8],
+        pose: npt.ArrayLike,
+        image: ProjectionConfig | str | None = None,
+        max_range_m: float = 25.0,
+    ) -> ScanView:
+        """points: (N, >=3) sensor frame, metres; labels: (N,) STATIC, VEHICLE, PERSON or FOLIAGE; pose:
+        (4, 4) sensor to world; image: the range image's grid, or the sensor's name, or None to tell the
+        sensor from the scan (a scan that fits none gets 64 equal rows over the elevations it holds)."""
+        pts = np.asarray(points, np.float64)[:, :3]
+        if len(labels) != len(pts):
+            raise PoleImageError(f"{len(labels)} labels for {len(pts)} points")
+        grid = image if isinstance(image, ProjectionConfig) else _image_of(pts, image)
+        nearest = project(pts, grid).nearest_range()
+        to_world = np.asarray(pose, np.float64).reshape(4, 4)
+        near = np.einsum("ij,ij->i", pts, pts) <= max_range_m**2
+        world = pts[near] @ to_world[:3, :3].T + to_world[:3, 3]
+        return cls(to_world, grid, nearest, world, np.asarray(labels)[near], max_range_m)
+
+
+def _image_of(pts: npt.NDArray[np.float64], sensor: str | None) -> ProjectionConfig:
+    known = sensor_elevations()
+    if sensor is not None:
+        if sensor not in known:
+            raise PoleImageError(f"unknown sensor {sensor!r}; known: {', '.join(known)}")
+        return ProjectionConfig(elevations_deg=known[sensor])
+    told = tell_sensor(pts)
+    if told is not None:
+        return ProjectionConfig(elevations_deg=known[told])
+    r = np.maximum(np.linalg.norm(pts, axis=1), 1e-3)
+    elev = np.degrees(np.arcsin(np.clip(pts[:, 2] / r, -1.0, 1.0))) if len(pts) else np.array([-25.0, 3.0])
+    lo, hi = float(elev.min()), float(elev.max())
+    return ProjectionConfig(elevations_deg=tuple(np.linspace(lo, max(hi, lo + 1.0), 64).tolist()))
+
+
+@dataclass(frozen=True)
 class CylinderGrid:
     """The voxel grid of one pole's cylinder: ``base`` (3,) the pole's foot, world frame, metres; the cells
     of ``inside`` lie within ``config.radius_m`` of the axis."""
@@ -144,59 +207,39 @@ class CylinderGrid:
         out: npt.NDArray[np.float64] = self.lower + (cells + 0.5) * self.config.voxel_m
         return out
 
-    def votes(
-        self,
-        points: npt.NDArray[np.floating],
-        labels: npt.NDArray[np.uint8],
-        origin: npt.ArrayLike,
-    ) -> Votes:
-        """One scan's votes. points: (N, >=3) world frame, metres; labels: (N,) the segmenter's classes
-        (STATIC, VEHICLE, PERSON, FOLIAGE); origin: (3,) the sensor's position, world frame."""
-        pts = np.asarray(points, np.float64)[:, :3]
-        if len(labels) != len(pts):
-            raise PoleImageError(f"{len(labels)} labels for {len(pts)} points")
-        o = np.asarray(origin, np.float64).reshape(3)
+    def votes(self, view: ScanView) -> Votes:
+        """One scan's votes in this grid: a cell holding one of its static returns is hit (once per scan),
+        one holding foliage counts as foliage, and a cell that holds neither is free when its centre's
+        pixel holds a return more than ``free_margin_m`` beyond it (the sensor saw through it); a pixel
+        nearer (something in front), empty (no return) or out of the field of view says nothing."""
         cfg = self.config
         out = Votes.empty(self.shape)
         out.scans = 1
-        d = pts - o
-        length = np.sqrt(np.einsum("ij,ij->i", d, d))
-        ok = (length > 1e-3) & (length <= cfg.max_range_m)
-        pts, d, length, labels = pts[ok], d[ok], length[ok], labels[ok]
         lo, hi = self.lower, self.upper
-        # the returns inside: static ones are hits, foliage counted apart, vehicles and people nothing
-        for lab, grid in ((STATIC, out.hits), (FOLIAGE, out.foliage)):
+        box = np.all((view.points >= lo) & (view.points < hi), axis=1)
+        pts, labels = view.points[box], view.labels[box]
+        size = out.free.size
+        for lab, name in ((STATIC, "hits"), (FOLIAGE, "foliage")):
             flat, _ = self._flat_cells(pts[labels == lab])
-            np.add.at(grid.reshape(-1), flat, 1)
-        # the rays: clip each segment (origin -> a little short of its return) to the grid's box (slabs)
-        stop = np.clip(1.0 - 0.75 * cfg.voxel_m / np.maximum(length, 1e-9), 0.0, 1.0)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = 1.0 / d
-            t0 = (lo - o) * inv
-            t1 = (hi - o) * inv
-        tmin = np.where(np.isnan(t0), -np.inf, np.minimum(t0, t1)).max(axis=1)
-        tmax = np.where(np.isnan(t1), np.inf, np.maximum(t0, t1)).min(axis=1)
-        # a ray parallel to a slab lies inside it or never meets it
-        parallel = d == 0.0
-        outside = parallel & ((o < lo) | (o > hi))
-        t_in = np.maximum(tmin, 0.0)
-        t_out = np.minimum(tmax, stop)
-        cross = (t_in < t_out) & ~outside.any(axis=1)
-        if not cross.any():
-            return out
-        t_in, t_out, d_c, len_c = t_in[cross], t_out[cross], d[cross], length[cross]
-        # samples every half cell along each clipped segment; a cell counts once per ray
-        step = 0.5 * cfg.voxel_m / len_c
-        n = np.ceil((t_out - t_in) / step).astype(np.int64) + 1
-        ray = np.repeat(np.arange(len(n)), n)
-        first = np.repeat(np.cumsum(n) - n, n)
-        k = np.arange(int(n.sum())) - first
-        t = np.minimum(t_in[ray] + k * step[ray], t_out[ray])
-        samples = o + t[:, None] * d_c[ray]
-        cells, kept = self._flat_cells(samples)
-        key = np.unique(ray[kept] * out.free.size + cells)
-        np.add.at(out.free.reshape(-1), key % out.free.size, 1)
+            setattr(out, name, _counts(np.unique(flat), size, self.shape))
+        flat, centres = self.cells_inside
+        rot, t = view.pose[:3, :3], view.pose[:3, 3]
+        local = (centres - t) @ rot  # (K, 3) sensor frame
+        dist = np.sqrt(np.einsum("ij,ij->i", local, local))
+        row, col, fov = pixel_of(local, view.image)
+        beyond = view.nearest[row, col]
+        seen_through = np.isfinite(beyond) & (beyond > dist + cfg.free_margin_m)
+        free = fov & seen_through & (dist <= view.max_range_m)
+        free &= (out.hits.reshape(-1)[flat] == 0) & (out.foliage.reshape(-1)[flat] == 0)
+        out.free = _counts(flat[free], size, self.shape)
         return out
+
+    @cached_property
+    def cells_inside(self) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]:
+        """The flat indices (K,) of the cells inside the cylinder and their centres (K, 3), world frame."""
+        flat = np.flatnonzero(self.inside.reshape(-1)).astype(np.int64)
+        cells = np.stack(np.unravel_index(flat, self.shape), axis=1)
+        return flat, self.cell_centres(cells)
 
     def _flat_cells(
         self, pts: npt.NDArray[np.float64]
@@ -209,6 +252,12 @@ class CylinderGrid:
         inside = self.inside.reshape(-1)[flat]
         kept[kept] = inside
         return flat[inside], kept
+
+
+def _counts(flat: npt.NDArray[np.int64], size: int, shape: tuple[int, int, int]) -> U16:
+    c = np.minimum(np.bincount(flat, minlength=size), np.iinfo(np.uint16).max)
+    out: U16 = c.astype(np.uint16).reshape(shape)
+    return out
 
 
 def cell_states(votes: Votes, grid: CylinderGrid) -> CellStates:
@@ -304,7 +353,7 @@ def compare(grid: CylinderGrid, reference: Votes, current: Votes) -> Evidence:
     """Added and removed regions of ``current`` (one pass) against ``reference``, where both saw."""
     cfg = grid.config
     ref, cur = cell_states(reference, grid), cell_states(current, grid)
-    leaves = _dilate(ref.foliage | cur.foliage, cfg.clearance_cells)
+    leaves = _dilate(ref.foliage | cur.foliage, cfg.foliage_clearance_cells)
     added = cur.occupied & ref.free & ~_dilate(ref.occupied, cfg.clearance_cells) & ~leaves
     removed = ref.occupied & cur.free & ~_dilate(cur.occupied, cfg.clearance_cells) & ~leaves
     regions = _regions("added", added, grid) + _regions("removed", removed, grid)

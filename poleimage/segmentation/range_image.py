@@ -78,6 +78,34 @@ class Projection:
     rows: int
     cols: int
 
+    def nearest_range(self) -> npt.NDArray[np.float32]:
+        """(rows, cols) metres: the nearest return of each pixel, inf where it holds none."""
+        out: npt.NDArray[np.float32] = np.where(self.image[4] > 0, self.image[0] / _SCALE[0], np.inf).astype(
+            np.float32
+        )
+        return out
+
+
+def pixel_of(
+    xyz: npt.NDArray[np.floating], config: ProjectionConfig
+) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int32], npt.NDArray[np.bool_]]:
+    """The pixel (row, col) of each direction (N, 3), sensor frame, and whether it lies within the field
+    of view (N,) bool: within half the spacing of the lasers next to the top and bottom laser. Beyond the
+    field of view a direction takes the nearest edge laser's row."""
+    p = np.asarray(xyz, np.float32)[:, :3]
+    rs = np.maximum(np.sqrt(np.einsum("ij,ij->i", p, p)), 1e-3)
+    elev = np.arcsin(np.clip(p[:, 2] / rs, -1.0, 1.0))
+    edges = config.band_edges()
+    e = np.sort(np.deg2rad(np.asarray(config.elevations_deg, np.float64)))
+    low, high = e[0] - (edges[0] - e[0]), e[-1] + (e[-1] - edges[-1])
+    n_lasers = len(config.elevations_deg)
+    # row 0 is the highest laser
+    row = (n_lasers - 1 - np.searchsorted(edges, elev)).astype(np.int32)
+    az = np.arctan2(p[:, 1], p[:, 0])
+    w = config.cols
+    col = np.clip(((np.pi - az) * (w / (2 * np.pi))).astype(np.int32), 0, w - 1)
+    return row, col, (elev >= low) & (elev <= high)
+
 
 def project(xyz: npt.NDArray[np.floating], config: ProjectionConfig) -> Projection:
     """Project returns onto the range image.
@@ -87,15 +115,10 @@ def project(xyz: npt.NDArray[np.floating], config: ProjectionConfig) -> Projecti
     if xyz.ndim != 2 or xyz.shape[1] < 3:
         raise PoleImageError(f"points must be (N, >=3), got {xyz.shape}")
     h, w = config.height, config.cols
-    n_lasers = len(config.elevations_deg)
     p = np.ascontiguousarray(xyz[:, :3], dtype=np.float32)
     r = np.sqrt(np.einsum("ij,ij->i", p, p))
     rs = np.maximum(r, 1e-3)
-    elev = np.arcsin(np.clip(p[:, 2] / rs, -1.0, 1.0))
-    # row 0 is the highest laser; beyond the field of view, the nearest edge laser
-    row = (n_lasers - 1 - np.searchsorted(config.band_edges(), elev)).astype(np.int32)
-    az = np.arctan2(p[:, 1], p[:, 0])
-    col = np.clip(((np.pi - az) * (w / (2 * np.pi))).astype(np.int32), 0, w - 1)
+    row, col, _ = pixel_of(p, config)
     pixel = row.astype(np.int64) * w + col
     # the nearest return of each pixel, by a scatter (no sort of 10^5 ranges); returns at the sensor itself
     # (the zero rows of an organised cloud) never show in a pixel and count as behind it

@@ -1,20 +1,25 @@
-"""Visibility-aware evidence: hits, rays through free space, and added/removed only where both saw."""
+"""Visibility-aware evidence: hits, cells seen through, and added/removed only where both saw."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from poleimage.change.evidence import CylinderGrid, EvidenceConfig, Votes, cell_states, compare
+from poleimage.change.evidence import CylinderGrid, EvidenceConfig, ScanView, Votes, cell_states, compare
 from poleimage.errors import PoleImageError
 from poleimage.segmentation.classes import FOLIAGE, STATIC, VEHICLE
+from poleimage.segmentation.range_image import ProjectionConfig
 
 SENSOR = np.array([-10.0, 0.1, 1.0])
+POSE = np.eye(4)
+POSE[:3, 3] = SENSOR
+# lasers every 0.25 degrees from -10 to +10, 4096 columns: finer than a cell anywhere in the cylinder
+IMAGE = ProjectionConfig(elevations_deg=tuple(np.arange(-10.0, 10.001, 0.25).tolist()), cols=4096)
 
 
-def _grid() -> CylinderGrid:
+def _grid(**kw: float) -> CylinderGrid:
     # base at the origin: cells of 0.2 m, x and y from -3 to 3 (30 each), z from 0.25 to 3.85 (18)
-    return CylinderGrid.around((0.0, 0.0, 0.0))
+    return CylinderGrid.around((0.0, 0.0, 0.0), EvidenceConfig(**kw))
 
 
 def _wall(x: float, y: tuple[float, float], z: tuple[float, float], step: float = 0.02) -> np.ndarray:
@@ -22,39 +27,25 @@ def _wall(x: float, y: tuple[float, float], z: tuple[float, float], step: float 
     return np.stack([np.full(ys.size, x), ys.ravel(), zs.ravel()], axis=1)
 
 
-def _panel(x_cell: int, n: int = 3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A board one cell thick facing the sensor: its returns (the centres of its n x n cells in column
-    ``x_cell``, rows and layers around y = 0.1, z = 1.0) and its box (lower, upper corner)."""
+def _panel(x_cell: int, n: int = 3) -> np.ndarray:
+    """A board one cell thick facing the sensor: returns on the face of its n x n cells of column
+    ``x_cell`` (rows and layers around y = 0.1, z = 1.0), 4 cm apart."""
     g = _grid()
-    iy, iz = np.meshgrid(np.arange(n) + 15 - n // 2, np.arange(n) + 3 - n // 2, indexing="ij")
-    cells = np.stack([np.full(iy.size, x_cell), iy.ravel(), iz.ravel()], axis=1)
-    lo = g.lower + cells.min(axis=0) * 0.2
-    return g.cell_centres(cells), lo, lo + np.array([1, n, n]) * 0.2
-
-
-def _behind(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Which of the points a box hides from the sensor (their rays cross it)."""
-    d = points - SENSOR
-    t0, t1 = (lo - SENSOR) / d, (hi - SENSOR) / d
-    return np.minimum(t0, t1).max(axis=1) < np.minimum(np.maximum(t0, t1).min(axis=1), 1.0)
+    x = g.lower[0] + x_cell * 0.2 + 0.01
+    y0, z0 = g.lower[1] + (15 - n // 2) * 0.2, g.lower[2] + (3 - n // 2) * 0.2
+    return _wall(x, (y0 + 0.01, y0 + n * 0.2), (z0 + 0.01, z0 + n * 0.2), step=0.04)
 
 
 def _scene(*panels: int) -> np.ndarray:
-    """The far wall beyond the cylinder and boards in the given columns, as the sensor sees them."""
-    far = _wall(5.0, (-1.5, 1.5), (0.3, 2.0))
-    parts = []
-    for col in panels:
-        pts, lo, hi = _panel(col)
-        far = far[~_behind(far, lo, hi)]
-        parts.append(pts)
-    return np.concatenate([*parts, far])
+    """The far wall beyond the cylinder (x = 5) and boards in the given columns."""
+    return np.concatenate([*[_panel(c) for c in panels], _wall(5.0, (-2.0, 2.2), (0.3, 2.0))])
 
 
-def _votes(grid: CylinderGrid, pts: np.ndarray, labels: np.ndarray | int = STATIC, scans: int = 2) -> Votes:
-    lab = np.full(len(pts), labels, np.uint8) if isinstance(labels, int) else labels
+def _votes(grid: CylinderGrid, world: np.ndarray, labels: np.ndarray | int = STATIC, scans: int = 2) -> Votes:
+    lab = np.full(len(world), labels, np.uint8) if isinstance(labels, int) else labels
     v = Votes.empty(grid.shape)
     for _ in range(scans):
-        v += grid.votes(pts, lab, SENSOR)
+        v += grid.votes(ScanView.of_scan(world - SENSOR, lab, POSE, IMAGE))
     return v
 
 
@@ -64,39 +55,56 @@ def test_grid_shape_and_cylinder_follow_the_config() -> None:
     np.testing.assert_allclose(g.lower, [-3.0, -3.0, 0.25])
     np.testing.assert_allclose(g.upper, [3.0, 3.0, 3.85])
     assert g.inside[15, 15, 0] and not g.inside[0, 0, 0]  # the corner lies 4.1 m from the axis
+    flat, centres = g.cells_inside
+    assert len(flat) == int(g.inside.sum()) and centres.shape == (len(flat), 3)
 
 
-def test_ray_through_the_cylinder_marks_every_cell_it_crosses_free_once() -> None:
+def test_a_wall_behind_the_cylinder_frees_every_cell_in_front_of_it_once_per_scan() -> None:
     g = _grid()
-    v = g.votes(np.array([[10.0, 0.1, 1.0]]), np.array([STATIC], np.uint8), SENSOR)
-    # y = 0.1 is row 15, z = 1.0 is layer 3; the ray crosses x from -3 to 3: 30 cells, each once
-    assert v.free.sum() == 30 and v.free.max() == 1
-    assert v.free[:, 15, 3].sum() == 30
-    assert v.hits.sum() == 0 and v.scans == 1
+    v = _votes(g, _wall(5.0, (-2.0, 2.2), (0.3, 2.0)), scans=3)
+    assert v.scans == 3 and v.hits.sum() == 0
+    # the row of cells on the line of sight (y = 0.1: row 15; z 0.85-1.05: layer 3), all 30 inside
+    assert v.free[:, 15, 3].tolist() == [3] * 30
 
 
-def test_ray_stops_short_of_its_return_which_is_a_hit() -> None:
+def test_a_board_is_hit_once_per_scan_and_hides_what_lies_behind_it() -> None:
     g = _grid()
-    v = g.votes(np.array([[1.0, 0.1, 1.0]]), np.array([STATIC], np.uint8), SENSOR)
-    assert v.hits[20, 15, 3] == 1 and v.hits.sum() == 1  # x = 1.0 is column 20
-    assert v.free[:20, 15, 3].tolist() == [1] * 20 and v.free[20:, 15, 3].sum() == 0
+    v = _votes(g, _scene(20))
+    assert (v.hits[20, 14:17, 2:5] == 2).all() and v.hits.sum() == 18
+    # in front of the board: free up to the cell next to it (its centre 0.2 m short: within the margin)
+    assert v.free[:19, 15, 3].tolist() == [2] * 19
+    assert v.free[19:, 15, 3].sum() == 0  # the board's own cells are hit, those behind it unseen
+    states = cell_states(v, g)
+    assert states.occupied[20, 14:17, 2:5].all() and not states.seen[21:, 15, 3].any()
 
 
 def test_vehicle_returns_free_the_space_before_them_but_are_no_hits() -> None:
     g = _grid()
-    v = g.votes(np.array([[1.0, 0.1, 1.0]]), np.array([VEHICLE], np.uint8), SENSOR)
-    assert v.hits.sum() == 0 and v.foliage.sum() == 0 and v.free.sum() == 20
+    v = _votes(g, _scene(20), VEHICLE)
+    assert v.hits.sum() == 0 and v.foliage.sum() == 0
+    assert v.free[:19, 15, 3].tolist() == [2] * 19 and v.free[20, 15, 3] == 0
 
 
-def test_returns_beyond_range_do_not_vote() -> None:
-    g = CylinderGrid.around((0.0, 0.0, 0.0), EvidenceConfig(max_range_m=10.0))
-    v = g.votes(np.array([[1.0, 0.1, 1.0]]), np.array([STATIC], np.uint8), SENSOR)  # 11 m away
-    assert v.hits.sum() == 0 and v.free.sum() == 0
+def test_cells_beyond_the_field_of_view_or_range_get_no_vote() -> None:
+    g = _grid()
+    # a wall high behind the cylinder: the top layers lie above the highest laser (+10 deg from 1 m up
+    # is 2.76 m at the far side of the cylinder, 10 m off)
+    v = _votes(g, _wall(5.0, (-2.0, 2.2), (0.3, 6.0)))
+    assert v.free[29, 15, 17] == 0 and v.free[29, 15, 3] == 2
+    lab = np.zeros(len(_scene(20)), np.uint8)
+    view = ScanView.of_scan(_scene(20) - SENSOR, lab, POSE, IMAGE, max_range_m=8.0)
+    assert len(view.points) == 0  # the board lies 11 m away, the wall 15 m
+    near = g.votes(view)
+    assert near.hits.sum() == 0
+    # only the five cells within 8 m of the sensor (x -3.0 to -2.0) are seen through
+    assert near.free[:5, 15, 3].tolist() == [1] * 5 and near.free[5:, 15, 3].sum() == 0
 
 
-def test_labels_must_match_points() -> None:
+def test_labels_must_match_points_and_sensors_be_known() -> None:
     with pytest.raises(PoleImageError, match="2 labels for 1 points"):
-        _grid().votes(np.zeros((1, 3)), np.zeros(2, np.uint8), SENSOR)
+        ScanView.of_scan(np.ones((1, 3)), np.zeros(2, np.uint8), POSE)
+    with pytest.raises(PoleImageError, match="unknown sensor 'HDL-65E'"):
+        ScanView.of_scan(np.ones((1, 3)), np.zeros(1, np.uint8), POSE, "HDL-65E")
 
 
 def test_object_in_space_the_reference_saw_free_is_added_with_its_volume() -> None:
@@ -116,19 +124,11 @@ def test_object_in_space_the_reference_saw_free_is_added_with_its_volume() -> No
     assert [x.kind for x in back.regions] == ["removed"] and back.regions[0].cells == 9
 
 
-def test_space_hidden_behind_the_object_is_unknown_not_evidence() -> None:
-    g = _grid()
-    states = cell_states(_votes(g, _scene(20)), g)
-    assert states.occupied[20, 14:17, 2:5].all()
-    # behind the board no ray of the pass arrives: unknown, neither free nor occupied
-    assert not states.seen[21:, 15, 3].any() and states.free[:20, 15, 3].all()
-
-
 def test_nothing_is_said_where_the_pass_saw_nothing() -> None:
     g = _grid()
     ref = _votes(g, _scene(20))
-    # a van parked between the sensor and the cylinder hides it: no ray of the pass enters
-    van = _votes(g, _wall(-4.0, (-2.0, 2.0), (0.3, 2.2)), VEHICLE)
+    # a van parked between the sensor and the cylinder hides it: no pixel of the pass sees into it
+    van = _votes(g, _wall(-4.0, (-5.0, 5.0), (0.3, 2.5)), VEHICLE)
     ev = compare(g, ref, van)
     assert ev.regions == () and ev.score == 0.0
     assert ev.compared == 0.0 and ev.unknown == 1.0
@@ -144,7 +144,7 @@ def test_foliage_is_never_added_but_counted_apart() -> None:
     g = _grid()
     scene = _scene(20)
     labels = np.full(len(scene), STATIC, np.uint8)
-    labels[:9] = FOLIAGE  # the board is a bush
+    labels[: len(_panel(20))] = FOLIAGE  # the board is a bush
     cur = _votes(g, scene, labels)
     ev = compare(g, _votes(g, _scene()), cur)
     assert ev.regions == ()
@@ -159,7 +159,7 @@ def test_a_surface_seen_a_cell_off_is_no_evidence() -> None:
 
 
 def test_a_small_region_is_dropped() -> None:
-    g = CylinderGrid.around((0.0, 0.0, 0.0), EvidenceConfig(min_region_cells=10))
+    g = _grid(min_region_cells=10)
     assert compare(g, _votes(g, _scene()), _votes(g, _scene(20))).regions == ()
 
 
