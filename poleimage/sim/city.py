@@ -27,6 +27,8 @@ CURB_HEIGHT = 0.15
 NUISANCE_UID0 = 40000  # instance ids of cars and pedestrians start here; static objects stay below
 LANE_WIDTH = 3.25
 PARKING_WIDTH = 2.1
+PROPERTY_LINE_REACH_M = 0.7
+NARROW_STREET_P = 0.2  # of side streets: narrower lanes and sidewalks, half of them without parking
 
 # Pole styles of a street: (kind/model, spacing m, sides) per row of poles. "+"/"-" is the side of the street,
 # "both" places a row on each side, "stagger" both sides offset by half the spacing.
@@ -74,11 +76,13 @@ class Street:
     lanes_per_direction: int
     sidewalk_width: float
     style: str
+    lane_width: float = LANE_WIDTH
+    parking_width: float = PARKING_WIDTH  # 0: no parking lane, the lanes run up to the curb
 
     @property
     def half_width(self) -> float:
         """Centre line to curb, metres."""
-        return self.lanes_per_direction * LANE_WIDTH + PARKING_WIDTH
+        return self.lanes_per_direction * self.lane_width + self.parking_width
 
     def point(self, u: float, side: int, offset: float) -> tuple[float, float]:
         """World (x, y) at distance ``u`` along the street, ``offset`` metres beyond the curb of ``side``."""
@@ -115,9 +119,15 @@ class City:
     def _street_distance(self, x: F64, y: F64) -> tuple[F64, F64, F64]:
         """Per point: distance beyond the nearest curb (negative on the road), its street's sidewalk width and
         the distance to that centre line."""
+        best, walk, centre, _ = self._nearest_street(x, y)
+        return best, walk, centre
+
+    def _nearest_street(self, x: F64, y: F64) -> tuple[F64, F64, F64, F64]:
+        """``_street_distance`` and, last, the nearest street's parking-lane width."""
         best = np.full(x.shape, np.inf)
         walk = np.zeros(x.shape)
         centre = np.full(x.shape, np.inf)
+        parking = np.zeros(x.shape)
         for st in self.streets:
             dc = np.abs(y - st.coord) if st.axis == "x" else np.abs(x - st.coord)
             d = dc - st.half_width
@@ -125,7 +135,8 @@ class City:
             best = np.where(better, d, best)
             walk = np.where(better, st.sidewalk_width, walk)
             centre = np.where(better, dc, centre)
-        return best, walk, centre
+            parking = np.where(better, st.parking_width, parking)
+        return best, walk, centre, parking
 
     def zone(self, x: npt.ArrayLike, y: npt.ArrayLike) -> npt.NDArray[np.int8]:
         """0 = road, 1 = sidewalk, 2 = lot (private land behind the sidewalk), per point."""
@@ -155,9 +166,10 @@ class City:
         return np.asarray(inside.any(axis=1))
 
     def on_property_line(self, x: float, y: float, pad: float) -> bool:
-        """Whether a footprint of radius ``pad`` at (x, y) would touch a fence, wall or hedge line."""
+        """Whether a footprint of radius ``pad`` at (x, y) would touch a fence, wall or hedge line (a hedge's
+        clumps and the foliage returns inside them reach PROPERTY_LINE_REACH_M off its line)."""
         d, walk, _ = self._street_distance(np.array([x]), np.array([y]))
-        return bool(abs(d[0] - walk[0] - 0.15) < pad + 0.2)
+        return bool(abs(d[0] - walk[0] - 0.15) < pad + PROPERTY_LINE_REACH_M)
 
     def nearest_street(self, x: float, y: float) -> tuple[Street, int]:
         """The street whose centre line is nearest to (x, y), and the side of it the point is on."""
@@ -249,10 +261,10 @@ def _ground_mesh(city: City, res: float) -> Mesh:
     tris = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)]).astype(np.int32)
     cen = verts[tris].mean(axis=1)
     zone = city.zone(cen[:, 0], cen[:, 1])
-    dist, _, _ = city._street_distance(cen[:, 0], cen[:, 1])
+    dist, _, _, parking = city._nearest_street(cen[:, 0], cen[:, 1])
     labels = np.where(
         zone == 0,
-        np.where(dist > -PARKING_WIDTH, ob.PARKING, ob.ROAD),
+        np.where(dist > -parking, ob.PARKING, ob.ROAD),
         np.where(zone == 1, ob.SIDEWALK, ob.TERRAIN),
     ).astype(np.uint16)
     return Mesh(verts, tris, labels)
@@ -263,18 +275,27 @@ def build_city(config: CityConfig, rng: np.random.Generator) -> City:
     xs = _grid_lines(rng, config.blocks_x, config.block_min_m, config.block_max_m)
     ys = _grid_lines(rng, config.blocks_y, config.block_min_m, config.block_max_m)
     styles = list(STREET_STYLES)
+    narrowing = rng.spawn(1)[0]  # a child stream: drawing from it leaves rng where it was
     streets: list[Street] = []
     for axis, coords in (("x", ys), ("y", xs)):
         for c in coords:
             main = rng.uniform() < 0.15
+            sidewalk = float(rng.choice([2.5, 3.0, 3.5, 4.0]))
+            style = str(rng.choice(styles))
+            # side streets as real ones come: some narrow, some without a parking lane, so that facades,
+            # walls and hedges stand 4-6 m from a drive as often as parked cars do (a stream of its own,
+            # so that the rest of a seed's city is drawn as before)
+            narrow = not main and narrowing.uniform() < NARROW_STREET_P
             streets.append(
                 Street(
                     index=len(streets),
                     axis=axis,  # type: ignore[arg-type]
                     coord=float(c),
                     lanes_per_direction=2 if main else 1,
-                    sidewalk_width=float(rng.choice([2.5, 3.0, 3.5, 4.0])),
-                    style=str(rng.choice(styles)),
+                    sidewalk_width=float(narrowing.choice([1.5, 2.0, 2.5])) if narrow else sidewalk,
+                    style=style,
+                    lane_width=float(narrowing.uniform(2.75, 3.1)) if narrow else LANE_WIDTH,
+                    parking_width=(0.0 if narrowing.uniform() < 0.5 else 2.0) if narrow else PARKING_WIDTH,
                 )
             )
     m = config.margin_m

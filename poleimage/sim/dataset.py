@@ -174,6 +174,8 @@ def _city_json(city: City) -> dict[str, object]:
                 "half_width": _r(s.half_width, 3),
                 "sidewalk_width": s.sidewalk_width,
                 "lanes_per_direction": s.lanes_per_direction,
+                "lane_width": _r(s.lane_width, 3),
+                "parking_width": _r(s.parking_width, 3),
                 "style": s.style,
             }
             for s in city.streets

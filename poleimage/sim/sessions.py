@@ -18,9 +18,7 @@ import numpy.typing as npt
 from poleimage.errors import SimulationError
 from poleimage.sim import objects as ob
 from poleimage.sim.city import (
-    LANE_WIDTH,
     NUISANCE_UID0,
-    PARKING_WIDTH,
     City,
     Footprints,
     Street,
@@ -191,7 +189,7 @@ def _path(city: City, route: list[tuple[int, int]], rng: np.random.Generator) ->
     for k in range(len(route) - 1):
         st = city.streets[_street_of_edge(city, route[k], route[k + 1])]
         lane = int(rng.integers(st.lanes_per_direction))
-        offsets.append((lane + 0.5) * LANE_WIDTH + float(rng.normal(0, 0.15)))
+        offsets.append((lane + 0.5) * st.lane_width + float(rng.normal(0, 0.15)))
     off = np.array(offsets)
     corners = [pts[0] + right[0] * off[0]]
     for k in range(1, len(pts) - 1):
@@ -467,7 +465,7 @@ TRAFFIC_MIX = {
     "cyclist": 0.05,
 }
 TRAFFIC_EVERY_M = 45.0  # mean spacing of the vehicles standing in one lane
-CYCLISTS_PER_KM = 5.0  # riding at the right edge of the road, per km of street (both directions)
+CYCLISTS_PER_KM = 8.0  # riding at the right edge of the road, per km of street (both directions)
 BIKES_PER_KM = 6.0  # bicycles left on the sidewalks, per km of street (both sides)
 BIKE_RACK_P = 0.6  # a rack holds bicycles
 BUS_AT_STOP_P = 0.5  # a bus waits at a shelter
@@ -669,6 +667,8 @@ def _parked(
     """Vehicles parked along every curb, one after the other, facing mostly the way their side drives."""
     for st in city.streets:
         lo, hi = street_span(city, st, margin=0.0)
+        if st.parking_width <= 0.0:  # no parking lane
+            continue
         for side in (-1, 1):
             heading = _heading(st, side)
             free_spans = keep_free.get((st.index, side), [])
@@ -706,10 +706,10 @@ def _traffic(city: City, nz: _Nuisance, rng: np.random.Generator) -> None:
                     body = ob.make_rider(kind, rng) if kind in ob.RIDER_KINDS else ob.make_vehicle(kind, rng)
                     if city.near_crossing(st, float(u), body.length / 2 + 1.0):
                         continue
-                    off = (lane + 0.5) * LANE_WIDTH - st.half_width + float(rng.normal(0, 0.2))
+                    off = (lane + 0.5) * st.lane_width - st.half_width + float(rng.normal(0, 0.2))
                     if kind == "cyclist":  # at the right edge of the lane, beside the parked cars
                         off = (
-                            -(PARKING_WIDTH + 0.4 + body.width / 2)
+                            -(st.parking_width + 0.4 + body.width / 2)
                             if lane == st.lanes_per_direction - 1
                             else off
                         )
@@ -720,7 +720,7 @@ def _traffic(city: City, nz: _Nuisance, rng: np.random.Generator) -> None:
                 body = ob.make_rider("cyclist", rng)
                 if city.near_crossing(st, float(u), 2.0):
                     continue
-                x, y = st.point(float(u), side, -(PARKING_WIDTH + 0.4 + body.width / 2))
+                x, y = st.point(float(u), side, -(st.parking_width + 0.4 + body.width / 2))
                 nz.vehicle(body, x, y, heading + float(rng.normal(0, 0.05)), LANE_CLEARANCE_M)
 
 

@@ -103,14 +103,19 @@ def test_label_files_carry_every_vehicle_and_person_class(small_dataset: Dataset
 
     movable = set(ob.VEHICLE_LABELS) | set(ob.PERSON_LABELS)
     assert movable == {10, 11, 13, 15, 18, 20, 30, 31, 32}
+    seen: set[int] = set()
     for s in small_dataset.sessions:
-        seen: set[int] = set()
+        in_session: set[int] = set()
         for i in range(len(s)):
             sem, inst = s.labels(i)
             mine = np.isin(sem, list(movable))
             assert (inst[mine] >= NUISANCE_UID0).all()  # every vehicle and person return is nuisance
-            seen |= set(np.unique(sem[mine]).tolist())
-        assert seen == movable, s.name
+            in_session |= set(np.unique(sem[mine]).tolist())
+        # every session has cars, trucks, bicycles and people; the rare kinds (buses, riders) may miss one
+        # of a small town's 65-scan drives, never the data set
+        assert {10, 11, 18, 30} <= in_session, s.name
+        seen |= in_session
+    assert seen == movable
 
 
 @pytest.fixture(scope="module")

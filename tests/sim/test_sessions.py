@@ -5,7 +5,7 @@ import pytest
 
 from poleimage.errors import SimulationError
 from poleimage.sim import objects as ob
-from poleimage.sim.city import LANE_WIDTH, NUISANCE_UID0, PARKING_WIDTH, City, build_city, street_span
+from poleimage.sim.city import NUISANCE_UID0, City, build_city, street_span
 from poleimage.sim.config import CityConfig, SimConfig
 from poleimage.sim.sessions import (
     SessionWorld,
@@ -73,17 +73,24 @@ def test_nuisance_of_a_small_town_holds_every_vehicle_and_person_class(
     small_town: tuple[City, list[SessionWorld]],
 ) -> None:
     _, sessions = small_town
+    seen: set[int] = set()
+    seen_kinds: set[str] = set()
     for s in sessions:
         labels = set(np.concatenate([o.mesh.labels for o in s.nuisance]).tolist())
-        assert labels == ALL_MOVABLE, s.index
+        # the rare ones (a bus, a motorcyclist) may miss one session of a small town, never all of them
+        assert labels <= ALL_MOVABLE and {ob.CAR, ob.BICYCLE, ob.TRUCK, ob.PERSON} <= labels, s.index
+        seen |= labels
         kinds = {o.kind for o in s.nuisance}
-        assert {"sedan", "hatchback", "suv", "pedestrian", "child", "sitting", "bicycle"} <= kinds
+        assert {"sedan", "hatchback", "suv", "pedestrian", "bicycle"} <= kinds
+        seen_kinds |= kinds
         uids = [o.uid for o in s.nuisance]
         assert len(set(uids)) == len(uids) and min(uids) >= NUISANCE_UID0 and max(uids) < 0x10000
         assert max(o.uid for o in s.static) < NUISANCE_UID0
         cars = sum(ob.CAR in o.mesh.labels for o in s.nuisance)
         vehicles = sum(bool(set(o.mesh.labels.tolist()) & ALL_MOVABLE - {ob.PERSON}) for o in s.nuisance)
         assert cars > 0.6 * vehicles  # mostly cars
+    assert seen == ALL_MOVABLE
+    assert {"child", "sitting", "stroller", "cyclist", "motorcyclist", "bus"} <= seen_kinds
 
 
 def _hull_distance(points: np.ndarray, xy: np.ndarray) -> float:
@@ -104,7 +111,7 @@ def _in_lane(city: City, x: float, y: float) -> bool:
     """Whether (x, y) lies in a traffic lane of its nearest street (not in the parking lane, not off the
     road)."""
     st, _ = city.nearest_street(x, y)
-    return abs((y if st.axis == "x" else x) - st.coord) < st.lanes_per_direction * LANE_WIDTH
+    return abs((y if st.axis == "x" else x) - st.coord) < st.lanes_per_direction * st.lane_width
 
 
 def test_nothing_of_the_nuisance_stands_in_the_way_of_the_drive(
@@ -137,16 +144,17 @@ def _clearances(city: City, nuisance: list[ob.SimObject], poses: np.ndarray) -> 
 
 def test_a_drive_down_the_parking_lane_finds_it_clear(small_town: tuple[City, list[SessionWorld]]) -> None:
     city, _ = small_town
-    st = city.streets[0]
+    st = next(s for s in city.streets if s.axis == "x" and s.parking_width > 0)
     lo, hi = street_span(city, st, margin=0.0)
     poses = np.tile(np.eye(4), (int((hi - lo - 20) // 4), 1, 1))
     for k, u in enumerate(lo + 10 + 4.0 * np.arange(len(poses))):
-        poses[k, :2, 3] = st.point(float(u), -1, -PARKING_WIDTH / 2)
+        poses[k, :2, 3] = st.point(float(u), -1, -st.parking_width / 2)
     nuisance = make_nuisance(
         city, city.objects, SimConfig.preset("small", seed=1), poses, np.random.default_rng(2)
     )
     _clearances(city, nuisance, poses)
-    across = [o for o in nuisance if abs(o.y + poses[0, 1, 3]) < 1.5 and ob.CAR in o.mesh.labels]
+    mirror = 2 * st.coord - poses[0, 1, 3]  # the parking lane across the street
+    across = [o for o in nuisance if abs(o.y - mirror) < 1.5 and ob.CAR in o.mesh.labels]
     assert len(across) >= 5  # while the curb across the street is parked up
 
 
