@@ -56,6 +56,13 @@ class SegmenterTrainConfig(BaseModel):
         0.0, ge=0.0, description="1-sigma offset of each laser from its nominal elevation, per scan"
     )
     tilt_deg: float = Field(0.0, ge=0.0, description="1-sigma roll and pitch of the sensor, per scan")
+    weight_power: float = Field(
+        0.25,
+        ge=0.0,
+        le=1.0,
+        description="each class weighs its share to the minus this (0.25: the fourth root); at 0.5 the "
+        "rare person class claimed thin static things: 39 % of pole, 25 % of furniture returns",
+    )
     seed: int = 0
     threads: int = Field(2, ge=1)
 
@@ -151,13 +158,14 @@ def _batch(
     return torch.from_numpy(images), torch.from_numpy(np.concatenate(slots))
 
 
-def class_weights(scans: Sequence[LabelledScan]) -> npt.NDArray[np.float32]:
-    """Inverse square root of each class's share of the labelled returns, scaled so that static is 1."""
+def class_weights(scans: Sequence[LabelledScan], power: float = 0.25) -> npt.NDArray[np.float32]:
+    """Each class's share of the labelled returns to the minus ``power`` (0.25: the fourth root), scaled
+    so that static is 1."""
     counts = np.zeros(N_CLASSES, np.float64)
     for s in scans:
         counts += np.bincount(s.classes[s.classes != IGNORE], minlength=N_CLASSES)[:N_CLASSES]
     share = np.maximum(counts / max(counts.sum(), 1.0), 1e-6)
-    w = share**-0.5
+    w = share**-power
     out: npt.NDArray[np.float32] = (w / w[0]).astype(np.float32)
     return out
 
@@ -217,7 +225,7 @@ def train_segmenter(
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     model = RangeSegNet(model_config or SegmenterConfig())
-    weights = torch.from_numpy(class_weights(train))
+    weights = torch.from_numpy(class_weights(train, cfg.weight_power))
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     by_sensor: dict[str, list[int]] = {}
     for k, s in enumerate(train):

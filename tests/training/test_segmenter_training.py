@@ -25,9 +25,11 @@ def test_class_weights_by_hand() -> None:
         np.zeros((len(classes), 3), np.float32), classes.astype(np.uint16), classes, "HDL-64E", ""
     )
     # shares 64/84, 16/84, 4/84 (foliage absent: floored at 1e-6); weights (share / static share) ** -0.5
-    w = class_weights([scan])
+    w = class_weights([scan], power=0.5)
     assert w[:3] == pytest.approx([1.0, 2.0, 4.0])
     assert w[3] == pytest.approx((1e-6 / (64 / 84)) ** -0.5, rel=1e-4)
+    # the default: the fourth root, (share / static share) ** -0.25
+    assert class_weights([scan])[:3] == pytest.approx([1.0, 2.0**0.5, 2.0])
 
 
 def test_augment_keeps_the_returns_it_says_and_their_ranges() -> None:
