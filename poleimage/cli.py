@@ -10,7 +10,7 @@ from contextlib import contextmanager
 from datetime import UTC, datetime
 from enum import StrEnum
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Literal, NoReturn
+from typing import TYPE_CHECKING, Annotated, Literal, NoReturn, cast
 
 import typer
 from rich.console import Console
@@ -360,6 +360,28 @@ def bench_detect(
     _write_json(json_path, res)
 
 
+@bench_app.command("evidence")
+def bench_evidence(
+    data: Annotated[
+        Path, typer.Option("--data", help="a KITTI-layout folder or simulated data set, with poses")
+    ],
+    scans: Annotated[int, typer.Option(min=1, help="scans to time (cycled if the data has fewer)")] = 50,
+    json_path: Annotated[Path | None, typer.Option("--json", help="write the timings as JSON")] = None,
+) -> None:
+    """Time the change evidence of a scan (its range-image view, each detected pole's votes), one thread."""
+    from poleimage.evaluation.speed import bench_evidence_scans
+    from poleimage.sim import load_dataset
+
+    _writable_file(json_path, "--json")
+    with _errors(), _progress("timing scans") as update:
+        res = bench_evidence_scans(load_dataset(data), n_scans=scans, progress=update)
+    out.print(
+        f"evidence: median {res['median_ms']:.1f} ms per scan (view {res['view_median_ms']:.1f} ms, "
+        f"{res['per_pole_median_ms']:.1f} ms per pole, {res['median_poles']:.0f} poles), {res['scans']} scans"
+    )
+    _write_json(json_path, res)
+
+
 def _observations(
     data: Path | None, obs_path: Path | None, every: int, all_returns: bool = False
 ) -> Observations:
@@ -498,6 +520,9 @@ def train_segmenter_cmd(
     epochs: Annotated[int, typer.Option(min=1)] = 12,
     batch: Annotated[int, typer.Option(min=1, help="scans per step")] = 4,
     seed: Annotated[int, typer.Option()] = 0,
+    weight_power: Annotated[
+        float, typer.Option(min=0.0, max=1.0, help="class weights: each class's share to the minus this")
+    ] = 0.25,
     json_path: Annotated[
         Path | None, typer.Option("--json", help="write the best checkpoint's metrics")
     ] = None,
@@ -507,7 +532,7 @@ def train_segmenter_cmd(
     from poleimage.training.segmenter import SegmenterTrainConfig, labelled_scans, train_segmenter
 
     _writable_file(json_path, "--json")
-    cfg = SegmenterTrainConfig(epochs=epochs, batch=batch, seed=seed)
+    cfg = SegmenterTrainConfig(epochs=epochs, batch=batch, seed=seed, weight_power=weight_power)
     with _errors():
         train_scans = labelled_scans(data, every)
         val_scans = labelled_scans(val or [], val_every)
@@ -668,6 +693,76 @@ def eval_drift(
             "changed": res.changed,
             "auc": res.auc,
             "recall_at": {str(r): v for r, v in res.recall_at.items()},
+        },
+    )
+
+
+@eval_app.command("evidence")
+def eval_evidence(
+    data: Annotated[Path, typer.Option("--data", help="a simulated data set (its poles, poses and changes)")],
+    labels: Annotated[
+        str, typer.Option(help="'segmenter' (the bundled one, as the service runs) or 'true' (the bound)")
+    ] = "segmenter",
+    pass_range: Annotated[float, typer.Option(help="scans within this of a pole vote, metres")] = 15.0,
+    json_path: Annotated[Path | None, typer.Option("--json", help="write the figures as JSON")] = None,
+) -> None:
+    """ROC AUC of visibility-aware change evidence: each surveyed pole's pass in a later session against
+    session 0, where both saw; poles a real change touched against the rest."""
+    from poleimage.evaluation.evidence import LabelSource, evidence_scores, separation
+    from poleimage.sim import load_dataset
+
+    if labels not in ("segmenter", "true"):
+        _fail(f"--labels must be 'segmenter' or 'true', not {labels!r}")
+    source = cast(LabelSource, labels)
+    _writable_file(json_path, "--json")
+    with _errors():
+        ds = load_dataset(data)
+        if not ds.simulated:
+            _fail(f"{data}: evidence needs the simulator's changes; this is not a simulated data set")
+        with _progress("voting") as update:
+            scores = evidence_scores(ds, source, pass_range_m=pass_range, progress=update)
+        res = separation(scores, source)
+    out.print(
+        f"one pass: {res.pairs} pole-session pairs, {res.changed} changed ({labels} labels): ROC AUC "
+        f"{res.auc:.3f}; "
+        + ", ".join(f"recall {v:.2f} at {r:.0%} false alarms" for r, v in res.recall_at.items())
+    )
+    out.print(
+        f"two passes confirmed: {res.confirmed_pairs} pairs, {res.confirmed_changed} changed: ROC AUC "
+        f"{res.confirmed_auc:.3f}; "
+        + ", ".join(f"recall {v:.2f} at {r:.0%} false alarms" for r, v in res.confirmed_recall_at.items())
+    )
+    table = Table(title="by kind of change (recall at the first rate)")
+    for col in ("kind", "pairs", "recall"):
+        table.add_column(col, justify="left" if col == "kind" else "right")
+    for kind, (n, rec) in res.by_kind.items():
+        table.add_row(kind, str(n), f"{rec:.2f}")
+    out.print(table)
+    _write_json(
+        json_path,
+        {
+            "labels": labels,
+            "pairs": res.pairs,
+            "changed": res.changed,
+            "auc": res.auc,
+            "recall_at": {str(r): v for r, v in res.recall_at.items()},
+            "by_kind": {k: {"pairs": n, "recall": v} for k, (n, v) in res.by_kind.items()},
+            "confirmed": {
+                "pairs": res.confirmed_pairs,
+                "changed": res.confirmed_changed,
+                "auc": res.confirmed_auc,
+                "recall_at": {str(r): v for r, v in res.confirmed_recall_at.items()},
+            },
+            "scores": [
+                {
+                    "pole": p.pole_id,
+                    "session": p.session,
+                    "score": p.score,
+                    "compared": p.compared,
+                    "changes": list(p.changes),
+                }
+                for p in scores
+            ],
         },
     )
 

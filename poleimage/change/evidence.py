@@ -34,7 +34,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from scipy import ndimage
 
 from poleimage.errors import PoleImageError
-from poleimage.segmentation.classes import FOLIAGE, STATIC
+from poleimage.segmentation.classes import FOLIAGE, STATIC, is_movable
 from poleimage.segmentation.range_image import ProjectionConfig, pixel_of, project
 from poleimage.segmentation.segmenter import sensor_elevations, tell_sensor
 
@@ -63,6 +63,31 @@ class EvidenceConfig(BaseModel):
         0, ge=0, description="cells this near foliage of either side: no evidence (0: the foliage cells only)"
     )
     min_region_cells: int = Field(2, ge=1, description="smaller regions are dropped")
+    movable_cell_share: float = Field(
+        0.3,
+        ge=0.0,
+        le=1.0,
+        description="a cell whose vehicle or person votes exceed this share of its hits and theirs holds "
+        "something that moves: its hits are no evidence (1.0: off). 0.3 measured best on the training city",
+    )
+    zone_reach_cells: int = Field(1, ge=0, description="the ground vehicles stood on, widened by this")
+    max_zone_share: float = Field(
+        1.0,
+        ge=0.0,
+        le=1.0,
+        description="a region standing more than this share on ground where vehicles or people stood in "
+        "either side is one the segmenter missed: no evidence (1.0: off; it measured worse, as above)",
+    )
+    movable_reach_cells: int = Field(2, ge=0, description="a region's neighbourhood for the next test, cells")
+    max_movable_share: float = Field(
+        1.0,
+        ge=0.0,
+        le=1.0,
+        description="a region whose neighbourhood holds more vehicle or person hits than this share of its "
+        "hits is a vehicle or person the segmenter half missed: no evidence (1.0: off; on the training "
+        "city every setting below cost more true changes than false ones, since the segmenter labels a "
+        "tenth of furniture vehicle)",
+    )
 
     @model_validator(mode="after")
     def _check(self) -> EvidenceConfig:
@@ -78,23 +103,25 @@ class EvidenceConfig(BaseModel):
 
 @dataclass
 class Votes:
-    """Per cell of a grid, (nx, ny, nz) uint16 each: static returns in it (``hits``), foliage returns in it,
+    """Per cell of a grid, (nx, ny, nz) uint16 each, the scans that voted: a static return in it (``hits``),
+    a foliage return, a vehicle or person return (``movable``),
     and rays that crossed it to a return beyond (``free``); ``scans`` that voted."""
 
     hits: U16
     foliage: U16
     free: U16
+    movable: U16
     scans: int = 0
 
     @classmethod
     def empty(cls, shape: tuple[int, int, int]) -> Votes:
         z = np.zeros(shape, np.uint16)
-        return cls(hits=z, foliage=z.copy(), free=z.copy(), scans=0)
+        return cls(hits=z, foliage=z.copy(), free=z.copy(), movable=z.copy(), scans=0)
 
     def __iadd__(self, other: Votes) -> Votes:
         if other.hits.shape != self.hits.shape:
             raise PoleImageError(f"votes of grids {other.hits.shape} and {self.hits.shape} do not add")
-        for name in ("hits", "foliage", "free"):
+        for name in ("hits", "foliage", "free", "movable"):
             a = getattr(self, name).astype(np.int32) + getattr(other, name)
             setattr(self, name, np.minimum(a, np.iinfo(np.uint16).max).astype(np.uint16))
         self.scans += other.scans
@@ -219,8 +246,12 @@ class CylinderGrid:
         box = np.all((view.points >= lo) & (view.points < hi), axis=1)
         pts, labels = view.points[box], view.labels[box]
         size = out.free.size
-        for lab, name in ((STATIC, "hits"), (FOLIAGE, "foliage")):
-            flat, _ = self._flat_cells(pts[labels == lab])
+        for name, mask in (
+            ("hits", labels == STATIC),
+            ("foliage", labels == FOLIAGE),
+            ("movable", is_movable(labels)),
+        ):
+            flat, _ = self._flat_cells(pts[mask])
             setattr(out, name, _counts(np.unique(flat), size, self.shape))
         flat, centres = self.cells_inside
         rot, t = view.pose[:3, :3], view.pose[:3, 3]
@@ -230,7 +261,8 @@ class CylinderGrid:
         beyond = view.nearest[row, col]
         seen_through = np.isfinite(beyond) & (beyond > dist + cfg.free_margin_m)
         free = fov & seen_through & (dist <= view.max_range_m)
-        free &= (out.hits.reshape(-1)[flat] == 0) & (out.foliage.reshape(-1)[flat] == 0)
+        held = out.hits.reshape(-1) + out.foliage.reshape(-1) + out.movable.reshape(-1)
+        free &= held[flat] == 0
         out.free = _counts(flat[free], size, self.shape)
         return out
 
@@ -268,6 +300,8 @@ def cell_states(votes: Votes, grid: CylinderGrid) -> CellStates:
     hits = votes.hits.astype(np.float64)
     total = hits + votes.free
     foliage = (votes.foliage > 0) & (votes.foliage >= votes.hits) & grid.inside
+    moving = votes.movable.astype(np.float64) > cfg.movable_cell_share * (hits + votes.movable)
+    hits = np.where(moving, 0.0, hits)
     occupied = (hits >= cfg.min_hits) & (hits >= cfg.occupied_share * total) & grid.inside & ~foliage
     free = (votes.free >= cfg.min_free) & (hits < cfg.occupied_share * total) & grid.inside & ~foliage
     return CellStates(occupied, free, foliage)
@@ -287,6 +321,8 @@ class ChangeRegion:
     bearing_deg: float
     distance_m: float
     centre: tuple[float, float, float]
+    movable_share: float = 0.0
+    movable_zone_share: float = 0.0
 
     def describe(self) -> str:
         return (
@@ -297,7 +333,8 @@ class ChangeRegion:
 
 @dataclass(frozen=True)
 class Evidence:
-    """A pass against the reference. regions: added and removed, largest first; score: the volume of the
+    """A pass against the reference. regions: added and removed, largest first (those beside a vehicle or a
+    person left out: see ``max_movable_share``); score: the volume of the
     largest (m^3), the drift that is calibrated; compared: the share of the cylinder's cells both saw;
     unknown: the share that either did not see; foliage_changed_m3: cells foliage in one and free in the
     other (listed, never proposed)."""
@@ -322,14 +359,24 @@ def _dilate(mask: BoolGrid, cells: int) -> BoolGrid:
     return out
 
 
-def _regions(kind: RegionKind, mask: BoolGrid, grid: CylinderGrid) -> list[ChangeRegion]:
+def _regions(
+    kind: RegionKind, mask: BoolGrid, grid: CylinderGrid, side: Votes, zone: npt.NDArray[np.bool_]
+) -> list[ChangeRegion]:
+    """The connected regions of ``mask``, of the occupied ``side`` (the pass for added, the reference for
+    removed); ``zone`` (nx, ny): the ground where vehicles or people stood in either."""
     cfg = grid.config
     lab, n = ndimage.label(mask, structure=np.ones((3, 3, 3), bool))
     out = []
     for k in range(1, n + 1):
-        cells = np.argwhere(lab == k)
+        region = lab == k
+        cells = np.argwhere(region)
         if len(cells) < cfg.min_region_cells:
             continue
+        around = _dilate(region, cfg.movable_reach_cells)
+        moving = float(side.movable[around].sum())
+        share = moving / max(moving + float(side.hits[region].sum()), 1.0)
+        footprint = region.any(axis=2)
+        in_zone = float(zone[footprint].mean())
         xyz = grid.cell_centres(cells)
         c = xyz.mean(axis=0)
         dx, dy = c[0] - grid.base[0], c[1] - grid.base[1]
@@ -344,6 +391,8 @@ def _regions(kind: RegionKind, mask: BoolGrid, grid: CylinderGrid) -> list[Chang
                 bearing_deg=float(np.degrees(np.arctan2(dy, dx)) % 360.0),
                 distance_m=float(np.hypot(dx, dy)),
                 centre=(float(c[0]), float(c[1]), float(c[2])),
+                movable_share=share,
+                movable_zone_share=in_zone,
             )
         )
     return out
@@ -356,8 +405,18 @@ def compare(grid: CylinderGrid, reference: Votes, current: Votes) -> Evidence:
     leaves = _dilate(ref.foliage | cur.foliage, cfg.foliage_clearance_cells)
     added = cur.occupied & ref.free & ~_dilate(ref.occupied, cfg.clearance_cells) & ~leaves
     removed = ref.occupied & cur.free & ~_dilate(cur.occupied, cfg.clearance_cells) & ~leaves
-    regions = _regions("added", added, grid) + _regions("removed", removed, grid)
-    regions.sort(key=lambda r: -r.volume_m3)
+    # the ground vehicles or people stood on, in either: nothing there is street furniture
+    zone = (reference.movable.sum(axis=2) + current.movable.sum(axis=2)) > 0
+    if cfg.zone_reach_cells:
+        zone = ndimage.binary_dilation(zone, np.ones((3, 3), bool), iterations=cfg.zone_reach_cells)
+    found = _regions("added", added, grid, current, zone)
+    found += _regions("removed", removed, grid, reference, zone)
+    kept = (
+        r
+        for r in found
+        if r.movable_share <= cfg.max_movable_share and r.movable_zone_share <= cfg.max_zone_share
+    )
+    regions = sorted(kept, key=lambda r: -r.volume_m3)
     inside = int(grid.inside.sum())
     both = int((ref.seen & cur.seen).sum())
     foliage_changed = int(((ref.foliage & cur.free) | (cur.foliage & ref.free)).sum())

@@ -82,6 +82,53 @@ def bench_detect_scans(
     }
 
 
+def bench_evidence_scans(
+    ds: Dataset, n_scans: int = 50, progress: Callable[[int, int], None] | None = None
+) -> dict[str, float | int | str]:
+    """Time the change evidence of one scan on one thread: its range-image view (with its pose) and the
+    votes in the cylinder of every pole detected in it (labels taken as static: the segmenter is timed by
+    ``bench pipeline``); returns milliseconds per scan and per pole."""
+    import torch
+
+    from poleimage.change.evidence import CylinderGrid, ScanView
+    from poleimage.detection import detect_poles
+
+    torch.set_num_threads(1)
+    jobs = [(s, i) for s in ds.sessions for i in range(len(s))][: max(1, n_scans)]
+    work = []
+    for s, i in jobs:
+        scan = s.scan(i)
+        pose = np.eye(4) if scan.pose is None else scan.pose
+        bases = [pose[:3, :3] @ np.array([p.x, p.y, p.z]) + pose[:3, 3] for p in detect_poles(scan.points)]
+        work.append((scan.points, pose, [CylinderGrid.around(b) for b in bases], s.sensor))
+    view_ms, pole_ms, per_scan, poles = [], [], [], []
+    for k in range(n_scans):
+        pts, pose, grids, sensor = work[k % len(work)]
+        for g in grids:
+            g.cells_inside  # noqa: B018 - built once per pole of the map, not per scan
+        t0 = time.perf_counter()
+        view = ScanView.of_scan(pts, np.zeros(len(pts), np.uint8), pose, sensor)
+        t1 = time.perf_counter()
+        for g in grids:
+            g.votes(view)
+        t2 = time.perf_counter()
+        view_ms.append((t1 - t0) * 1000)
+        per_scan.append((t2 - t0) * 1000)
+        if grids:
+            pole_ms.append((t2 - t1) * 1000 / len(grids))
+        poles.append(len(grids))
+        if progress is not None:
+            progress(k + 1, n_scans)
+    return {
+        "data": str(ds.root),
+        "scans": n_scans,
+        "median_ms": float(np.median(per_scan)),
+        "view_median_ms": float(np.median(view_ms)),
+        "per_pole_median_ms": float(np.median(pole_ms)) if pole_ms else float("nan"),
+        "median_poles": float(np.median(poles)),
+    }
+
+
 def bench_encode_scans(
     ds: Dataset,
     model: str | None = None,

@@ -167,3 +167,20 @@ def test_votes_of_other_grids_do_not_add() -> None:
     v = Votes.empty((2, 2, 2))
     with pytest.raises(PoleImageError, match="do not add"):
         v += Votes.empty((3, 2, 2))
+
+
+def test_a_cell_the_segmenter_calls_a_vehicle_in_enough_scans_is_no_hit() -> None:
+    g = _grid()
+    scene = _scene(20)
+    car = np.full(len(scene), STATIC, np.uint8)
+    car[: len(_panel(20))] = VEHICLE
+    # the board is static in three scans and a vehicle in one: 1 of 4 votes, under the 0.3 share
+    votes = _votes(g, scene, scans=3)
+    votes += _votes(g, scene, car, scans=1)
+    assert (votes.hits[20, 14:17, 2:5] == 3).all() and (votes.movable[20, 14:17, 2:5] == 1).all()
+    assert cell_states(votes, g).occupied[20, 14:17, 2:5].all()
+    # a vehicle in two of four: half its votes, so it is something that moves, not a change
+    votes = _votes(g, scene, scans=2)
+    votes += _votes(g, scene, car, scans=2)
+    assert not cell_states(votes, g).occupied[20].any()
+    assert compare(g, _votes(g, _scene()), votes).regions == ()

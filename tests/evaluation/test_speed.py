@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from poleimage.evaluation.scale import bench_map_scale
-from poleimage.evaluation.speed import bench_pipeline
+from poleimage.evaluation.speed import bench_evidence_scans, bench_pipeline
 from poleimage.sim import Dataset
 
 STAGES = ("read", "ground", "detect", "image", "encode", "identify")
@@ -35,3 +35,11 @@ def test_map_scale_bench_fills_the_map_with_distractor_cities(small_dataset: Dat
     assert 0.95 <= res["without_prior"]["ann_recall_at_k"] <= 1.0
     assert set(res["without_prior_by_ef_search"]) == {"64", "128", "256", "512"}
     assert res["index_bytes"] > 6000 * 128 * 4
+
+
+def test_evidence_bench_times_the_view_and_each_pole(small_dataset: Dataset) -> None:
+    ticks: list[tuple[int, int]] = []
+    res = bench_evidence_scans(small_dataset, n_scans=4, progress=lambda d, t: ticks.append((d, t)))
+    assert res["scans"] == 4 and ticks[-1] == (4, 4)
+    assert res["median_poles"] >= 1
+    assert 0 < res["view_median_ms"] < res["median_ms"] and res["per_pole_median_ms"] > 0
