@@ -54,7 +54,7 @@ class EvidenceConfig(BaseModel):
     z_to_m: float = Field(3.85, description="the grid's top above the pole's base, metres")
     min_hits: int = Field(1, ge=1, description="hits an occupied cell needs ...")
     occupied_share: float = Field(0.2, gt=0.0, le=1.0, description="... and their share of its votes")
-    min_free: int = Field(2, ge=1, description="rays a free cell needs, none of them ending in it")
+    min_free: int = Field(2, ge=1, description="scans that saw through a cell, for it to be free")
     free_margin_m: float = Field(
         0.25, ge=0.0, description="a return this far beyond a cell's centre sees through it, metres"
     )
@@ -83,8 +83,9 @@ class EvidenceConfig(BaseModel):
         1.0,
         ge=0.0,
         le=1.0,
-        description="a region whose neighbourhood holds more vehicle or person hits than this share of its "
-        "hits is a vehicle or person the segmenter half missed: no evidence (1.0: off; on the training "
+        description="a region whose neighbourhood's vehicle or person votes make more than this share of "
+        "those and the region's hits is a vehicle or person the segmenter half missed: no evidence (1.0: "
+        "off; on the training "
         "city every setting below cost more true changes than false ones, since the segmenter labels a "
         "tenth of furniture vehicle)",
     )
@@ -93,6 +94,8 @@ class EvidenceConfig(BaseModel):
     def _check(self) -> EvidenceConfig:
         if self.z_to_m <= self.z_from_m:
             raise ValueError(f"z_to_m ({self.z_to_m}) must lie above z_from_m ({self.z_from_m})")
+        if self.radius_m < self.voxel_m:
+            raise ValueError(f"radius_m ({self.radius_m}) must be at least a cell ({self.voxel_m})")
         return self
 
     @property
@@ -146,7 +149,8 @@ class CellStates:
 class ScanView:
     """One scan as its sensor saw it. pose: (4, 4) sensor to world; image: the range image's grid;
     nearest: (rows, cols) metres, the nearest return of each pixel (inf where none came back); points:
-    (N, 3) world frame, the returns within ``max_range_m``; labels: (N,) their classes."""
+    (N, 3) world frame, the returns within ``max_range_m``, by x (so a grid finds its own by bisection);
+    labels: (N,) their classes."""
 
     pose: npt.NDArray[np.float64]
     image: ProjectionConfig
@@ -171,11 +175,15 @@ class ScanView:
         if len(labels) != len(pts):
             raise PoleImageError(f"{len(labels)} labels for {len(pts)} points")
         grid = image if isinstance(image, ProjectionConfig) else _image_of(pts, image)
-        nearest = project(pts, grid).nearest_range()
+        # a cell's centre is looked up in the pixel of its nearest laser, but that laser passes up to half
+        # their spacing above or below it (columns are finer than cells): seen through only where the
+        # lasers above and below saw beyond it too (empty pixels aside)
+        nearest = ndimage.minimum_filter(project(pts, grid).nearest_range(), size=(3, 1), mode="nearest")
         to_world = np.asarray(pose, np.float64).reshape(4, 4)
         near = np.einsum("ij,ij->i", pts, pts) <= max_range_m**2
         world = pts[near] @ to_world[:3, :3].T + to_world[:3, 3]
-        return cls(to_world, grid, nearest, world, np.asarray(labels)[near], max_range_m)
+        order = np.argsort(world[:, 0])
+        return cls(to_world, grid, nearest, world[order], np.asarray(labels)[near][order], max_range_m)
 
 
 def _image_of(pts: npt.NDArray[np.float64], sensor: str | None) -> ProjectionConfig:
@@ -243,8 +251,10 @@ class CylinderGrid:
         out = Votes.empty(self.shape)
         out.scans = 1
         lo, hi = self.lower, self.upper
-        box = np.all((view.points >= lo) & (view.points < hi), axis=1)
-        pts, labels = view.points[box], view.labels[box]
+        a, b = np.searchsorted(view.points[:, 0], [lo[0], hi[0]])
+        pts, labels = view.points[a:b], view.labels[a:b]
+        box = np.all((pts >= lo) & (pts < hi), axis=1)
+        pts, labels = pts[box], labels[box]
         size = out.free.size
         for name, mask in (
             ("hits", labels == STATIC),
@@ -293,24 +303,26 @@ def _counts(flat: npt.NDArray[np.int64], size: int, shape: tuple[int, int, int])
 
 
 def cell_states(votes: Votes, grid: CylinderGrid) -> CellStates:
-    """The one rule: a cell is occupied with at least ``min_hits`` static returns that make at least
-    ``occupied_share`` of its votes; free with at least ``min_free`` rays through it and fewer hits than
-    that share; foliage where foliage returns outnumber static ones; unknown otherwise."""
+    """The one rule: a cell is occupied with at least ``min_hits`` scans' static returns making at least
+    ``occupied_share`` of its votes; free with at least ``min_free`` scans that saw through it and fewer
+    hits than that share; foliage where foliage votes match or outnumber static ones; unknown otherwise,
+    and unknown too where the segmenter called what is in it a vehicle or person in more than
+    ``movable_cell_share`` of its votes (something that moves stood there: neither occupied nor free)."""
     cfg = grid.config
     hits = votes.hits.astype(np.float64)
     total = hits + votes.free
     foliage = (votes.foliage > 0) & (votes.foliage >= votes.hits) & grid.inside
     moving = votes.movable.astype(np.float64) > cfg.movable_cell_share * (hits + votes.movable)
-    hits = np.where(moving, 0.0, hits)
-    occupied = (hits >= cfg.min_hits) & (hits >= cfg.occupied_share * total) & grid.inside & ~foliage
-    free = (votes.free >= cfg.min_free) & (hits < cfg.occupied_share * total) & grid.inside & ~foliage
+    known = grid.inside & ~foliage & ~moving
+    occupied = (hits >= cfg.min_hits) & (hits >= cfg.occupied_share * total) & known
+    free = (votes.free >= cfg.min_free) & (hits < cfg.occupied_share * total) & known
     return CellStates(occupied, free, foliage)
 
 
 @dataclass(frozen=True)
 class ChangeRegion:
     """A connected group of added or removed cells. volume_m3: their volume; z_from_m, z_to_m: heights above
-    the pole's base; bearing_deg: of the region's centre from the pole (world, counter-clockwise from east);
+    the pole's base; bearing_deg: of the region's centre from the pole (counter-clockwise from world +x);
     distance_m: from the pole's axis; centre: (3,) world frame."""
 
     kind: RegionKind
@@ -333,11 +345,11 @@ class ChangeRegion:
 
 @dataclass(frozen=True)
 class Evidence:
-    """A pass against the reference. regions: added and removed, largest first (those beside a vehicle or a
-    person left out: see ``max_movable_share``); score: the volume of the
-    largest (m^3), the drift that is calibrated; compared: the share of the cylinder's cells both saw;
-    unknown: the share that either did not see; foliage_changed_m3: cells foliage in one and free in the
-    other (listed, never proposed)."""
+    """A pass against the reference. regions: added and removed, largest first (those the movable tests of
+    ``EvidenceConfig`` reject left out, where they are on); score: the volume of the largest (m^3), the
+    drift that is calibrated; compared: the share of the cylinder's cells both saw; unknown: the share
+    that either did not see; foliage_changed_m3: cells foliage in one and free in the other (listed,
+    never proposed)."""
 
     regions: tuple[ChangeRegion, ...]
     score: float

@@ -155,9 +155,11 @@ def evidence_scores(
 
 
 def _recall(of: np.ndarray, neg: np.ndarray, rate: float) -> float:
+    """The share of ``of`` above the threshold that at most ``rate`` of the negatives exceed (the order
+    statistic, never interpolated, so few negatives do not loosen it)."""
     if len(of) == 0 or len(neg) == 0:
         return float("nan")
-    return float(np.mean(of > np.quantile(neg, 1 - rate)))
+    return float(np.mean(of > np.quantile(neg, 1 - rate, method="higher")))
 
 
 def separation(
@@ -165,6 +167,8 @@ def separation(
 ) -> EvidenceSeparation:
     """ROC AUC and recall at false-alarm rates of the scores, changed against unchanged pairs, of single
     passes and of consecutive passes confirmed."""
+    if not rates:
+        raise ValueError("separation needs at least one false-alarm rate")
     score = np.array([p.score for p in scores])
     changed = np.array([p.changed for p in scores], bool)
     pos, neg = score[changed], score[~changed]

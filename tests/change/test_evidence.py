@@ -184,3 +184,68 @@ def test_a_cell_the_segmenter_calls_a_vehicle_in_enough_scans_is_no_hit() -> Non
     votes += _votes(g, scene, car, scans=2)
     assert not cell_states(votes, g).occupied[20].any()
     assert compare(g, _votes(g, _scene()), votes).regions == ()
+
+
+def test_votes_do_not_depend_on_which_way_the_sensor_faces() -> None:
+    g = _grid()
+    world = _scene(20)
+    lab = np.zeros(len(world), np.uint8)
+    plain = g.votes(ScanView.of_scan(world - SENSOR, lab, POSE, IMAGE))
+    for yaw in (60.0, 180.0, -120.0):
+        c, s = np.cos(np.radians(yaw)), np.sin(np.radians(yaw))
+        pose = POSE.copy()
+        pose[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+        local = (world - SENSOR) @ pose[:3, :3]  # the same returns, seen by a sensor turned by yaw
+        turned = g.votes(ScanView.of_scan(local, lab, pose, IMAGE))
+        assert (turned.hits == plain.hits).all()
+        # the same cells seen through, but for a few on pixel boundaries
+        assert (turned.free != plain.free).sum() <= 0.03 * plain.free.sum()
+        assert turned.free[:19, 15, 3].tolist() == [1] * 19
+
+
+def test_a_cell_that_held_a_vehicle_is_neither_occupied_nor_free() -> None:
+    g = _grid()
+    v = Votes.empty(g.shape)
+    v.hits[20, 15, 3], v.movable[20, 15, 3], v.free[20, 15, 3] = 10, 10, 2
+    v.scans = 22
+    states = cell_states(v, g)
+    assert not states.occupied[20, 15, 3] and not states.free[20, 15, 3] and not states.seen[20, 15, 3]
+    v.movable[20, 15, 3] = 2  # 2 of 12 votes: under the share, the static hits stand
+    assert cell_states(v, g).occupied[20, 15, 3]
+
+
+def _cast(elevations: np.ndarray, top: float) -> np.ndarray:
+    """Returns of a sensor at SENSOR firing ``elevations`` (degrees) every 0.05 degrees of azimuth within
+    +-25 degrees of +x: on a wall across x = -2 (8 m ahead, 0.3 m to ``top`` high, 6 m wide), else on the
+    far wall across x = 5 (0.3 to 3.8 m high, 12 m wide)."""
+    e, a = np.meshgrid(np.radians(elevations), np.radians(np.arange(-25.0, 25.0, 0.05)), indexing="ij")
+    d = np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)], -1).reshape(-1, 3)
+    out = []
+    for x, zmax, half in ((-2.0, top, 3.0), (5.0, 3.8, 6.0)):
+        t = (x - SENSOR[0]) / d[:, 0]
+        hit = SENSOR + t[:, None] * d
+        ok = (hit[:, 2] >= 0.3) & (hit[:, 2] <= zmax) & (np.abs(hit[:, 1]) <= half)
+        out.append(hit[ok])
+        d = d[~ok]
+    return np.concatenate(out)
+
+
+def test_cells_just_inside_a_shadow_are_not_seen_through() -> None:
+    # lasers 2 degrees apart (a VLP-16's spacing) at odd degrees; a wall 8 m ahead whose top edge lies at
+    # 2.5 degrees: the cells between 2 and 2.5 degrees behind it are hidden, yet their centres belong to
+    # the 3-degree laser, which passes over the wall
+    lasers = np.arange(-15.0, 15.001, 2.0)
+    image = ProjectionConfig(elevations_deg=tuple(lasers.tolist()), cols=7200)
+    g = _grid()
+    world = _cast(lasers, 1.0 + 8.0 * np.tan(np.radians(2.5)))
+    v = g.votes(ScanView.of_scan(world - SENSOR, np.zeros(len(world), np.uint8), POSE, image))
+    flat, centres = g.cells_inside
+    local = centres - SENSOR
+    elev = np.degrees(np.arctan2(local[:, 2], np.hypot(local[:, 0], local[:, 1])))
+    behind = (local[:, 0] > 8.3) & (np.abs(np.degrees(np.arctan2(local[:, 1], local[:, 0]))) < 15.0)
+    hidden = behind & (elev > 2.0) & (elev < 2.5)
+    assert hidden.sum() > 20
+    assert v.free.reshape(-1)[flat[hidden]].sum() == 0
+    # above the laser band over the edge, the far wall is seen through to
+    clear = behind & (elev > 4.0) & (elev < 9.0)  # the far wall's top is at 10.6 degrees
+    assert v.free.reshape(-1)[flat[clear]].mean() > 0.9

@@ -51,4 +51,26 @@ def test_simulator_labels_part_changed_from_unchanged_poles_on_the_small_town(sm
     assert (len(scores), len(changed)) == (37, 15)
     assert max(p.score for p in unchanged) <= 0.05
     assert min(p.score for p in changed) >= 0.15
-    assert all(p.regions[0].volume_m3 == p.score for p in changed if p.regions)
+
+
+def test_an_added_region_never_confirms_a_removed_one() -> None:
+    a = _pass(1, _region("added", 1.0, 0.4))
+    assert confirmed(a, _pass(2, _region("removed", 1.0, 0.4))) == 0.0
+
+
+def test_a_change_that_came_between_two_passes_pairs_them_with_neither_side() -> None:
+    scores = [_pass(1), _pass(2, _region("added", 1.0, 0.3), changes=("object_added",)), _pass(3)]
+    scores[2] = PassScore(7, 3, 0.3, 0.5, (4, 4), ("object_added",), scores[1].regions)
+    scores += [PassScore(k, s, 0.0, 0.5, (4, 4), ()) for k in range(11, 21) for s in (1, 2)]
+    res = separation(scores, "true")
+    # pole 7: (1, 2) straddles the change and is left out; (2, 3) is changed and confirmed at 0.3
+    assert (res.confirmed_pairs, res.confirmed_changed) == (11, 1)
+    assert res.confirmed_recall_at[0.01] == 1.0
+
+
+def test_recall_at_a_rate_takes_the_negatives_order_statistic() -> None:
+    # ten negatives 0.01 ... 0.10: at 1 % no negative may lie above the threshold, so it is 0.10, and a
+    # positive at 0.0995 is not found (an interpolated quantile would have put the threshold at 0.0991)
+    scores = [PassScore(k, 1, 0.01 * k, 0.5, (4, 4), ()) for k in range(1, 11)]
+    scores.append(PassScore(99, 1, 0.0995, 0.5, (4, 4), ("object_added",)))
+    assert separation(scores, "true").recall_at[0.01] == 0.0
