@@ -36,7 +36,7 @@ from scipy import ndimage
 from poleimage.errors import PoleImageError
 from poleimage.segmentation.classes import FOLIAGE, STATIC, is_movable
 from poleimage.segmentation.range_image import ProjectionConfig, pixel_of, project
-from poleimage.segmentation.segmenter import sensor_elevations, tell_sensor
+from poleimage.segmentation.segmenter import known_sensor, tell_sensor
 
 U16 = npt.NDArray[np.uint16]
 BoolGrid = npt.NDArray[np.bool_]
@@ -68,26 +68,9 @@ class EvidenceConfig(BaseModel):
         ge=0.0,
         le=1.0,
         description="a cell whose vehicle or person votes exceed this share of its hits and theirs holds "
-        "something that moves: its hits are no evidence (1.0: off). 0.3 measured best on the training city",
-    )
-    zone_reach_cells: int = Field(1, ge=0, description="the ground vehicles stood on, widened by this")
-    max_zone_share: float = Field(
-        1.0,
-        ge=0.0,
-        le=1.0,
-        description="a region standing more than this share on ground where vehicles or people stood in "
-        "either side is one the segmenter missed: no evidence (1.0: off; it measured worse, as above)",
-    )
-    movable_reach_cells: int = Field(2, ge=0, description="a region's neighbourhood for the next test, cells")
-    max_movable_share: float = Field(
-        1.0,
-        ge=0.0,
-        le=1.0,
-        description="a region whose neighbourhood's vehicle or person votes make more than this share of "
-        "those and the region's hits is a vehicle or person the segmenter half missed: no evidence (1.0: "
-        "off; on the training "
-        "city every setting below cost more true changes than false ones, since the segmenter labels a "
-        "tenth of furniture vehicle)",
+        "something that moves: its hits are no evidence (1.0: off). 0.3 measured best on the training "
+        "city; tests on a region's neighbourhood, or on the ground vehicles stood on, measured worse there: "
+        "the segmenter calls a tenth of the furniture vehicle",
     )
 
     @model_validator(mode="after")
@@ -107,8 +90,8 @@ class EvidenceConfig(BaseModel):
 @dataclass
 class Votes:
     """Per cell of a grid, (nx, ny, nz) uint16 each, the scans that voted: a static return in it (``hits``),
-    a foliage return, a vehicle or person return (``movable``),
-    and rays that crossed it to a return beyond (``free``); ``scans`` that voted."""
+    a foliage return, a vehicle or person return (``movable``), a return beyond it (``free``: seen
+    through); ``scans`` that voted."""
 
     hits: U16
     foliage: U16
@@ -148,7 +131,8 @@ class CellStates:
 @dataclass(frozen=True)
 class ScanView:
     """One scan as its sensor saw it. pose: (4, 4) sensor to world; image: the range image's grid;
-    nearest: (rows, cols) metres, the nearest return of each pixel (inf where none came back); points:
+    nearest: (rows, cols) metres, the nearest return of each pixel and of those above and below it (inf
+    where none came back); points:
     (N, 3) world frame, the returns within ``max_range_m``, by x (so a grid finds its own by bisection);
     labels: (N,) their classes."""
 
@@ -187,14 +171,9 @@ class ScanView:
 
 
 def _image_of(pts: npt.NDArray[np.float64], sensor: str | None) -> ProjectionConfig:
-    known = sensor_elevations()
-    if sensor is not None:
-        if sensor not in known:
-            raise PoleImageError(f"unknown sensor {sensor!r}; known: {', '.join(known)}")
-        return ProjectionConfig(elevations_deg=known[sensor])
-    told = tell_sensor(pts)
-    if told is not None:
-        return ProjectionConfig(elevations_deg=known[told])
+    name = sensor if sensor is not None else tell_sensor(pts)
+    if name is not None:
+        return ProjectionConfig(elevations_deg=known_sensor(name))
     r = np.maximum(np.linalg.norm(pts, axis=1), 1e-3)
     elev = np.degrees(np.arcsin(np.clip(pts[:, 2] / r, -1.0, 1.0))) if len(pts) else np.array([-25.0, 3.0])
     lo, hi = float(elev.min()), float(elev.max())
@@ -244,9 +223,10 @@ class CylinderGrid:
 
     def votes(self, view: ScanView) -> Votes:
         """One scan's votes in this grid: a cell holding one of its static returns is hit (once per scan),
-        one holding foliage counts as foliage, and a cell that holds neither is free when its centre's
-        pixel holds a return more than ``free_margin_m`` beyond it (the sensor saw through it); a pixel
-        nearer (something in front), empty (no return) or out of the field of view says nothing."""
+        one holding foliage or a vehicle or person counts as such, and a cell that holds nothing is free
+        when its centre's pixel (with those above and below, see ``ScanView.nearest``) holds a return more
+        than ``free_margin_m`` beyond it; a pixel nearer (something in front), empty (no return) or out of
+        the field of view says nothing."""
         cfg = self.config
         out = Votes.empty(self.shape)
         out.scans = 1
@@ -261,8 +241,7 @@ class CylinderGrid:
             ("foliage", labels == FOLIAGE),
             ("movable", is_movable(labels)),
         ):
-            flat, _ = self._flat_cells(pts[mask])
-            setattr(out, name, _counts(np.unique(flat), size, self.shape))
+            setattr(out, name, _counts(np.unique(self._flat_cells(pts[mask])), size, self.shape))
         flat, centres = self.cells_inside
         rot, t = view.pose[:3, :3], view.pose[:3, 3]
         local = (centres - t) @ rot  # (K, 3) sensor frame
@@ -283,17 +262,13 @@ class CylinderGrid:
         cells = np.stack(np.unravel_index(flat, self.shape), axis=1)
         return flat, self.cell_centres(cells)
 
-    def _flat_cells(
-        self, pts: npt.NDArray[np.float64]
-    ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.bool_]]:
-        """The flat cell index of each point (M,) (N, 3) that lies inside the cylinder, and which those are
-        (N,) bool."""
+    def _flat_cells(self, pts: npt.NDArray[np.float64]) -> npt.NDArray[np.int64]:
+        """(M,) the flat cell index of each of the points (N, 3) that lies inside the cylinder."""
         idx = np.floor((pts - self.lower) / self.config.voxel_m).astype(np.int64)
-        kept: npt.NDArray[np.bool_] = np.all((idx >= 0) & (idx < np.array(self.shape)), axis=1)
+        kept = np.all((idx >= 0) & (idx < np.array(self.shape)), axis=1)
         flat = np.ravel_multi_index(tuple(idx[kept].T), self.shape).astype(np.int64)
-        inside = self.inside.reshape(-1)[flat]
-        kept[kept] = inside
-        return flat[inside], kept
+        out: npt.NDArray[np.int64] = flat[self.inside.reshape(-1)[flat]]
+        return out
 
 
 def _counts(flat: npt.NDArray[np.int64], size: int, shape: tuple[int, int, int]) -> U16:
@@ -333,8 +308,6 @@ class ChangeRegion:
     bearing_deg: float
     distance_m: float
     centre: tuple[float, float, float]
-    movable_share: float = 0.0
-    movable_zone_share: float = 0.0
 
     def describe(self) -> str:
         return (
@@ -345,11 +318,10 @@ class ChangeRegion:
 
 @dataclass(frozen=True)
 class Evidence:
-    """A pass against the reference. regions: added and removed, largest first (those the movable tests of
-    ``EvidenceConfig`` reject left out, where they are on); score: the volume of the largest (m^3), the
-    drift that is calibrated; compared: the share of the cylinder's cells both saw; unknown: the share
-    that either did not see; foliage_changed_m3: cells foliage in one and free in the other (listed,
-    never proposed)."""
+    """A pass against the reference. regions: added and removed, largest first; score: the volume of the
+    largest (m^3), the drift that is calibrated; compared: the share of the cylinder's cells both saw;
+    unknown: the share that either did not see; foliage_changed_m3: cells foliage in one and free in the
+    other (listed, never proposed)."""
 
     regions: tuple[ChangeRegion, ...]
     score: float
@@ -371,24 +343,15 @@ def _dilate(mask: BoolGrid, cells: int) -> BoolGrid:
     return out
 
 
-def _regions(
-    kind: RegionKind, mask: BoolGrid, grid: CylinderGrid, side: Votes, zone: npt.NDArray[np.bool_]
-) -> list[ChangeRegion]:
-    """The connected regions of ``mask``, of the occupied ``side`` (the pass for added, the reference for
-    removed); ``zone`` (nx, ny): the ground where vehicles or people stood in either."""
+def _regions(kind: RegionKind, mask: BoolGrid, grid: CylinderGrid) -> list[ChangeRegion]:
+    """The connected regions of ``mask``, of at least ``min_region_cells``."""
     cfg = grid.config
     lab, n = ndimage.label(mask, structure=np.ones((3, 3, 3), bool))
     out = []
     for k in range(1, n + 1):
-        region = lab == k
-        cells = np.argwhere(region)
+        cells = np.argwhere(lab == k)
         if len(cells) < cfg.min_region_cells:
             continue
-        around = _dilate(region, cfg.movable_reach_cells)
-        moving = float(side.movable[around].sum())
-        share = moving / max(moving + float(side.hits[region].sum()), 1.0)
-        footprint = region.any(axis=2)
-        in_zone = float(zone[footprint].mean())
         xyz = grid.cell_centres(cells)
         c = xyz.mean(axis=0)
         dx, dy = c[0] - grid.base[0], c[1] - grid.base[1]
@@ -403,8 +366,6 @@ def _regions(
                 bearing_deg=float(np.degrees(np.arctan2(dy, dx)) % 360.0),
                 distance_m=float(np.hypot(dx, dy)),
                 centre=(float(c[0]), float(c[1]), float(c[2])),
-                movable_share=share,
-                movable_zone_share=in_zone,
             )
         )
     return out
@@ -417,18 +378,8 @@ def compare(grid: CylinderGrid, reference: Votes, current: Votes) -> Evidence:
     leaves = _dilate(ref.foliage | cur.foliage, cfg.foliage_clearance_cells)
     added = cur.occupied & ref.free & ~_dilate(ref.occupied, cfg.clearance_cells) & ~leaves
     removed = ref.occupied & cur.free & ~_dilate(cur.occupied, cfg.clearance_cells) & ~leaves
-    # the ground vehicles or people stood on, in either: nothing there is street furniture
-    zone = (reference.movable.sum(axis=2) + current.movable.sum(axis=2)) > 0
-    if cfg.zone_reach_cells:
-        zone = ndimage.binary_dilation(zone, np.ones((3, 3), bool), iterations=cfg.zone_reach_cells)
-    found = _regions("added", added, grid, current, zone)
-    found += _regions("removed", removed, grid, reference, zone)
-    kept = (
-        r
-        for r in found
-        if r.movable_share <= cfg.max_movable_share and r.movable_zone_share <= cfg.max_zone_share
-    )
-    regions = sorted(kept, key=lambda r: -r.volume_m3)
+    found = _regions("added", added, grid) + _regions("removed", removed, grid)
+    regions = sorted(found, key=lambda r: -r.volume_m3)
     inside = int(grid.inside.sum())
     both = int((ref.seen & cur.seen).sum())
     foliage_changed = int(((ref.foliage & cur.free) | (cur.foliage & ref.free)).sum())

@@ -72,6 +72,14 @@ def range_grid(config: SegmenterConfig, sensor: str) -> ProjectionConfig:
     return grid.padded(config.row_multiple)
 
 
+def known_sensor(sensor: str) -> tuple[float, ...]:
+    """The laser elevations (degrees) of a sensor the segmenter knows; PoleImageError for another name."""
+    known = sensor_elevations()
+    if sensor not in known:
+        raise PoleImageError(f"unknown sensor {sensor!r}; the segmenter knows {', '.join(known)}")
+    return known[sensor]
+
+
 def tell_sensor(xyz: npt.NDArray[np.floating]) -> str | None:
     """The known sensor whose field of view the scan's returns fill (by their elevations), or None.
 
@@ -169,8 +177,8 @@ class Segmenter:
             raise PoleImageError(f"points must be (N, >=3), got {pts.shape}")
         t0 = time.perf_counter()
         known = sensor_elevations()
-        if sensor is not None and sensor not in known:
-            raise PoleImageError(f"unknown sensor {sensor!r}; the segmenter knows {', '.join(known)}")
+        if sensor is not None:
+            known_sensor(sensor)
         told = tell_sensor(pts)
         name = sensor if sensor is not None else told
         if name is None:

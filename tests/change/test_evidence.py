@@ -249,3 +249,12 @@ def test_cells_just_inside_a_shadow_are_not_seen_through() -> None:
     # above the laser band over the edge, the far wall is seen through to
     clear = behind & (elev > 4.0) & (elev < 9.0)  # the far wall's top is at 10.6 degrees
     assert v.free.reshape(-1)[flat[clear]].mean() > 0.9
+
+
+def test_a_cell_holding_a_return_is_never_seen_through_in_that_scan() -> None:
+    g = _grid()
+    # one return at a corner of cell (20, 15, 3): the cell's centre looks past it onto the far wall
+    speck = np.array([[1.19, 0.19, 1.04]])
+    v = _votes(g, np.concatenate([speck, _wall(5.0, (-2.0, 2.2), (0.3, 2.0))]), scans=1)
+    assert v.hits[20, 15, 3] == 1 and v.free[20, 15, 3] == 0
+    assert v.free[21, 15, 3] == 1  # the cell behind it is seen through
