@@ -767,6 +767,68 @@ def eval_evidence(
     )
 
 
+@app.command("changes")
+def changes_cmd(
+    reference: Annotated[Path, typer.Argument(help="the reference drive: KITTI layout with poses.txt")],
+    observed: Annotated[Path, typer.Argument(help="the later drive of the same streets, same world frame")],
+    calibration: Annotated[
+        Path | None,
+        typer.Option(
+            help="change-evidence thresholds as JSON: a Thresholds object, or the service's calibration "
+            "(GET /v1/calibrations/latest) whose 'thresholds.evidence' it takes; default: the shipped "
+            "TrackerConfig threshold"
+        ),
+    ] = None,
+    json_path: Annotated[Path | None, typer.Option("--json", help="write the changes as JSON")] = None,
+) -> None:
+    """The changes of a later drive against a reference drive, without a service: the service's map
+    building from a map drive and its change policy (visibility-aware evidence per pass) on arrays."""
+    from poleimage.change.drift import Thresholds
+    from poleimage.change.drives import compare_drives
+    from poleimage.descriptor.encoder import Encoder
+    from poleimage.pipeline import ScanPipeline
+    from poleimage.sim import load_dataset
+
+    _writable_file(json_path, "--json")
+    with _errors():
+        thresholds = None
+        if calibration is not None:
+            try:
+                doc = json.loads(calibration.read_text())
+                doc = doc.get("thresholds", {}).get("evidence", doc) if "thresholds" in doc else doc
+                thresholds = Thresholds.from_json(doc)
+            except (ValueError, KeyError, TypeError, AttributeError) as e:
+                _fail(f"--calibration {calibration}: not a calibration with evidence thresholds ({e})")
+        ref, obs = (load_dataset(p) for p in (reference, observed))
+        if len(ref.sessions) != 1 or len(obs.sessions) != 1:
+            _fail("REF_DIR and OBS_DIR must each be one drive (velodyne/ and poses.txt)")
+        pipeline = ScanPipeline(Encoder.load(None))
+        with _progress("comparing drives") as update:
+            res = compare_drives(
+                ref.sessions[0],
+                obs.sessions[0],
+                pipeline,
+                thresholds,
+                progress=lambda stage, done, total: update(done, total),
+            )
+    out.print(f"{res.poles_mapped} poles mapped, {res.poles_compared} seen again, {len(res.changes)} changes")
+    table = Table()
+    for col in ("kind", "pole x", "pole y", "m^3", "score/threshold", "where"):
+        table.add_column(col)
+    for c in res.changes:
+        j = c.to_json()
+        table.add_row(
+            j["kind"],
+            f"{j['pole']['x']:.2f}",
+            f"{j['pole']['y']:.2f}",
+            f"{j['region']['volume_m3']:.3f}",
+            f"{j['score']:.3f}/{j['threshold']:.3f}",
+            j["description"],
+        )
+    out.print(table)
+    _write_json(json_path, res.to_json())
+
+
 def _retrieval_table(rep: object) -> None:
     from poleimage.evaluation.retrieval import RetrievalReport
 

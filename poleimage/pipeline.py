@@ -21,6 +21,7 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 
+from poleimage.change.evidence import CylinderGrid, RangeView, Votes
 from poleimage.descriptor.image import PoleImageConfig, image_from_local, local_point_index_sets
 from poleimage.detection import DetectionConfig, Pole, detect_poles, pole_ground
 from poleimage.errors import PoleImageError
@@ -34,7 +35,7 @@ if TYPE_CHECKING:
 logger = logging.getLogger(__name__)
 
 # the stages of ``ScanPipeline.process``, in order: the keys of ``ScanPoles.seconds``
-PIPELINE_STAGES = ("segment", "ground", "detect", "image", "encode")
+PIPELINE_STAGES = ("segment", "ground", "detect", "image", "encode", "sight")
 
 
 class PipelineConfig(BaseModel):
@@ -70,7 +71,8 @@ class ScanPoles:
     bearings, drawn from the static returns (and foliage with ``foliage_in_image``); descriptors: (P, D)
     float32; local: P arrays (M_k, 3) float32 of every return around each pole, relative to its axis at the
     base, sensor-frame axes; labels: P arrays (M_k,) uint8, the class of each of them (static, vehicle,
-    person, foliage); segmentation: the scan's summary; seconds: time per stage."""
+    person, foliage); segmentation: the scan's summary; sight: what the sensor saw, for the change
+    evidence's free space (None without poles); seconds: time per stage."""
 
     poles: list[Pole]
     images: npt.NDArray[np.uint8]
@@ -78,6 +80,7 @@ class ScanPoles:
     local: list[npt.NDArray[np.float32]]
     labels: list[npt.NDArray[np.uint8]] = field(default_factory=list)
     segmentation: SegmentationSummary | None = None
+    sight: RangeView | None = None
     seconds: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -87,6 +90,17 @@ class ScanPoles:
     @property
     def z(self) -> npt.NDArray[np.float64]:
         return np.array([p.z for p in self.poles], dtype=np.float64)
+
+    def votes(self, k: int, grid: CylinderGrid, pose: npt.ArrayLike) -> Votes:
+        """Detection k's scan voting in ``grid`` (a pole's evidence grid, world frame): the returns around
+        the pole, put in the world by ``pose`` (4, 4, sensor to world), and what the sensor saw through."""
+        if self.sight is None:
+            raise PoleImageError("a scan without poles has no sight to vote with")
+        to_world = np.asarray(pose, np.float64).reshape(4, 4)
+        p = self.poles[k]
+        around = self.local[k].astype(np.float64) + np.array([p.x, p.y, p.z])
+        lab = self.labels[k] if self.labels else np.zeros(len(around), np.uint8)
+        return grid.votes_of(around @ to_world[:3, :3].T + to_world[:3, 3], lab, self.sight, to_world)
 
     def shares(self, k: int) -> tuple[float, float]:
         """(movable, foliage): the shares of pole k's surrounding returns on vehicles and people, and on
@@ -130,6 +144,9 @@ class ScanPipeline:
         t2 = time.perf_counter()
         desc = self.encoder.encode(images) if poles else np.zeros((0, self.encoder.config.dim), np.float32)
         t3 = time.perf_counter()
+        # the range image the change evidence looks cells up in (the pose comes later, with the map)
+        sight = RangeView.of_points(points, seg.sensor, cfg.max_range_m) if poles else None
+        t4 = time.perf_counter()
         return ScanPoles(
             poles,
             images,
@@ -137,12 +154,14 @@ class ScanPipeline:
             [rel.astype(np.float32) for rel, _ in local],
             labels,
             SegmentationSummary(self.segmenter.version, seg.sensor, seg.judged, seg.note, seg.counts()),
+            sight,
             {
                 "segment": ts - t0,
                 "ground": tg - ts,
                 "detect": t1 - tg,
                 "image": t2 - t1,
                 "encode": t3 - t2,
+                "sight": t4 - t3,
             },
         )
 

@@ -51,7 +51,9 @@ def test_pool_gives_the_same_poles_images_and_descriptors(
         np.testing.assert_array_equal(a.descriptors, b.descriptors)
         assert all(np.array_equal(x, y) for x, y in zip(a.labels, b.labels, strict=True))
         assert a.segmentation == b.segmentation
-        assert tuple(b.seconds) == PIPELINE_STAGES == ("segment", "ground", "detect", "image", "encode")
+        assert (
+            tuple(b.seconds) == PIPELINE_STAGES == ("segment", "ground", "detect", "image", "encode", "sight")
+        )
 
 
 def test_a_killed_worker_is_replaced_and_the_scan_runs(pool: PipelinePool, small_dataset: Dataset) -> None:

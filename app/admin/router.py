@@ -10,12 +10,11 @@ from pydantic import BaseModel, Field
 from sqlalchemy import select
 
 from app.admin.service import audit, judge_pending, latest_calibration, reembed, run_calibration
-from app.changes.service import propose_changed
 from app.core.deps import MAX_ID, AdminDep, IdPath, RobotDep, SessionDep, StateDep, WriteSessionDep
 from app.core.errors import NotFoundError
-from app.core.models import ApiKey, AuditEntry, EncoderVersion, Pole
+from app.core.models import ApiKey, AuditEntry, EncoderVersion
 from app.core.security import create_key, revoke_key
-from poleimage.change import CalibrationConfig, Thresholds
+from poleimage.change import Thresholds
 
 router = APIRouter(tags=["admin"])
 
@@ -87,16 +86,14 @@ def delete_key(db: WriteSessionDep, who: AdminDep, key_id: IdPath) -> Any:
 
 @router.post("/v1/calibrations", response_model=CalibrationPublic, status_code=201)
 def calibrate_now(state: StateDep, db: WriteSessionDep, who: AdminDep, body: CalibrationCreate) -> Any:
-    """Calibrate drift thresholds from the observations of unchanged mapped poles, for the running encoder."""
+    """Calibrate thresholds from the unchanged mapped poles, for the running encoder: descriptor drift per
+    observation, and the change evidence per pass (held until the next calibration)."""
     far = body.false_alarm_rate or state.settings.false_alarm_rate
     with state.write_lock:
         cal = run_calibration(db, state.encoder.version, who.name, far)
-        # observations uploaded before any calibration are judged now, and may raise changes
-        th = Thresholds.from_json(cal.thresholds)
-        for pole_id in judge_pending(db, th, state.encoder.version):
-            pole = db.get(Pole, pole_id)
-            if pole is not None:
-                propose_changed(db, pole, th, CalibrationConfig())
+        # observations uploaded before any calibration get their drift thresholds now (change proposals
+        # come from the passes' evidence as they are uploaded: the new thresholds hold from the next scan)
+        judge_pending(db, Thresholds.from_json(cal.thresholds), state.encoder.version)
         db.commit()
     return cal
 

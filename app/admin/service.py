@@ -6,12 +6,12 @@ import logging
 from typing import Any
 
 import numpy as np
-from sqlalchemy import select
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from app.core.blobs import pack_vector, unpack_image, unpack_vector
 from app.core.errors import BadInputError
-from app.core.models import AuditEntry, Calibration, Change, Observation, Pole, PoleState
+from app.core.models import AuditEntry, Calibration, Change, Observation, Pole, PoleState, Scan
 from app.maps.service import is_current
 from poleimage.change import CalibrationConfig, CalibrationError, Thresholds, calibrate
 from poleimage.descriptor.encoder import Encoder
@@ -66,22 +66,60 @@ def unchanged_drifts(db: Session, encoder_version: str) -> tuple[np.ndarray, np.
     return drift, np.array([r[1] for r in rows]), np.array([r[2] for r in rows], np.int64)
 
 
+def unchanged_pass_scores(db: Session) -> tuple[np.ndarray, np.ndarray]:
+    """(score, nearest range) of every pass (a robot's session) by an unchanged mapped pole: the score of
+    its last observation (the whole pass) and the nearest it came; unchanged as ``unchanged_drifts`` says."""
+    touched = select(Change.pole_id).where(Change.status != "rejected", Change.kind != "new")
+    passes = (
+        select(func.max(Observation.id).label("last"), func.min(Observation.range_m).label("nearest"))
+        .join(Scan, Scan.id == Observation.scan_id)
+        .join(Pole, Pole.id == Observation.pole_id)
+        .where(
+            Pole.status == "mapped",
+            Pole.id.not_in(touched),
+            Observation.pass_score.is_not(None),
+            Observation.id > Pole.judged_until,
+        )
+        .group_by(Observation.pole_id, Scan.robot, Scan.session)
+        .subquery()
+    )
+    rows = db.execute(
+        select(Observation.pass_score, passes.c.nearest).join(passes, Observation.id == passes.c.last)
+    ).all()
+    return np.array([r[0] for r in rows], np.float64), np.array([r[1] for r in rows], np.float64)
+
+
+def latest_evidence_thresholds(db: Session, encoder_version: str) -> Thresholds | None:
+    """The change-evidence thresholds of the latest calibration, None where it had too few passes."""
+    cal = latest_calibration(db, encoder_version)
+    ev = None if cal is None else cal.thresholds.get("evidence")
+    return None if ev is None else Thresholds.from_json(ev)
+
+
 def run_calibration(db: Session, encoder_version: str, actor: str, false_alarm_rate: float) -> Calibration:
     """Thresholds for ``encoder_version`` from the observations of unchanged mapped poles (flushed)."""
     from app.maps.service import lock_map
 
     lock_map(db)
     drift, rng, ids = unchanged_drifts(db, encoder_version)
+    cfg = CalibrationConfig(false_alarm_rate=false_alarm_rate)
     try:
-        th = calibrate(drift, rng, ids, CalibrationConfig(false_alarm_rate=false_alarm_rate))
+        th = calibrate(drift, rng, ids, cfg)
     except CalibrationError as e:
         raise BadInputError(f"cannot calibrate: {e}") from e
+    scores, nearest = unchanged_pass_scores(db)
+    evidence: dict[str, Any] | None = None
+    try:
+        evidence = calibrate(scores, nearest, None, cfg).to_json()
+        note = f"change-evidence thresholds from {len(scores)} passes of unchanged poles"
+    except CalibrationError as e:
+        note = f"change-evidence thresholds not calibrated ({e}): the default holds"
     cal = Calibration(
         encoder_version=encoder_version,
         created_by=actor,
         false_alarm_rate=false_alarm_rate,
         observations=th.observations,
-        thresholds=th.to_json(),
+        thresholds={**th.to_json(), "evidence": evidence, "evidence_note": note},
     )
     db.add(cal)
     db.flush()

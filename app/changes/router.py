@@ -41,6 +41,29 @@ class DriftPoint(BaseModel):
     evidence: bool
 
 
+class EvidenceRegion(BaseModel):
+    kind: Literal["added", "removed"]
+    cells: int
+    volume_m3: float
+    z_from_m: float = Field(description="above the pole's base")
+    z_to_m: float
+    bearing_deg: float = Field(description="of the region's centre from the pole, counter-clockwise from +x")
+    distance_m: float = Field(description="of the region's centre from the pole's axis")
+    centre: list[float] = Field(description="x, y, z, map frame")
+
+
+class PassEvidence(BaseModel):
+    """What the pass that proposed a ``changed`` proposal saw, against the pole's reference."""
+
+    proposed_by: str = Field(description="the pass: robot/session")
+    scans: int
+    nearest_m: float = Field(description="the nearest the pass came to the pole")
+    compared: float = Field(description="share of the pole's 3 m cylinder both the pass and reference saw")
+    unknown: float = Field(description="share that either did not see (occluded or out of view)")
+    foliage_changed_m3: float = Field(description="foliage grown or trimmed: listed, never proposed")
+    regions: list[EvidenceRegion] = Field(description="added and removed regions, largest first")
+
+
 class ChangePublic(BaseModel):
     id: int
     pole_id: int
@@ -55,6 +78,11 @@ class ChangePublic(BaseModel):
     decided_at: datetime | None
     decision_note: str | None
     map_version: int | None
+    support: int = Field(description="passes that support it, the proposing one included")
+    passes: dict[str, Literal["supports", "contradicts", "unseen"]] | None = Field(
+        None, description="each pass (robot/session) that looked at its region since, and what it saw"
+    )
+    evidence: PassEvidence | None = None
 
 
 class ChangeDetail(ChangePublic):

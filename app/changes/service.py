@@ -1,9 +1,10 @@
 """Proposing map updates from observations, and deciding them.
 
-Three kinds: ``changed`` (a mapped pole's descriptor drifted beyond its calibrated threshold in k of its last
-n observations), ``new`` (an unknown pole seen often enough), ``removed`` (a mapped pole in view but not
-detected, scan after scan). Accepting publishes a map version in the same transaction; rejecting records the
-reason, and the observations it judged never raise the same proposal again.
+Three kinds: ``changed`` (a pass by a mapped pole added or removed static structure beyond its calibrated
+threshold where both it and the pole's reference saw: ``poleimage.change.tracker`` decides, later passes
+confirm or withdraw it), ``new`` (an unknown pole seen often enough), ``removed`` (a mapped pole in view
+but not detected, scan after scan). Accepting publishes a map version in the same transaction; rejecting
+records the reason, and the observations it judged never raise the same proposal again.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Sequence
 from datetime import UTC, datetime
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -20,11 +22,20 @@ from sqlalchemy.orm import Session
 from app.admin.service import audit
 from app.core.blobs import pack_image, pack_vector, unpack_image
 from app.core.errors import BadInputError, ConflictError, NotFoundError
-from app.core.models import Change, Observation, Pole, PoleState
+from app.core.models import Change, Observation, Pole, PoleState, Scan
 from app.core.security import Principal
 from app.core.settings import Settings
 from app.maps.service import current_state, lock_map, open_state, publish
-from poleimage.change import CalibrationConfig, Thresholds, explain, persists
+from poleimage.change import Thresholds, explain
+from poleimage.change.evidence import ChangeRegion, CylinderGrid, Votes
+from poleimage.change.tracker import (
+    TrackerConfig,
+    Verdict,
+    judge_pass,
+    pole_grid,
+    region_verdict,
+    standing,
+)
 from poleimage.descriptor.encoder import Encoder
 
 logger = logging.getLogger(__name__)
@@ -52,43 +63,129 @@ def describe_change(reference: PoleState, obs: Sequence[Observation]) -> str:
     return explain(unpack_image(reference.image), imgs, bearings).text
 
 
-def propose_changed(
-    db: Session, pole: Pole, thresholds: Thresholds | None, cfg: CalibrationConfig
-) -> Change | None:
-    """A ``changed`` proposal when drift persists in the pole's recent, not yet judged observations."""
-    if thresholds is None or pending_change(db, pole.id) is not None:
-        return None
-    state = current_state(db, pole.id)
-    if state is None:
-        return None
-    recent = list(
+def _pass_observations(db: Session, pole: Pole, robot: str, session: str) -> list[Observation]:
+    """The observations of ``pole`` in one robot's session that carry votes and were not judged yet."""
+    return list(
         db.scalars(
             select(Observation)
+            .join(Scan, Scan.id == Observation.scan_id)
             .where(
                 Observation.pole_id == pole.id,
                 Observation.id > pole.judged_until,
-                Observation.exceeds.is_not(None),
+                Observation.votes.is_not(None),
+                Scan.robot == robot,
+                Scan.session == session,
             )
-            .order_by(Observation.id.desc())
-            .limit(cfg.persist_n)
+            .order_by(Observation.id)
         )
-    )[::-1]
-    if not persists([bool(o.exceeds) for o in recent], cfg.persist_k, cfg.persist_n):
+    )
+
+
+def judge_pass_of(
+    db: Session,
+    pole: Pole,
+    latest: Observation,
+    robot: str,
+    session: str,
+    thresholds: Thresholds | None,
+    cfg: TrackerConfig,
+) -> Change | None:
+    """After ``latest`` (an observation of ``pole`` with votes): the pole's pass in this robot's session so
+    far against its reference. With no change pending, a pass beyond its threshold proposes one (returned);
+    with one pending from another pass, this pass's verdict on its region is recorded, and a proposal
+    that more passes contradict than support is withdrawn."""
+    state = current_state(db, pole.id)
+    if state is None or state.votes is None:
         return None
-    evidence = [o for o in recent if o.exceeds]
+    grid = pole_grid(state.x, state.y, state.z, cfg)
+    obs = _pass_observations(db, pole, robot, session)
+    current = Votes.total((Votes.from_bytes(o.votes) for o in obs if o.votes is not None), grid)
+    nearest = min(o.range_m for o in obs)
+    judged = judge_pass(grid, Votes.from_bytes(state.votes), current, nearest, thresholds, cfg)
+    latest.pass_score, latest.pass_threshold = judged.score, judged.threshold
+    latest.pass_exceeds = judged.exceeds
+    key = f"{robot}/{session}"
+    pending = pending_change(db, pole.id)
+    if pending is not None:
+        if (
+            pending.kind == "changed"
+            and pending.evidence is not None
+            and pending.evidence["proposed_by"] != key
+        ):
+            _vote(db, pending, pole, key, grid, current, cfg)
+        return None
+    if not judged.exceeds:
+        return None
+    region = judged.evidence.regions[0]
     change = Change(
         pole_id=pole.id,
         kind="changed",
         status="pending",
         reference_state_id=state.id,
-        observation_ids=[o.id for o in evidence],
-        drift=float(np.median([o.drift for o in evidence if o.drift is not None])),
-        threshold=evidence[-1].threshold,
-        description=describe_change(state, evidence),
+        observation_ids=[o.id for o in obs],
+        drift=judged.score,
+        threshold=judged.threshold,
+        description=judged.evidence.text,
+        evidence={
+            "proposed_by": key,
+            "scans": judged.scans,
+            "nearest_m": nearest,
+            "compared": judged.evidence.compared,
+            "unknown": judged.evidence.unknown,
+            "foliage_changed_m3": judged.evidence.foliage_changed_m3,
+            "regions": [region_json(r) for r in judged.evidence.regions],
+            "region_cells": list(region.flat_cells),
+            "grid_origin": list(grid.origin),
+        },
+        passes={key: "supports"},
+        support=1,
     )
     db.add(change)
     db.flush()
     return change
+
+
+def region_json(r: ChangeRegion) -> dict[str, Any]:
+    return {
+        "kind": r.kind,
+        "cells": r.cells,
+        "volume_m3": r.volume_m3,
+        "z_from_m": r.z_from_m,
+        "z_to_m": r.z_to_m,
+        "bearing_deg": r.bearing_deg,
+        "distance_m": r.distance_m,
+        "centre": list(r.centre),
+    }
+
+
+def _vote(
+    db: Session, ch: Change, pole: Pole, key: str, grid: CylinderGrid, current: Votes, cfg: TrackerConfig
+) -> None:
+    """Record one later pass's verdict on a pending proposal's region (its latest scan's word stands)."""
+    assert ch.evidence is not None
+    same_grid = tuple(ch.evidence["grid_origin"]) == grid.origin  # the pole's state is the proposal's
+    kind = ch.evidence["regions"][0]["kind"]
+    verdict: Verdict = "unseen"
+    if same_grid:
+        verdict = region_verdict(grid, kind, ch.evidence["region_cells"], current, cfg)
+    passes: dict[str, Verdict] = {**(ch.passes or {}), key: verdict}  # type: ignore[dict-item]
+    ch.passes = dict(passes)
+    ch.support = sum(v == "supports" for v in passes.values())
+    if standing(passes, cfg) != "withdrawn":
+        return
+    against = sum(v == "contradicts" for v in passes.values())
+    why = f"{against} later pass(es) saw the region as the reference has it, {ch.support} as proposed"
+    res = db.execute(
+        update(Change)
+        .where(Change.id == ch.id, Change.status == "pending")
+        .values(status="withdrawn", decided_by="service", decided_at=datetime.now(UTC), decision_note=why)
+        .execution_options(synchronize_session=False)
+    )
+    if res.rowcount != 1:  # type: ignore[attr-defined]
+        return  # an operator decided it a moment ago
+    db.refresh(ch)
+    pole.judged_until = _last_observation(db, pole.id)  # the passes it rested on never raise it again
+    audit(db, "service", "withdraw", f"change:{ch.id}", kind=ch.kind, pole=pole.id, reason=why)
 
 
 def propose_new(db: Session, pole: Pole, settings: Settings) -> Change | None:
@@ -270,6 +367,17 @@ def _apply(db: Session, ch: Change, number: int, encoder: Encoder) -> None:
     pole.status = "mapped"
     pole.miss_count = 0
     pole.judged_until = max((o.id for o in obs), default=pole.judged_until)
-    open_state(
+    st = open_state(
         db, pole, number, descriptor, image, encoder.version if descriptor is not None else None, ch.id
     )
+    st.votes = reference_votes(pole, obs)
+
+
+def reference_votes(pole: Pole, obs: Sequence[Observation], cfg: TrackerConfig | None = None) -> bytes | None:
+    """A pole's static reference with visibility: the summed votes of the observations that make its
+    state, in the grid at its position (None where none of them had a pose)."""
+    with_votes = [Votes.from_bytes(o.votes) for o in obs if o.votes is not None]
+    if not with_votes:
+        return None
+    grid = pole_grid(pole.x, pole.y, pole.z, cfg or TrackerConfig())
+    return Votes.total(with_votes, grid).to_bytes()

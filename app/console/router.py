@@ -179,14 +179,18 @@ def map_page(request: Request, state: StateDep, db: SessionDep) -> Response:
 
 
 def _queue(db: Session) -> list[int]:
-    return list(db.scalars(select(Change.id).where(Change.status == "pending").order_by(Change.id)))
+    q = select(Change.id).where(Change.status == "pending").order_by(Change.support.desc(), Change.id)
+    return list(db.scalars(q))
 
 
 @router.get("/changes", response_class=HTMLResponse)
 def queue_page(request: Request, state: StateDep, db: SessionDep, msg: str = "") -> Response:
     sess = _session(request, state, db)
     pending = db.scalars(
-        select(Change).where(Change.status == "pending").order_by(Change.id).limit(MAX_BATCH)
+        select(Change)
+        .where(Change.status == "pending")
+        .order_by(Change.support.desc(), Change.id)
+        .limit(MAX_BATCH)
     ).all()
     recent = db.scalars(
         select(Change).where(Change.status != "pending").order_by(Change.decided_at.desc()).limit(20)

@@ -109,6 +109,9 @@ class PoleState(Base):
     image: Mapped[bytes | None] = mapped_column(LargeBinary)
     encoder_version: Mapped[str | None] = mapped_column(ForeignKey("encoder_versions.id"))
     change_id: Mapped[int | None] = mapped_column(ForeignKey("changes.id"))
+    # the static reference with visibility: the summed votes of the observations that made this state
+    # (poleimage.change.evidence.Votes.to_bytes; None: made before the service kept votes, or no posed one)
+    votes: Mapped[bytes | None] = mapped_column(LargeBinary)
 
 
 class Scan(Base):
@@ -173,6 +176,12 @@ class Observation(Base):
     drift: Mapped[float | None] = mapped_column(Float)
     threshold: Mapped[float | None] = mapped_column(Float)
     exceeds: Mapped[bool | None] = mapped_column(Boolean)
+    # this scan's votes in the pole's evidence grid (None: no pose, or not a known pole), and the pass's
+    # score against the pole's reference as of this scan, its threshold and whether it exceeded it
+    votes: Mapped[bytes | None] = mapped_column(LargeBinary)
+    pass_score: Mapped[float | None] = mapped_column(Float)
+    pass_threshold: Mapped[float | None] = mapped_column(Float)
+    pass_exceeds: Mapped[bool | None] = mapped_column(Boolean)
     created_at: Mapped[datetime] = _now()
 
 
@@ -196,6 +205,11 @@ class Change(Base):
     decided_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
     decision_note: Mapped[str | None] = mapped_column(Text)
     map_version: Mapped[int | None] = mapped_column(ForeignKey("map_versions.number"))
+    # a "changed" proposal's evidence: the pass that raised it, its regions, the proposed region's cells;
+    # passes: "robot/session" -> supports, contradicts or unseen; support: the passes that support it
+    evidence: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    passes: Mapped[dict[str, str] | None] = mapped_column(JSON)
+    support: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
 
 
 class Calibration(Base):

@@ -15,8 +15,13 @@ from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from app.admin.service import latest_thresholds
-from app.changes.service import propose_changed, propose_new, propose_removed, withdraw_removal
+from app.admin.service import latest_evidence_thresholds, latest_thresholds
+from app.changes.service import (
+    judge_pass_of,
+    propose_new,
+    propose_removed,
+    withdraw_removal,
+)
 from app.core.blobs import pack_image, pack_labels, pack_points, pack_vector
 from app.core.errors import BadInputError, ConflictError, TooLargeError
 from app.core.models import Change, Observation, Pole, Scan
@@ -24,7 +29,8 @@ from app.core.security import Principal
 from app.core.state import ServiceState
 from app.maps.service import latest_version, lock_map, map_poles
 from app.scans.schemas import ScanMetadata, ScanPublic
-from poleimage.change import CalibrationConfig, line_of_sight
+from poleimage.change import line_of_sight
+from poleimage.change.tracker import TrackerConfig, pole_grid
 from poleimage.errors import ScanFormatError
 from poleimage.io.formats import read_scan_bytes, sniff_format
 from poleimage.matching import (
@@ -267,9 +273,10 @@ def _store(
     db.add(scan)
     db.flush()  # the Idempotency-Key's unique constraint speaks here
     thresholds = latest_thresholds(db, enc)
-    cal_cfg = CalibrationConfig()
+    tracker = TrackerConfig()
     now = datetime.now(UTC)
     touched: dict[int, Pole] = {}
+    voted: dict[int, Observation] = {}  # pole id -> its observation with votes in this scan
     images = result.images if pose is None else roll_to_world(result.images, yaw_of(pose))
     detections: list[dict[str, Any]] = []
     for i, det in enumerate(result.poles):
@@ -296,6 +303,10 @@ def _store(
                 if thresholds is not None:
                     threshold = thresholds.threshold(pole.id, det.range_m)
                     exceeds = drift > threshold
+        votes = None
+        if pole is not None and pose is not None and result.sight is not None:
+            # this scan's votes in the pole's evidence grid: what it saw occupied and seen through there
+            votes = result.votes(i, pole_grid(pole.x, pole.y, pole.z, tracker), pose).to_bytes()
         movable_share, foliage_share = result.shares(i)
         bearing = None
         if world is not None and pose is not None:
@@ -327,9 +338,12 @@ def _store(
             drift=drift,
             threshold=threshold,
             exceeds=exceeds,
+            votes=votes,
         )
         db.add(obs)
         db.flush()
+        if votes is not None and pole is not None and pole.status == "mapped":
+            voted[pole.id] = obs
         if pole is not None:
             pole.observation_count += 1
             pole.last_seen_at = now
@@ -369,8 +383,14 @@ def _store(
     for pole in present:
         withdraw_removal(db, pole, f"returns at its place in scan {scan.id}")
     proposed: list[Change] = []
+    ev_thresholds = latest_evidence_thresholds(db, enc) if voted else None
     for pole in touched.values():
-        for ch in (propose_changed(db, pole, thresholds, cal_cfg), propose_new(db, pole, s)):
+        changed = None
+        if pole.id in voted:
+            changed = judge_pass_of(
+                db, pole, voted[pole.id], meta.robot, meta.session, ev_thresholds, tracker
+            )
+        for ch in (changed, propose_new(db, pole, s)):
             if ch is not None:
                 proposed.append(ch)
     for pole in missed:

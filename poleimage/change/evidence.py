@@ -24,6 +24,8 @@ Connected added or removed cells make a region with its volume, height range and
 
 from __future__ import annotations
 
+import io
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Literal
@@ -91,13 +93,15 @@ class EvidenceConfig(BaseModel):
 class Votes:
     """Per cell of a grid, (nx, ny, nz) uint16 each, the scans that voted: a static return in it (``hits``),
     a foliage return, a vehicle or person return (``movable``), a return beyond it (``free``: seen
-    through); ``scans`` that voted."""
+    through); ``scans`` that voted; ``origin``: the world lattice index of the grid's lowest cell (cells of
+    ``voxel_m``, see ``CylinderGrid.origin``), by which votes of grids a few cells apart line up."""
 
     hits: U16
     foliage: U16
     free: U16
     movable: U16
     scans: int = 0
+    origin: tuple[int, int, int] = (0, 0, 0)
 
     @classmethod
     def empty(cls, shape: tuple[int, int, int]) -> Votes:
@@ -107,11 +111,70 @@ class Votes:
     def __iadd__(self, other: Votes) -> Votes:
         if other.hits.shape != self.hits.shape:
             raise PoleImageError(f"votes of grids {other.hits.shape} and {self.hits.shape} do not add")
+        if self.scans == 0 and not (self.hits.any() or self.free.any()):
+            self.origin = other.origin  # empty votes take the grid of the first they are given
+        if other.origin != self.origin:
+            raise PoleImageError(f"votes of grids at {other.origin} and {self.origin}: align them first")
         for name in ("hits", "foliage", "free", "movable"):
             a = getattr(self, name).astype(np.int32) + getattr(other, name)
             setattr(self, name, np.minimum(a, np.iinfo(np.uint16).max).astype(np.uint16))
         self.scans += other.scans
         return self
+
+    def aligned(self, origin: tuple[int, int, int]) -> Votes:
+        """These votes in the grid of the same shape whose lowest cell is ``origin``: cells shifted by
+        the difference, those that fall outside dropped, those that come in without votes."""
+        k = np.array(origin) - np.array(self.origin)
+        if not k.any():
+            return self
+        shape = self.hits.shape
+        dst = tuple(slice(max(0, -d), min(n, n - d)) for d, n in zip(k, shape, strict=True))
+        src = tuple(slice(max(0, d), min(n, n + d)) for d, n in zip(k, shape, strict=True))
+        out = Votes.empty(shape)
+        for name in ("hits", "foliage", "free", "movable"):
+            getattr(out, name)[dst] = getattr(self, name)[src]
+        out.scans, out.origin = self.scans, origin
+        return out
+
+    @classmethod
+    def total(cls, many: Iterable[Votes], grid: CylinderGrid) -> Votes:
+        """The sum of many votes in ``grid`` (each aligned to it first; ``empty`` for none)."""
+        out = cls.empty(grid.shape)
+        out.origin = grid.origin
+        for v in many:
+            out += v.aligned(grid.origin)
+        return out
+
+    def to_bytes(self) -> bytes:
+        """The votes as stored: a compressed NumPy archive (a scan's votes are 1-2 kB, mostly zeros)."""
+        buf = io.BytesIO()
+        np.savez_compressed(
+            buf,
+            hits=self.hits,
+            foliage=self.foliage,
+            free=self.free,
+            movable=self.movable,
+            scans=np.array(self.scans, np.int64),
+            origin=np.array(self.origin, np.int64),
+        )
+        return buf.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> Votes:
+        try:
+            with np.load(io.BytesIO(data), allow_pickle=False) as z:
+                arrays = {k: z[k] for k in ("hits", "foliage", "free", "movable")}
+                scans = int(z["scans"])
+                origin = tuple(int(v) for v in z["origin"]) if "origin" in z else (0, 0, 0)
+        except (OSError, KeyError, ValueError) as e:
+            raise PoleImageError(f"not stored votes: {e}") from e
+        shapes = {a.shape for a in arrays.values()}
+        if len(shapes) != 1 or len(next(iter(shapes))) != 3:
+            raise PoleImageError(f"stored votes of mixed or wrong shapes {sorted(shapes)}")
+        if len(origin) != 3:
+            raise PoleImageError(f"stored votes with an origin of {len(origin)} values")
+        o3 = (origin[0], origin[1], origin[2])
+        return cls(**{k: a.astype(np.uint16) for k, a in arrays.items()}, scans=scans, origin=o3)
 
 
 @dataclass(frozen=True)
@@ -129,19 +192,45 @@ class CellStates:
 
 
 @dataclass(frozen=True)
-class ScanView:
-    """One scan as its sensor saw it. pose: (4, 4) sensor to world; image: the range image's grid;
-    nearest: (rows, cols) metres, the nearest return of each pixel and of those above and below it (inf
-    where none came back); points:
-    (N, 3) world frame, the returns within ``max_range_m``, by x (so a grid finds its own by bisection);
-    labels: (N,) their classes."""
+class RangeView:
+    """What a scan's sensor saw, without its pose: ``image`` the range image's grid; ``nearest`` (rows,
+    cols) metres, the nearest return of each pixel and of those above and below it (inf where none came
+    back); ``max_range_m``: cells farther from the sensor get no vote. The pipeline makes one per scan
+    before the scan is posed; a cell's free vote needs only this and the pose."""
 
-    pose: npt.NDArray[np.float64]
     image: ProjectionConfig
     nearest: npt.NDArray[np.float32]
+    max_range_m: float
+
+    @classmethod
+    def of_points(
+        cls,
+        points: npt.NDArray[np.floating],
+        image: ProjectionConfig | str | None = None,
+        max_range_m: float = 25.0,
+    ) -> RangeView:
+        """points: (N, >=3) sensor frame, metres; image: the range image's grid, or the sensor's name, or
+        None to tell the sensor from the scan (a scan that fits none gets 64 equal rows over the
+        elevations it holds)."""
+        pts = np.asarray(points, np.float64)[:, :3]
+        grid = image if isinstance(image, ProjectionConfig) else _image_of(pts, image)
+        # a cell's centre is looked up in the pixel of its nearest laser, but that laser passes up to half
+        # their spacing above or below it (columns are finer than cells): seen through only where the
+        # lasers above and below saw beyond it too (empty pixels aside)
+        nearest = ndimage.minimum_filter(project(pts, grid).nearest_range(), size=(3, 1), mode="nearest")
+        return cls(grid, nearest.astype(np.float32), max_range_m)
+
+
+@dataclass(frozen=True)
+class ScanView:
+    """One posed scan: ``sight`` what its sensor saw; ``pose`` (4, 4) sensor to world; ``points`` (N, 3)
+    world frame, the returns within ``sight.max_range_m``, by x (so a grid finds its own by bisection);
+    ``labels`` (N,) their classes."""
+
+    sight: RangeView
+    pose: npt.NDArray[np.float64]
     points: npt.NDArray[np.float64]
     labels: npt.NDArray[np.uint8]
-    max_range_m: float
 
     @classmethod
     def of_scan(
@@ -153,21 +242,16 @@ class ScanView:
         max_range_m: float = 25.0,
     ) -> ScanView:
         """points: (N, >=3) sensor frame, metres; labels: (N,) STATIC, VEHICLE, PERSON or FOLIAGE; pose:
-        (4, 4) sensor to world; image: the range image's grid, or the sensor's name, or None to tell the
-        sensor from the scan (a scan that fits none gets 64 equal rows over the elevations it holds)."""
+        (4, 4) sensor to world; image: as ``RangeView.of_points``."""
         pts = np.asarray(points, np.float64)[:, :3]
         if len(labels) != len(pts):
             raise PoleImageError(f"{len(labels)} labels for {len(pts)} points")
-        grid = image if isinstance(image, ProjectionConfig) else _image_of(pts, image)
-        # a cell's centre is looked up in the pixel of its nearest laser, but that laser passes up to half
-        # their spacing above or below it (columns are finer than cells): seen through only where the
-        # lasers above and below saw beyond it too (empty pixels aside)
-        nearest = ndimage.minimum_filter(project(pts, grid).nearest_range(), size=(3, 1), mode="nearest")
+        sight = RangeView.of_points(pts, image, max_range_m)
         to_world = np.asarray(pose, np.float64).reshape(4, 4)
         near = np.einsum("ij,ij->i", pts, pts) <= max_range_m**2
         world = pts[near] @ to_world[:3, :3].T + to_world[:3, 3]
         order = np.argsort(world[:, 0])
-        return cls(to_world, grid, nearest, world[order], np.asarray(labels)[near][order], max_range_m)
+        return cls(sight, to_world, world[order], np.asarray(labels)[near][order])
 
 
 def _image_of(pts: npt.NDArray[np.float64], sensor: str | None) -> ProjectionConfig:
@@ -199,6 +283,24 @@ class CylinderGrid:
         disc = np.hypot(cx[:, None], cy[None, :]) <= cfg.radius_m
         return cls(b, cfg, np.repeat(disc[:, :, None], nz, axis=2))
 
+    @classmethod
+    def on_lattice(cls, base: npt.ArrayLike, config: EvidenceConfig | None = None) -> CylinderGrid:
+        """The grid around ``base`` moved (by less than half a cell) so that its cells lie on the world
+        lattice of ``voxel_m``: the grids of one pole at positions a little apart (a candidate's running
+        mean, a refined map position) are then whole cells apart and their votes line up (``aligned``)."""
+        cfg = config or EvidenceConfig()
+        b = np.asarray(base, np.float64).reshape(3)
+        nx, ny, _ = cfg.shape
+        v = cfg.voxel_m
+        offset = np.array([-nx * v / 2, -ny * v / 2, cfg.z_from_m])
+        return cls.around(np.round((b + offset) / v) * v - offset, cfg)
+
+    @property
+    def origin(self) -> tuple[int, int, int]:
+        """The world lattice index of the lowest cell (meaningful for grids made ``on_lattice``)."""
+        o = np.round(self.lower / self.config.voxel_m).astype(np.int64)
+        return int(o[0]), int(o[1]), int(o[2])
+
     @property
     def shape(self) -> tuple[int, int, int]:
         return self.config.shape
@@ -222,18 +324,32 @@ class CylinderGrid:
         return out
 
     def votes(self, view: ScanView) -> Votes:
-        """One scan's votes in this grid: a cell holding one of its static returns is hit (once per scan),
-        one holding foliage or a vehicle or person counts as such, and a cell that holds nothing is free
-        when its centre's pixel (with those above and below, see ``ScanView.nearest``) holds a return more
-        than ``free_margin_m`` beyond it; a pixel nearer (something in front), empty (no return) or out of
-        the field of view says nothing."""
-        cfg = self.config
-        out = Votes.empty(self.shape)
-        out.scans = 1
+        """One scan's votes in this grid (see ``votes_of``), its returns found among the view's."""
         lo, hi = self.lower, self.upper
         a, b = np.searchsorted(view.points[:, 0], [lo[0], hi[0]])
-        pts, labels = view.points[a:b], view.labels[a:b]
-        box = np.all((pts >= lo) & (pts < hi), axis=1)
+        return self.votes_of(view.points[a:b], view.labels[a:b], view.sight, view.pose)
+
+    def votes_of(
+        self,
+        points: npt.NDArray[np.floating],
+        labels: npt.NDArray[np.uint8],
+        sight: RangeView,
+        pose: npt.ArrayLike,
+    ) -> Votes:
+        """One scan's votes in this grid from its returns near it (points (N, 3) world frame, labels (N,);
+        returns outside the grid are left out) and what its sensor saw: a cell holding one of its static
+        returns is hit (once per scan), one holding foliage or a vehicle or person counts as such, and a
+        cell that holds nothing is free when its centre's pixel (with those above and below, see
+        ``RangeView.nearest``) holds a return more than ``free_margin_m`` beyond it; a pixel nearer
+        (something in front), empty (no return) or out of the field of view says nothing."""
+        cfg = self.config
+        out = Votes.empty(self.shape)
+        out.scans, out.origin = 1, self.origin
+        pts = np.asarray(points, np.float64).reshape(-1, 3)
+        labels = np.asarray(labels)
+        if len(labels) != len(pts):
+            raise PoleImageError(f"{len(labels)} labels for {len(pts)} points")
+        box = np.all((pts >= self.lower) & (pts < self.upper), axis=1)
         pts, labels = pts[box], labels[box]
         size = out.free.size
         for name, mask in (
@@ -243,13 +359,14 @@ class CylinderGrid:
         ):
             setattr(out, name, _counts(np.unique(self._flat_cells(pts[mask])), size, self.shape))
         flat, centres = self.cells_inside
-        rot, t = view.pose[:3, :3], view.pose[:3, 3]
+        to_world = np.asarray(pose, np.float64).reshape(4, 4)
+        rot, t = to_world[:3, :3], to_world[:3, 3]
         local = (centres - t) @ rot  # (K, 3) sensor frame
         dist = np.sqrt(np.einsum("ij,ij->i", local, local))
-        row, col, fov = pixel_of(local, view.image)
-        beyond = view.nearest[row, col]
+        row, col, fov = pixel_of(local, sight.image)
+        beyond = sight.nearest[row, col]
         seen_through = np.isfinite(beyond) & (beyond > dist + cfg.free_margin_m)
-        free = fov & seen_through & (dist <= view.max_range_m)
+        free = fov & seen_through & (dist <= sight.max_range_m)
         held = out.hits.reshape(-1) + out.foliage.reshape(-1) + out.movable.reshape(-1)
         free &= held[flat] == 0
         out.free = _counts(flat[free], size, self.shape)
@@ -308,6 +425,7 @@ class ChangeRegion:
     bearing_deg: float
     distance_m: float
     centre: tuple[float, float, float]
+    flat_cells: tuple[int, ...] = field(default=(), repr=False, compare=False)
 
     def describe(self) -> str:
         return (
@@ -366,6 +484,7 @@ def _regions(kind: RegionKind, mask: BoolGrid, grid: CylinderGrid) -> list[Chang
                 bearing_deg=float(np.degrees(np.arctan2(dy, dx)) % 360.0),
                 distance_m=float(np.hypot(dx, dy)),
                 centre=(float(c[0]), float(c[1]), float(c[2])),
+                flat_cells=tuple(int(f) for f in np.ravel_multi_index(tuple(cells.T), grid.shape).ravel()),
             )
         )
     return out

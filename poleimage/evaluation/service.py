@@ -2,9 +2,10 @@
 
 1. The map drive (session 0) is uploaded with its poses as priors; every proposed new pole is accepted as map
    version 1 (the documented path from an empty map).
-2. Session 1 is uploaded with noisy pose priors; thresholds are calibrated on its observations (the first
-   revisit: the map drive's own observations made the references and would match them too well), which
-   judges session 1 after the fact; then session 2 without any prior, scan by scan.
+2. Session 1 is uploaded with noisy pose priors; thresholds are calibrated on its observations and passes
+   (the first revisit: the map drive's own observations made the references and would match them too
+   well) and held for the sessions after; then session 2 without any prior, scan by scan, and the sessions
+   after it with priors again (more passes to confirm or withdraw what was proposed).
 3. Scored: identification of detected poles (against the ground-truth pole each detection and each map pole
    is), the pose estimated without a prior, change proposals against the real static changes, and how often
    unchanged poles raise a change (nuisance: parked cars, pedestrians, foliage).
@@ -88,6 +89,8 @@ def run(
     # thresholds from the first revisit: observations independent of the references they are judged by
     cal = keys.admin.calibrate()
     runs[2] = _upload_session(keys, ds, 2, None, every, rng, progress)
+    for s in range(3, len(ds.sessions)):
+        runs[s] = _upload_session(keys, ds, s, prior_sigma, every, rng, progress)
     # ground truth of each map pole: the nearest pole of the map drive's world
     s0 = ds.sessions[0]
     tree0 = cKDTree(np.array([(p.x, p.y) for p in s0.poles]))
@@ -106,6 +109,7 @@ def run(
         "calibration": {"threshold": cal["thresholds"]["overall"], "observations": cal["observations"]},
     }
     unchanged_obs = exceed_obs = 0
+    unchanged_passes: set[tuple[int, int]] = set()  # (session, map pole) of unchanged poles seen
     changed_near = _changed_poles(ds)
     for s, results in runs.items():
         sess = ds.sessions[s]
@@ -139,6 +143,8 @@ def run(
                 if judged and said is not None and said not in changed_near:
                     unchanged_obs += 1
                     exceed_obs += int(det["drift"] > det["threshold"])
+                if det["status"] == "identified" and said is not None and said not in changed_near and s >= 2:
+                    unchanged_passes.add((s, det["pole_id"]))
         e = np.array(errs).reshape(-1, 2)
         scores[f"session_{s}"] = {
             "prior": s == 1,
@@ -157,16 +163,18 @@ def run(
             "yaw_error_median_deg": float(np.median(e[:, 1])) if len(e) else None,
         }
     scores["changes"] = _score_changes(keys, ds, map_gt, gt_all, mapped_gt)
+    late = scores["changes"]["false_changed_after_calibration"]
     scores["nuisance"] = {
-        "unchanged_observations": unchanged_obs,
-        "beyond_threshold": exceed_obs,
-        "rate": exceed_obs / unchanged_obs if unchanged_obs else None,
+        "descriptor_drift": {
+            "unchanged_observations": unchanged_obs,
+            "beyond_threshold": exceed_obs,
+            "rate": exceed_obs / unchanged_obs if unchanged_obs else None,
+        },
         "target_rate": cal["false_alarm_rate"],
+        "unchanged_passes_after_calibration": len(unchanged_passes),
+        "proposals_on_unchanged_poles_after_calibration": late,
+        "proposal_rate": late / len(unchanged_passes) if unchanged_passes else None,
     }
-    scores["nuisance"]["proposals_on_unchanged_poles"] = scores["changes"]["false_changed"]
-    scores["nuisance"]["proposal_rate"] = (
-        scores["changes"]["false_changed"] / unchanged_obs if unchanged_obs else None
-    )
     return scores
 
 
@@ -187,10 +195,12 @@ def _score_changes(
     mapped_gt: set[int],
 ) -> dict[str, Any]:
     proposals = keys.robot.changes(status="pending")
-    poles = {c["pole_id"]: keys.robot.get(f"/v1/poles/{c['pole_id']}") for c in proposals}
+    withdrawn = keys.robot.changes(status="withdrawn")
+    poles = {c["pole_id"]: keys.robot.get(f"/v1/poles/{c['pole_id']}") for c in proposals + withdrawn}
     gt_tree = cKDTree(np.array(list(gt_all.values())))
     gt_ids = list(gt_all)
-    real = [c for c in ds.changes if c.session in (1, 2)]
+    real = [c for c in ds.changes if c.session >= 1]
+    calibrated_at = keys.admin.get("/v1/calibrations/latest")["created_at"]
 
     def driven_by(c: Any) -> bool:  # a later session came within 20 m of where it changed
         return any(
@@ -212,18 +222,25 @@ def _score_changes(
         for c in real
         if ({c.pole_id, *c.poles_within_3m} & mapped_gt) or (c.kind == "pole_added" and driven_by(c))
     ]
-    hit: set[int] = set()
-    true_props = false_changed = completion = correction = false_new = 0
-    by_kind: dict[str, dict[str, int]] = {}
-    for p in proposals:
-        pole = poles[p["pole_id"]]
+
+    def matches_of(p: dict[str, Any]) -> tuple[int | None, list[int]]:
         gt = map_gt.get(p["pole_id"])
         if p["kind"] == "new":
+            pole = poles[p["pole_id"]]
             d, j = gt_tree.query([pole["x"], pole["y"]])
             gt = gt_ids[j] if d <= 1.0 else None
-        matches = [c.id for c in observable if gt is not None and gt in {c.pole_id, *c.poles_within_3m}]
+        return gt, [c.id for c in observable if gt is not None and gt in {c.pole_id, *c.poles_within_3m}]
+
+    hit: set[int] = set()
+    true_props = false_changed = false_late = completion = correction = false_new = 0
+    confirmed = {"true": 0, "false": 0}
+    by_kind: dict[str, dict[str, int]] = {}
+    for p in proposals:
+        gt, matches = matches_of(p)
         k = by_kind.setdefault(p["kind"], {"proposed": 0, "true": 0})
         k["proposed"] += 1
+        if p["kind"] == "changed" and p["support"] >= 2:
+            confirmed["true" if matches else "false"] += 1
         if matches:
             hit.update(matches)
             true_props += 1
@@ -234,9 +251,16 @@ def _score_changes(
             correction += 1  # a map pole that was never a real one: removing it corrects the map
         elif p["kind"] == "new":
             false_new += 1
-        else:
-            false_changed += int(p["kind"] == "changed")
+        elif p["kind"] == "changed":
+            false_changed += 1
+            false_late += int(p["created_at"] > calibrated_at)
+    withdrawn_true = sum(1 for p in withdrawn if matches_of(p)[1])
     judged = len(proposals) - completion - correction
+    found_by: dict[str, list[int]] = {}
+    for c in observable:
+        f = found_by.setdefault(c.kind, [0, 0])
+        f[0] += 1
+        f[1] += int(c.id in hit)
     return {
         "real_changes": len(real),
         "observable": len(observable),
@@ -248,8 +272,12 @@ def _score_changes(
         "true_proposals": true_props,
         "precision": true_props / judged if judged else None,
         "false_changed": false_changed,
+        "false_changed_after_calibration": false_late,
+        "changed_confirmed": confirmed,
+        "withdrawn": {"true": withdrawn_true, "false": len(withdrawn) - withdrawn_true},
         "false_new": false_new,
         "by_kind": by_kind,
+        "recall_by_change_kind": {k: {"observable": n, "found": f} for k, (n, f) in sorted(found_by.items())},
         "missed": [
             {"id": c.id, "kind": c.kind, "session": c.session, "pole": c.pole_id, "volume_m3": c.volume_m3}
             for c in observable
