@@ -523,6 +523,9 @@ def train_segmenter_cmd(
     weight_power: Annotated[
         float, typer.Option(min=0.0, max=1.0, help="class weights: each class's share to the minus this")
     ] = 0.25,
+    lovasz: Annotated[
+        float, typer.Option(min=0.0, help="weight of the Lovasz-softmax loss beside the cross-entropy")
+    ] = 1.0,
     json_path: Annotated[
         Path | None, typer.Option("--json", help="write the best checkpoint's metrics")
     ] = None,
@@ -532,7 +535,9 @@ def train_segmenter_cmd(
     from poleimage.training.segmenter import SegmenterTrainConfig, labelled_scans, train_segmenter
 
     _writable_file(json_path, "--json")
-    cfg = SegmenterTrainConfig(epochs=epochs, batch=batch, seed=seed, weight_power=weight_power)
+    cfg = SegmenterTrainConfig(
+        epochs=epochs, batch=batch, seed=seed, weight_power=weight_power, lovasz=lovasz
+    )
     with _errors():
         train_scans = labelled_scans(data, every)
         val_scans = labelled_scans(val or [], val_every)

@@ -12,11 +12,13 @@ from app.changes.service import get_change, world_images
 from app.core.blobs import unpack_image
 from app.core.errors import NotFoundError
 from app.core.models import Change, Observation, PoleState, Scan
-from app.core.render import drift_png, png, pole_image_png
+from app.core.render import drift_png, evidence_png, png, pole_image_png
 from poleimage.change import difference_rgb, explain
+from poleimage.change.evidence import Votes
+from poleimage.change.tracker import pole_grid
 
-Picture = Literal["reference", "observed", "difference", "drift"]
-PICTURES: tuple[Picture, ...] = ("reference", "observed", "difference", "drift")
+Picture = Literal["evidence", "reference", "observed", "difference", "drift"]
+PICTURES: tuple[Picture, ...] = ("evidence", "reference", "observed", "difference", "drift")
 
 
 def evidence_rows(db: Session, ch: Change) -> tuple[PoleState | None, list[Observation], list[Any]]:
@@ -65,6 +67,16 @@ def picture_png(db: Session, change_id: int, picture: Picture) -> bytes:
     """The reference or observed Pole-Image, their difference (green added, red removed), or the drift."""
     ch = get_change(db, change_id)
     ref, obs, rows = evidence_rows(db, ch)
+    if picture == "evidence":
+        if ref is None or ref.votes is None or ch.evidence is None:
+            raise NotFoundError(f"change {change_id} ({ch.kind}) has no evidence of a pass to draw")
+        grid = pole_grid(ref.x, ref.y, ref.z)
+        current = Votes.total((Votes.from_bytes(o.votes) for o in obs if o.votes is not None), grid)
+        title = (
+            f"pole {ch.pole_id}: pass {ch.evidence['proposed_by']} ({ch.evidence['scans']} scans) against "
+            f"the map's reference; {len(ch.passes or {})} pass(es), {ch.support} supporting"
+        )
+        return evidence_png(grid, Votes.from_bytes(ref.votes), current, title, ch.evidence["region_cells"])
     if picture == "drift":
         data = [(o, s) for o, s in rows if o.drift is not None]
         return drift_png(

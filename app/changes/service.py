@@ -175,17 +175,8 @@ def _vote(
         return
     against = sum(v == "contradicts" for v in passes.values())
     why = f"{against} later pass(es) saw the region as the reference has it, {ch.support} as proposed"
-    res = db.execute(
-        update(Change)
-        .where(Change.id == ch.id, Change.status == "pending")
-        .values(status="withdrawn", decided_by="service", decided_at=datetime.now(UTC), decision_note=why)
-        .execution_options(synchronize_session=False)
-    )
-    if res.rowcount != 1:  # type: ignore[attr-defined]
-        return  # an operator decided it a moment ago
-    db.refresh(ch)
-    pole.judged_until = _last_observation(db, pole.id)  # the passes it rested on never raise it again
-    audit(db, "service", "withdraw", f"change:{ch.id}", kind=ch.kind, pole=pole.id, reason=why)
+    if _withdraw(db, ch, pole, why):
+        pole.judged_until = _last_observation(db, pole.id)  # the passes it rested on never raise it again
 
 
 def propose_new(db: Session, pole: Pole, settings: Settings) -> Change | None:
@@ -234,6 +225,12 @@ def withdraw_removal(db: Session, pole: Pole, why: str) -> Change | None:
     ch = pending_change(db, pole.id)
     if ch is None or ch.kind != "removed":
         return None
+    return ch if _withdraw(db, ch, pole, why) else None
+
+
+def _withdraw(db: Session, ch: Change, pole: Pole, why: str) -> bool:
+    """The service withdraws a pending change (recorded with the reason); False where an operator decided
+    it a moment ago."""
     res = db.execute(
         update(Change)
         .where(Change.id == ch.id, Change.status == "pending")
@@ -241,10 +238,10 @@ def withdraw_removal(db: Session, pole: Pole, why: str) -> Change | None:
         .execution_options(synchronize_session=False)
     )
     if res.rowcount != 1:  # type: ignore[attr-defined]
-        return None  # an operator decided it a moment ago
+        return False
     db.refresh(ch)
     audit(db, "service", "withdraw", f"change:{ch.id}", kind=ch.kind, pole=pole.id, reason=why)
-    return ch
+    return True
 
 
 # ---------------------------------------------------------------------------------------------------------

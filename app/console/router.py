@@ -223,7 +223,9 @@ def review_page(
     pictures = [
         p
         for p in PICTURES
-        if (p != "reference" or ch.reference_state_id is not None) and (p != "drift" or has_drift)
+        if (p != "reference" or ch.reference_state_id is not None)
+        and (p != "drift" or has_drift)
+        and (p != "evidence" or ch.evidence is not None)
     ]
     return _page(
         request,

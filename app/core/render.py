@@ -10,6 +10,7 @@ import numpy.typing as npt
 from PIL import Image
 
 from app.core.blobs import unpack_labels, unpack_points
+from poleimage.change.evidence import CylinderGrid, Votes, cell_states, compare
 from poleimage.segmentation.classes import FOLIAGE, PERSON, VEHICLE
 
 SCALE = 2
@@ -93,3 +94,94 @@ def stored_points_png(points_raw: bytes, labels_raw: bytes | None) -> bytes:
     """``top_view_png`` of an observation's stored local points and their classes (blobs as stored)."""
     pts = unpack_points(points_raw)
     return top_view_png(pts, labels=unpack_labels(labels_raw, len(pts)))
+
+
+def evidence_png(
+    grid: CylinderGrid, reference: Votes, current: Votes, title: str, proposed: Sequence[int] = ()
+) -> bytes:
+    """A pass against its pole's reference, from above and from the side (metres about the pole): static
+    structure of the reference (grey) and of the pass (blue), added cells (green), removed (red), the
+    proposed region outlined, and the space neither saw shaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Circle, Patch
+
+    ref, cur = cell_states(reference, grid), cell_states(current, grid)
+    ev = compare(grid, reference, current)
+    # per cell, in the order in which they show along a line of sight (the highest wins): 0 outside the
+    # cylinder, 1 not seen by both, 2 seen empty by both, 3 the reference's, 4 the pass's, 5 both's,
+    # 6 removed, 7 added
+    kind = np.zeros(grid.shape, np.uint8)
+    kind[grid.inside] = 1
+    kind[ref.seen & cur.seen] = 2
+    kind[ref.occupied] = 3
+    kind[cur.occupied] = 4
+    kind[ref.occupied & cur.occupied] = 5
+    changed = np.zeros(kind.size, bool)
+    for r in ev.regions:
+        changed[list(r.flat_cells)] = True
+    changed = changed.reshape(grid.shape)
+    kind[changed & ref.occupied & ~cur.occupied] = 6
+    kind[changed & cur.occupied] = 7
+    outline = np.zeros(kind.size, bool)
+    outline[list(proposed)] = True
+    outline = outline.reshape(grid.shape)
+    colours = np.array(
+        [
+            [255, 255, 255],
+            [218, 218, 228],
+            [252, 252, 252],
+            [150, 150, 150],
+            [70, 120, 200],
+            [60, 60, 60],
+            [215, 50, 50],
+            [30, 170, 70],
+        ],
+        np.uint8,
+    )
+
+    def view(axis: int) -> npt.NDArray[np.uint8]:
+        out: npt.NDArray[np.uint8] = colours[kind.max(axis=axis)]
+        return out
+
+    v, lo, hi = grid.config.voxel_m, grid.lower - grid.base, grid.upper - grid.base
+    fig = Figure(figsize=(7.6, 3.6), dpi=100)
+    top_ax, side_ax = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.0, 1.0]})
+    top_ax.imshow(view(2).transpose(1, 0, 2), origin="lower", extent=(lo[0], hi[0], lo[1], hi[1]))
+    top_ax.contour(
+        outline.any(axis=2).T.astype(float),
+        levels=[0.5],
+        colors="k",
+        linewidths=1.0,
+        extent=(lo[0] + v / 2, hi[0] - v / 2, lo[1] + v / 2, hi[1] - v / 2),
+    )
+    top_ax.plot(0, 0, "k+", ms=8)
+    top_ax.add_patch(Circle((0.0, 0.0), grid.config.radius_m, fill=False, ls="--", lw=0.6, color="#888"))
+    top_ax.set_xlabel("east of the pole (m)")
+    top_ax.set_ylabel("north of the pole (m)")
+    top_ax.set_title("from above", fontsize=9)
+    side_ax.imshow(view(1).transpose(1, 0, 2), origin="lower", extent=(lo[0], hi[0], lo[2], hi[2]))
+    side_ax.axvline(0, color="k", lw=0.8, ls=":")
+    side_ax.set_xlabel("east of the pole (m)")
+    side_ax.set_ylabel("above its base (m)")
+    side_ax.set_title("from the south", fontsize=9)
+    side_ax.set_aspect("equal")
+    handles = [
+        Patch(color=colours[k] / 255, label=name)
+        for k, name in (
+            (3, "reference"),
+            (4, "this pass"),
+            (5, "both"),
+            (7, "added"),
+            (6, "removed"),
+            (1, "not seen by both"),
+        )
+    ]
+    fig.legend(handles=handles, loc="lower center", ncol=6, fontsize=7, frameon=False)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout(rect=(0, 0.07, 1, 0.95))
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    return buf.getvalue()

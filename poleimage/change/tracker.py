@@ -10,9 +10,10 @@ beyond its threshold proposes a change. Every later pass of another session then
 region, cell by cell, as a persistence filter does on a feature: it *supports* it (sees it as the proposal
 says: occupied where it was added, free where it was removed), *contradicts* it (sees it as the reference
 has it), or leaves it *unseen* (occluded, out of view, too few cells seen). A proposal is confirmed by
-``confirm_passes`` supporting passes, the proposing one included, and withdrawn once the passes that
-contradict it outnumber those that support it (a parked car the segmenter took for a static object is gone
-on the next pass).
+``confirm_passes`` supporting passes, the proposing one included, and withdrawn once as many passes
+contradict it as support it (a parked car or a person the segmenter took for a static object is gone on
+the next pass; measured on the small town, every such proposal of its first revisit was contradicted by
+the second).
 
     judged = judge_pass(grid, reference, pass_votes, nearest_m, thresholds)
     if judged.exceeds: region = judged.evidence.regions[0]           # propose it
@@ -118,10 +119,11 @@ def region_verdict(
 ) -> Verdict:
     """What one later pass says of a proposed region (its cells' flat indices in ``grid``): it supports
     the proposal where it sees more of them as the proposal says than as the reference has them, contradicts
-    it where it sees more as the reference, and leaves it unseen below ``min_seen_share`` of them seen."""
+    it where it sees more as the reference, and leaves it unseen below ``min_seen_share`` of them seen or
+    with fewer than ``min_pass_scans`` scans (as many as a pass needs to propose)."""
     cfg = config or TrackerConfig()
     cells = np.asarray(flat_cells, np.int64)
-    if len(cells) == 0:
+    if len(cells) == 0 or current.scans < cfg.min_pass_scans:
         return "unseen"
     st = cell_states(current, grid)
     occupied, free = st.occupied.reshape(-1)[cells], st.free.reshape(-1)[cells]
@@ -133,11 +135,12 @@ def region_verdict(
 
 
 def standing(verdicts: Mapping[str, Verdict], config: TrackerConfig | None = None) -> Standing:
-    """A proposal's standing from its passes' verdicts (the proposing pass supports it): withdrawn once
-    contradicting passes outnumber supporting ones, confirmed at ``confirm_passes`` supporting passes."""
+    """A proposal's standing from its passes' verdicts (the proposing pass supports it): withdrawn once as
+    many passes contradict it as support it (the latest word on a place is as good as the first),
+    confirmed at ``confirm_passes`` supporting passes."""
     cfg = config or TrackerConfig()
     values = list(verdicts.values())
     support, against = values.count("supports"), values.count("contradicts")
-    if against > support:
+    if against and against >= support:
         return "withdrawn"
     return "confirmed" if support >= cfg.confirm_passes else "proposed"

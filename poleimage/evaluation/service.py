@@ -34,6 +34,7 @@ from poleimage.sim.dataset import Dataset
 logger = logging.getLogger(__name__)
 Progress = Callable[[str, int, int], None]
 GT_MATCH_M = 0.5
+REGION_MATCH_M = 2.0  # a proposed region's centre this near a real change's position is that change
 
 
 @dataclass(frozen=True)
@@ -73,8 +74,10 @@ def run(
     prior_sigma: tuple[float, float] = (1.0, 2.0),
     seed: int = 0,
     progress: Progress | None = None,
+    without_prior: int | None = 2,
 ) -> dict[str, Any]:
-    """Run the protocol against an empty service; returns the scores (JSON-ready)."""
+    """Run the protocol against an empty service; returns the scores (JSON-ready). ``without_prior``: the
+    session uploaded without pose priors (None: every session with them)."""
     if not ds.simulated or len(ds.sessions) < 3:
         raise ValueError("the service benchmark needs a simulated data set with three sessions")
     rng = np.random.default_rng(seed)
@@ -88,9 +91,9 @@ def run(
     runs = {1: _upload_session(keys, ds, 1, prior_sigma, every, rng, progress)}
     # thresholds from the first revisit: observations independent of the references they are judged by
     cal = keys.admin.calibrate()
-    runs[2] = _upload_session(keys, ds, 2, None, every, rng, progress)
-    for s in range(3, len(ds.sessions)):
-        runs[s] = _upload_session(keys, ds, s, prior_sigma, every, rng, progress)
+    for s in range(2, len(ds.sessions)):
+        prior = None if s == without_prior else prior_sigma
+        runs[s] = _upload_session(keys, ds, s, prior, every, rng, progress)
     # ground truth of each map pole: the nearest pole of the map drive's world
     s0 = ds.sessions[0]
     tree0 = cKDTree(np.array([(p.x, p.y) for p in s0.poles]))
@@ -147,7 +150,7 @@ def run(
                     unchanged_passes.add((s, det["pole_id"]))
         e = np.array(errs).reshape(-1, 2)
         scores[f"session_{s}"] = {
-            "prior": s == 1,
+            "prior": s != without_prior,
             "scans": len(results),
             "detections": sum(len(r["detections"]) for _, r in results),
             "answerable": answerable,
@@ -223,8 +226,25 @@ def _score_changes(
         if ({c.pole_id, *c.poles_within_3m} & mapped_gt) or (c.kind == "pole_added" and driven_by(c))
     ]
 
+    session_index = {sess.name: k for k, sess in enumerate(ds.sessions)}
+
     def matches_of(p: dict[str, Any]) -> tuple[int | None, list[int]]:
         gt = map_gt.get(p["pole_id"])
+        ev = p.get("evidence")
+        if p["kind"] == "changed" and ev is not None:
+            # a region proposed by a pass: a real change there (or where a moved object came from), made
+            # no later than that pass's session
+            k = session_index.get(ev["proposed_by"].split("/", 1)[-1], len(ds.sessions))
+            cx, cy = ev["regions"][0]["centre"][:2]
+            return gt, [
+                c.id
+                for c in observable
+                if c.session <= k
+                and any(
+                    q is not None and math.hypot(q[0] - cx, q[1] - cy) <= REGION_MATCH_M
+                    for q in (c.position, c.from_position)
+                )
+            ]
         if p["kind"] == "new":
             pole = poles[p["pole_id"]]
             d, j = gt_tree.query([pole["x"], pole["y"]])

@@ -74,3 +74,28 @@ class SiameseBCE(PairLoss):
         logits = self.scale * torch.cat([pos, neg]) + self.bias
         target = torch.cat([torch.ones(n), torch.zeros(n)]).to(logits)
         return F.binary_cross_entropy_with_logits(logits, target)
+
+
+def lovasz_softmax(logits: torch.Tensor, target: torch.Tensor, ignore_index: int = -100) -> torch.Tensor:
+    """The Lovasz-softmax loss (Berman et al., CVPR 2018; SalsaNext trains with it beside the weighted
+    cross-entropy): a convex surrogate of 1 - IoU per class, averaged over the classes present in
+    ``target``, so a rare class counts as much as a common one without weights that make it claim others.
+    logits: (P, K); target: (P,) class indices, ``ignore_index`` left out."""
+    keep = target != ignore_index
+    probs, labels = F.softmax(logits[keep], dim=1), target[keep]
+    losses = []
+    for c in range(probs.shape[1]):
+        fg = (labels == c).to(probs.dtype)
+        if not bool(fg.any()):
+            continue
+        errors = (fg - probs[:, c]).abs()
+        errors, order = torch.sort(errors, descending=True)
+        fg = fg[order]
+        # the gradient of the Lovasz extension of the Jaccard loss at the sorted errors
+        gts = fg.sum()
+        jaccard = 1.0 - (gts - fg.cumsum(0)) / (gts + (1.0 - fg).cumsum(0))
+        jaccard = torch.cat([jaccard[:1], jaccard[1:] - jaccard[:-1]])
+        losses.append(torch.dot(errors, jaccard))
+    if not losses:
+        return logits.sum() * 0.0
+    return torch.stack(losses).mean()

@@ -32,6 +32,7 @@ from poleimage.segmentation.model import RangeSegNet, SegmenterConfig
 from poleimage.segmentation.range_image import ProjectionConfig, project
 from poleimage.segmentation.segmenter import range_grid, segmenter_checkpoint, sensor_elevations, tell_sensor
 from poleimage.sim.dataset import load_dataset
+from poleimage.training.losses import lovasz_softmax
 
 log = logging.getLogger(__name__)
 
@@ -62,6 +63,11 @@ class SegmenterTrainConfig(BaseModel):
         le=1.0,
         description="each class weighs its share to the minus this (0.25: the fourth root); at 0.5 the "
         "rare person class claimed thin static things: 39 % of pole, 25 % of furniture returns",
+    )
+    lovasz: float = Field(
+        1.0,
+        ge=0.0,
+        description="weight of the Lovasz-softmax loss beside the cross-entropy (SalsaNext's pair; 0: off)",
     )
     seed: int = 0
     threads: int = Field(2, ge=1)
@@ -255,7 +261,10 @@ def train_segmenter(
                     np.int64
                 )
             )
-            loss = F.cross_entropy(model(images, slots), target, weight=weights, ignore_index=IGNORE)
+            logits = model(images, slots)
+            loss = F.cross_entropy(logits, target, weight=weights, ignore_index=IGNORE)
+            if cfg.lovasz > 0:
+                loss = loss + cfg.lovasz * lovasz_softmax(logits, target, IGNORE)
             opt.zero_grad()
             loss.backward()  # type: ignore[no-untyped-call]
             opt.step()

@@ -87,6 +87,7 @@ def test_change_evidence_is_served_as_pictures(service: Service, small_dataset: 
         res = service.get(detail["images"][name])
         assert res.status_code == 200 and res.headers["content-type"] == "image/png", name
     assert service.get(detail["images"]["reference"]).status_code == 404  # a new pole has no reference yet
+    assert service.get(detail["images"]["evidence"]).status_code == 404  # nor a pass compared with one
 
 
 def test_keys_cli_creates_a_working_key(tmp_path: Path, monkeypatch: object) -> None:

@@ -1,7 +1,12 @@
 """The service end to end over HTTP on the small simulated town: map drive -> first map version ->
-calibration -> a session with pose priors -> a session without. Floors a little under what was measured."""
+calibration -> a session with pose priors -> a session without; and with priors in both revisits, changes
+proposed, confirmed, withdrawn and accepted. Floors a little under what was measured."""
 
 from __future__ import annotations
+
+import json
+import math
+from typing import Any
 
 import pytest
 
@@ -30,3 +35,52 @@ def test_map_drive_then_two_sessions_identify_poles(service: Service, small_data
     assert scores["calibration"]["observations"] >= 50  # the least a calibration takes
     versions = keys.robot.get("/v1/map/versions")
     assert [v["number"] for v in versions] == [1]
+
+
+PEOPLE = {"pedestrian", "child", "sitting", "cyclist", "motorcyclist", "stroller", "group"}
+
+
+def _vehicles(ds: Dataset, session: int) -> list[tuple[float, float]]:
+    """Where the simulator parked or drove vehicles in one session (nuisance objects that are not people)."""
+    objects = json.loads((ds.sessions[session].root / "objects.json").read_text())["objects"]
+    return [(o["x"], o["y"]) for o in objects if o["nuisance"] and o["kind"] not in PEOPLE]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+def test_a_real_change_is_proposed_confirmed_and_accepted_and_parked_cars_are_not(
+    service: Service, small_dataset: Dataset
+) -> None:
+    keys = Keys(*(Client.over(service.client, k) for k in (service.robot, service.operator, service.admin)))
+    scores = run(keys, small_dataset, without_prior=None)  # every session with priors: two revisits
+    changes = scores["changes"]
+    # measured: 2 of the first revisit's changes confirmed by the second, 1 false one confirmed (static
+    # structure the map drive did not see); a person the segmenter takes for static raises a proposal the
+    # next pass withdraws
+    assert changes["changed_confirmed"]["true"] >= 2 and changes["changed_confirmed"]["false"] <= 1
+    assert changes["withdrawn"]["false"] >= 3 and changes["withdrawn"]["true"] == 0
+    proposals = keys.robot.changes(kind="changed") + keys.robot.changes(kind="changed", status="withdrawn")
+    cars = [xy for s in range(1, len(small_dataset.sessions)) for xy in _vehicles(small_dataset, s)]
+    assert len(cars) > 50
+    for p in proposals:
+        cx, cy = p["evidence"]["regions"][0]["centre"][:2]
+        nearest = min(math.hypot(x - cx, y - cy) for x, y in cars)
+        assert nearest > 1.5, f"change {p['id']} proposed at a vehicle {nearest:.1f} m away"
+    # the best-supported true proposal: accepted, it makes map version 2 and the pole's new reference
+    real = [c.position for c in small_dataset.changes if c.session == 1]
+
+    def at_a_real_change(p: dict[str, Any]) -> bool:
+        cx, cy = p["evidence"]["regions"][0]["centre"][:2]
+        return min(math.hypot(x - cx, y - cy) for x, y, _ in real) <= 2.0
+
+    true = [p for p in proposals if p["status"] == "pending" and p["support"] >= 2 and at_a_real_change(p)]
+    assert true, "no confirmed proposal at a real change"
+    ch = true[0]
+    assert ch["passes"] == {"eval-robot/session_01": "supports", "eval-robot/session_02": "supports"}
+    assert ch["evidence"]["scans"] >= 2 and 0.0 < ch["evidence"]["compared"] <= 1.0
+    picture = service.get(f"/v1/changes/{ch['id']}/evidence.png")
+    assert picture.status_code == 200 and picture.content[:8] == b"\x89PNG\r\n\x1a\n"
+    done = keys.operator.post(f"/v1/changes/{ch['id']}/accept", {"note": "seen on site"})
+    assert done["status"] == "accepted" and done["map_version"] == 2
+    history = keys.robot.get(f"/v1/poles/{ch['pole_id']}/history")
+    assert [s["version_from"] for s in history["states"]][-2:] == [1, 2]

@@ -65,14 +65,18 @@ def test_later_passes_support_contradict_or_leave_a_region_unseen() -> None:
     half.hits[20:22] = 0
     assert region_verdict(GRID, "added", cells, half) == "unseen"
     assert region_verdict(GRID, "added", (), _with_box(2)) == "unseen"
+    assert region_verdict(GRID, "removed", cells, _with_box(1)) == "unseen"  # one scan is no pass
 
 
 def test_standing_of_a_proposal_by_its_passes() -> None:
     assert standing({"r/s1": "supports"}) == "proposed"
     assert standing({"r/s1": "supports", "r/s2": "supports"}) == "confirmed"
     assert standing({"r/s1": "supports", "r/s2": "unseen"}) == "proposed"
-    assert standing({"r/s1": "supports", "r/s2": "contradicts"}) == "proposed"  # a tie stands
-    assert standing({"r/s1": "supports", "r/s2": "contradicts", "r/s3": "contradicts"}) == "withdrawn"
+    assert standing({"r/s1": "supports", "r/s2": "contradicts"}) == "withdrawn"  # gone on the next pass
+    assert standing({"r/s1": "supports", "r/s2": "supports", "r/s3": "contradicts"}) == "confirmed"
+    assert standing(
+        {"r/s1": "supports", "r/s2": "supports", "r/s3": "contradicts", "r/s4": "contradicts"}
+    ) == ("withdrawn")
     assert standing({"r/s1": "supports"}, TrackerConfig(confirm_passes=1)) == "confirmed"
 
 
