@@ -834,6 +834,52 @@ def changes_cmd(
     _write_json(json_path, res.to_json())
 
 
+@eval_app.command("semireal")
+def eval_semireal(
+    data: Annotated[
+        Path, typer.Option("--data", help="real scans in KITTI layout with poses and poles_gt.csv")
+    ],
+    reference: Annotated[str, typer.Option(help="frames of the reference pass, comma-separated")] = "0,1,2",
+    observed: Annotated[str, typer.Option(help="frames of the later pass of the same place")] = "3,4,5",
+    json_path: Annotated[Path | None, typer.Option("--json", help="write the figures as JSON")] = None,
+) -> None:
+    """Semi-real changes: boxes of furniture size ray-cast into real scans beside real poles; how many the
+    change policy finds, and how many proposals the same passes raise without them."""
+    import numpy as np
+
+    from poleimage.descriptor.encoder import Encoder
+    from poleimage.evaluation.semireal import semireal_cases
+    from poleimage.pipeline import ScanPipeline
+    from poleimage.sim import load_dataset
+
+    _writable_file(json_path, "--json")
+    with _errors():
+        ds = load_dataset(data)
+        if len(ds.sessions) != 1 or not ds.sessions[0].poles:
+            _fail(f"{data}: one sequence with its poles_gt.csv is needed")
+        s = ds.sessions[0]
+        at = {f: i for i, f in enumerate(s.frames)}
+        try:
+            frames = [[int(v) for v in arg.split(",")] for arg in (reference, observed)]
+        except ValueError:
+            _fail("--reference and --observed take frame numbers, comma-separated")
+        missing = [f for part in frames for f in part if f not in at]
+        if missing:
+            _fail(f"{data}: no frames {missing} (it has {s.frames})")
+        ref, obs = ([(s.scan(at[f]).points, s.poses[at[f]]) for f in part] for part in frames)
+        poles = np.array([(p.x, p.y) for p in s.poles], np.float64)
+        with _progress("cases") as update:
+            rep = semireal_cases(ref, obs, ScanPipeline(Encoder.load(None)), poles, progress=update)
+    out.print(
+        f"{rep.found} of {rep.cases} boxes found; the same passes without a box raised "
+        f"{rep.unchanged_proposals} proposals ({rep.poles_compared} poles compared); "
+        f"{rep.false_with_box} other proposals beside the boxes"
+    )
+    for name, (n, f) in rep.by_box.items():
+        out.print(f"  {name}: {f} of {n}")
+    _write_json(json_path, {**rep.__dict__, "by_box": {k: list(v) for k, v in rep.by_box.items()}})
+
+
 def _retrieval_table(rep: object) -> None:
     from poleimage.evaluation.retrieval import RetrievalReport
 

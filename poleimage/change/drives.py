@@ -12,7 +12,7 @@ would while the pass comes in.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -114,6 +114,12 @@ def _identified(
     return identify_with_prior(result.xy, result.z, result.descriptors, known, pose, *POSE_SIGMA)
 
 
+def drive_scans(session: SessionData) -> Iterator[tuple[npt.NDArray[np.float32], npt.NDArray[np.float64]]]:
+    """The (points, pose) of every scan of a drive, read as they are needed."""
+    for i in range(len(session)):
+        yield session.scan(i).points, session.poses[i]
+
+
 def compare_drives(
     reference: SessionData,
     observed: SessionData,
@@ -124,14 +130,39 @@ def compare_drives(
     progress: Progress | None = None,
 ) -> DriveComparison:
     """The changes of ``observed`` against ``reference`` (both with poses, in one world frame)."""
-    cfg = config or TrackerConfig()
     if len(reference) == 0 or len(observed) == 0:
         raise PoleImageError("both drives need scans")
+    return compare_scans(
+        drive_scans(reference),
+        drive_scans(observed),
+        pipeline,
+        thresholds,
+        config,
+        min_sightings,
+        progress,
+        (len(reference), len(observed)),
+        reference.sensor,
+    )
+
+
+def compare_scans(
+    reference: Iterable[tuple[npt.NDArray[np.float32], npt.NDArray[np.float64]]],
+    observed: Iterable[tuple[npt.NDArray[np.float32], npt.NDArray[np.float64]]],
+    pipeline: ScanPipeline,
+    thresholds: Thresholds | None = None,
+    config: TrackerConfig | None = None,
+    min_sightings: int = 5,
+    progress: Progress | None = None,
+    counts: tuple[int, int] = (0, 0),
+    sensor: str | None = None,
+) -> DriveComparison:
+    """``compare_drives`` on (points (N, 4) sensor frame, pose (4, 4) sensor to world) of each scan;
+    ``counts``: how many of each there are, for the progress."""
+    cfg = config or TrackerConfig()
     dim = pipeline.encoder.config.dim
     found: list[_Pole] = []
-    for i in range(len(reference)):
-        pose = reference.poses[i]
-        result = pipeline.process(reference.scan(i).points, reference.sensor)
+    for i, (points, pose) in enumerate(reference):
+        result = pipeline.process(points, sensor)
         ident = _identified(result, found, pose, dim) if found else None
         for k, det in enumerate(result.poles):
             world = pose[:3, :3] @ np.array([det.x, det.y, det.z]) + pose[:3, 3]
@@ -142,7 +173,7 @@ def compare_drives(
             p = found[j]
             p.add(world, result.votes(k, pole_grid(p.x, p.y, p.z, cfg), pose))
         if progress:
-            progress("reference", i + 1, len(reference))
+            progress("reference", i + 1, counts[0])
     mapped = [p for p in found if p.sightings >= min_sightings and p.votes is not None]
     grids = [pole_grid(p.x, p.y, p.z, cfg) for p in mapped]
     refs = [Votes.total([p.votes], g) for p, g in zip(mapped, grids, strict=True) if p.votes is not None]
@@ -150,9 +181,8 @@ def compare_drives(
     nearest = [np.inf] * len(mapped)
     proposed: dict[int, DriveChange] = {}
     last: dict[int, float] = {}
-    for i in range(len(observed)):
-        pose = observed.poses[i]
-        result = pipeline.process(observed.scan(i).points, observed.sensor)
+    for i, (points, pose) in enumerate(observed):
+        result = pipeline.process(points, sensor)
         if mapped and result.poles:
             ident = _identified(result, mapped, pose, dim)
             for k, det in enumerate(result.poles):
@@ -168,7 +198,7 @@ def compare_drives(
                 if judged.exceeds:
                     proposed[j] = DriveChange((mapped[j].x, mapped[j].y, mapped[j].z), judged)
         if progress:
-            progress("observed", i + 1, len(observed))
+            progress("observed", i + 1, counts[1])
     changes = [proposed[j] for j in sorted(proposed)]
     logger.info("%d poles mapped, %d compared, %d changes", len(mapped), len(last), len(changes))
     return DriveComparison(changes, len(mapped), len(last), [last[j] for j in sorted(last)])

@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from poleimage.training.losses import NTXent, SiameseBCE
+from poleimage.training.losses import NTXent, SiameseBCE, lovasz_softmax
 
 
 def test_ntxent_of_two_pairs_matches_the_formula() -> None:
@@ -51,3 +51,20 @@ def test_a_batch_without_a_positive_pair_is_refused() -> None:
         NTXent()(torch.eye(3), torch.tensor([0, 1, 2]))
     with pytest.raises(ValueError, match="labels must be"):
         NTXent()(torch.eye(3), torch.tensor([0, 0]))
+
+
+def test_lovasz_softmax_by_hand() -> None:
+    # one return per class, all probabilities equal (1/4): each class's sorted errors are its own 3/4 and
+    # the others' 1/4; the Lovasz extension of its Jaccard loss gives 3/4 * 1 + 1/4 * 0 + ... = 3/4
+    target = torch.tensor([0, 1, 2, 3, 255])
+    assert float(lovasz_softmax(torch.zeros(5, 4), target, 255)) == pytest.approx(0.75)
+    sure = torch.full((5, 4), -20.0)
+    sure[torch.arange(5), torch.tensor([0, 1, 2, 3, 0])] = 20.0
+    assert float(lovasz_softmax(sure, target, 255)) == pytest.approx(0.0, abs=1e-6)
+    # a class absent from the target does not count; a wrong class present costs its IoU
+    two = torch.tensor([0, 0, 1])
+    logits = torch.full((3, 4), -20.0)
+    logits[0, 0] = logits[1, 1] = logits[2, 1] = 20.0  # the second return of class 0 called 1
+    # class 0: IoU 1/2 -> loss 1/2; class 1: IoU 1/2 -> loss 1/2; classes 2, 3 absent
+    assert float(lovasz_softmax(logits, two)) == pytest.approx(0.5, abs=1e-6)
+    assert float(lovasz_softmax(torch.zeros(2, 4), torch.tensor([255, 255]), 255)) == 0.0
