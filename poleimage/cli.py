@@ -525,7 +525,7 @@ def train_segmenter_cmd(
     ] = 0.25,
     lovasz: Annotated[
         float, typer.Option(min=0.0, help="weight of the Lovasz-softmax loss beside the cross-entropy")
-    ] = 1.0,
+    ] = 0.0,
     json_path: Annotated[
         Path | None, typer.Option("--json", help="write the best checkpoint's metrics")
     ] = None,

@@ -1,5 +1,8 @@
+import json
+import math
 from pathlib import Path
 
+import pytest
 from PIL import Image
 from typer.testing import CliRunner
 
@@ -162,3 +165,29 @@ def test_train_resume_and_eval_retrieval_on_the_small_town(small_dataset, tmp_pa
         assert im.width > 1000 and im.height > 200
     res = runner.invoke(app, ["eval", "retrieval", "--obs", str(obs), "--protocol", "sideways"])
     assert res.exit_code == 2 and "--protocol" in res.output
+
+
+@pytest.mark.slow
+def test_changes_compares_two_drives_of_the_small_town(small_dataset, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    out = tmp_path / "changes.json"
+    s0, s1 = (small_dataset.sessions[k].root for k in (0, 1))
+    res = runner.invoke(app, ["changes", str(s0), str(s1), "--json", str(out)])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(out.read_text())
+    # measured on this town: 42 poles mapped, 17 seen again by session 1, 7 proposals of which 2 at the
+    # changes of session 1 (the others are people the segmenter calls static)
+    assert doc["poles_mapped"] >= 40 and doc["poles_compared"] >= 15
+    real = [c.position for c in small_dataset.changes if c.session == 1]
+    at_real = [
+        c
+        for c in doc["changes"]
+        if min(math.hypot(x - c["region"]["x"], y - c["region"]["y"]) for x, y, _ in real) <= 2.0
+    ]
+    assert len(at_real) >= 2 and len(doc["changes"]) <= 8
+    for c in doc["changes"]:
+        assert c["kind"] in ("added", "removed") and c["score"] > c["threshold"] == 0.1
+        assert c["region"]["z_max"] > c["region"]["z_min"] and c["region"]["volume_m3"] == c["score"]
+    bad = tmp_path / "cal.json"
+    bad.write_text("{}")
+    res = runner.invoke(app, ["changes", str(s0), str(s1), "--calibration", str(bad)])
+    assert res.exit_code == 2 and "--calibration" in res.output

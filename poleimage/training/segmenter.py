@@ -65,9 +65,12 @@ class SegmenterTrainConfig(BaseModel):
         "rare person class claimed thin static things: 39 % of pole, 25 % of furniture returns",
     )
     lovasz: float = Field(
-        1.0,
+        0.0,
         ge=0.0,
-        description="weight of the Lovasz-softmax loss beside the cross-entropy (SalsaNext's pair; 0: off)",
+        description="weight of the Lovasz-softmax loss beside the cross-entropy (SalsaNext's pair); off: "
+        "at 1.0 the simulated validation town's people were found 0.49 of the time (0.006 without) but its "
+        "poles, trunks and furniture fell from 0.89, 0.88, 0.88 right to 0.69, 0.58, 0.66, and the "
+        "evaluation city's first revisit kept 4 of 10 true change proposals for 77 of 152 in all",
     )
     seed: int = 0
     threads: int = Field(2, ge=1)
