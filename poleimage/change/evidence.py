@@ -24,7 +24,8 @@ Connected added or removed cells make a region with its volume, height range and
 
 from __future__ import annotations
 
-import io
+import struct
+import zlib
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -146,35 +147,32 @@ class Votes:
         return out
 
     def to_bytes(self) -> bytes:
-        """The votes as stored: a compressed NumPy archive (a scan's votes are 1-2 kB, mostly zeros)."""
-        buf = io.BytesIO()
-        np.savez_compressed(
-            buf,
-            hits=self.hits,
-            foliage=self.foliage,
-            free=self.free,
-            movable=self.movable,
-            scans=np.array(self.scans, np.int64),
-            origin=np.array(self.origin, np.int64),
-        )
-        return buf.getvalue()
+        """The votes as stored: a header (format, shape, origin, scans) and the four counts, zlib-compressed,
+        one byte per count where they fit (a scan's votes are 1-2 kB, mostly zeros)."""
+        stack = np.stack([self.hits, self.foliage, self.free, self.movable])
+        wide = int(stack.max(initial=0)) > 255
+        header = _HEADER.pack(_MAGIC, 2 if wide else 1, *stack.shape[1:], *self.origin, self.scans)
+        return header + zlib.compress(stack.astype(np.uint16 if wide else np.uint8).tobytes(), 1)
 
     @classmethod
     def from_bytes(cls, data: bytes) -> Votes:
+        if len(data) < _HEADER.size or data[:4] != _MAGIC:
+            raise PoleImageError("not stored votes (no votes header)")
+        _, width, nx, ny, nz, ox, oy, oz, scans = _HEADER.unpack_from(data)
         try:
-            with np.load(io.BytesIO(data), allow_pickle=False) as z:
-                arrays = {k: z[k] for k in ("hits", "foliage", "free", "movable")}
-                scans = int(z["scans"])
-                origin = tuple(int(v) for v in z["origin"]) if "origin" in z else (0, 0, 0)
-        except (OSError, KeyError, ValueError) as e:
+            raw = zlib.decompress(data[_HEADER.size :])
+        except zlib.error as e:
             raise PoleImageError(f"not stored votes: {e}") from e
-        shapes = {a.shape for a in arrays.values()}
-        if len(shapes) != 1 or len(next(iter(shapes))) != 3:
-            raise PoleImageError(f"stored votes of mixed or wrong shapes {sorted(shapes)}")
-        if len(origin) != 3:
-            raise PoleImageError(f"stored votes with an origin of {len(origin)} values")
-        o3 = (origin[0], origin[1], origin[2])
-        return cls(**{k: a.astype(np.uint16) for k, a in arrays.items()}, scans=scans, origin=o3)
+        dtype = np.uint16 if width == 2 else np.uint8
+        if width not in (1, 2) or len(raw) != 4 * nx * ny * nz * width:
+            raise PoleImageError(f"stored votes of {len(raw)} bytes do not fill a {nx} x {ny} x {nz} grid")
+        counts = np.frombuffer(raw, dtype).reshape(4, nx, ny, nz).astype(np.uint16)
+        hits, foliage, free, movable = (counts[k].copy() for k in range(4))
+        return cls(hits, foliage, free, movable, scans=scans, origin=(ox, oy, oz))
+
+
+_MAGIC = b"PIV1"
+_HEADER = struct.Struct("<4sB3H3qq")  # magic, bytes per count, shape, origin, scans
 
 
 @dataclass(frozen=True)

@@ -90,6 +90,10 @@ def test_votes_survive_storage_with_their_origin() -> None:
     assert len(_seen_free().to_bytes()) < 2_000  # a scan's votes are small: mostly alike
     with pytest.raises(PoleImageError, match="not stored votes"):
         Votes.from_bytes(b"not an archive")
+    with pytest.raises(PoleImageError, match="not stored votes"):
+        Votes.from_bytes(v.to_bytes()[:-5])  # cut short
+    many = _with_box(300)  # counts beyond a byte are kept as they are
+    assert Votes.from_bytes(many.to_bytes()).hits[BOX].tolist() == many.hits[BOX].tolist()
 
 
 def test_grids_on_the_lattice_line_up_votes_of_a_pole_seen_a_little_apart() -> None:
