@@ -364,10 +364,8 @@ def _apply(db: Session, ch: Change, number: int, encoder: Encoder) -> None:
     pole.status = "mapped"
     pole.miss_count = 0
     pole.judged_until = max((o.id for o in obs), default=pole.judged_until)
-    st = open_state(
-        db, pole, number, descriptor, image, encoder.version if descriptor is not None else None, ch.id
-    )
-    st.votes = reference_votes(pole, obs)
+    enc = encoder.version if descriptor is not None else None
+    open_state(db, pole, number, descriptor, image, enc, ch.id, reference_votes(pole, obs))
 
 
 def reference_votes(pole: Pole, obs: Sequence[Observation], cfg: TrackerConfig | None = None) -> bytes | None:

@@ -82,9 +82,11 @@ def open_state(
     image: bytes | None,
     encoder_version: str | None,
     change_id: int | None,
+    votes: bytes | None = None,
 ) -> PoleState:
     """A pole's new present state from map version ``number`` on, at the position of ``place`` (the pole, or
-    the state it follows); the caller closes the state before it."""
+    the state it follows), with its reference (descriptor, Pole-Image, change-evidence votes); the caller
+    closes the state before it."""
     st = PoleState(
         pole_id=place.id if isinstance(place, Pole) else place.pole_id,
         version_from=number,
@@ -97,6 +99,7 @@ def open_state(
         image=image,
         encoder_version=encoder_version,
         change_id=change_id,
+        votes=votes,
     )
     db.add(st)
     return st

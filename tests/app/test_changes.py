@@ -226,6 +226,15 @@ def test_a_new_encoder_re_embeds_the_map_from_its_stored_images(
         assert {p["encoder_version"] for p in now["poles"]} == set(running)
         assert [p["pole_id"] for p in now["poles"]] == [p["pole_id"] for p in before["poles"]]
         assert new.get("/v1/map", version=1).json() == {**before, "version": 1}
+        # the re-embedded states keep their change-evidence references (votes do not depend on the encoder)
+        from sqlalchemy import select
+
+        from app.core.models import PoleState
+
+        with new.client.app.state.service.writes() as db:  # type: ignore[attr-defined]
+            states = db.scalars(select(PoleState)).all()
+            refs = {v: {s.pole_id: s.votes for s in states if s.version_from == v} for v in (1, 2)}
+        assert refs[2] == refs[1] and all(v is not None for v in refs[1].values())
         again = new.post("/v1/encoders/reembed", {}, key=new.admin).json()
         assert (again["map_version"], again["states"], again["observations"]) == (0, 0, 0)
         assert new.post("/v1/encoders/reembed", {}, key=new.operator).status_code == 403
