@@ -112,6 +112,12 @@ class DetectionPublic(BaseModel):
         None, description="share of the returns around the pole on vehicles and people"
     )
     foliage_share: float | None = Field(None, description="share of the returns around the pole on foliage")
+    change_score: float | None = Field(
+        None,
+        description="the change evidence of this robot's pass by the pole so far: the largest region added "
+        "or removed where the pass and the pole's reference both saw, m^3 (None: no reference, no pose)",
+    )
+    change_threshold: float | None = Field(None, description="the threshold of the pass's range band, m^3")
 
 
 class PosePublic(BaseModel):

@@ -384,12 +384,13 @@ def _store(
         withdraw_removal(db, pole, f"returns at its place in scan {scan.id}")
     proposed: list[Change] = []
     ev_thresholds = latest_evidence_thresholds(db, enc) if voted else None
+    by_observation = {d["observation_id"]: d for d in detections}
     for pole in touched.values():
         changed = None
         if pole.id in voted:
-            changed = judge_pass_of(
-                db, pole, voted[pole.id], meta.robot, meta.session, ev_thresholds, tracker
-            )
+            obs = voted[pole.id]
+            changed = judge_pass_of(db, pole, obs, meta.robot, meta.session, ev_thresholds, tracker)
+            by_observation[obs.id].update(change_score=obs.pass_score, change_threshold=obs.pass_threshold)
         for ch in (changed, propose_new(db, pole, s)):
             if ch is not None:
                 proposed.append(ch)

@@ -78,6 +78,11 @@ def test_a_real_change_is_proposed_confirmed_and_accepted_and_parked_cars_are_no
     ch = true[0]
     assert ch["passes"] == {"eval-robot/session_01": "supports", "eval-robot/session_02": "supports"}
     assert ch["evidence"]["scans"] >= 2 and 0.0 < ch["evidence"]["compared"] <= 1.0
+    # the robot is told each pass's evidence so far: the scans of the second revisit carry it
+    listed = keys.robot.get("/v1/scans", session="session_02", limit=1000)["data"]
+    answers = [keys.robot.get(f"/v1/scans/{row['id']}") for row in listed]
+    told = [d for a in answers for d in a["detections"] if d["change_score"] is not None]
+    assert len(told) >= 50 and all(d["change_threshold"] is not None for d in told)
     picture = service.get(f"/v1/changes/{ch['id']}/evidence.png")
     assert picture.status_code == 200 and picture.content[:8] == b"\x89PNG\r\n\x1a\n"
     done = keys.operator.post(f"/v1/changes/{ch['id']}/accept", {"note": "seen on site"})
