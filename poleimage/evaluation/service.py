@@ -34,6 +34,7 @@ from poleimage.sim.dataset import Dataset
 logger = logging.getLogger(__name__)
 Progress = Callable[[str, int, int], None]
 GT_MATCH_M = 0.5
+SIZE_CLASSES = (("< 0.05", 0.05), ("0.05-0.2", 0.2), ("0.2-0.5", 0.5), ("> 0.5", float("inf")))
 REGION_MATCH_M = 2.0  # a proposed region's centre this near a real change's position is that change
 
 
@@ -166,7 +167,7 @@ def run(
             "yaw_error_median_deg": float(np.median(e[:, 1])) if len(e) else None,
         }
     scores["changes"] = _score_changes(keys, ds, map_gt, gt_all, mapped_gt)
-    late = scores["changes"]["false_changed_after_calibration"]
+    late = scores["changes"]["false_changed_raised_after_calibration"]
     scores["nuisance"] = {
         "descriptor_drift": {
             "unchanged_observations": unchanged_obs,
@@ -175,7 +176,7 @@ def run(
         },
         "target_rate": cal["false_alarm_rate"],
         "unchanged_passes_after_calibration": len(unchanged_passes),
-        "proposals_on_unchanged_poles_after_calibration": late,
+        "proposals_on_unchanged_poles_after_calibration": late,  # raised, withdrawn since or not
         "proposal_rate": late / len(unchanged_passes) if unchanged_passes else None,
     }
     return scores
@@ -252,6 +253,9 @@ def _score_changes(
         return gt, [c.id for c in observable if gt is not None and gt in {c.pole_id, *c.poles_within_3m}]
 
     hit: set[int] = set()
+    proposed_after: list[int] = []  # per true changed proposal: passes from its change to it, and to its
+    confirmed_after: list[int] = []  # confirmation (the change's own session being pass 1)
+    changes_by_id = {c.id: c for c in observable}
     true_props = false_changed = false_late = completion = correction = false_new = 0
     confirmed = {"true": 0, "false": 0}
     by_kind: dict[str, dict[str, int]] = {}
@@ -265,6 +269,16 @@ def _score_changes(
             hit.update(matches)
             true_props += 1
             k["true"] += 1
+            if p["kind"] == "changed" and p.get("passes"):
+                start = min(changes_by_id[m].session for m in matches)
+                support = [session_index.get(key.split("/", 1)[-1], 0) for key, v in p["passes"].items()]
+                supporting = sorted(
+                    i for i, (_, v) in zip(support, p["passes"].items(), strict=True) if v == "supports"
+                )
+                if supporting:
+                    proposed_after.append(supporting[0] - start + 1)
+                if len(supporting) >= 2:
+                    confirmed_after.append(supporting[1] - start + 1)
         elif p["kind"] == "new" and gt is not None and gt not in mapped_gt:
             completion += 1  # a pole the map drive missed: new to the map, not a change of the world
         elif p["kind"] == "removed" and gt is None:
@@ -275,12 +289,18 @@ def _score_changes(
             false_changed += 1
             false_late += int(p["created_at"] > calibrated_at)
     withdrawn_true = sum(1 for p in withdrawn if matches_of(p)[1])
+    withdrawn_late = sum(1 for p in withdrawn if not matches_of(p)[1] and p["created_at"] > calibrated_at)
     judged = len(proposals) - completion - correction
     found_by: dict[str, list[int]] = {}
+    by_size: dict[str, list[int]] = {}
     for c in observable:
         f = found_by.setdefault(c.kind, [0, 0])
         f[0] += 1
         f[1] += int(c.id in hit)
+        size = next(name for name, top in SIZE_CLASSES if c.volume_m3 < top)
+        g = by_size.setdefault(size, [0, 0])
+        g[0] += 1
+        g[1] += int(c.id in hit)
     return {
         "real_changes": len(real),
         "observable": len(observable),
@@ -293,11 +313,15 @@ def _score_changes(
         "precision": true_props / judged if judged else None,
         "false_changed": false_changed,
         "false_changed_after_calibration": false_late,
+        "false_changed_raised_after_calibration": false_late + withdrawn_late,  # pending or withdrawn
         "changed_confirmed": confirmed,
         "withdrawn": {"true": withdrawn_true, "false": len(withdrawn) - withdrawn_true},
         "false_new": false_new,
         "by_kind": by_kind,
         "recall_by_change_kind": {k: {"observable": n, "found": f} for k, (n, f) in sorted(found_by.items())},
+        "recall_by_size_m3": {k: {"observable": n, "found": f} for k, (n, f) in by_size.items()},
+        "passes_to_propose_median": float(np.median(proposed_after)) if proposed_after else None,
+        "passes_to_confirm_median": float(np.median(confirmed_after)) if confirmed_after else None,
         "missed": [
             {"id": c.id, "kind": c.kind, "session": c.session, "pole": c.pole_id, "volume_m3": c.volume_m3}
             for c in observable
