@@ -145,7 +145,11 @@ class ScanPipeline:
         desc = self.encoder.encode(images) if poles else np.zeros((0, self.encoder.config.dim), np.float32)
         t3 = time.perf_counter()
         # the range image the change evidence looks cells up in (the pose comes later, with the map)
-        sight = RangeView.of_points(points, seg.sensor, cfg.max_range_m) if poles else None
+        sight = None
+        if poles and seg.grid is not None and seg.nearest is not None:
+            sight = RangeView.of_nearest(seg.grid, seg.nearest, cfg.max_range_m)  # the segmenter's image
+        elif poles:
+            sight = RangeView.of_points(points, seg.sensor, cfg.max_range_m)
         t4 = time.perf_counter()
         return ScanPoles(
             poles,

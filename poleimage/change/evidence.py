@@ -24,6 +24,7 @@ Connected added or removed cells make a region with its volume, height range and
 
 from __future__ import annotations
 
+import functools
 import struct
 import zlib
 from collections.abc import Iterable
@@ -212,11 +213,19 @@ class RangeView:
         elevations it holds)."""
         pts = np.asarray(points, np.float64)[:, :3]
         grid = image if isinstance(image, ProjectionConfig) else _image_of(pts, image)
+        return cls.of_nearest(grid, project(pts, grid).nearest_range(), max_range_m)
+
+    @classmethod
+    def of_nearest(
+        cls, grid: ProjectionConfig, nearest: npt.NDArray[np.floating], max_range_m: float = 25.0
+    ) -> RangeView:
+        """From a range image already made: ``nearest`` (rows, cols) metres, the nearest return of each
+        pixel of ``grid`` (inf where none), as the segmenter keeps it."""
         # a cell's centre is looked up in the pixel of its nearest laser, but that laser passes up to half
         # their spacing above or below it (columns are finer than cells): seen through only where the
-        # lasers above and below saw beyond it too (empty pixels aside)
-        nearest = ndimage.minimum_filter(project(pts, grid).nearest_range(), size=(3, 1), mode="nearest")
-        return cls(grid, nearest.astype(np.float32), max_range_m)
+        # lasers above and below saw beyond it too (empty pixels, and rows without a laser, aside)
+        near = ndimage.minimum_filter(np.asarray(nearest, np.float32), size=(3, 1), mode="nearest")
+        return cls(grid, near.astype(np.float32), max_range_m)
 
 
 @dataclass(frozen=True)
@@ -274,12 +283,7 @@ class CylinderGrid:
     @classmethod
     def around(cls, base: npt.ArrayLike, config: EvidenceConfig | None = None) -> CylinderGrid:
         cfg = config or EvidenceConfig()
-        b = np.asarray(base, np.float64).reshape(3)
-        nx, ny, nz = cfg.shape
-        cx = (np.arange(nx) + 0.5) * cfg.voxel_m - nx * cfg.voxel_m / 2
-        cy = (np.arange(ny) + 0.5) * cfg.voxel_m - ny * cfg.voxel_m / 2
-        disc = np.hypot(cx[:, None], cy[None, :]) <= cfg.radius_m
-        return cls(b, cfg, np.repeat(disc[:, :, None], nz, axis=2))
+        return cls(np.asarray(base, np.float64).reshape(3), cfg, _template(cfg)[0])
 
     @classmethod
     def on_lattice(cls, base: npt.ArrayLike, config: EvidenceConfig | None = None) -> CylinderGrid:
@@ -373,9 +377,8 @@ class CylinderGrid:
     @cached_property
     def cells_inside(self) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]:
         """The flat indices (K,) of the cells inside the cylinder and their centres (K, 3), world frame."""
-        flat = np.flatnonzero(self.inside.reshape(-1)).astype(np.int64)
-        cells = np.stack(np.unravel_index(flat, self.shape), axis=1)
-        return flat, self.cell_centres(cells)
+        _, flat, offsets = _template(self.config)
+        return flat, self.lower + offsets
 
     def _flat_cells(self, pts: npt.NDArray[np.float64]) -> npt.NDArray[np.int64]:
         """(M,) the flat cell index of each of the points (N, 3) that lies inside the cylinder."""
@@ -384,6 +387,26 @@ class CylinderGrid:
         flat = np.ravel_multi_index(tuple(idx[kept].T), self.shape).astype(np.int64)
         out: npt.NDArray[np.int64] = flat[self.inside.reshape(-1)[flat]]
         return out
+
+
+@functools.lru_cache(maxsize=8)
+def _template(
+    cfg: EvidenceConfig,
+) -> tuple[BoolGrid, npt.NDArray[np.int64], npt.NDArray[np.float64]]:
+    """What every grid of ``cfg`` shares: the cells inside the cylinder (mask; flat indices) and their
+    centres from the grid's lowest corner (K, 3)."""
+    nx, ny, nz = cfg.shape
+    cx = (np.arange(nx) + 0.5) * cfg.voxel_m - nx * cfg.voxel_m / 2
+    cy = (np.arange(ny) + 0.5) * cfg.voxel_m - ny * cfg.voxel_m / 2
+    disc = np.hypot(cx[:, None], cy[None, :]) <= cfg.radius_m
+    inside: BoolGrid = np.repeat(disc[:, :, None], nz, axis=2)
+    inside.setflags(write=False)
+    flat: npt.NDArray[np.int64] = np.flatnonzero(inside.reshape(-1)).astype(np.int64)
+    cells = np.stack(np.unravel_index(flat, cfg.shape), axis=1)
+    offsets: npt.NDArray[np.float64] = (cells + 0.5).astype(np.float64) * cfg.voxel_m
+    flat.setflags(write=False)
+    offsets.setflags(write=False)
+    return inside, flat, offsets
 
 
 def _counts(flat: npt.NDArray[np.int64], size: int, shape: tuple[int, int, int]) -> U16:

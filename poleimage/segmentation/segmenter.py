@@ -31,7 +31,7 @@ from poleimage.descriptor.encoder import (
 from poleimage.errors import PoleImageError
 from poleimage.segmentation.classes import CLASS_NAMES, FOLIAGE, STATIC, is_movable
 from poleimage.segmentation.model import RangeSegNet, SegmenterConfig
-from poleimage.segmentation.range_image import ProjectionConfig, project
+from poleimage.segmentation.range_image import Projection, ProjectionConfig, project
 from poleimage.sim.sensor import BEAM_PATTERNS
 
 log = logging.getLogger(__name__)
@@ -114,13 +114,17 @@ def _elevations_deg(xyz: npt.NDArray[np.floating]) -> npt.NDArray[np.float32] | 
 class Segmentation:
     """Per-return classes of one scan. labels: (N,) uint8 of STATIC, VEHICLE, PERSON, FOLIAGE;
     sensor: the beam layout it was read with (None when none fitted); judged: False when the segmenter
-    could not judge the scan and every return was taken as static; note: why, in words."""
+    could not judge the scan and every return was taken as static; note: why, in words; grid and
+    nearest: the range image it read the scan on and the nearest return of each pixel (metres, inf where
+    none; None when it did not judge the scan), for what else looks pixels up (the change evidence)."""
 
     labels: npt.NDArray[np.uint8]
     sensor: str | None
     judged: bool
     note: str = ""
     seconds: dict[str, float] = field(default_factory=dict)
+    grid: ProjectionConfig | None = None
+    nearest: npt.NDArray[np.float32] | None = field(default=None, repr=False)
 
     @property
     def movable(self) -> npt.NDArray[np.bool_]:
@@ -199,12 +203,17 @@ class Segmenter:
         note = "" if told in (None, name) else f"named {name}, but the scan's beam layout looks like {told}"
         if len(pts) == 0:
             return Segmentation(np.zeros(0, np.uint8), name, True, note, {"segment": 0.0})
-        labels = self.predict(pts[:, :3], self.projection(name))
-        return Segmentation(labels, name, True, note, {"segment": time.perf_counter() - t0})
+        grid = self.projection(name).padded(self.config.row_multiple)
+        proj = project(pts[:, :3], grid)
+        labels = self._labels(proj)
+        seconds = {"segment": time.perf_counter() - t0}
+        return Segmentation(labels, name, True, note, seconds, grid, proj.nearest_range())
 
     def predict(self, xyz: npt.NDArray[np.floating], projection: ProjectionConfig) -> npt.NDArray[np.uint8]:
         """(N, 3) sensor-frame returns -> (N,) uint8 classes, on the range image ``projection``."""
-        proj = project(xyz, projection.padded(self.config.row_multiple))
+        return self._labels(project(xyz, projection.padded(self.config.row_multiple)))
+
+    def _labels(self, proj: Projection) -> npt.NDArray[np.uint8]:
         slots = self.model.slots(proj.row, proj.col, proj.behind, (1, proj.rows, proj.cols))
         with torch.inference_mode():
             labels = self.model.labels(torch.from_numpy(proj.image)[None], torch.from_numpy(slots))
