@@ -710,16 +710,18 @@ def eval_evidence(
     ] = "segmenter",
     pass_range: Annotated[float, typer.Option(help="scans within this of a pole vote, metres")] = 15.0,
     json_path: Annotated[Path | None, typer.Option("--json", help="write the figures as JSON")] = None,
+    roc: Annotated[Path | None, typer.Option(help="draw the ROC curves into this PNG")] = None,
 ) -> None:
     """ROC AUC of visibility-aware change evidence: each surveyed pole's pass in a later session against
     session 0, where both saw; poles a real change touched against the rest."""
-    from poleimage.evaluation.evidence import LabelSource, evidence_scores, separation
+    from poleimage.evaluation.evidence import LabelSource, evidence_scores, roc_png, separation
     from poleimage.sim import load_dataset
 
     if labels not in ("segmenter", "true"):
         _fail(f"--labels must be 'segmenter' or 'true', not {labels!r}")
     source = cast(LabelSource, labels)
     _writable_file(json_path, "--json")
+    _writable_file(roc, "--roc")
     with _errors():
         ds = load_dataset(data)
         if not ds.simulated:
@@ -727,6 +729,9 @@ def eval_evidence(
         with _progress("voting") as update:
             scores = evidence_scores(ds, source, pass_range_m=pass_range, progress=update)
         res = separation(scores, source)
+        if roc is not None:
+            roc_png(res.curves, roc, f"change evidence, {labels} labels: {res.pairs} pole-session pairs")
+            console.print(f"wrote {roc}")
     out.print(
         f"one pass: {res.pairs} pole-session pairs, {res.changed} changed ({labels} labels): ROC AUC "
         f"{res.auc:.3f}; "

@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -59,6 +60,39 @@ def confirmed(first: PassScore, second: PassScore, match_m: float = 1.0) -> floa
     return best
 
 
+def roc_points(pos: np.ndarray, neg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(false-alarm rate, recall) at every threshold of the scores: a pair is flagged when its score
+    exceeds the threshold (ties with the threshold are not flagged), from the strictest to none."""
+    cuts = np.unique(np.concatenate([pos, neg, [-np.inf]]))[::-1]
+    fpr = np.array([(neg > c).mean() if len(neg) else 0.0 for c in cuts])
+    tpr = np.array([(pos > c).mean() if len(pos) else 0.0 for c in cuts])
+    return fpr, tpr
+
+
+def roc_png(curves: dict[str, tuple[np.ndarray, np.ndarray]], path: str | Path, title: str) -> None:
+    """The ROC curves (label -> (scores of changed pairs, scores of unchanged ones)) as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(4.8, 4.2), dpi=100)
+    ax = fig.subplots()
+    for label, (pos, neg) in curves.items():
+        fpr, tpr = roc_points(pos, neg)
+        ax.step(fpr, tpr, where="post", label=f"{label} (AUC {roc_auc(pos, neg):.3f})")
+    ax.plot([0, 1], [0, 1], color="#bbb", lw=0.8, ls="--")
+    ax.axvline(0.01, color="#d33", lw=0.8, ls=":", label="1 % false alarms")
+    ax.set_xlabel("false-alarm rate (unchanged pole-session pairs)")
+    ax.set_ylabel("recall (changed pairs)")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1.01)
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, format="png")
+
+
 @dataclass(frozen=True)
 class EvidenceSeparation:
     """pairs: pole-session pairs scored; changed: of them with a real change; auc: ROC AUC of the score;
@@ -77,6 +111,7 @@ class EvidenceSeparation:
     confirmed_changed: int = 0
     confirmed_auc: float = float("nan")
     confirmed_recall_at: dict[float, float] = field(default_factory=dict)
+    curves: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict, repr=False)
 
 
 def _scan_labels(session: SessionData, i: int, source: LabelSource, points: np.ndarray) -> np.ndarray:
@@ -198,4 +233,5 @@ def separation(
         confirmed_changed=int(c_changed.sum()),
         confirmed_auc=roc_auc(c_pos, c_neg),
         confirmed_recall_at={r: _recall(c_pos, c_neg, r) for r in rates},
+        curves={"one pass": (pos, neg), "two passes confirmed": (c_pos, c_neg)},
     )

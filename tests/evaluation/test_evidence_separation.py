@@ -3,10 +3,11 @@ part; two passes confirm only regions that agree."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from poleimage.change.evidence import ChangeRegion
-from poleimage.evaluation.evidence import PassScore, confirmed, evidence_scores, separation
+from poleimage.evaluation.evidence import PassScore, confirmed, evidence_scores, roc_points, separation
 from poleimage.sim import Dataset
 
 
@@ -74,3 +75,10 @@ def test_recall_at_a_rate_takes_the_negatives_order_statistic() -> None:
     scores = [PassScore(k, 1, 0.01 * k, 0.5, (4, 4), ()) for k in range(1, 11)]
     scores.append(PassScore(99, 1, 0.0995, 0.5, (4, 4), ("object_added",)))
     assert separation(scores, "true").recall_at[0.01] == 0.0
+
+
+def test_roc_points_flag_scores_above_each_threshold() -> None:
+    fpr, tpr = roc_points(np.array([0.3, 0.1]), np.array([0.0, 0.0, 0.2]))
+    # thresholds 0.3, 0.2, 0.1, 0.0 and none: ties with the threshold are not flagged
+    assert fpr.tolist() == [0.0, 0.0, 1 / 3, 1 / 3, 1.0]
+    assert tpr.tolist() == [0.0, 0.5, 0.5, 1.0, 1.0]
