@@ -205,7 +205,8 @@ def eval_realism(
     every: Annotated[int, typer.Option(min=1, help="use every k-th simulated scan")] = 3,
     json_path: Annotated[Path | None, typer.Option("--json", help="write the figures as JSON")] = None,
 ) -> None:
-    """Compare simulated scans with real ones: points per scan, ground share, points on a pole at 5-15 m."""
+    """Compare simulated scans with real ones: points per scan, ground share, points on a pole at 5-15 m,
+    and (scans with labels) the clutter around poles: static fill, movable share, empty surroundings."""
     _writable_file(json_path, "--json")
     from poleimage.evaluation.realism import dataset_realism, relative_gaps, summarise
     from poleimage.sim import load_dataset
@@ -237,6 +238,13 @@ def eval_realism(
         f"{gaps['points_on_pole_5_15m']:.1%}",
     )
     table.add_row("poles at 5-15 m", str(simulated.poles_5_15m), str(real.poles_5_15m), "")
+    table.add_row("of them in labelled scans", str(simulated.labelled_poles), str(real.labelled_poles), "")
+    for key, name in (
+        ("static_fill", "static fill of a pole's 3 m (Pole-Image cells)"),
+        ("movable_share", "share of the fill that vehicles and people add"),
+        ("empty_share", "poles with nothing static within 3 m"),
+    ):
+        table.add_row(name, f"{getattr(simulated, key):.4f}", f"{getattr(real, key):.4f}", f"{gaps[key]:.1%}")
     out.print(table)
     _write_json(json_path, {"simulated": simulated.to_json(), "real": real.to_json(), "relative_gap": gaps})
 

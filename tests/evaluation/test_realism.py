@@ -38,3 +38,26 @@ def test_scan_realism_counts_points_near_axis_above_ground() -> None:
     assert r.points == len(pts)
     assert r.pole_points == (30,)
     assert r.ground_share == pytest.approx(len(ground) / len(pts))
+
+
+def test_surroundings_fill_without_and_with_vehicles() -> None:
+    from poleimage.segmentation.classes import STATIC, VEHICLE
+
+    g = np.arange(-12.0, 12.0, 0.2)
+    x, y = np.meshgrid(g, g, indexing="ij")
+    ground = np.stack([x.ravel(), y.ravel(), np.full(x.size, -1.7), np.zeros(x.size)], axis=1)
+    # a pole at (8, 0), a board 1.5 m from it (static) and a car side 2 m from it (vehicle)
+    zs = np.arange(-1.2, 0.3, 0.05)
+    board = np.stack([np.full(zs.size, 8.0), np.full(zs.size, 1.5), zs, np.zeros(zs.size)], axis=1)
+    car = np.stack([np.full(zs.size, 8.0), np.full(zs.size, -2.0), zs, np.zeros(zs.size)], axis=1)
+    pts = np.concatenate([ground, board, car]).astype(np.float32)
+    classes = np.r_[np.full(len(ground) + len(board), STATIC), np.full(len(car), VEHICLE)].astype(np.uint8)
+    pose = np.eye(4)
+    pose[:3, 3] = [100.0, 50.0, 1.7]
+    r = scan_realism(Scan(pts, pose=pose), np.array([[108.0, 50.0]]), classes=classes)
+    # each is one column of the 360 and 30 of the 80 bands above the base
+    (static,), (every,) = r.static_fill, r.all_fill
+    assert static == pytest.approx(30 / (80 * 360), rel=0.2) and every == pytest.approx(2 * static, rel=0.1)
+    s = summarise([r])
+    assert s.labelled_poles == 1 and s.movable_share == pytest.approx(0.5, abs=0.05) and s.empty_share == 0.0
+    assert scan_realism(Scan(pts, pose=pose), np.array([[108.0, 50.0]])).static_fill == ()
