@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
+from dataclasses import asdict
 from datetime import UTC, datetime
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -93,7 +94,7 @@ def judge_pass_of(
     """After ``latest`` (an observation of ``pole`` with votes): the pole's pass in this robot's session so
     far against its reference. With no change pending, a pass beyond its threshold proposes one (returned);
     with one pending from another pass, this pass's verdict on its region is recorded, and a proposal
-    that more passes contradict than support is withdrawn."""
+    that as many passes contradict as support is withdrawn (``tracker.standing``)."""
     state = current_state(db, pole.id)
     if state is None or state.votes is None:
         return None
@@ -146,16 +147,8 @@ def judge_pass_of(
 
 
 def region_json(r: ChangeRegion) -> dict[str, Any]:
-    return {
-        "kind": r.kind,
-        "cells": r.cells,
-        "volume_m3": r.volume_m3,
-        "z_from_m": r.z_from_m,
-        "z_to_m": r.z_to_m,
-        "bearing_deg": r.bearing_deg,
-        "distance_m": r.distance_m,
-        "centre": list(r.centre),
-    }
+    """A region as a proposal keeps it (its cells are kept once, beside the proposed region's)."""
+    return {k: v for k, v in asdict(r).items() if k != "flat_cells"}
 
 
 def _vote(
@@ -168,10 +161,10 @@ def _vote(
     verdict: Verdict = "unseen"
     if same_grid:
         verdict = region_verdict(grid, kind, ch.evidence["region_cells"], current, cfg)
-    passes: dict[str, Verdict] = {**(ch.passes or {}), key: verdict}  # type: ignore[dict-item]
-    ch.passes = dict(passes)
+    passes = {**(ch.passes or {}), key: verdict}
+    ch.passes = passes
     ch.support = sum(v == "supports" for v in passes.values())
-    if standing(passes, cfg) != "withdrawn":
+    if standing(cast(dict[str, Verdict], passes), cfg) != "withdrawn":
         return
     against = sum(v == "contradicts" for v in passes.values())
     why = f"{against} later pass(es) saw the region as the reference has it, {ch.support} as proposed"

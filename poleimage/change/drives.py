@@ -176,7 +176,7 @@ def compare_scans(
             progress("reference", i + 1, counts[0])
     mapped = [p for p in found if p.sightings >= min_sightings and p.votes is not None]
     grids = [pole_grid(p.x, p.y, p.z, cfg) for p in mapped]
-    refs = [Votes.total([p.votes], g) for p, g in zip(mapped, grids, strict=True) if p.votes is not None]
+    refs = [Votes.total([p.votes] if p.votes else [], g) for p, g in zip(mapped, grids, strict=True)]
     passes = [Votes.total([], g) for g in grids]
     nearest = [np.inf] * len(mapped)
     proposed: dict[int, DriveChange] = {}
