@@ -21,7 +21,7 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 
-from poleimage.change.evidence import CylinderGrid, RangeView, Votes
+from poleimage.change.evidence import SIGHT_COLS, CylinderGrid, RangeView, Votes
 from poleimage.descriptor.image import PoleImageConfig, image_from_local, local_point_index_sets
 from poleimage.detection import DetectionConfig, Pole, detect_poles, pole_ground
 from poleimage.errors import PoleImageError
@@ -147,7 +147,8 @@ class ScanPipeline:
         # the range image the change evidence looks cells up in (the pose comes later, with the map)
         sight = None
         if poles and seg.grid is not None and seg.nearest is not None:
-            sight = RangeView.of_nearest(seg.grid, seg.nearest, cfg.max_range_m)  # the segmenter's image
+            # the segmenter's image, at the evidence's columns
+            sight = RangeView.of_nearest(seg.grid, seg.nearest, cfg.max_range_m, cols=SIGHT_COLS)
         elif poles:
             sight = RangeView.of_points(points, seg.sensor, cfg.max_range_m)
         t4 = time.perf_counter()

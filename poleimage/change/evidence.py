@@ -172,6 +172,9 @@ class Votes:
         return cls(hits, foliage, free, movable, scans=scans, origin=(ox, oy, oz))
 
 
+# azimuth columns of the range image a cell's free vote is looked up in: two HDL-64E firings per column,
+# so that a column holds a return wherever the laser saw one
+SIGHT_COLS = 1024
 _MAGIC = b"PIV1"
 _HEADER = struct.Struct("<4sB3H3qq")  # magic, bytes per count, shape, origin, scans
 
@@ -217,10 +220,21 @@ class RangeView:
 
     @classmethod
     def of_nearest(
-        cls, grid: ProjectionConfig, nearest: npt.NDArray[np.floating], max_range_m: float = 25.0
+        cls,
+        grid: ProjectionConfig,
+        nearest: npt.NDArray[np.floating],
+        max_range_m: float = 25.0,
+        cols: int | None = None,
     ) -> RangeView:
         """From a range image already made: ``nearest`` (rows, cols) metres, the nearest return of each
-        pixel of ``grid`` (inf where none), as the segmenter keeps it."""
+        pixel of ``grid`` (inf where none), as the segmenter keeps it. ``cols``: a grid with a multiple of
+        that many columns is brought to them, each pixel the nearest of the ones it joins: the image
+        ``of_points`` makes at ``cols`` columns, so that the evidence (and its calibrated thresholds) does
+        not change with the segmenter's grid (finer columns leave pixels between firings empty)."""
+        if cols is not None and grid.cols > cols and grid.cols % cols == 0:
+            rows = np.asarray(nearest).shape[0]
+            nearest = np.asarray(nearest).reshape(rows, cols, grid.cols // cols).min(axis=2)
+            grid = grid.model_copy(update={"cols": cols})
         # a cell's centre is looked up in the pixel of its nearest laser, but that laser passes up to half
         # their spacing above or below it (columns are finer than cells): seen through only where the
         # lasers above and below saw beyond it too (empty pixels, and rows without a laser, aside)
@@ -264,11 +278,13 @@ class ScanView:
 def _image_of(pts: npt.NDArray[np.float64], sensor: str | None) -> ProjectionConfig:
     name = sensor if sensor is not None else tell_sensor(pts)
     if name is not None:
-        return ProjectionConfig(elevations_deg=known_sensor(name))
+        return ProjectionConfig(elevations_deg=known_sensor(name), cols=SIGHT_COLS)
     r = np.maximum(np.linalg.norm(pts, axis=1), 1e-3)
     elev = np.degrees(np.arcsin(np.clip(pts[:, 2] / r, -1.0, 1.0))) if len(pts) else np.array([-25.0, 3.0])
     lo, hi = float(elev.min()), float(elev.max())
-    return ProjectionConfig(elevations_deg=tuple(np.linspace(lo, max(hi, lo + 1.0), 64).tolist()))
+    return ProjectionConfig(
+        elevations_deg=tuple(np.linspace(lo, max(hi, lo + 1.0), 64).tolist()), cols=SIGHT_COLS
+    )
 
 
 @dataclass(frozen=True)

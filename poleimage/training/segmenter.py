@@ -17,7 +17,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -27,9 +27,9 @@ from torch.nn import functional as F  # noqa: N812
 
 from poleimage.errors import PoleImageError
 from poleimage.io.kitti import read_kitti_bin
-from poleimage.segmentation.classes import IGNORE, N_CLASSES, from_semantic_kitti
+from poleimage.segmentation.classes import IGNORE, N_CLASSES, PERSON, from_semantic_kitti
 from poleimage.segmentation.model import RangeSegNet, SegmenterConfig
-from poleimage.segmentation.range_image import ProjectionConfig, project
+from poleimage.segmentation.range_image import BEHIND_M, MIN_RANGE_M, ProjectionConfig, pixel_of, project
 from poleimage.segmentation.segmenter import range_grid, segmenter_checkpoint, sensor_elevations, tell_sensor
 from poleimage.sim.dataset import load_dataset
 from poleimage.training.losses import lovasz_softmax
@@ -72,6 +72,17 @@ class SegmenterTrainConfig(BaseModel):
         "poles, trunks and furniture fell from 0.89, 0.88, 0.88 right to 0.69, 0.58, 0.66, and the "
         "evaluation city's first revisit kept 4 of 10 true change proposals for 77 of 152 in all",
     )
+    weight_by: Literal["class", "kitti"] = Field(
+        "class",
+        description="class: each of the four classes weighs its share; kitti: each SemanticKITTI class "
+        "weighs its own share (a pole as much as a person)",
+    )
+    paste_people: int = Field(
+        0,
+        ge=0,
+        description="people pasted into each scan as it is drawn, each one of the training scans' people "
+        "turned about the sensor's axis (PolarMix's rotate-pasting)",
+    )
     seed: int = 0
     threads: int = Field(2, ge=1)
 
@@ -83,13 +94,15 @@ class SegmenterTrainingError(PoleImageError):
 @dataclass(frozen=True)
 class LabelledScan:
     """One scan with its labels. xyz: (N, 3) float32 sensor frame; semantic: (N,) uint16 SemanticKITTI
-    classes; classes: (N,) uint8 the segmenter's (IGNORE: none)."""
+    classes; classes: (N,) uint8 the segmenter's (IGNORE: none); instance: (N,) uint16 the object each
+    return lies on (0: none)."""
 
     xyz: npt.NDArray[np.float32]
     semantic: npt.NDArray[np.uint16]
     classes: npt.NDArray[np.uint8]
     sensor: str
     source: str
+    instance: npt.NDArray[np.uint16] | None = None
 
 
 def labelled_scans(paths: Sequence[str | Path], every: int = 1) -> list[LabelledScan]:
@@ -106,9 +119,11 @@ def labelled_scans(paths: Sequence[str | Path], every: int = 1) -> list[Labelled
                 sensor = s.sensor or tell_sensor(xyz)
                 if sensor is None:
                     raise SegmenterTrainingError(f"{s.scan_path(i)}: its beam layout fits no known sensor")
-                semantic = s.labels(i)[0]
+                semantic, instance = s.labels(i)
                 out.append(
-                    LabelledScan(xyz, semantic, from_semantic_kitti(semantic), sensor, str(s.scan_path(i)))
+                    LabelledScan(
+                        xyz, semantic, from_semantic_kitti(semantic), sensor, str(s.scan_path(i)), instance
+                    )
                 )
     return out
 
@@ -154,6 +169,71 @@ def augment(
     return p.astype(np.float32), idx
 
 
+@dataclass(frozen=True)
+class Instance:
+    """One object cut out of a labelled scan: its returns (M, 3) float32 in that scan's sensor frame and
+    their SemanticKITTI classes (M,) uint16 (a cyclist's bicycle stays a bicycle)."""
+
+    xyz: npt.NDArray[np.float32]
+    semantic: npt.NDArray[np.uint16]
+
+
+def person_bank(scans: Sequence[LabelledScan], min_points: int = 15) -> dict[str, list[Instance]]:
+    """Every object with a person's returns and at least ``min_points`` returns in ``scans``, by sensor
+    (a pasted person must keep the beam pattern of the scan it joins)."""
+    bank: dict[str, list[Instance]] = {}
+    for s in scans:
+        if s.instance is None:
+            continue
+        ids = np.unique(s.instance[(s.classes == PERSON) & (s.instance > 0)])
+        for uid in ids:
+            on = np.flatnonzero(s.instance == uid)
+            if len(on) >= min_points:
+                bank.setdefault(s.sensor, []).append(Instance(s.xyz[on].copy(), s.semantic[on].copy()))
+    return bank
+
+
+def paste(
+    xyz: npt.NDArray[np.float32],
+    semantic: npt.NDArray[np.uint16],
+    instances: Sequence[Instance],
+    grid: ProjectionConfig,
+    rng: np.random.Generator,
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint16]]:
+    """The scan with ``instances`` set into it, each turned about the sensor's vertical axis by a random
+    angle (PolarMix's rotate-pasting): a turn keeps every return's range and elevation, so the object is
+    sampled as this sensor would see it there. What is nearer in a pixel hides what lies behind it: the
+    scene's returns behind a pasted object are dropped, and so are the pasted returns behind the scene's."""
+    if not instances:
+        return xyz, semantic
+    parts = []
+    for inst in instances:
+        a = rng.uniform(0.0, 2 * np.pi)
+        c, s = np.cos(a), np.sin(a)
+        q = inst.xyz.copy()
+        q[:, :2] = inst.xyz[:, :2] @ np.array([[c, s], [-s, c]], np.float32)
+        parts.append(q)
+    new = np.concatenate(parts)
+    new_semantic = np.concatenate([inst.semantic for inst in instances])
+    w = grid.cols
+    r_old = np.linalg.norm(xyz, axis=1)
+    r_new = np.linalg.norm(new, axis=1)
+    row, col, _ = pixel_of(xyz, grid)
+    old_px = row.astype(np.int64) * w + col
+    row, col, _ = pixel_of(new, grid)
+    new_px = row.astype(np.int64) * w + col
+    n_px = grid.height * w
+    near_old = np.full(n_px, np.inf, np.float32)
+    np.minimum.at(near_old, old_px[r_old >= MIN_RANGE_M], r_old[r_old >= MIN_RANGE_M])
+    near_new = np.full(n_px, np.inf, np.float32)
+    np.minimum.at(near_new, new_px, r_new)
+    keep_old = r_old <= near_new[old_px] + BEHIND_M
+    keep_new = r_new <= near_old[new_px]
+    out_xyz = np.concatenate([xyz[keep_old], new[keep_new]])
+    out_semantic = np.concatenate([semantic[keep_old], new_semantic[keep_new]])
+    return out_xyz, out_semantic
+
+
 def _batch(
     model: RangeSegNet, scans: Sequence[tuple[npt.NDArray[np.float32], str]]
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -176,6 +256,21 @@ def class_weights(scans: Sequence[LabelledScan], power: float = 0.25) -> npt.NDA
     share = np.maximum(counts / max(counts.sum(), 1.0), 1e-6)
     w = share**-power
     out: npt.NDArray[np.float32] = (w / w[0]).astype(np.float32)
+    return out
+
+
+def kitti_weights(scans: Sequence[LabelledScan], power: float = 0.25) -> npt.NDArray[np.float32]:
+    """A weight per SemanticKITTI class (a (65536,) table): its share of the labelled returns to the minus
+    ``power``, scaled so that the largest class weighs 1. Thin static things (poles, trunks, signs) are
+    as rare as people; weighed by the segmenter's four classes they count as little as the road."""
+    counts = np.zeros(1 << 16, np.float64)
+    for s in scans:
+        ok = s.classes != IGNORE
+        counts += np.bincount(s.semantic[ok], minlength=1 << 16)
+    share = counts / max(counts.sum(), 1.0)
+    out = np.zeros(1 << 16, np.float32)
+    seen = share > 0
+    out[seen] = (share[seen] / share.max()) ** -power
     return out
 
 
@@ -215,6 +310,22 @@ def iou(conf: npt.NDArray[np.int64]) -> npt.NDArray[np.float64]:
     return out
 
 
+def _with_people(
+    scan: LabelledScan,
+    bank: dict[str, list[Instance]],
+    n: int,
+    config: SegmenterConfig,
+    rng: np.random.Generator,
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint16]]:
+    """The scan's returns and SemanticKITTI classes with ``n`` people of the bank (of its sensor) pasted
+    in."""
+    pool = bank.get(scan.sensor, [])
+    if n == 0 or not pool:
+        return scan.xyz, scan.semantic
+    picks = [pool[k] for k in rng.integers(0, len(pool), n)]
+    return paste(scan.xyz, scan.semantic, picks, range_grid(config, scan.sensor), rng)
+
+
 def train_segmenter(
     train: Sequence[LabelledScan],
     val: Sequence[LabelledScan],
@@ -235,6 +346,8 @@ def train_segmenter(
     torch.manual_seed(cfg.seed)
     model = RangeSegNet(model_config or SegmenterConfig())
     weights = torch.from_numpy(class_weights(train, cfg.weight_power))
+    bank = person_bank(train) if cfg.paste_people else {}
+    fine = kitti_weights(train, cfg.weight_power) if cfg.weight_by == "kitti" else None
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     by_sensor: dict[str, list[int]] = {}
     for k, s in enumerate(train):
@@ -257,15 +370,18 @@ def train_segmenter(
         model.train()
         losses = []
         for step, b in enumerate(batches):
-            views = [augment(train[i].xyz, train[i].sensor, cfg, rng) for i in b]
+            scenes = [_with_people(train[i], bank, cfg.paste_people, model.config, rng) for i in b]
+            views = [augment(xyz, train[i].sensor, cfg, rng) for (xyz, _), i in zip(scenes, b, strict=True)]
             images, slots = _batch(model, [(v[0], train[i].sensor) for v, i in zip(views, b, strict=True)])
-            target = torch.from_numpy(
-                np.concatenate([train[i].classes[v[1]] for v, i in zip(views, b, strict=True)]).astype(
-                    np.int64
-                )
-            )
+            semantic = np.concatenate([sem[v[1]] for v, (_, sem) in zip(views, scenes, strict=True)])
+            target = torch.from_numpy(from_semantic_kitti(semantic).astype(np.int64))
             logits = model(images, slots)
-            loss = F.cross_entropy(logits, target, weight=weights, ignore_index=IGNORE)
+            if fine is None:
+                loss = F.cross_entropy(logits, target, weight=weights, ignore_index=IGNORE)
+            else:
+                w = torch.from_numpy(fine[semantic]) * (target != IGNORE)
+                each = F.cross_entropy(logits, target.clamp(max=N_CLASSES - 1), reduction="none")
+                loss = (each * w).sum() / w.sum().clamp(min=1e-6)
             if cfg.lovasz > 0:
                 loss = loss + cfg.lovasz * lovasz_softmax(logits, target, IGNORE)
             opt.zero_grad()

@@ -258,3 +258,19 @@ def test_a_cell_holding_a_return_is_never_seen_through_in_that_scan() -> None:
     v = _votes(g, np.concatenate([speck, _wall(5.0, (-2.0, 2.2), (0.3, 2.0))]), scans=1)
     assert v.hits[20, 15, 3] == 1 and v.free[20, 15, 3] == 0
     assert v.free[21, 15, 3] == 1  # the cell behind it is seen through
+
+
+def test_a_finer_range_image_gives_the_sight_of_the_evidence_columns() -> None:
+    from poleimage.change.evidence import SIGHT_COLS, RangeView
+    from poleimage.segmentation.range_image import project
+
+    rng = np.random.default_rng(4)
+    pts = rng.uniform(-30.0, 30.0, size=(20000, 3))
+    pts[:, 2] = rng.uniform(-2.0, 0.5, size=len(pts))
+    lasers = tuple(np.linspace(-24.0, 2.0, 64).tolist())
+    fine = ProjectionConfig(elevations_deg=lasers, cols=2 * SIGHT_COLS)
+    coarse = ProjectionConfig(elevations_deg=lasers, cols=SIGHT_COLS)
+    got = RangeView.of_nearest(fine, project(pts, fine).nearest_range(), 25.0, cols=SIGHT_COLS)
+    want = RangeView.of_points(pts, coarse, 25.0)
+    assert got.image == want.image
+    np.testing.assert_array_equal(got.nearest, want.nearest)

@@ -5,10 +5,20 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from poleimage.segmentation.classes import IGNORE
-from poleimage.segmentation.range_image import ProjectionConfig
+from poleimage.segmentation.classes import IGNORE, from_semantic_kitti
+from poleimage.segmentation.range_image import ProjectionConfig, pixel_of
 from poleimage.segmentation.segmenter import sensor_elevations
-from poleimage.training.segmenter import LabelledScan, SegmenterTrainConfig, augment, class_weights, iou
+from poleimage.training.segmenter import (
+    Instance,
+    LabelledScan,
+    SegmenterTrainConfig,
+    augment,
+    class_weights,
+    iou,
+    kitti_weights,
+    paste,
+    person_bank,
+)
 
 
 def test_iou_by_hand() -> None:
@@ -67,3 +77,58 @@ def test_augment_laser_offsets_move_elevations_not_ranges() -> None:
     per_laser = [turn[laser == k] for k in np.unique(laser) if (laser == k).sum() > 5]
     assert max(float(np.ptp(t)) for t in per_laser) < 1e-5
     assert np.std([t[0] for t in per_laser]) == pytest.approx(np.deg2rad(0.2), rel=0.5)
+
+
+def _ring(radius: float, n: int = 4096) -> np.ndarray:
+    """Returns on a wall all around the sensor, ``radius`` metres away, at the height of the sensor."""
+    a = -np.pi + (np.arange(n) + 0.5) * (2 * np.pi / n)  # off the column edges: 4 returns per column
+    return np.stack([radius * np.cos(a), radius * np.sin(a), np.zeros(n)], axis=1).astype(np.float32)
+
+
+def test_person_bank_cuts_out_whole_people_by_sensor() -> None:
+    xyz = np.zeros((40, 3), np.float32)
+    # instance 7: a cyclist (20 bicyclist returns and its bicycle's 5); instance 8: a person of 5 returns
+    semantic = np.array([31] * 20 + [11] * 5 + [30] * 5 + [50] * 10, np.uint16)
+    instance = np.array([7] * 25 + [8] * 5 + [0] * 10, np.uint16)
+    scan = LabelledScan(xyz, semantic, from_semantic_kitti(semantic), "HDL-32E", "", instance)
+    bank = person_bank([scan], min_points=15)
+    assert list(bank) == ["HDL-32E"] and len(bank["HDL-32E"]) == 1
+    assert sorted(bank["HDL-32E"][0].semantic.tolist()) == [11] * 5 + [31] * 20
+
+
+def test_paste_hides_what_lies_behind_and_keeps_ranges() -> None:
+    grid = ProjectionConfig(elevations_deg=(-1.0, 0.0, 1.0), cols=1024)
+    wall = _ring(10.0)
+    semantic = np.full(len(wall), 50, np.uint16)  # building
+    # a person 5 m away, in front of the wall (a few returns across 2 degrees of azimuth)
+    a = np.deg2rad(np.linspace(0.0, 2.0, 12))
+    near = np.stack([5 * np.cos(a), 5 * np.sin(a), np.zeros(12)], axis=1).astype(np.float32)
+    person = Instance(near, np.full(12, 30, np.uint16))
+    out, out_semantic = paste(wall, semantic, [person], grid, np.random.default_rng(0))
+    pasted = out_semantic == 30  # SemanticKITTI's person
+    assert pasted.sum() == 12
+    # turned about the sensor's axis: the same ranges and heights
+    np.testing.assert_allclose(np.sort(np.linalg.norm(out[pasted], axis=1)), 5.0, rtol=1e-5)
+    np.testing.assert_allclose(out[pasted, 2], 0.0, atol=1e-6)
+    # the wall behind the person is gone, pixel for pixel, and the rest of it is kept
+    row, col, _ = pixel_of(out, grid)
+    person_px = set((row[pasted] * 1024 + col[pasted]).tolist())
+    wall_px = set((row[~pasted] * 1024 + col[~pasted]).tolist())
+    assert not person_px & wall_px
+    assert (~pasted).sum() == len(wall) - 4 * len(person_px)
+    # a person behind the wall is hidden by it: nothing pasted, nothing of the wall lost
+    far = Instance(near * 3.0, np.full(12, 30, np.uint16))
+    out, out_semantic = paste(wall, semantic, [far], grid, np.random.default_rng(0))
+    assert len(out) == len(wall) and not (out_semantic == 30).any()
+
+
+def test_kitti_weights_weigh_each_semantic_kitti_class_by_its_own_share() -> None:
+    # road 64, pole 4, person 4, car 16 returns; unlabeled ones are not counted
+    semantic = np.array([40] * 64 + [80] * 4 + [30] * 4 + [10] * 16 + [0] * 50, np.uint16)
+    scan = LabelledScan(
+        np.zeros((len(semantic), 3), np.float32), semantic, from_semantic_kitti(semantic), "", ""
+    )
+    w = kitti_weights([scan], power=0.5)
+    # (share / the largest share) ** -0.5: the pole weighs as much as the person, 4 times the road
+    assert w[[40, 80, 30, 10]] == pytest.approx([1.0, 4.0, 4.0, 2.0])
+    assert w[0] == 0.0 and w[50] == 0.0
