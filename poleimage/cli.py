@@ -56,11 +56,6 @@ def _main(
     )
 
 
-class WeightBy(StrEnum):
-    classes = "class"
-    kitti = "kitti"
-
-
 class SensorChoice(StrEnum):
     hdl64e = "HDL-64E"
     hdl32e = "HDL-32E"
@@ -539,13 +534,9 @@ def train_segmenter_cmd(
     lovasz: Annotated[
         float, typer.Option(min=0.0, help="weight of the Lovasz-softmax loss beside the cross-entropy")
     ] = 0.0,
-    weight_by: Annotated[
-        WeightBy,
-        typer.Option(help="class: the four classes weigh their shares; kitti: each SemanticKITTI class"),
-    ] = WeightBy.classes,
     paste_people: Annotated[
         int, typer.Option(min=0, help="people of the training scans pasted into each scan as it is drawn")
-    ] = 0,
+    ] = 8,
     json_path: Annotated[
         Path | None, typer.Option("--json", help="write the best checkpoint's metrics")
     ] = None,
@@ -562,7 +553,6 @@ def train_segmenter_cmd(
         weight_power=weight_power,
         lovasz=lovasz,
         paste_people=paste_people,
-        weight_by=weight_by.value,
     )
     with _errors():
         train_scans = labelled_scans(data, every)

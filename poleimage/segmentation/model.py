@@ -1,6 +1,6 @@
 """RangeSegNet: a small range-image CNN (the SalsaNext / RangeNet++ family) with a per-return head.
 
-Reads top to bottom. The range image (B, 5, 64, 1024) is cut by a strided stem into (2 x 4)-pixel cells
+Reads top to bottom. The range image (B, 5, 64, 2048) is cut by a strided stem into (2 x 4)-pixel cells
 (most of the cost of a CNN on a CPU is in the full-resolution layers, so there are none); a U-Net of 3x3
 convolutions over those cells, circular along the azimuth (the image wraps around), gives every cell a
 feature vector with the context of a few metres; a 1x1 convolution then classifies, for each cell, every
@@ -26,7 +26,9 @@ from poleimage.segmentation.range_image import IMAGE_CHANNELS
 
 @dataclass(frozen=True)
 class SegmenterConfig:
-    cols: int = 1024  # azimuth columns of the range image (its rows are the sensor's lasers)
+    # azimuth columns of the range image (its rows are the sensor's lasers): about one HDL-64E firing each;
+    # at 1024 two firings share a pixel, and people were found half as often (README, "Segmentation")
+    cols: int = 2048
     stem: tuple[int, int] = (2, 4)  # (rows, cols) of range-image pixels per cell
     channels: tuple[int, ...] = (16, 32, 64)  # per U-Net level; each level halves the cell grid
     n_classes: int = N_CLASSES
@@ -86,15 +88,15 @@ class RangeSegNet(nn.Module):
         assert image.shape[2] % self.config.row_multiple == 0, image.shape
         # the azimuth too, or a return would read the cell of the next row
         assert image.shape[3] % (self.config.stem[1] * 2 ** (len(self.config.channels) - 1)) == 0, image.shape
-        x = self.stem(image)  # (B, 16, 32, 256)
+        x = self.stem(image)  # (B, 16, 32, 512)
         skips = [x]
         for level in self.down:
-            x = level(x)  # (B, 32, 16, 128), (B, 64, 8, 64)
+            x = level(x)  # (B, 32, 16, 256), (B, 64, 8, 128)
             skips.append(x)
         for lift, level, skip in zip(self.lift, self.up, reversed(skips[:-1]), strict=True):
             x = level(F.interpolate(lift(x), size=skip.shape[2:]) + skip)
         out: torch.Tensor = x
-        return out  # (B, 16, 32, 256)
+        return out  # (B, 16, 32, 512)
 
     def slots(
         self,

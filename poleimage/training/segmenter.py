@@ -5,8 +5,11 @@ sensors: a random heading and mirror image (the street may run any way), a small
 (another mounting), each laser a little off its nominal elevation and the sensor a little tilted (real
 lasers and cars), range noise along the ray and a random share of returns dropped (another sensor's noise
 and dropout). Scans of several beam layouts train one network: each is projected onto its own sensor's
-range image. The loss is cross-entropy over every return, weighted by the inverse square root of each
-class's frequency (people are rare). The best epoch by the mean IoU of vehicle, person and foliage on the
+range image. People are pasted in from other scans as each scan is drawn (rotate-pasting about the
+sensor's axis: a turn keeps every return's range and elevation, so the person is sampled as the sensor
+would see it at its new bearing), because a scan holds a few and the network must see many to tell a
+standing person from a pole. The loss is cross-entropy over every return, each class weighted by the
+fourth root of its inverse frequency. The best epoch by the mean IoU of vehicle, person and foliage on the
 validation scans is kept as ``best.pt``; ``last.pt`` is written after each epoch.
 """
 
@@ -17,7 +20,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -72,13 +75,8 @@ class SegmenterTrainConfig(BaseModel):
         "poles, trunks and furniture fell from 0.89, 0.88, 0.88 right to 0.69, 0.58, 0.66, and the "
         "evaluation city's first revisit kept 4 of 10 true change proposals for 77 of 152 in all",
     )
-    weight_by: Literal["class", "kitti"] = Field(
-        "class",
-        description="class: each of the four classes weighs its share; kitti: each SemanticKITTI class "
-        "weighs its own share (a pole as much as a person)",
-    )
     paste_people: int = Field(
-        0,
+        8,
         ge=0,
         description="people pasted into each scan as it is drawn, each one of the training scans' people "
         "turned about the sensor's axis (PolarMix's rotate-pasting)",
@@ -259,21 +257,6 @@ def class_weights(scans: Sequence[LabelledScan], power: float = 0.25) -> npt.NDA
     return out
 
 
-def kitti_weights(scans: Sequence[LabelledScan], power: float = 0.25) -> npt.NDArray[np.float32]:
-    """A weight per SemanticKITTI class (a (65536,) table): its share of the labelled returns to the minus
-    ``power``, scaled so that the largest class weighs 1. Thin static things (poles, trunks, signs) are
-    as rare as people; weighed by the segmenter's four classes they count as little as the road."""
-    counts = np.zeros(1 << 16, np.float64)
-    for s in scans:
-        ok = s.classes != IGNORE
-        counts += np.bincount(s.semantic[ok], minlength=1 << 16)
-    share = counts / max(counts.sum(), 1.0)
-    out = np.zeros(1 << 16, np.float32)
-    seen = share > 0
-    out[seen] = (share[seen] / share.max()) ** -power
-    return out
-
-
 def confusion(model: RangeSegNet, scans: Sequence[LabelledScan], batch: int = 4) -> npt.NDArray[np.int64]:
     """(N_CLASSES, N_CLASSES) counts of (true, predicted) over the labelled returns of ``scans``."""
     model.eval()
@@ -347,7 +330,6 @@ def train_segmenter(
     model = RangeSegNet(model_config or SegmenterConfig())
     weights = torch.from_numpy(class_weights(train, cfg.weight_power))
     bank = person_bank(train) if cfg.paste_people else {}
-    fine = kitti_weights(train, cfg.weight_power) if cfg.weight_by == "kitti" else None
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     by_sensor: dict[str, list[int]] = {}
     for k, s in enumerate(train):
@@ -376,12 +358,7 @@ def train_segmenter(
             semantic = np.concatenate([sem[v[1]] for v, (_, sem) in zip(views, scenes, strict=True)])
             target = torch.from_numpy(from_semantic_kitti(semantic).astype(np.int64))
             logits = model(images, slots)
-            if fine is None:
-                loss = F.cross_entropy(logits, target, weight=weights, ignore_index=IGNORE)
-            else:
-                w = torch.from_numpy(fine[semantic]) * (target != IGNORE)
-                each = F.cross_entropy(logits, target.clamp(max=N_CLASSES - 1), reduction="none")
-                loss = (each * w).sum() / w.sum().clamp(min=1e-6)
+            loss = F.cross_entropy(logits, target, weight=weights, ignore_index=IGNORE)
             if cfg.lovasz > 0:
                 loss = loss + cfg.lovasz * lovasz_softmax(logits, target, IGNORE)
             opt.zero_grad()

@@ -54,10 +54,14 @@ def test_a_real_change_is_proposed_confirmed_and_accepted_and_parked_cars_are_no
     keys = Keys(*(Client.over(service.client, k) for k in (service.robot, service.operator, service.admin)))
     scores = run(keys, small_dataset, without_prior=None)  # every session with priors: two revisits
     changes = scores["changes"]
-    # measured: 2 of the first revisit's changes confirmed by the second, 1 false one confirmed (static
-    # structure the map drive did not see); a person the segmenter takes for static raises a proposal the
-    # next pass withdraws
-    assert changes["changed_confirmed"]["true"] >= 2 and changes["changed_confirmed"]["false"] <= 1
+    # measured (segmenter-76585cd5c105, which finds people half the time): every observable change found
+    # (9 of 9), 4 false `changed` proposals, 1 of the first revisit's changes confirmed by the second and 1
+    # false one confirmed (static structure the map drive did not see), 4 false ones withdrawn (people the
+    # segmenter took for static, gone by the next pass). The previous segmenter, which found no people:
+    # 9 of 9, 7 false proposals, 2 true and 1 false confirmed, 5 withdrawn
+    assert changes["found"] == changes["observable"] == 9
+    assert changes["false_changed"] <= 5
+    assert changes["changed_confirmed"]["true"] >= 1 and changes["changed_confirmed"]["false"] <= 1
     assert changes["withdrawn"]["false"] >= 3 and changes["withdrawn"]["true"] == 0
     proposals = keys.robot.changes(kind="changed") + keys.robot.changes(kind="changed", status="withdrawn")
     cars = [xy for s in range(1, len(small_dataset.sessions)) for xy in _vehicles(small_dataset, s)]

@@ -101,24 +101,25 @@ def test_segment_uses_the_bundled_segmenter() -> None:
 def test_bundled_segmenter_on_the_small_town(small_dataset: Dataset) -> None:
     rep = evaluate_segmentation(load_segmenter(), labelled_scans([small_dataset.root], 8))
     assert rep.scans == 27 and rep.sensors == {"HDL-64E": 27}
-    # measured 2026-12-16 (segmenter-613ffc2ad706): movable 0.658, vehicle 0.674, foliage 0.441, static
-    # 0.919, person 0.014. The town has narrow streets since, with walls 4-6 m from the drive, and is harder:
-    # the previous segmenter (person weighed by the inverse square root) reads it at movable 0.644,
-    # vehicle 0.681, foliage 0.458, static 0.908, person 0.179
-    assert rep.iou["movable"] >= 0.63 and rep.iou["vehicle"] >= 0.65
-    assert rep.iou["foliage"] >= 0.42 and rep.iou["static"] >= 0.90
-    # what the fourth-root weighting is for: thin static things stay static (previous segmenter: poles
-    # 0.51, trunks 0.41, furniture 0.61), where change detection needs them
-    assert rep.per_kitti["pole"][1] >= 0.85 and rep.per_kitti["trunk"][1] >= 0.89
-    assert rep.per_kitti["other-object"][1] >= 0.82
+    # measured 2026-12-16 (segmenter-76585cd5c105, people pasted into its training scans, 2048 columns):
+    # movable 0.649, vehicle 0.657, person 0.315, foliage 0.570, static 0.916; people's returns found 0.45 of
+    # the time. The previous segmenter (segmenter-613ffc2ad706) found none: person 0.014, movable 0.658,
+    # vehicle 0.674, foliage 0.441, static 0.919
+    assert rep.iou["movable"] >= 0.63 and rep.iou["vehicle"] >= 0.64 and rep.iou["person"] >= 0.28
+    assert rep.iou["foliage"] >= 0.54 and rep.iou["static"] >= 0.90
+    # what finding people costs: thin static things taken for people. Measured: poles 0.80, trunks 0.83,
+    # furniture 0.81 labelled static (the previous segmenter, which found no people: 0.87, 0.92, 0.84; the
+    # one before it, person weighed by the inverse square root: 0.51, 0.41, 0.61)
+    assert rep.per_kitti["pole"][1] >= 0.78 and rep.per_kitti["trunk"][1] >= 0.80
+    assert rep.per_kitti["other-object"][1] >= 0.79
 
 
 @pytest.mark.real_data
 def test_bundled_segmenter_on_real_kitti07(real_data: Path) -> None:
     rep = evaluate_segmentation(load_segmenter(), labelled_scans([real_data / "kitti07"]))
     assert rep.scans == 4 and rep.sensors == {"HDL-64E": 4}  # the sensor told from the scans
-    # measured 2026-12-16 (segmenter-613ffc2ad706): movable 0.231, vehicle 0.238, person 0.000, foliage
-    # 0.043, static 0.733 (the previous segmenter: 0.255, 0.231, 0.125, 0.070, 0.734); far below the
+    # measured 2026-12-16 (segmenter-76585cd5c105): movable 0.253, vehicle 0.238, person 0.202, foliage
+    # 0.048, static 0.744 (the previous segmenter: 0.231, 0.238, 0.000, 0.043, 0.733); far below the
     # issue's targets (0.80, car 0.80, person 0.50, vegetation 0.70): a floor against losing more
-    assert rep.iou["movable"] >= 0.22 and rep.iou["static"] >= 0.70
+    assert rep.iou["movable"] >= 0.23 and rep.iou["static"] >= 0.72 and rep.iou["person"] >= 0.17
     assert rep.per_kitti["road"][1] >= 0.98  # the road is never a car

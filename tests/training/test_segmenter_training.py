@@ -15,7 +15,6 @@ from poleimage.training.segmenter import (
     augment,
     class_weights,
     iou,
-    kitti_weights,
     paste,
     person_bank,
 )
@@ -120,15 +119,3 @@ def test_paste_hides_what_lies_behind_and_keeps_ranges() -> None:
     far = Instance(near * 3.0, np.full(12, 30, np.uint16))
     out, out_semantic = paste(wall, semantic, [far], grid, np.random.default_rng(0))
     assert len(out) == len(wall) and not (out_semantic == 30).any()
-
-
-def test_kitti_weights_weigh_each_semantic_kitti_class_by_its_own_share() -> None:
-    # road 64, pole 4, person 4, car 16 returns; unlabeled ones are not counted
-    semantic = np.array([40] * 64 + [80] * 4 + [30] * 4 + [10] * 16 + [0] * 50, np.uint16)
-    scan = LabelledScan(
-        np.zeros((len(semantic), 3), np.float32), semantic, from_semantic_kitti(semantic), "", ""
-    )
-    w = kitti_weights([scan], power=0.5)
-    # (share / the largest share) ** -0.5: the pole weighs as much as the person, 4 times the road
-    assert w[[40, 80, 30, 10]] == pytest.approx([1.0, 4.0, 4.0, 2.0])
-    assert w[0] == 0.0 and w[50] == 0.0
