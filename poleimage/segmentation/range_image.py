@@ -107,6 +107,18 @@ def pixel_of(
     return row, col, (elev >= low) & (elev <= high)
 
 
+def nearest_per_pixel(
+    pixel: npt.NDArray[np.int64], ranges: npt.NDArray[np.float32], size: int
+) -> npt.NDArray[np.float32]:
+    """(size,) the least of ``ranges`` (N,) float32 in each flat pixel of ``pixel`` (N,), inf in a pixel of
+    none: a scatter, no sort of 10^5 ranges."""
+    out = torch.full((size,), float("inf")).scatter_reduce_(
+        0, torch.from_numpy(pixel), torch.from_numpy(ranges), reduce="amin"
+    )
+    result: npt.NDArray[np.float32] = out.numpy()
+    return result
+
+
 def project(xyz: npt.NDArray[np.floating], config: ProjectionConfig) -> Projection:
     """Project returns onto the range image.
 
@@ -120,13 +132,11 @@ def project(xyz: npt.NDArray[np.floating], config: ProjectionConfig) -> Projecti
     rs = np.maximum(r, 1e-3)
     row, col, _ = pixel_of(p, config)
     pixel = row.astype(np.int64) * w + col
-    # the nearest return of each pixel, by a scatter (no sort of 10^5 ranges); returns at the sensor itself
-    # (the zero rows of an organised cloud) never show in a pixel and count as behind it
+    # the nearest return of each pixel; returns at the sensor itself (the zero rows of an organised cloud)
+    # never show in a pixel and count as behind it
     rs[r < MIN_RANGE_M] = np.inf
-    rt = torch.from_numpy(rs)
-    pt = torch.from_numpy(pixel)
-    nearest = torch.full((h * w,), float("inf")).scatter_reduce_(0, pt, rt, reduce="amin")
-    behind = (rt - nearest[pt]).numpy()
+    nearest = nearest_per_pixel(pixel, rs, h * w)
+    behind = rs - nearest[pixel]
     first = np.flatnonzero(behind <= 0.0)
     at = pixel[first]
     image = np.zeros((IMAGE_CHANNELS, h * w), np.float32)

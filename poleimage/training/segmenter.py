@@ -32,7 +32,14 @@ from poleimage.errors import PoleImageError
 from poleimage.io.kitti import read_kitti_bin
 from poleimage.segmentation.classes import IGNORE, N_CLASSES, PERSON, from_semantic_kitti
 from poleimage.segmentation.model import RangeSegNet, SegmenterConfig
-from poleimage.segmentation.range_image import BEHIND_M, MIN_RANGE_M, ProjectionConfig, pixel_of, project
+from poleimage.segmentation.range_image import (
+    BEHIND_M,
+    MIN_RANGE_M,
+    ProjectionConfig,
+    nearest_per_pixel,
+    pixel_of,
+    project,
+)
 from poleimage.segmentation.segmenter import range_grid, segmenter_checkpoint, sensor_elevations, tell_sensor
 from poleimage.sim.dataset import load_dataset
 from poleimage.training.losses import lovasz_softmax
@@ -221,10 +228,10 @@ def paste(
     row, col, _ = pixel_of(new, grid)
     new_px = row.astype(np.int64) * w + col
     n_px = grid.height * w
-    near_old = np.full(n_px, np.inf, np.float32)
-    np.minimum.at(near_old, old_px[r_old >= MIN_RANGE_M], r_old[r_old >= MIN_RANGE_M])
-    near_new = np.full(n_px, np.inf, np.float32)
-    np.minimum.at(near_new, new_px, r_new)
+    near_old = nearest_per_pixel(
+        old_px, np.where(r_old >= MIN_RANGE_M, r_old, np.inf).astype(np.float32), n_px
+    )
+    near_new = nearest_per_pixel(new_px, r_new.astype(np.float32), n_px)
     keep_old = r_old <= near_new[old_px] + BEHIND_M
     keep_new = r_new <= near_old[new_px]
     out_xyz = np.concatenate([xyz[keep_old], new[keep_new]])
