@@ -32,12 +32,15 @@ format: $(STAMP)
 # its own seed picks its best epoch); then the poles of the city, tracked without labels and drawn from the
 # returns the new segmenter calls static, train the encoder for 30 epochs, contrastive.
 TRAIN_DIR := var/train-default
+# half the side streets narrow, so that the segmenter sees facades 3-6 m away as it does on real streets
+# (at the default fifth, the training city of seed 11 has none, and real walls that near were taken for vans)
+TRAIN_SIM_ARGS := --narrow-streets 0.5
 train-default: $(STAMP)
 	rm -rf $(TRAIN_DIR)/run $(TRAIN_DIR)/segmenter $(TRAIN_DIR)/observations.npz
-	$(VENV)/bin/poleimage sim --out $(TRAIN_DIR)/city --seed 11 --overwrite
-	$(VENV)/bin/poleimage sim --out $(TRAIN_DIR)/town32 --size small --seed 12 --sensor HDL-32E --overwrite
-	$(VENV)/bin/poleimage sim --out $(TRAIN_DIR)/town16 --size small --seed 13 --sensor VLP-16 --overwrite
-	$(VENV)/bin/poleimage sim --out $(TRAIN_DIR)/townval --size small --seed 14 --overwrite
+	$(VENV)/bin/poleimage sim --out $(TRAIN_DIR)/city --seed 11 $(TRAIN_SIM_ARGS) --overwrite
+	$(VENV)/bin/poleimage sim --out $(TRAIN_DIR)/town32 --size small --seed 12 --sensor HDL-32E $(TRAIN_SIM_ARGS) --overwrite
+	$(VENV)/bin/poleimage sim --out $(TRAIN_DIR)/town16 --size small --seed 13 --sensor VLP-16 $(TRAIN_SIM_ARGS) --overwrite
+	$(VENV)/bin/poleimage sim --out $(TRAIN_DIR)/townval --size small --seed 14 $(TRAIN_SIM_ARGS) --overwrite
 	$(VENV)/bin/poleimage train segmenter --data $(TRAIN_DIR)/city --data $(TRAIN_DIR)/town32 \
 		--data $(TRAIN_DIR)/town16 --val $(TRAIN_DIR)/townval --out $(TRAIN_DIR)/segmenter \
 		$(SEGMENTER_ARGS) --json $(TRAIN_DIR)/segmenter.json

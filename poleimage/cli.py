@@ -121,6 +121,9 @@ def sim(
     scan_spacing: Annotated[float | None, typer.Option(help="metres between consecutive scans")] = None,
     changes: Annotated[int | None, typer.Option(help="static changes introduced per later session")] = None,
     sensor: Annotated[SensorChoice | None, typer.Option(help="the beam pattern")] = None,
+    narrow_streets: Annotated[
+        float | None, typer.Option(help="share of side streets that are narrow, facades close to the drive")
+    ] = None,
     preview: Annotated[Path | None, typer.Option(help="also draw a top view into this PNG")] = None,
     overwrite: Annotated[bool, typer.Option(help="replace a non-empty output folder")] = False,
     json_path: Annotated[Path | None, typer.Option("--json", help="write a summary as JSON")] = None,
@@ -148,6 +151,8 @@ def sim(
             data["changes"]["per_session"] = changes
         if sensor is not None:
             data["sensor"]["model"] = sensor.value
+        if narrow_streets is not None:
+            data["city"]["narrow_street_p"] = narrow_streets
         cfg = SimConfig.model_validate(data)
     except ValidationError as exc:
         _fail(f"invalid simulator settings:\n{exc}")
@@ -206,7 +211,8 @@ def eval_realism(
     json_path: Annotated[Path | None, typer.Option("--json", help="write the figures as JSON")] = None,
 ) -> None:
     """Compare simulated scans with real ones: points per scan, ground share, points on a pole at 5-15 m,
-    and (scans with labels) the clutter around poles: static fill, movable share, empty surroundings."""
+    and (scans with labels) the clutter around poles (static fill, movable share, empty surroundings) and
+    the texture of foliage and vehicles on the range image (holes, range jumps)."""
     _writable_file(json_path, "--json")
     from poleimage.evaluation.realism import dataset_realism, relative_gaps, summarise
     from poleimage.sim import load_dataset
@@ -243,6 +249,10 @@ def eval_realism(
         ("static_fill", "static fill of a pole's 3 m (Pole-Image cells)"),
         ("movable_share", "share of the fill that vehicles and people add"),
         ("empty_share", "poles with nothing static within 3 m"),
+        ("foliage_holes", "foliage pixels beside an empty one (range image)"),
+        ("foliage_jump", "foliage: median relative range jump to a neighbour"),
+        ("vehicle_holes", "vehicle pixels beside an empty one"),
+        ("vehicle_jump", "vehicle: median relative range jump to a neighbour"),
     ):
         table.add_row(name, f"{getattr(simulated, key):.4f}", f"{getattr(real, key):.4f}", f"{gaps[key]:.1%}")
     out.print(table)

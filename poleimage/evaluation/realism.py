@@ -7,6 +7,11 @@ people by their labels; the *static fill* is the share of its cells the latter o
 share* what vehicles and people add to the fill of all returns (1 - static / all, of the medians), and
 the *empty* share the poles with nothing static around them.
 
+Texture (scans with labels): on the scan's range image (2048 columns, a row per laser), the pixels whose
+nearest return is foliage (or a vehicle): the *holes*, the share of them whose right-hand neighbour holds
+no return, and the *jump*, the median relative range difference to a neighbour that holds one. Real
+foliage in leaf is as dense as a wall (kitti07: 4.4 % holes, 0.44 % jump); real cars show their windows.
+
 Points on a pole: returns within ``pole_radius_m`` (horizontally) of the pole's axis and more than
 ``above_ground_m`` above the local ground, for every ground-truth pole 5-15 m from the sensor. Bollards are
 left out of the simulated poles: the real ground truth (SemanticKITTI poles and trunks) has none.
@@ -24,8 +29,12 @@ from poleimage.descriptor.image import pole_image
 from poleimage.detection.ground import estimate_ground
 from poleimage.errors import ScanFormatError
 from poleimage.scan import Scan, transform_points
-from poleimage.segmentation.classes import from_semantic_kitti, is_movable
+from poleimage.segmentation.classes import FOLIAGE, VEHICLE, from_semantic_kitti, is_movable
+from poleimage.segmentation.range_image import ProjectionConfig, project
+from poleimage.segmentation.segmenter import sensor_elevations, tell_sensor
 from poleimage.sim.dataset import Dataset
+
+TEXTURE_COLS = 2048  # about one HDL-64E firing per column
 
 
 @dataclass(frozen=True)
@@ -36,6 +45,9 @@ class ScanRealism:
     # per ground-truth pole at 5-15 m, with labels: the Pole-Image fill of the static returns, of all
     static_fill: tuple[float, ...] = ()
     all_fill: tuple[float, ...] = ()
+    # per class with labels (foliage, vehicle): (pixels, pixels with an empty right neighbour, relative
+    # range jumps to a right neighbour with a return)
+    texture: dict[int, tuple[int, int, tuple[float, ...]]] | None = None
 
 
 @dataclass(frozen=True)
@@ -52,6 +64,10 @@ class RealismSummary:
     all_fill: float = float("nan")
     movable_share: float = float("nan")
     empty_share: float = float("nan")
+    foliage_holes: float = float("nan")
+    foliage_jump: float = float("nan")
+    vehicle_holes: float = float("nan")
+    vehicle_jump: float = float("nan")
 
     def to_json(self) -> dict[str, float | int]:
         return asdict(self)
@@ -96,7 +112,33 @@ def scan_realism(
         pole_points=tuple(counts),
         static_fill=tuple(static_fill),
         all_fill=tuple(all_fill),
+        texture=None if classes is None else texture(pts, classes),
     )
+
+
+def texture(
+    points: npt.NDArray[np.floating], classes: npt.NDArray[np.uint8]
+) -> dict[int, tuple[int, int, tuple[float, ...]]] | None:
+    """For foliage and vehicles: (pixels whose nearest return is of the class, of them those whose right
+    neighbour holds no return, the relative range jumps to the right neighbours that hold one), on the
+    range image of the scan's sensor; None when the scan fits no known sensor."""
+    sensor = tell_sensor(points[:, :3])
+    if sensor is None:
+        return None
+    grid = ProjectionConfig(elevations_deg=sensor_elevations()[sensor], cols=TEXTURE_COLS)
+    proj = project(np.asarray(points[:, :3]), grid)
+    rng = proj.nearest_range()
+    cls = np.full(rng.shape, 255, np.uint8)
+    first = ~proj.behind
+    cls[proj.row[first], proj.col[first]] = classes[first]
+    right = np.roll(rng, -1, axis=1)  # the image wraps around
+    out = {}
+    for c in (FOLIAGE, VEHICLE):
+        on = (cls == c) & np.isfinite(rng)
+        seen = on & np.isfinite(right)
+        jumps = np.abs(right[seen] - rng[seen]) / rng[seen]
+        out[c] = (int(on.sum()), int((on & ~np.isfinite(right)).sum()), tuple(float(j) for j in jumps))
+    return out
 
 
 @dataclass(frozen=True)
@@ -130,6 +172,16 @@ def summarise(stats: Iterable[ScanRealism]) -> RealismSummary:
     static = np.array([f for st in s for f in st.static_fill])
     every = np.array([f for st in s for f in st.all_fill])
     labelled = len(static) > 0
+    tex = [st.texture for st in s if st.texture is not None]
+
+    def holes(c: int) -> float:
+        n = sum(t[c][0] for t in tex)
+        return sum(t[c][1] for t in tex) / n if n else float("nan")
+
+    def jump(c: int) -> float:
+        j = [x for t in tex for x in t[c][2]]
+        return float(np.median(j)) if j else float("nan")
+
     return RealismSummary(
         scans=len(s),
         points_per_scan=float(np.median([st.points for st in s])),
@@ -141,6 +193,10 @@ def summarise(stats: Iterable[ScanRealism]) -> RealismSummary:
         all_fill=float(np.median(every)) if labelled else float("nan"),
         movable_share=float(1.0 - np.median(static) / np.median(every)) if labelled else float("nan"),
         empty_share=float((static == 0).mean()) if labelled else float("nan"),
+        foliage_holes=holes(FOLIAGE),
+        foliage_jump=jump(FOLIAGE),
+        vehicle_holes=holes(VEHICLE),
+        vehicle_jump=jump(VEHICLE),
     )
 
 
@@ -154,6 +210,10 @@ def relative_gaps(sim: RealismSummary, real: RealismSummary) -> dict[str, float]
         "static_fill",
         "movable_share",
         "empty_share",
+        "foliage_holes",
+        "foliage_jump",
+        "vehicle_holes",
+        "vehicle_jump",
     )
     out = {}
     for k in keys:

@@ -28,7 +28,6 @@ NUISANCE_UID0 = 40000  # instance ids of cars and pedestrians start here; static
 LANE_WIDTH = 3.25
 PARKING_WIDTH = 2.1
 PROPERTY_LINE_REACH_M = 0.7
-NARROW_STREET_P = 0.2  # of side streets: narrower lanes and sidewalks, half of them without parking
 
 # Pole styles of a street: (kind/model, spacing m, sides) per row of poles. "+"/"-" is the side of the street,
 # "both" places a row on each side, "stagger" both sides offset by half the spacing.
@@ -285,7 +284,7 @@ def build_city(config: CityConfig, rng: np.random.Generator) -> City:
             # side streets as real ones come: some narrow, some without a parking lane, so that facades,
             # walls and hedges stand 4-6 m from a drive as often as parked cars do (a stream of its own,
             # so that the rest of a seed's city is drawn as before)
-            narrow = not main and narrowing.uniform() < NARROW_STREET_P
+            narrow = not main and narrowing.uniform() < config.narrow_street_p
             streets.append(
                 Street(
                     index=len(streets),

@@ -27,6 +27,13 @@ class CityConfig(_Frozen):
     terrain_amplitude_m: float = Field(2.5, ge=0.0, le=20.0, description="hills: peak height variation")
     furniture_near_pole_p: float = Field(0.45, ge=0.0, le=1.0, description="chance a pole has furniture")
     furniture_every_m: float = Field(14.0, gt=1.0, description="mean spacing of street furniture")
+    narrow_street_p: float = Field(
+        0.2,
+        ge=0.0,
+        le=1.0,
+        description="share of side streets that are narrow (narrower lanes and sidewalks, half without "
+        "parking): facades 3-6 m from the drive, as real residential streets have them",
+    )
 
     @model_validator(mode="after")
     def _check_blocks(self) -> CityConfig:

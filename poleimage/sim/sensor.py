@@ -1,5 +1,5 @@
 """The LiDAR: beam patterns of real spinning sensors, ray casting with Open3D, range noise, dropout and
-intensity; foliage returns scattered into the canopy and thinned, as real vegetation gives.
+intensity; foliage returns scattered a few centimetres into the canopy, as real vegetation gives.
 
 A scan is cast from one pose (no motion distortion within the sweep). Rays that hit nothing within the
 sensor's range give no point, as on the real sensor.
@@ -97,12 +97,14 @@ REFLECTIVITY = {
     ob.MOTORCYCLIST: 0.22,
 }
 
-# Foliage is not a surface: a beam enters the canopy between the leaves and returns from somewhere inside,
-# or from nowhere. Vegetation returns lie this much beyond the surface they hit (mean of an exponential, m)
-# and are lost this much more often than others; the leaves face every way, so their incidence (for dropout
-# and intensity) is drawn at random rather than taken from the mesh.
-FOLIAGE_DEPTH_M = 0.15
-FOLIAGE_DROPOUT = 0.35
+# Foliage is not a surface: a beam enters the canopy between the leaves and returns from somewhere inside.
+# Vegetation returns lie this much beyond the surface they hit (mean of an exponential, m); the leaves face
+# every way, so their incidence (for dropout and intensity) is drawn at random rather than taken from the
+# mesh. Measured on the real SemanticKITTI vegetation of kitti07 (summer), neighbouring pixels of foliage
+# differ in range by a median 0.44 % and 4.4 % of them have an empty neighbour, as walls do: a canopy in
+# leaf is dense, and losing a third of its returns (as this simulator once did) taught the segmenter that
+# foliage is what is full of holes. With 0.05 m and no extra dropout: 0.45 % and 4.6 %.
+FOLIAGE_DEPTH_M = 0.05
 
 
 @dataclass
@@ -195,9 +197,8 @@ class Lidar:
         leaf = self._tri_labels[prim] == ob.VEGETATION
         n_leaf = int(leaf.sum())
         cos_inc[leaf] = rng.uniform(0.15, 1.0, size=n_leaf)
-        # Returns are lost at random, more so at grazing incidence, toward the end of the range, in foliage.
+        # Returns are lost at random, more so at grazing incidence and toward the end of the range.
         p_keep = (1.0 - self.dropout) * np.clip(cos_inc / 0.08, 0.0, 1.0) * (1.0 - (t / self.max_range) ** 4)
-        p_keep[leaf] *= 1.0 - FOLIAGE_DROPOUT
         keep = rng.uniform(size=t.shape) < p_keep
         idx, t, prim, cos_inc, leaf = idx[keep], t[keep], prim[keep], cos_inc[keep], leaf[keep]
         r = t + rng.normal(0.0, self.range_noise, size=t.shape)

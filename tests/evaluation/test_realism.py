@@ -1,4 +1,4 @@
-"""A simulated HDL-64E scan and the real KITTI scans agree within 30 % on the three realism figures."""
+"""A simulated HDL-64E scan and the real KITTI scans agree within 30 % on the realism figures."""
 
 from pathlib import Path
 
@@ -22,6 +22,12 @@ def test_simulated_scans_match_real_kitti_within_30_percent(small_dataset: Datas
     assert gaps["points_per_scan"] <= 0.30, (sim, real)
     assert gaps["ground_share"] <= 0.30, (sim, real)
     assert gaps["points_on_pole_5_15m"] <= 0.30, (sim, real)
+    # a canopy in leaf is as dense as a wall, with a few centimetres of depth: the segmenter learns foliage
+    # from what real foliage looks like, not from holes (the simulator once lost a third of its returns:
+    # 0.36 holes against the real 0.044)
+    assert real.foliage_holes == pytest.approx(0.044, abs=0.002)
+    assert gaps["foliage_holes"] <= 0.30, (sim, real)
+    assert gaps["foliage_jump"] <= 0.30, (sim, real)
 
 
 def test_scan_realism_counts_points_near_axis_above_ground() -> None:

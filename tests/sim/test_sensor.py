@@ -9,7 +9,6 @@ from poleimage.sim.geometry import box, concat
 from poleimage.sim.sensor import (
     BEAM_PATTERNS,
     FOLIAGE_DEPTH_M,
-    FOLIAGE_DROPOUT,
     REFLECTIVITY,
     Lidar,
     SceneArrays,
@@ -93,7 +92,7 @@ def _wall_and_hedge() -> SceneArrays:
     return SceneArrays(concat([ground, wall, hedge]), np.zeros(36, np.uint16))
 
 
-def test_foliage_returns_scatter_into_the_canopy_and_thin_out() -> None:
+def test_foliage_returns_scatter_into_the_canopy() -> None:
     lidar = Lidar(SensorConfig(model="HDL-64E", range_noise_m=0.0, dropout=0.0), _wall_and_hedge())
     pts, sem, _ = lidar.scan(_pose(), np.random.default_rng(5))
     rng = np.linalg.norm(pts[:, :3], axis=1)
@@ -102,13 +101,12 @@ def test_foliage_returns_scatter_into_the_canopy_and_thin_out() -> None:
     wall, hedge = sem == 50, sem == 70
     assert np.abs(beyond[wall]).max() < 1e-3  # a wall is a surface
     assert beyond[hedge].min() > -1e-3  # foliage returns come from on or inside the canopy
-    # exponential depths: mean and spread both FOLIAGE_DEPTH_M, a decimetre or two as in real canopies
-    assert 0.1 <= FOLIAGE_DEPTH_M <= 0.2
+    # exponential depths: mean and spread both FOLIAGE_DEPTH_M, a few centimetres as in real canopies in leaf
+    assert 0.03 <= FOLIAGE_DEPTH_M <= 0.08
     assert beyond[hedge].mean() == pytest.approx(FOLIAGE_DEPTH_M, rel=0.1)
     assert beyond[hedge].std() == pytest.approx(FOLIAGE_DEPTH_M, rel=0.1)
-    # the two faces are mirror images: the canopy keeps 1 - FOLIAGE_DROPOUT of the wall's returns
-    assert 0.2 <= FOLIAGE_DROPOUT <= 0.5
-    assert hedge.sum() / wall.sum() == pytest.approx(1.0 - FOLIAGE_DROPOUT, rel=0.05)
+    # the two faces are mirror images, and a canopy in leaf is as dense as a wall: as many returns
+    assert hedge.sum() / wall.sum() == pytest.approx(1.0, rel=0.05)
     # leaves face every way: their intensity varies far more than a wall's at the same ranges
     assert pts[hedge, 3].std() > 2 * pts[wall, 3].std()
 
