@@ -16,6 +16,7 @@ edge from the car.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,6 +33,7 @@ BEHIND_M = 0.5
 # returns nearer than this (metres) are no returns: the zero rows of an organised cloud, the sensor's cover
 MIN_RANGE_M = 0.1
 _SCALE = np.array([1 / 20.0, 1 / 20.0, 1 / 20.0, 1 / 2.0], np.float32)  # r, x, y, z
+_LASER_BINS = 1 << 16  # elevation bins of the laser look-up table over [-90, 90] degrees
 
 
 class ProjectionConfig(BaseModel):
@@ -100,11 +102,36 @@ def pixel_of(
     low, high = e[0] - (edges[0] - e[0]), e[-1] + (e[-1] - edges[-1])
     n_lasers = len(config.elevations_deg)
     # row 0 is the highest laser
-    row = (n_lasers - 1 - np.searchsorted(edges, elev)).astype(np.int32)
+    row = (n_lasers - 1 - laser_band(elev, config.elevations_deg)).astype(np.int32)
     az = np.arctan2(p[:, 1], p[:, 0])
     w = config.cols
     col = np.clip(((np.pi - az) * (w / (2 * np.pi))).astype(np.int32), 0, w - 1)
     return row, col, (elev >= low) & (elev <= high)
+
+
+@functools.lru_cache(maxsize=16)
+def _laser_table(elevations_deg: tuple[float, ...]) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int16]]:
+    """The band edges of ``elevations_deg`` and, per bin of elevation, the band every elevation in it falls
+    in, -1 where the bin or a neighbour holds an edge (those are looked up exactly)."""
+    edges = ProjectionConfig(elevations_deg=elevations_deg).band_edges()
+    bounds = (np.arange(_LASER_BINS + 1) * (np.pi / _LASER_BINS) - np.pi / 2).astype(np.float32)
+    band = np.searchsorted(edges, bounds)
+    table = band[:-1].astype(np.int16)
+    edge = band[:-1] != band[1:]
+    # a neighbour too: the bin of an elevation is computed in float32 and may come out one off
+    table[edge | np.roll(edge, 1) | np.roll(edge, -1)] = -1
+    return edges, table
+
+
+def laser_band(elev: npt.NDArray[np.float32], elevations_deg: tuple[float, ...]) -> npt.NDArray[np.intp]:
+    """``np.searchsorted(band_edges, elev)`` for (N,) float32 elevations (radians), by a look-up table:
+    under half the time for a scan, the same answer to the last bit."""
+    edges, table = _laser_table(elevations_deg)
+    b = np.clip((elev + np.float32(np.pi / 2)) * np.float32(_LASER_BINS / np.pi), 0, _LASER_BINS - 1)
+    out: npt.NDArray[np.intp] = table[np.nan_to_num(b).astype(np.intp)].astype(np.intp)
+    exact = (out < 0) | ~np.isfinite(elev)
+    out[exact] = np.searchsorted(edges, elev[exact])
+    return out
 
 
 def nearest_per_pixel(

@@ -32,6 +32,9 @@ VEHICLE_LABELS = (CAR, BICYCLE, BUS, MOTORCYCLE, TRUCK, OTHER_VEHICLE)
 PERSON_LABELS = (PERSON, BICYCLIST, MOTORCYCLIST)
 
 SHAFT_LABELS = (POLE, TRUNK)  # the labels of a pole's own shaft (not its sign plate, lamp or canopy)
+# a flag on a triangle's label: glass (a car's windows), which the sensor often sees through; it never
+# reaches a scan's labels (the sensor strips it)
+GLASS = 0x4000
 
 
 @dataclass(frozen=True)
@@ -568,18 +571,22 @@ def _car(kind: str, rng: np.random.Generator) -> list[Mesh]:
     nose, tail, cab, roof = shape.nose, shape.tail, shape.cabin, shape.roof
     hl = length / 2
     mid = clear + 0.45 * (belt - clear)  # the top of the bumpers
+    cabin = _block(
+        (cab[0] * length, cab[1] * length),
+        (roof[0] * length, roof[1] * length),
+        width - 0.1,
+        width - 0.4,
+        belt,
+        height,
+        CAR,
+    )
+    # its sides, front and back are the windows and windscreens; the roof is not
+    z = cabin.vertices[cabin.triangles, 2]
+    cabin.labels[z.max(axis=1) > z.min(axis=1)] |= GLASS
     parts = [
         _block((-hl + 0.2, hl - 0.25), (-hl, hl), width - 0.12, width, clear, mid, CAR),
         _block((-hl, hl), (-hl + tail, hl - nose), width, width - 0.08, mid, belt, CAR),
-        _block(
-            (cab[0] * length, cab[1] * length),
-            (roof[0] * length, roof[1] * length),
-            width - 0.1,
-            width - 0.4,
-            belt,
-            height,
-            CAR,
-        ),
+        cabin,
     ]
     axles = [hl - 0.2 * length, -hl + 0.19 * length]
     return parts + _wheels(axles, width / 2 - 0.13, radius, 0.2, CAR)

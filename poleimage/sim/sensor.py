@@ -105,6 +105,12 @@ REFLECTIVITY = {
 # leaf is dense, and losing a third of its returns (as this simulator once did) taught the segmenter that
 # foliage is what is full of holes. With 0.05 m and no extra dropout: 0.45 % and 4.6 %.
 FOLIAGE_DEPTH_M = 0.05
+# A car's windows: beams pass the glass (into the cabin and out of the far window) a fifth of the time;
+# a hit on a window returns this often, from the glass or a little way behind it (mean of an exponential,
+# m). Real cars show it: on kitti07, 8.1 % of car pixels have an empty neighbour, against 4.0 % for this
+# simulator's cars before they had glass; 8.5 % with it (small town).
+GLASS_RETURN = 0.8
+GLASS_DEPTH_M = 0.1
 
 
 @dataclass
@@ -127,12 +133,13 @@ class Lidar:
         self.nthreads = nthreads
         elev = np.deg2rad(np.asarray(base.elevations_deg))
         self._elev = elev
-        self._tri_labels = scene.mesh.labels
+        self._glass = (scene.mesh.labels & ob.GLASS) != 0
+        self._tri_labels = scene.mesh.labels & np.uint16(~ob.GLASS & 0xFFFF)
         self._tri_instance = scene.instance
         lut = np.zeros(256, np.float32)
         for k, v in REFLECTIVITY.items():
             lut[k] = v
-        self._refl = lut[np.minimum(scene.mesh.labels, 255)]
+        self._refl = lut[np.minimum(self._tri_labels, 255)]
         # per-object shade so that two cars or two facades do not look identical in intensity
         shade = ((scene.instance.astype(np.uint32) * 2654435761) % 1000).astype(np.float32) / 1000.0
         self._refl = np.clip(self._refl * (0.75 + 0.5 * shade), 0.02, 1.0)
@@ -199,10 +206,14 @@ class Lidar:
         cos_inc[leaf] = rng.uniform(0.15, 1.0, size=n_leaf)
         # Returns are lost at random, more so at grazing incidence and toward the end of the range.
         p_keep = (1.0 - self.dropout) * np.clip(cos_inc / 0.08, 0.0, 1.0) * (1.0 - (t / self.max_range) ** 4)
+        glass = self._glass[prim]
+        p_keep[glass] *= GLASS_RETURN
         keep = rng.uniform(size=t.shape) < p_keep
-        idx, t, prim, cos_inc, leaf = idx[keep], t[keep], prim[keep], cos_inc[keep], leaf[keep]
+        idx, t, prim, cos_inc = idx[keep], t[keep], prim[keep], cos_inc[keep]
+        leaf, glass = leaf[keep], glass[keep]
         r = t + rng.normal(0.0, self.range_noise, size=t.shape)
         r[leaf] += rng.exponential(FOLIAGE_DEPTH_M, size=int(leaf.sum()))
+        r[glass] += rng.exponential(GLASS_DEPTH_M, size=int(glass.sum()))
         xyz = d_sensor[idx] * r[:, None]
         refl = self._refl[prim]
         intensity = refl * (0.35 + 0.65 * cos_inc) * np.exp(-t / 150.0) + rng.normal(0.0, 0.02, size=t.shape)

@@ -9,6 +9,8 @@ from poleimage.sim.geometry import box, concat
 from poleimage.sim.sensor import (
     BEAM_PATTERNS,
     FOLIAGE_DEPTH_M,
+    GLASS_DEPTH_M,
+    GLASS_RETURN,
     REFLECTIVITY,
     Lidar,
     SceneArrays,
@@ -111,6 +113,26 @@ def test_foliage_returns_scatter_into_the_canopy() -> None:
     assert pts[hedge, 3].std() > 2 * pts[wall, 3].std()
 
 
+def test_car_windows_let_beams_through_and_never_reach_the_labels() -> None:
+    # two equal panels 20 m ahead: a car's body on the right, its window glass on the left
+    ground = box((400.0, 400.0, 1.0), (0.0, 0.0, -1.0), label=40)
+    body = box((1.0, 16.0, 4.0), (WALL_X + 0.5, -8.0, 0.0), label=ob.CAR)
+    glass = box((1.0, 16.0, 4.0), (WALL_X + 0.5, 8.0, 0.0), label=ob.CAR | ob.GLASS)
+    lidar = Lidar(
+        SensorConfig(model="HDL-64E", range_noise_m=0.0, dropout=0.0),
+        SceneArrays(concat([ground, body, glass]), np.zeros(36, np.uint16)),
+    )
+    pts, sem, _ = lidar.scan(_pose(), np.random.default_rng(5))
+    assert set(np.unique(sem).tolist()) == {40, ob.CAR}  # the flag is the sensor's business only
+    left = (sem == ob.CAR) & (pts[:, 1] > 0)
+    right = (sem == ob.CAR) & (pts[:, 1] < 0)
+    rng = np.linalg.norm(pts[:, :3], axis=1)
+    beyond = rng - WALL_X * rng / pts[:, 0]
+    assert np.abs(beyond[right]).max() < 1e-3
+    assert left.sum() / right.sum() == pytest.approx(GLASS_RETURN, rel=0.05)
+    assert beyond[left].mean() == pytest.approx(GLASS_DEPTH_M, rel=0.1)
+
+
 def test_foliage_scan_is_seeded() -> None:
     lidar = Lidar(SensorConfig(), _wall_and_hedge())
     a = lidar.scan(_pose(), np.random.default_rng(6))
@@ -126,6 +148,8 @@ def test_every_class_the_builders_use_has_a_reflectivity() -> None:
     meshes = [ob.make_vehicle(k, rng).mesh for k in ob.VEHICLE_KINDS]
     meshes += [ob.make_rider(k, rng).mesh for k in ob.RIDER_KINDS]
     meshes += [ob.make_person(rng, p).mesh for p in ob.POSTURES]
-    used = set(np.concatenate([m.labels for m in meshes]).tolist())
+    labels = np.concatenate([m.labels for m in meshes])
+    used = set((labels & (0xFFFF ^ ob.GLASS)).tolist())
     assert used == set(ob.VEHICLE_LABELS) | set(ob.PERSON_LABELS)
+    assert set(labels[(labels & ob.GLASS) != 0].tolist()) == {ob.CAR | ob.GLASS}  # windows: cars only
     assert used <= set(REFLECTIVITY)
