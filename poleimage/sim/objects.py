@@ -37,6 +37,12 @@ SHAFT_LABELS = (POLE, TRUNK)  # the labels of a pole's own shaft (not its sign p
 GLASS = 0x4000
 
 
+def semantic(labels: npt.NDArray[np.uint16]) -> npt.NDArray[np.uint16]:
+    """The SemanticKITTI classes of triangle labels, without the GLASS flag."""
+    out: npt.NDArray[np.uint16] = labels & np.uint16(0xFFFF ^ GLASS)
+    return out
+
+
 @dataclass(frozen=True)
 class PoleInfo:
     """Ground truth of a pole's shape: its kind, its model, shaft radius and height (metres). Where it

@@ -103,13 +103,14 @@ REFLECTIVITY = {
 # mesh. Measured on the real SemanticKITTI vegetation of kitti07 (summer), neighbouring pixels of foliage
 # differ in range by a median 0.44 % and 4.4 % of them have an empty neighbour, as walls do: a canopy in
 # leaf is dense, and losing a third of its returns (as this simulator once did) taught the segmenter that
-# foliage is what is full of holes. With 0.05 m and no extra dropout: 0.45 % and 4.6 %.
+# foliage is what is full of holes. With 0.05 m and no extra dropout: 0.46 % and 5.2 % (small town, seed 1).
 FOLIAGE_DEPTH_M = 0.05
-# A car's windows: beams pass the glass (into the cabin and out of the far window) a fifth of the time;
+# A car's windows: beams pass the glass (into the cabin and out of the far window) 15 % of the time;
 # a hit on a window returns this often, from the glass or a little way behind it (mean of an exponential,
 # m). Real cars show it: on kitti07, 8.1 % of car pixels have an empty neighbour, against 4.0 % for this
-# simulator's cars before they had glass; 8.5 % with it (small town).
-GLASS_RETURN = 0.8
+# simulator's cars before they had glass; 8.2 % with it (small town, seed 1; 9.2 % when a fifth
+# passed, and the small town's share of ground returns rose beyond the realism test's 30 % of the real).
+GLASS_RETURN = 0.85
 GLASS_DEPTH_M = 0.1
 
 
@@ -134,7 +135,7 @@ class Lidar:
         elev = np.deg2rad(np.asarray(base.elevations_deg))
         self._elev = elev
         self._glass = (scene.mesh.labels & ob.GLASS) != 0
-        self._tri_labels = scene.mesh.labels & np.uint16(~ob.GLASS & 0xFFFF)
+        self._tri_labels = ob.semantic(scene.mesh.labels)
         self._tri_instance = scene.instance
         lut = np.zeros(256, np.float32)
         for k, v in REFLECTIVITY.items():

@@ -43,6 +43,7 @@ from poleimage.segmentation.range_image import (
 from poleimage.segmentation.segmenter import range_grid, segmenter_checkpoint, sensor_elevations, tell_sensor
 from poleimage.sim.dataset import load_dataset
 from poleimage.training.losses import lovasz_softmax
+from poleimage.training.reproducible import reproducible
 
 log = logging.getLogger(__name__)
 
@@ -316,6 +317,7 @@ def _with_people(
     return paste(scan.xyz, scan.semantic, picks, range_grid(config, scan.sensor), rng)
 
 
+@reproducible
 def train_segmenter(
     train: Sequence[LabelledScan],
     val: Sequence[LabelledScan],

@@ -32,6 +32,7 @@ from poleimage.descriptor.encoder import make_checkpoint, read_checkpoint
 from poleimage.descriptor.model import EncoderConfig, IrisEncoder
 from poleimage.errors import PoleImageError
 from poleimage.training.losses import NTXent, PairLoss, SiameseBCE
+from poleimage.training.reproducible import reproducible
 from poleimage.training.tracking import Observations
 
 log = logging.getLogger(__name__)
@@ -226,6 +227,7 @@ def _loss(cfg: TrainConfig) -> PairLoss:
     return SiameseBCE(hard=cfg.hard_negatives)
 
 
+@reproducible
 def train(
     obs: Observations,
     out_dir: str | Path,

@@ -48,10 +48,11 @@ def test_simulator_labels_part_changed_from_unchanged_poles_on_the_small_town(sm
     scores = evidence_scores(small_dataset, "true")
     changed = [p for p in scores if p.changed]
     unchanged = [p for p in scores if not p.changed]
-    # measured 2026-12-16: 37 pole-session pairs, 15 changed; unchanged at most 0.04 m3, changed 0.16 and up
+    # measured 2026-12-16: 37 pole-session pairs, 15 changed; unchanged at most 0.04 m3, changed 0.144 and up
+    # (0.16 before the simulator's foliage became dense: a little more of a change stands behind foliage)
     assert (len(scores), len(changed)) == (37, 15)
     assert max(p.score for p in unchanged) <= 0.05
-    assert min(p.score for p in changed) >= 0.15
+    assert min(p.score for p in changed) >= 0.14
 
 
 def test_an_added_region_never_confirms_a_removed_one() -> None:

@@ -101,25 +101,27 @@ def test_segment_uses_the_bundled_segmenter() -> None:
 def test_bundled_segmenter_on_the_small_town(small_dataset: Dataset) -> None:
     rep = evaluate_segmentation(load_segmenter(), labelled_scans([small_dataset.root], 8))
     assert rep.scans == 27 and rep.sensors == {"HDL-64E": 27}
-    # measured 2026-12-16 (segmenter-76585cd5c105, people pasted into its training scans, 2048 columns):
-    # movable 0.649, vehicle 0.657, person 0.315, foliage 0.570, static 0.916; people's returns found 0.45 of
-    # the time. The previous segmenter (segmenter-613ffc2ad706) found none: person 0.014, movable 0.658,
-    # vehicle 0.674, foliage 0.441, static 0.919
-    assert rep.iou["movable"] >= 0.63 and rep.iou["vehicle"] >= 0.64 and rep.iou["person"] >= 0.28
-    assert rep.iou["foliage"] >= 0.54 and rep.iou["static"] >= 0.90
-    # what finding people costs: thin static things taken for people. Measured: poles 0.80, trunks 0.83,
-    # furniture 0.81 labelled static (the previous segmenter, which found no people: 0.87, 0.92, 0.84; the
-    # one before it, person weighed by the inverse square root: 0.51, 0.41, 0.61)
-    assert rep.per_kitti["pole"][1] >= 0.78 and rep.per_kitti["trunk"][1] >= 0.80
-    assert rep.per_kitti["other-object"][1] >= 0.79
+    # measured 2026-12-16 (segmenter-ea8de0c91742, trained on the simulator's dense foliage, glass and
+    # near facades): movable 0.789, vehicle 0.818, person 0.343, foliage 0.232, static 0.937. The previous
+    # segmenter (segmenter-76585cd5c105, trained on foliage full of holes) on the same town: movable 0.612,
+    # vehicle 0.623, person 0.268, foliage 0.033 (it finds dense foliage no better than real foliage: 0.048)
+    assert rep.iou["movable"] >= 0.77 and rep.iou["vehicle"] >= 0.80 and rep.iou["person"] >= 0.32
+    assert rep.iou["foliage"] >= 0.21 and rep.iou["static"] >= 0.92
+    # thin static things taken for people or foliage. Measured: poles 0.78, trunks 0.74, furniture 0.70
+    # labelled static (the previous segmenter, which calls almost nothing foliage: 0.82, 0.86, 0.82)
+    assert rep.per_kitti["pole"][1] >= 0.76 and rep.per_kitti["trunk"][1] >= 0.71
+    assert rep.per_kitti["other-object"][1] >= 0.68
 
 
 @pytest.mark.real_data
 def test_bundled_segmenter_on_real_kitti07(real_data: Path) -> None:
     rep = evaluate_segmentation(load_segmenter(), labelled_scans([real_data / "kitti07"]))
     assert rep.scans == 4 and rep.sensors == {"HDL-64E": 4}  # the sensor told from the scans
-    # measured 2026-12-16 (segmenter-76585cd5c105): movable 0.253, vehicle 0.238, person 0.202, foliage
-    # 0.048, static 0.744 (the previous segmenter: 0.231, 0.238, 0.000, 0.043, 0.733); far below the
-    # issue's targets (0.80, car 0.80, person 0.50, vegetation 0.70): a floor against losing more
-    assert rep.iou["movable"] >= 0.23 and rep.iou["static"] >= 0.72 and rep.iou["person"] >= 0.17
+    # measured 2026-12-16 (segmenter-ea8de0c91742): movable 0.496, vehicle 0.474 (car 0.538), person 0.113,
+    # foliage 0.131, static 0.836, buildings labelled static 0.92 (the previous segmenter, trained without
+    # near facades, dense foliage or glass: 0.253, 0.238, 0.202, 0.048, 0.744, 0.63); far below the issue's
+    # targets (0.80, car 0.80, person 0.50, vegetation 0.70): a floor against losing more
+    assert rep.iou["movable"] >= 0.47 and rep.iou["vehicle"] >= 0.45 and rep.iou["static"] >= 0.81
+    assert rep.iou["person"] >= 0.09 and rep.iou["foliage"] >= 0.11
+    assert rep.per_kitti["building"][1] >= 0.90  # a house wall beside the car is no van
     assert rep.per_kitti["road"][1] >= 0.98  # the road is never a car

@@ -48,7 +48,8 @@ def test_car_is_as_long_wide_and_tall_as_drawn(kind: str) -> None:
     ranges = (shape.length, shape.width, shape.height)
     expect = [lo + (hi - lo) * x for (lo, hi), x in zip(ranges, u, strict=True)]
     car = ob.make_vehicle(kind, np.random.default_rng(4))
-    assert set(car.mesh.labels.tolist()) == {ob.CAR} and car.kind == kind
+    assert set(ob.semantic(car.mesh.labels).tolist()) == {ob.CAR} and car.kind == kind
+    assert ((car.mesh.labels & ob.GLASS) != 0).sum() == 8  # the cabin's sides, front and back are its windows
     np.testing.assert_allclose(_size(car), expect, atol=1e-9)  # wheels stay inside the body's outline
     x0, x1, y0, y1 = car.extent
     assert x0 == pytest.approx(-x1) and y0 == pytest.approx(-y1)  # the footprint is centred on the origin
@@ -202,7 +203,7 @@ def test_placed_movable_turns_about_its_origin() -> None:
 def test_make_car_and_make_pedestrian_keep_their_labels() -> None:
     for seed in range(10):
         mesh, kind = ob.make_car((0.0, 0.0, 0.0), 0.3, np.random.default_rng(seed))
-        assert kind in ob.CAR_MIX and set(mesh.labels.tolist()) == {ob.CAR}
+        assert kind in ob.CAR_MIX and set(ob.semantic(mesh.labels).tolist()) == {ob.CAR}
         person = ob.make_pedestrian((4.0, 1.0, 0.0), 0.3, np.random.default_rng(seed))
         assert set(person.labels.tolist()) == {ob.PERSON}
         assert person.vertices[:, 2].max() > 0.9 and np.hypot(*(person.vertices[:, :2].mean(0) - [4, 1])) < 1

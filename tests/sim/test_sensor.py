@@ -149,7 +149,7 @@ def test_every_class_the_builders_use_has_a_reflectivity() -> None:
     meshes += [ob.make_rider(k, rng).mesh for k in ob.RIDER_KINDS]
     meshes += [ob.make_person(rng, p).mesh for p in ob.POSTURES]
     labels = np.concatenate([m.labels for m in meshes])
-    used = set((labels & (0xFFFF ^ ob.GLASS)).tolist())
+    used = set(ob.semantic(labels).tolist())
     assert used == set(ob.VEHICLE_LABELS) | set(ob.PERSON_LABELS)
     assert set(labels[(labels & ob.GLASS) != 0].tolist()) == {ob.CAR | ob.GLASS}  # windows: cars only
     assert used <= set(REFLECTIVITY)

@@ -76,7 +76,7 @@ def test_nuisance_of_a_small_town_holds_every_vehicle_and_person_class(
     seen: set[int] = set()
     seen_kinds: set[str] = set()
     for s in sessions:
-        labels = set(np.concatenate([o.mesh.labels for o in s.nuisance]).tolist())
+        labels = set(ob.semantic(np.concatenate([o.mesh.labels for o in s.nuisance])).tolist())
         # the rare ones (a bus, a motorcyclist) may miss one session of a small town, never all of them
         assert labels <= ALL_MOVABLE and {ob.CAR, ob.BICYCLE, ob.TRUCK, ob.PERSON} <= labels, s.index
         seen |= labels

@@ -1,13 +1,19 @@
-"""The segmenter's training parts: IoU and class weights by hand, and randomised scans keep their labels."""
+"""The segmenter's training parts: IoU and class weights by hand, randomised scans keep their labels, and
+a training run gives the same weights bit for bit when run again."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
+import torch
 
 from poleimage.segmentation.classes import IGNORE, from_semantic_kitti
+from poleimage.segmentation.model import RangeSegNet, SegmenterConfig
 from poleimage.segmentation.range_image import ProjectionConfig, pixel_of
 from poleimage.segmentation.segmenter import sensor_elevations
+from poleimage.sim import Dataset
 from poleimage.training.segmenter import (
     Instance,
     LabelledScan,
@@ -15,9 +21,34 @@ from poleimage.training.segmenter import (
     augment,
     class_weights,
     iou,
+    labelled_scans,
     paste,
     person_bank,
+    train_segmenter,
 )
+
+
+def test_training_twice_gives_the_same_weights_bit_for_bit(small_dataset: Dataset, tmp_path: Path) -> None:
+    scans = labelled_scans([small_dataset.root], every=24)  # 9 scans, people pasted from one another
+    cfg = SegmenterTrainConfig(epochs=1, batch=2, paste_people=4, threads=2)
+    small = SegmenterConfig(channels=(8, 16))
+    deterministic: list[bool] = []
+
+    def progress(done: int, total: int) -> None:
+        deterministic.append(torch.are_deterministic_algorithms_enabled())
+
+    runs = [train_segmenter(scans, scans[:2], tmp_path / f"r{k}", cfg, small, progress) for k in (0, 1)]
+    weights = [r["state_dict"] for r in runs]
+    torch.manual_seed(cfg.seed)  # the weights the trainer starts from
+    init = RangeSegNet(small).state_dict()
+    assert weights[0].keys() == weights[1].keys() == init.keys()
+    assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
+    assert not torch.equal(weights[0]["stem.0.weight"], init["stem.0.weight"])  # it did train
+    # what makes it so under any load: the gradients of the returns that read one pixel are summed in a
+    # fixed order (test_reproducible.py), on for every step
+    assert deterministic and all(deterministic)
+    # the trainer leaves PyTorch's settings as it found them
+    assert not torch.are_deterministic_algorithms_enabled()
 
 
 def test_iou_by_hand() -> None:
