@@ -47,7 +47,7 @@ class ScanRealism:
     all_fill: tuple[float, ...] = ()
     # per class with labels (foliage, vehicle): (pixels, pixels with an empty right neighbour, relative
     # range jumps to a right neighbour with a return)
-    texture: dict[int, tuple[int, int, tuple[float, ...]]] | None = None
+    texture: dict[int, tuple[int, int, npt.NDArray[np.float32]]] | None = None
 
 
 @dataclass(frozen=True)
@@ -118,7 +118,7 @@ def scan_realism(
 
 def texture(
     points: npt.NDArray[np.floating], classes: npt.NDArray[np.uint8]
-) -> dict[int, tuple[int, int, tuple[float, ...]]] | None:
+) -> dict[int, tuple[int, int, npt.NDArray[np.float32]]] | None:
     """For foliage and vehicles: (pixels whose nearest return is of the class, of them those whose right
     neighbour holds no return, the relative range jumps to the right neighbours that hold one), on the
     range image of the scan's sensor; None when the scan fits no known sensor."""
@@ -137,7 +137,7 @@ def texture(
         on = (cls == c) & np.isfinite(rng)
         seen = on & np.isfinite(right)
         jumps = np.abs(right[seen] - rng[seen]) / rng[seen]
-        out[c] = (int(on.sum()), int((on & ~np.isfinite(right)).sum()), tuple(float(j) for j in jumps))
+        out[c] = (int(on.sum()), int((on & ~np.isfinite(right)).sum()), jumps)
     return out
 
 
@@ -179,8 +179,8 @@ def summarise(stats: Iterable[ScanRealism]) -> RealismSummary:
         return sum(t[c][1] for t in tex) / n if n else float("nan")
 
     def jump(c: int) -> float:
-        j = [x for t in tex for x in t[c][2]]
-        return float(np.median(j)) if j else float("nan")
+        j = np.concatenate([t[c][2] for t in tex]) if tex else np.zeros(0, np.float32)
+        return float(np.median(j)) if len(j) else float("nan")
 
     return RealismSummary(
         scans=len(s),

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from poleimage.errors import PoleImageError
-from poleimage.segmentation.range_image import BEHIND_M, ProjectionConfig, project
+from poleimage.segmentation.range_image import BEHIND_M, ProjectionConfig, laser_band, project
+from poleimage.segmentation.segmenter import sensor_elevations
 
 
 def _at(r: float, az_deg: float, el_deg: float) -> list[float]:
@@ -77,3 +78,15 @@ def test_projection_padded_adds_empty_rows_below() -> None:
     assert p.row.tolist() == [3] and p.image.shape == (5, 8, 8)
     with pytest.raises(ValueError, match="at least the 4 lasers"):
         ProjectionConfig(elevations_deg=(1.0, -1.0, -3.0, -5.0), rows=3)
+
+
+@pytest.mark.parametrize("sensor", ["HDL-64E", "HDL-32E", "VLP-16"])
+def test_laser_band_is_exactly_the_binary_search(sensor: str) -> None:
+    lasers = sensor_elevations()[sensor]
+    edges = ProjectionConfig(elevations_deg=lasers).band_edges()
+    e = np.random.default_rng(0).uniform(-1.6, 1.6, 200_000).astype(np.float32)
+    # every edge, the floats either side of it, and what is no elevation at all
+    near = [edges, np.nextafter(edges, np.float32(9)), np.nextafter(edges, np.float32(-9))]
+    odd = np.array([np.nan, np.inf, -np.inf, np.pi / 2, -np.pi / 2], np.float32)
+    e = np.concatenate([e, *near, odd])
+    np.testing.assert_array_equal(laser_band(e, lasers), np.searchsorted(edges, e))
