@@ -547,12 +547,17 @@ def train_segmenter_cmd(
     paste_people: Annotated[
         int, typer.Option(min=0, help="people of the training scans pasted into each scan as it is drawn")
     ] = 8,
+    roughness: Annotated[
+        bool, typer.Option(help="feed the network the range's roughness along the azimuth as a channel")
+    ] = True,
+    threads: Annotated[int, typer.Option(min=1, help="PyTorch threads")] = 2,
     json_path: Annotated[
         Path | None, typer.Option("--json", help="write the best checkpoint's metrics")
     ] = None,
 ) -> None:
     """Train the range-image segmenter (static, vehicle, person, foliage) on labelled scans."""
     from poleimage.segmentation.classes import CLASS_NAMES
+    from poleimage.segmentation.model import SegmenterConfig
     from poleimage.training.segmenter import SegmenterTrainConfig, labelled_scans, train_segmenter
 
     _writable_file(json_path, "--json")
@@ -563,6 +568,7 @@ def train_segmenter_cmd(
         weight_power=weight_power,
         lovasz=lovasz,
         paste_people=paste_people,
+        threads=threads,
     )
     with _errors():
         train_scans = labelled_scans(data, every)
@@ -573,6 +579,7 @@ def train_segmenter_cmd(
                 val_scans,
                 out_dir,
                 cfg,
+                SegmenterConfig(roughness=roughness),
                 progress=update,
                 data={"train": [str(p) for p in data], "val": [str(p) for p in val or []], "every": every},
             )

@@ -416,14 +416,15 @@ def _slice_spread(x: F64, sl: I64, q: float) -> tuple[I64, I64, F64]:
 
 
 def _quantiles(a: F64, qs: tuple[float, ...]) -> F64:
-    """``np.quantile(a, qs, axis=0)`` (linear interpolation) by partial sorting, without its overhead."""
+    """``np.quantile(a, qs, axis=0)`` (linear interpolation) by partial sorting, without its overhead (a
+    pole's few hundred returns: the bookkeeping in Python lists, not in arrays of one or two)."""
     n = len(a)
-    pos = np.asarray(qs) * (n - 1)
-    lo = np.floor(pos).astype(np.int64)
-    hi = np.minimum(lo + 1, n - 1)
-    part = np.partition(a, np.unique(np.concatenate([lo, hi])), axis=0)
-    w = (pos - lo).reshape((-1,) + (1,) * (a.ndim - 1))
-    return np.asarray(part[lo] * (1 - w) + part[hi] * w, dtype=np.float64)
+    pos = [q * (n - 1) for q in qs]
+    lo = [int(p) for p in pos]  # positions are >= 0: int() is floor
+    hi = [min(k + 1, n - 1) for k in lo]
+    part = np.partition(a, sorted(set(lo + hi)), axis=0)
+    rows = [part[k] * (1 - (p - k)) + part[j] * (p - k) for p, k, j in zip(pos, lo, hi, strict=True)]
+    return np.asarray(rows, dtype=np.float64)
 
 
 def _merge(poles: list[Pole], dist: float) -> list[Pole]:

@@ -32,6 +32,9 @@ class SegmenterConfig:
     stem: tuple[int, int] = (2, 4)  # (rows, cols) of range-image pixels per cell
     channels: tuple[int, ...] = (16, 32, 64)  # per U-Net level; each level halves the cell grid
     n_classes: int = N_CLASSES
+    # one more input channel: how far each pixel's range leaves the line through its neighbours along the
+    # azimuth (``roughness``); checkpoints without the field read as False
+    roughness: bool = True
 
     def to_dict(self) -> dict[str, object]:
         return asdict(self)
@@ -41,12 +44,41 @@ class SegmenterConfig:
         fields = dict(d)
         fields["stem"] = tuple(fields["stem"])  # type: ignore[arg-type]
         fields["channels"] = tuple(fields["channels"])  # type: ignore[arg-type]
+        fields.setdefault("roughness", False)
         return cls(**fields)  # type: ignore[arg-type]
+
+    @property
+    def in_channels(self) -> int:
+        return IMAGE_CHANNELS + (ROUGHNESS_CHANNELS if self.roughness else 0)
 
     @property
     def row_multiple(self) -> int:
         """The range image's rows are padded to a multiple of this."""
         return int(self.stem[0] * 2 ** (len(self.channels) - 1))
+
+
+ROUGHNESS_CHANNELS = 1
+# a range that leaves the line through its neighbours by this share of itself reads 1: about the real
+# foliage's median (0.6 %; walls 0.2 %, cars 0.3 %, on the real kitti07 scans)
+ROUGH_SCALE = 0.006
+
+
+def roughness(image: torch.Tensor) -> torch.Tensor:
+    """(B, 5, H, W) range images -> (B, 1, H, W): per pixel, ``log1p(|r_prev + r_next - 2 r| / r /
+    ROUGH_SCALE)`` of its range r and its neighbours' along the azimuth (circular), 0 where the pixel or
+    a neighbour holds no return.
+
+    Leaves and needles scatter a beam's neighbours in depth; a wall, a car or the road stays close to the
+    line through them. At 15 m the foliage's 9 cm is 0.005 of the scaled range channel, too small for a
+    linear stem to weigh against the range itself: hence a channel of its own, relative to the range.
+    Across the lasers the same measure does not tell foliage on the real scans (KITTI's returns land a
+    row off now and then: medians 0.85 foliage, 0.80 static), so there is none.
+    """
+    r, hit = image[:, :1], image[:, 4:] > 0  # (B, 1, H, W)
+    prev, nxt = torch.roll(r, 1, 3), torch.roll(r, -1, 3)
+    ok = hit & torch.roll(hit, 1, 3) & torch.roll(hit, -1, 3)
+    d = torch.abs(prev + nxt - 2 * r) / torch.where(ok, r.abs(), torch.ones_like(r)).clamp_min(1e-4)
+    return torch.where(ok, torch.log1p(d / ROUGH_SCALE), torch.zeros_like(r))
 
 
 class Conv(nn.Module):
@@ -67,7 +99,7 @@ class RangeSegNet(nn.Module):
         self.config = config
         c = config.channels
         self.stem = nn.Sequential(
-            nn.Conv2d(IMAGE_CHANNELS, c[0], config.stem, stride=config.stem), nn.ReLU(), Conv(c[0], c[0])
+            nn.Conv2d(config.in_channels, c[0], config.stem, stride=config.stem), nn.ReLU(), Conv(c[0], c[0])
         )
         self.down = nn.ModuleList(
             nn.Sequential(Conv(c[k], c[k + 1], stride=2), Conv(c[k + 1], c[k + 1])) for k in range(len(c) - 1)
@@ -88,6 +120,8 @@ class RangeSegNet(nn.Module):
         assert image.shape[2] % self.config.row_multiple == 0, image.shape
         # the azimuth too, or a return would read the cell of the next row
         assert image.shape[3] % (self.config.stem[1] * 2 ** (len(self.config.channels) - 1)) == 0, image.shape
+        if self.config.roughness:
+            image = torch.cat([image, roughness(image)], 1)  # (B, 6, H, W)
         x = self.stem(image)  # (B, 16, 32, 512)
         skips = [x]
         for level in self.down:
@@ -107,36 +141,41 @@ class RangeSegNet(nn.Module):
         batch: npt.NDArray[np.integer] | None = None,
     ) -> npt.NDArray[np.int64]:
         """Where each return reads its logits: (P,) int64 flat index into the head's output of a batch of
-        ``shape`` (B, H, W) range images. row, col: (P,) the return's pixel; behind: (P,) the return lies
-        behind its pixel's nearest; batch: (P,) its image in the batch (None: all in image 0)."""
+        ``shape`` (B, H, W) range images, laid out (B, S, Hc, Wc): S slots per cell, on the cell grid.
+        row, col: (P,) the return's pixel; behind: (P,) the return lies behind its pixel's nearest; batch:
+        (P,) its image in the batch (None: all in image 0)."""
         sh, sw = self.config.stem
         _, h, w = shape
         hc, wc = h // sh, w // sw
         r, c = row.astype(np.int64), col.astype(np.int64)
-        cell = (r // sh) * wc + c // sw
+        slot = ((r % sh) * sw + c % sw) * 2 + behind
         if batch is not None:
-            cell += batch.astype(np.int64) * (hc * wc)
-        out: npt.NDArray[np.int64] = (cell * (sh * sw) + (r % sh) * sw + c % sw) * 2 + behind
+            slot += batch.astype(np.int64) * (sh * sw * 2)
+        out: npt.NDArray[np.int64] = (slot * hc + r // sh) * wc + c // sw
         return out
 
     def forward(self, image: torch.Tensor, slots: torch.Tensor) -> torch.Tensor:
         """Logits of every return: (P, n_classes). image: (B, 5, H, W); slots: (P,) from ``slots``."""
-        logits = self._slot_logits(image)  # (B, K, S, Hc, Wc), S = sh * sw * 2 slots per cell
-        k = logits.shape[1]
-        out: torch.Tensor = logits.permute(0, 3, 4, 2, 1).reshape(-1, k)[slots]  # (P, K)
-        return out
+        return self._gather(image, slots).T  # (P, K)
 
     def labels(self, image: torch.Tensor, slots: torch.Tensor) -> torch.Tensor:
         """The class of every return: (P,) uint8, the argmax of ``forward``'s logits."""
-        logits = self._slot_logits(image)  # (B, K, S, Hc, Wc)
-        # argmax over K by comparisons: torch's argmax over a strided axis is ten times slower on the CPU
-        top, best = logits[:, 0], torch.zeros(logits[:, 0].shape, dtype=torch.uint8)
-        for k in range(1, logits.shape[1]):
-            better = logits[:, k] > top
-            top = torch.where(better, logits[:, k], top)
+        logits = self._gather(image, slots)  # (K, P)
+        # argmax over K by comparisons: torch's argmax over the short axis is ten times slower on the CPU
+        top, best = logits[0], torch.zeros(logits.shape[1], dtype=torch.uint8)
+        for k in range(1, logits.shape[0]):
+            better = logits[k] > top
+            top = torch.where(better, logits[k], top)
             best[better] = k
-        out: torch.Tensor = best.permute(0, 2, 3, 1).reshape(-1)[slots]  # (P,)
-        return out
+        return best
+
+    def _gather(self, image: torch.Tensor, slots: torch.Tensor) -> torch.Tensor:
+        """(K, P): the logits of the returns, read only where they are (a scan's returns fill about a
+        quarter of the head's slots)."""
+        logits = self._slot_logits(image)  # (B, K, S, Hc, Wc)
+        k = logits.shape[1]
+        per_class = logits.transpose(0, 1).reshape(k, -1)  # (K, B * S * Hc * Wc): a view when B is 1
+        return per_class.index_select(1, slots)
 
     def _slot_logits(self, image: torch.Tensor) -> torch.Tensor:
         logits = self.classify(self.cells(image))  # (B, K * S, Hc, Wc), class-major

@@ -89,49 +89,62 @@ class Projection:
 
 
 def pixel_of(
-    xyz: npt.NDArray[np.floating], config: ProjectionConfig
+    xyz: npt.NDArray[np.floating],
+    config: ProjectionConfig,
+    ranges: npt.NDArray[np.float32] | None = None,
 ) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int32], npt.NDArray[np.bool_]]:
     """The pixel (row, col) of each direction (N, 3), sensor frame, and whether it lies within the field
     of view (N,) bool: within half the spacing of the lasers next to the top and bottom laser. Beyond the
-    field of view a direction takes the nearest edge laser's row."""
+    field of view a direction takes the nearest edge laser's row. ranges: (N,) the directions' lengths,
+    when the caller has them."""
     p = np.asarray(xyz, np.float32)[:, :3]
-    rs = np.maximum(np.sqrt(np.einsum("ij,ij->i", p, p)), 1e-3)
-    elev = np.arcsin(np.clip(p[:, 2] / rs, -1.0, 1.0))
-    edges = config.band_edges()
+    r = np.sqrt(np.einsum("ij,ij->i", p, p)) if ranges is None else ranges
+    # the sine of the elevation: the bands are cut where the sines of their edges lie, no arcsin needed
+    sine = np.clip(p[:, 2] / np.maximum(r, np.float32(1e-3)), -1.0, 1.0).astype(np.float32, copy=False)
+    edges, _ = _laser_table(config.elevations_deg)
     e = np.sort(np.deg2rad(np.asarray(config.elevations_deg, np.float64)))
-    low, high = e[0] - (edges[0] - e[0]), e[-1] + (e[-1] - edges[-1])
+    cut = np.arcsin(edges.astype(np.float64))
+    low, high = np.sin(e[0] - (cut[0] - e[0])), np.sin(e[-1] + (e[-1] - cut[-1]))
     n_lasers = len(config.elevations_deg)
     # row 0 is the highest laser
-    row = (n_lasers - 1 - laser_band(elev, config.elevations_deg)).astype(np.int32)
+    row = (n_lasers - 1 - laser_band(sine, config.elevations_deg)).astype(np.int32)
     az = np.arctan2(p[:, 1], p[:, 0])
     w = config.cols
     col = np.clip(((np.pi - az) * (w / (2 * np.pi))).astype(np.int32), 0, w - 1)
-    return row, col, (elev >= low) & (elev <= high)
+    return row, col, (sine >= low) & (sine <= high)
 
 
 @functools.lru_cache(maxsize=16)
 def _laser_table(elevations_deg: tuple[float, ...]) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int16]]:
-    """The band edges of ``elevations_deg`` and, per bin of elevation, the band every elevation in it falls
-    in, -1 where the bin or a neighbour holds an edge (those are looked up exactly)."""
-    edges = ProjectionConfig(elevations_deg=elevations_deg).band_edges()
-    bounds = (np.arange(_LASER_BINS + 1) * (np.pi / _LASER_BINS) - np.pi / 2).astype(np.float32)
+    """The sines of the band edges of ``elevations_deg`` (float32, ascending) and, per bin of sine over
+    [-1, 1], the band every sine in it falls in, -1 where the bin or a neighbour holds an edge (those are
+    looked up exactly)."""
+    edges = np.sin(ProjectionConfig(elevations_deg=elevations_deg).band_edges().astype(np.float64))
+    edges = edges.astype(np.float32)
+    bounds = (np.arange(_LASER_BINS + 1) * (2.0 / _LASER_BINS) - 1.0).astype(np.float32)
     band = np.searchsorted(edges, bounds)
     table = band[:-1].astype(np.int16)
     edge = band[:-1] != band[1:]
-    # a neighbour too: the bin of an elevation is computed in float32 and may come out one off
+    # a neighbour too: the bin of a sine is computed in float32 and may come out one off
     table[edge | np.roll(edge, 1) | np.roll(edge, -1)] = -1
     return edges, table
 
 
-def laser_band(elev: npt.NDArray[np.float32], elevations_deg: tuple[float, ...]) -> npt.NDArray[np.intp]:
-    """``np.searchsorted(band_edges, elev)`` for (N,) float32 elevations (radians), by a look-up table:
-    under half the time for a scan, the same answer to the last bit."""
+def laser_band(sine: npt.NDArray[np.float32], elevations_deg: tuple[float, ...]) -> npt.NDArray[np.intp]:
+    """The band of each (N,) float32 sine of an elevation: ``np.searchsorted(sin(band_edges), sine)``
+    (float32 sines of the edges), by a look-up table: a third of the time, the same answer to the last
+    bit."""
     edges, table = _laser_table(elevations_deg)
-    b = np.clip((elev + np.float32(np.pi / 2)) * np.float32(_LASER_BINS / np.pi), 0, _LASER_BINS - 1)
+    b = np.clip((sine + np.float32(1.0)) * np.float32(_LASER_BINS / 2.0), 0, _LASER_BINS - 1)
     out: npt.NDArray[np.intp] = table[np.nan_to_num(b).astype(np.intp)].astype(np.intp)
-    exact = (out < 0) | ~np.isfinite(elev)
-    out[exact] = np.searchsorted(edges, elev[exact])
+    exact = (out < 0) | ~np.isfinite(sine)
+    out[exact] = np.searchsorted(edges, sine[exact])
     return out
+
+
+def band_sines(elevations_deg: tuple[float, ...]) -> npt.NDArray[np.float32]:
+    """(lasers - 1,) float32: the sines of the band edges, ascending, as ``laser_band`` cuts them."""
+    return _laser_table(elevations_deg)[0].copy()
 
 
 def nearest_per_pixel(
@@ -156,12 +169,11 @@ def project(xyz: npt.NDArray[np.floating], config: ProjectionConfig) -> Projecti
     h, w = config.height, config.cols
     p = np.ascontiguousarray(xyz[:, :3], dtype=np.float32)
     r = np.sqrt(np.einsum("ij,ij->i", p, p))
-    rs = np.maximum(r, 1e-3)
-    row, col, _ = pixel_of(p, config)
+    row, col, _ = pixel_of(p, config, r)
     pixel = row.astype(np.int64) * w + col
     # the nearest return of each pixel; returns at the sensor itself (the zero rows of an organised cloud)
     # never show in a pixel and count as behind it
-    rs[r < MIN_RANGE_M] = np.inf
+    rs = np.where(r < MIN_RANGE_M, np.float32(np.inf), r)
     nearest = nearest_per_pixel(pixel, rs, h * w)
     behind = rs - nearest[pixel]
     first = np.flatnonzero(behind <= 0.0)

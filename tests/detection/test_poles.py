@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from poleimage import detect_poles
+from poleimage.detection.poles import _quantiles
 from poleimage.sim.config import SensorConfig
 from poleimage.sim.geometry import Mesh, box, concat, cylinder
 from poleimage.sim.sensor import Lidar, SceneArrays
@@ -116,3 +117,14 @@ def test_pole_with_mixed_returns_at_its_silhouette_is_found() -> None:
     assert len(trails) >= 5
     poles = detect_poles(np.concatenate([pts, np.array(trails, np.float32)]))
     assert [(round(p.x), round(p.y)) for p in poles] == [(6, 1)]
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 8, 301])
+def test_quantiles_are_numpys_linear_quantiles(n: int) -> None:
+    rng = np.random.default_rng(n)
+    a, b = rng.normal(size=n), rng.normal(size=(n, 2))
+    for qs in [(0.5,), (0.05, 0.95), (0.1, 0.9), (0.0, 1.0)]:
+        np.testing.assert_allclose(_quantiles(a, qs), np.quantile(a, qs), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(_quantiles(b, qs), np.quantile(b, qs, axis=0), rtol=0, atol=1e-12)
+    # by hand: (1, 2, 4, 8) at 0.5 lies halfway between 2 and 4; at 0.25, a quarter of the way from 1 to 2
+    assert _quantiles(np.array([8.0, 1.0, 4.0, 2.0]), (0.5, 0.25)).tolist() == [3.0, 1.75]

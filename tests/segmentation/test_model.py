@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from poleimage.segmentation.model import RangeSegNet, SegmenterConfig
+from poleimage.segmentation.model import ROUGH_SCALE, RangeSegNet, SegmenterConfig, roughness
 
 
 def test_slots_by_hand() -> None:
@@ -13,8 +13,9 @@ def test_slots_by_hand() -> None:
     # (B, H, W) = (2, 4, 8): cells of 2 x 4 pixels, a 2 x 2 grid per image, 2 * 4 * 2 = 16 slots per cell
     row, col = np.array([3, 0]), np.array([5, 0])
     behind, batch = np.array([True, False]), np.array([1, 0])
-    # return 0: cell (3 // 2) * 2 + 5 // 4 = 3 of image 1, so 7; pixel (3 % 2) * 4 + 5 % 4 = 5 in it
-    assert net.slots(row, col, behind, (2, 4, 8), batch).tolist() == [7 * 16 + 5 * 2 + 1, 0]
+    # laid out (B, S, Hc, Wc) = (2, 16, 2, 2). Return 0: pixel (3 % 2) * 4 + 5 % 4 = 5 of its cell, behind,
+    # so slot 5 * 2 + 1 = 11 of image 1 (16 + 11 = 27 of all); its cell (3 // 2, 5 // 4) = (1, 1)
+    assert net.slots(row, col, behind, (2, 4, 8), batch).tolist() == [(27 * 2 + 1) * 2 + 1, 0]
 
 
 def test_labels_are_the_argmax_of_the_logits() -> None:
@@ -82,3 +83,27 @@ def test_each_return_reads_its_own_cell_and_slot() -> None:
         out = net(torch.zeros(b, 5, h, w), slots)
     for (cell, slot), logits in zip(expected, out, strict=True):
         assert logits.tolist() == [cell + 1000.0 * (c * s + slot) for c in range(k)]
+
+
+def test_roughness_by_hand() -> None:
+    image = torch.zeros(1, 5, 2, 6)
+    image[0, 0] = torch.tensor([[1.0, 1.0, 1.0, 1.0, 1.0, 1.0], [1.0, 1.1, 1.0, 1.0, 0.0, 1.0]])
+    image[0, 4] = 1.0
+    image[0, 4, 1, 4] = 0.0  # no return: neither it nor its neighbours have a roughness
+    rough = roughness(image)
+    assert rough.shape == (1, 1, 2, 6)
+    assert torch.equal(rough[0, 0, 0], torch.zeros(6))  # a flat row
+    # pixel 0 reads pixel 5 (the azimuth wraps) and pixel 1: |1 + 1.1 - 2| / 1 = 0.1, log1p(0.1 / scale)
+    k = float(np.log1p(0.1 / ROUGH_SCALE))
+    # pixel 1: |1 + 1 - 2.2| / 1.1
+    k1 = float(np.log1p(0.2 / 1.1 / ROUGH_SCALE))
+    torch.testing.assert_close(rough[0, 0, 1], torch.tensor([k, k1, k, 0.0, 0.0, 0.0]))
+
+
+def test_checkpoints_without_roughness_read_as_without() -> None:
+    old = SegmenterConfig().to_dict()
+    del old["roughness"]
+    assert SegmenterConfig.from_dict(old).roughness is False
+    assert SegmenterConfig.from_dict(SegmenterConfig().to_dict()).roughness is True
+    assert RangeSegNet(SegmenterConfig(roughness=False)).stem[0].in_channels == 5
+    assert RangeSegNet(SegmenterConfig()).stem[0].in_channels == 6

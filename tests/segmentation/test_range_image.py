@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from poleimage.errors import PoleImageError
-from poleimage.segmentation.range_image import BEHIND_M, ProjectionConfig, laser_band, project
+from poleimage.segmentation.range_image import BEHIND_M, ProjectionConfig, band_sines, laser_band, project
 from poleimage.segmentation.segmenter import sensor_elevations
 
 
@@ -83,10 +83,11 @@ def test_projection_padded_adds_empty_rows_below() -> None:
 @pytest.mark.parametrize("sensor", ["HDL-64E", "HDL-32E", "VLP-16"])
 def test_laser_band_is_exactly_the_binary_search(sensor: str) -> None:
     lasers = sensor_elevations()[sensor]
-    edges = ProjectionConfig(elevations_deg=lasers).band_edges()
-    e = np.random.default_rng(0).uniform(-1.6, 1.6, 200_000).astype(np.float32)
-    # every edge, the floats either side of it, and what is no elevation at all
+    edges = band_sines(lasers)
+    np.testing.assert_allclose(edges, np.sin(ProjectionConfig(elevations_deg=lasers).band_edges()), atol=1e-7)
+    s = np.random.default_rng(0).uniform(-1.0, 1.0, 200_000).astype(np.float32)
+    # every edge, the floats either side of it, the ends and beyond, and what is no sine at all
     near = [edges, np.nextafter(edges, np.float32(9)), np.nextafter(edges, np.float32(-9))]
-    odd = np.array([np.nan, np.inf, -np.inf, np.pi / 2, -np.pi / 2], np.float32)
-    e = np.concatenate([e, *near, odd])
-    np.testing.assert_array_equal(laser_band(e, lasers), np.searchsorted(edges, e))
+    odd = np.array([np.nan, np.inf, -np.inf, 1.0, -1.0, 1.5, -1.5], np.float32)
+    s = np.concatenate([s, *near, odd])
+    np.testing.assert_array_equal(laser_band(s, lasers), np.searchsorted(edges, s))
