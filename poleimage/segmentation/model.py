@@ -75,10 +75,12 @@ def roughness(image: torch.Tensor) -> torch.Tensor:
     row off now and then: medians 0.85 foliage, 0.80 static), so there is none.
     """
     r, hit = image[:, :1], image[:, 4:] > 0  # (B, 1, H, W)
-    prev, nxt = torch.roll(r, 1, 3), torch.roll(r, -1, 3)
-    ok = hit & torch.roll(hit, 1, 3) & torch.roll(hit, -1, 3)
-    d = torch.abs(prev + nxt - 2 * r) / torch.where(ok, r.abs(), torch.ones_like(r)).clamp_min(1e-4)
-    return torch.where(ok, torch.log1p(d / ROUGH_SCALE), torch.zeros_like(r))
+    # each pixel's neighbours along the azimuth, which wraps around
+    rw = torch.cat([r[..., -1:], r, r[..., :1]], 3)  # (B, 1, H, W + 2)
+    hw = torch.cat([hit[..., -1:], hit, hit[..., :1]], 3)
+    ok = hit & hw[..., :-2] & hw[..., 2:]
+    d = (rw[..., :-2] + rw[..., 2:] - 2 * r).abs_().div_(r.abs().clamp_min(1e-4))
+    return d.div_(ROUGH_SCALE).log1p_().masked_fill_(~ok, 0.0)
 
 
 class Conv(nn.Module):

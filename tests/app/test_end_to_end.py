@@ -54,17 +54,17 @@ def test_a_real_change_is_proposed_confirmed_and_accepted_and_parked_cars_are_no
     keys = Keys(*(Client.over(service.client, k) for k in (service.robot, service.operator, service.admin)))
     scores = run(keys, small_dataset, without_prior=None)  # every session with priors: two revisits
     changes = scores["changes"]
-    # measured 2026-12-16 (segmenter-ea8de0c91742, default-d0cdf1d7db97) on this town as the simulator now
-    # draws it (foliage in leaf as dense as real foliage, car windows): 6 of the 10 observable changes found,
-    # 5 false `changed` proposals, none of the first revisit's changes confirmed by the second and 1 false
-    # one confirmed, 2 false ones withdrawn. On the town of the previous simulator (porous foliage) the
-    # previous models found 9 of 9 and had 1 true change confirmed; the previous models on today's town
-    # find none of the first revisit's changes offline either (`poleimage changes`, test_cli.py): denser
-    # foliage hides what stands behind hedges and shrubs. A regression of the change evidence to win back
-    # (issue 14), not of the models
-    assert changes["observable"] == 10 and changes["found"] >= 6
+    # measured 2026-12-16 (segmenter-e109d6a2f21f with the roughness channel, default-332ba5d59321) on this
+    # town as the simulator now draws it (foliage in leaf as dense as real foliage, car windows): 8 of the 10
+    # observable changes found, 4 false `changed` proposals, 1 of the first revisit's changes confirmed by the
+    # second and 2 false ones confirmed, 4 false ones withdrawn. The models before the channel
+    # (segmenter-ea8de0c91742, default-d0cdf1d7db97): 6 of 10, 5 false, none confirmed true, 1 false one:
+    # the segmenter called a sixth of the furniture foliage, which is no evidence. The false `added` regions
+    # lie on people the segmenter missed (a pedestrian within 0.2 m of most of them); the false confirmed
+    # ones are removals, one 0.7 m from a removal the second revisit makes real (issue 14)
+    assert changes["observable"] == 10 and changes["found"] >= 8
     assert changes["false_changed"] <= 5
-    assert changes["changed_confirmed"]["false"] <= 1
+    assert changes["changed_confirmed"]["true"] >= 1 and changes["changed_confirmed"]["false"] <= 2
     assert changes["withdrawn"]["true"] == 0
     proposals = keys.robot.changes(kind="changed") + keys.robot.changes(kind="changed", status="withdrawn")
     cars = [xy for s in range(1, len(small_dataset.sessions)) for xy in _vehicles(small_dataset, s)]
