@@ -253,6 +253,9 @@ def eval_realism(
         ("foliage_jump", "foliage: median relative range jump to a neighbour"),
         ("vehicle_holes", "vehicle pixels beside an empty one"),
         ("vehicle_jump", "vehicle: median relative range jump to a neighbour"),
+        ("static_rough", "static: median roughness (second difference / range)"),
+        ("foliage_rough", "foliage: median roughness"),
+        ("vehicle_rough", "vehicle: median roughness"),
     ):
         table.add_row(name, f"{getattr(simulated, key):.4f}", f"{getattr(real, key):.4f}", f"{gaps[key]:.1%}")
     out.print(table)

@@ -29,12 +29,16 @@ from poleimage.descriptor.image import pole_image
 from poleimage.detection.ground import estimate_ground
 from poleimage.errors import ScanFormatError
 from poleimage.scan import Scan, transform_points
-from poleimage.segmentation.classes import FOLIAGE, VEHICLE, from_semantic_kitti, is_movable
+from poleimage.segmentation.classes import FOLIAGE, STATIC, VEHICLE, from_semantic_kitti, is_movable
 from poleimage.segmentation.range_image import ProjectionConfig, project
 from poleimage.segmentation.segmenter import sensor_elevations, tell_sensor
 from poleimage.sim.dataset import Dataset
 
 TEXTURE_COLS = 2048  # about one HDL-64E firing per column
+
+
+# (pixels, pixels with an empty right neighbour, relative jumps, roughness) of one class on one scan
+Texture = tuple[int, int, npt.NDArray[np.float32], npt.NDArray[np.float32]]
 
 
 @dataclass(frozen=True)
@@ -45,9 +49,10 @@ class ScanRealism:
     # per ground-truth pole at 5-15 m, with labels: the Pole-Image fill of the static returns, of all
     static_fill: tuple[float, ...] = ()
     all_fill: tuple[float, ...] = ()
-    # per class with labels (foliage, vehicle): (pixels, pixels with an empty right neighbour, relative
-    # range jumps to a right neighbour with a return)
-    texture: dict[int, tuple[int, int, npt.NDArray[np.float32]]] | None = None
+    # per class with labels (static, foliage, vehicle): (pixels, pixels with an empty right neighbour,
+    # relative range jumps to a right neighbour with a return, roughness: |r_left + r_right - 2 r| / r where
+    # both neighbours hold a return, the measure of the segmenter's roughness channel)
+    texture: dict[int, Texture] | None = None
 
 
 @dataclass(frozen=True)
@@ -68,6 +73,9 @@ class RealismSummary:
     foliage_jump: float = float("nan")
     vehicle_holes: float = float("nan")
     vehicle_jump: float = float("nan")
+    static_rough: float = float("nan")
+    foliage_rough: float = float("nan")
+    vehicle_rough: float = float("nan")
 
     def to_json(self) -> dict[str, float | int]:
         return asdict(self)
@@ -116,12 +124,11 @@ def scan_realism(
     )
 
 
-def texture(
-    points: npt.NDArray[np.floating], classes: npt.NDArray[np.uint8]
-) -> dict[int, tuple[int, int, npt.NDArray[np.float32]]] | None:
-    """For foliage and vehicles: (pixels whose nearest return is of the class, of them those whose right
-    neighbour holds no return, the relative range jumps to the right neighbours that hold one), on the
-    range image of the scan's sensor; None when the scan fits no known sensor."""
+def texture(points: npt.NDArray[np.floating], classes: npt.NDArray[np.uint8]) -> dict[int, Texture] | None:
+    """For static returns, foliage and vehicles: (pixels whose nearest return is of the class, of them those
+    whose right neighbour holds no return, the relative range jumps to the right neighbours that hold one,
+    the roughness where both neighbours hold one), on the range image of the scan's sensor; None when the
+    scan fits no known sensor."""
     sensor = tell_sensor(points[:, :3])
     if sensor is None:
         return None
@@ -132,12 +139,15 @@ def texture(
     first = ~proj.behind
     cls[proj.row[first], proj.col[first]] = classes[first]
     right = np.roll(rng, -1, axis=1)  # the image wraps around
+    left = np.roll(rng, 1, axis=1)
     out = {}
-    for c in (FOLIAGE, VEHICLE):
+    for c in (STATIC, FOLIAGE, VEHICLE):
         on = (cls == c) & np.isfinite(rng)
         seen = on & np.isfinite(right)
         jumps = np.abs(right[seen] - rng[seen]) / rng[seen]
-        out[c] = (int(on.sum()), int((on & ~np.isfinite(right)).sum()), jumps)
+        both = seen & np.isfinite(left)
+        rough = np.abs(left[both] + right[both] - 2 * rng[both]) / rng[both]
+        out[c] = (int(on.sum()), int((on & ~np.isfinite(right)).sum()), jumps, rough)
     return out
 
 
@@ -178,9 +188,12 @@ def summarise(stats: Iterable[ScanRealism]) -> RealismSummary:
         n = sum(t[c][0] for t in tex)
         return sum(t[c][1] for t in tex) / n if n else float("nan")
 
-    def jump(c: int) -> float:
-        j = np.concatenate([t[c][2] for t in tex]) if tex else np.zeros(0, np.float32)
+    def median_of(c: int, k: int) -> float:
+        j = np.concatenate([t[c][k] for t in tex]) if tex else np.zeros(0, np.float32)
         return float(np.median(j)) if len(j) else float("nan")
+
+    def jump(c: int) -> float:
+        return median_of(c, 2)
 
     return RealismSummary(
         scans=len(s),
@@ -197,6 +210,9 @@ def summarise(stats: Iterable[ScanRealism]) -> RealismSummary:
         foliage_jump=jump(FOLIAGE),
         vehicle_holes=holes(VEHICLE),
         vehicle_jump=jump(VEHICLE),
+        static_rough=median_of(STATIC, 3),
+        foliage_rough=median_of(FOLIAGE, 3),
+        vehicle_rough=median_of(VEHICLE, 3),
     )
 
 
@@ -214,6 +230,9 @@ def relative_gaps(sim: RealismSummary, real: RealismSummary) -> dict[str, float]
         "foliage_jump",
         "vehicle_holes",
         "vehicle_jump",
+        "static_rough",
+        "foliage_rough",
+        "vehicle_rough",
     )
     out = {}
     for k in keys:

@@ -5,8 +5,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from poleimage.evaluation.realism import dataset_realism, relative_gaps, scan_realism, summarise
+from poleimage.evaluation.realism import (
+    ScanRealism,
+    Texture,
+    dataset_realism,
+    relative_gaps,
+    scan_realism,
+    summarise,
+)
 from poleimage.scan import Scan
+from poleimage.segmentation.classes import FOLIAGE, STATIC, VEHICLE
 from poleimage.sim import Dataset, load_dataset
 
 
@@ -67,3 +75,16 @@ def test_surroundings_fill_without_and_with_vehicles() -> None:
     s = summarise([r])
     assert s.labelled_poles == 1 and s.movable_share == pytest.approx(0.5, abs=0.05) and s.empty_share == 0.0
     assert scan_realism(Scan(pts, pose=pose), np.array([[108.0, 50.0]])).static_fill == ()
+
+
+def test_summary_roughness_is_the_median_over_every_scans_pixels() -> None:
+    def tex(rough: list[float]) -> dict[int, Texture]:
+        r = np.array(rough, np.float32)
+        none = (0, 0, np.zeros(0, np.float32), np.zeros(0, np.float32))
+        return {STATIC: (len(r), 1, r, r), FOLIAGE: none, VEHICLE: none}
+
+    a = ScanRealism(points=10, ground_share=0.3, pole_points=(), texture=tex([0.001, 0.004]))
+    b = ScanRealism(points=10, ground_share=0.3, pole_points=(), texture=tex([0.002]))
+    s = summarise([a, b])
+    # the median of (0.001, 0.004, 0.002), not the median of the two scans' medians (0.0025, 0.002)
+    assert s.static_rough == pytest.approx(0.002) and np.isnan(s.foliage_rough)
