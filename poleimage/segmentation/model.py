@@ -23,6 +23,11 @@ from torch.nn import functional as F  # noqa: N812
 from poleimage.segmentation.classes import N_CLASSES
 from poleimage.segmentation.range_image import IMAGE_CHANNELS
 
+ROUGHNESS_CHANNELS = 1
+# a range that leaves the line through its neighbours by this share of itself reads 1: about the real
+# foliage's median (0.6 %; walls 0.2 %, cars 0.3 %, on the real kitti07 scans)
+ROUGH_SCALE = 0.006
+
 
 @dataclass(frozen=True)
 class SegmenterConfig:
@@ -49,18 +54,13 @@ class SegmenterConfig:
 
     @property
     def in_channels(self) -> int:
+        """Input channels of the network's stem: the range image's and, with ``roughness``, one more."""
         return IMAGE_CHANNELS + (ROUGHNESS_CHANNELS if self.roughness else 0)
 
     @property
     def row_multiple(self) -> int:
         """The range image's rows are padded to a multiple of this."""
         return int(self.stem[0] * 2 ** (len(self.channels) - 1))
-
-
-ROUGHNESS_CHANNELS = 1
-# a range that leaves the line through its neighbours by this share of itself reads 1: about the real
-# foliage's median (0.6 %; walls 0.2 %, cars 0.3 %, on the real kitti07 scans)
-ROUGH_SCALE = 0.006
 
 
 def roughness(image: torch.Tensor) -> torch.Tensor:

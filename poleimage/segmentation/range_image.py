@@ -101,10 +101,7 @@ def pixel_of(
     r = np.sqrt(np.einsum("ij,ij->i", p, p)) if ranges is None else ranges
     # the sine of the elevation: the bands are cut where the sines of their edges lie, no arcsin needed
     sine = np.clip(p[:, 2] / np.maximum(r, np.float32(1e-3)), -1.0, 1.0).astype(np.float32, copy=False)
-    edges, _ = _laser_table(config.elevations_deg)
-    e = np.sort(np.deg2rad(np.asarray(config.elevations_deg, np.float64)))
-    cut = np.arcsin(edges.astype(np.float64))
-    low, high = np.sin(e[0] - (cut[0] - e[0])), np.sin(e[-1] + (e[-1] - cut[-1]))
+    low, high = _field_of_view(config.elevations_deg)
     n_lasers = len(config.elevations_deg)
     # row 0 is the highest laser
     row = (n_lasers - 1 - laser_band(sine, config.elevations_deg)).astype(np.int32)
@@ -112,6 +109,15 @@ def pixel_of(
     w = config.cols
     col = np.clip(((np.pi - az) * (w / (2 * np.pi))).astype(np.int32), 0, w - 1)
     return row, col, (sine >= low) & (sine <= high)
+
+
+@functools.lru_cache(maxsize=16)
+def _field_of_view(elevations_deg: tuple[float, ...]) -> tuple[float, float]:
+    """The sines of the lowest and highest elevation a return of the field of view may have: half the
+    spacing of the lasers next to the bottom and the top laser beyond them."""
+    edges = ProjectionConfig(elevations_deg=elevations_deg).band_edges().astype(np.float64)
+    e = np.sort(np.deg2rad(np.asarray(elevations_deg, np.float64)))
+    return float(np.sin(e[0] - (edges[0] - e[0]))), float(np.sin(e[-1] + (e[-1] - edges[-1])))
 
 
 @functools.lru_cache(maxsize=16)
