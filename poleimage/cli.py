@@ -529,6 +529,22 @@ def train(
     _write_json(json_path, {k: best[k] for k in ("training", "data", "history", "epoch", "metrics")})
 
 
+_SEGMENTER_CHANNELS = (16, 32, 64)  # SegmenterConfig's default, without importing torch at start-up
+
+
+def _channel_list(text: str) -> tuple[int, ...]:
+    """``--channels``: positive whole numbers, comma-separated, at least two levels."""
+    try:
+        levels = tuple(int(c) for c in text.split(","))
+    except ValueError:
+        levels = ()
+    if len(levels) < 2 or min(levels) < 1:
+        raise typer.BadParameter(
+            f"{text!r}: give two or more positive whole numbers, comma-separated", param_hint="--channels"
+        )
+    return levels
+
+
 @train_app.command("segmenter")
 def train_segmenter_cmd(
     data: Annotated[list[Path], typer.Option("--data", help="labelled data set(s) to train on, repeatable")],
@@ -553,6 +569,13 @@ def train_segmenter_cmd(
     roughness: Annotated[
         bool, typer.Option(help="feed the network the range's roughness along the azimuth as a channel")
     ] = True,
+    channels: Annotated[
+        str,
+        typer.Option(
+            help="channels per U-Net level, comma-separated (each level halves the cell grid; the "
+            "sensor's lasers must divide by 2 x 2 ** (levels - 1))"
+        ),
+    ] = ",".join(str(c) for c in _SEGMENTER_CHANNELS),
     threads: Annotated[int, typer.Option(min=1, help="PyTorch threads")] = 2,
     json_path: Annotated[
         Path | None, typer.Option("--json", help="write the best checkpoint's metrics")
@@ -564,6 +587,7 @@ def train_segmenter_cmd(
     from poleimage.training.segmenter import SegmenterTrainConfig, labelled_scans, train_segmenter
 
     _writable_file(json_path, "--json")
+    levels = _channel_list(channels)
     cfg = SegmenterTrainConfig(
         epochs=epochs,
         batch=batch,
@@ -582,7 +606,7 @@ def train_segmenter_cmd(
                 val_scans,
                 out_dir,
                 cfg,
-                SegmenterConfig(roughness=roughness),
+                SegmenterConfig(roughness=roughness, channels=levels),
                 progress=update,
                 data={"train": [str(p) for p in data], "val": [str(p) for p in val or []], "every": every},
             )

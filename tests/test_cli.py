@@ -78,6 +78,18 @@ def test_option_ranges_are_checked() -> None:
     assert res.exit_code == 2
 
 
+@pytest.mark.parametrize("channels", ["16,a", "16", "0,16", ""])
+def test_train_segmenter_refuses_bad_channels(tmp_path: Path, channels: str) -> None:
+    out_dir = tmp_path / "run"
+    res = runner.invoke(
+        app, ["train", "segmenter", "--data", str(tmp_path), "--out", str(out_dir), "--channels", channels]
+    )
+    assert res.exit_code == 2, res.output
+    said = " ".join(res.output.replace("│", " ").split())  # the message as one line, out of its box
+    assert "--channels" in said and "two or more positive whole numbers" in said
+    assert not out_dir.exists()
+
+
 def test_eval_realism_missing_folder_fails_with_message(tmp_path: Path) -> None:
     res = runner.invoke(app, ["eval", "realism", "--sim", str(tmp_path / "none"), "--real", str(tmp_path)])
     assert res.exit_code == 2 and "neither a simulated data set" in res.output

@@ -60,7 +60,9 @@ class SegmenterTrainConfig(BaseModel):
     mirror: bool = Field(True, description="mirror half of the scans left to right")
     scale: float = Field(0.05, ge=0.0, lt=0.5, description="random scale within 1 +- this")
     z_shift_m: float = Field(0.15, ge=0.0, description="random height shift within +- this")
-    range_noise_m: float = Field(0.02, ge=0.0, description="1-sigma noise added along each ray")
+    range_noise_m: float = Field(
+        0.01, ge=0.0, description="noise added along each ray, its 1-sigma drawn per scan within [0, this]"
+    )
     drop: float = Field(0.3, ge=0.0, lt=1.0, description="up to this share of returns dropped")
     # both off by default: at the default budget they cost the simulated validation and the real kitti07
     # scans IoU (README, "Segmentation")
@@ -154,7 +156,8 @@ def augment(
         p[:, :2] *= (r * np.cos(elev) / horiz)[:, None]
         p[:, 2] = r * np.sin(elev)
     if cfg.range_noise_m > 0:
-        p *= (1.0 + rng.normal(0.0, cfg.range_noise_m, size=len(p)) / r)[:, None]
+        sigma = rng.uniform(0.0, cfg.range_noise_m)
+        p *= (1.0 + rng.normal(0.0, sigma, size=len(p)) / r)[:, None]
     if cfg.tilt_deg > 0:
         roll, pitch = np.deg2rad(
             np.clip(rng.normal(0.0, cfg.tilt_deg, 2), -3 * cfg.tilt_deg, 3 * cfg.tilt_deg)

@@ -84,6 +84,21 @@ def test_augment_keeps_the_returns_it_says_and_their_ranges() -> None:
     np.testing.assert_allclose(out[:, 2], xyz[idx, 2], atol=1e-4)
 
 
+def test_augment_draws_each_scans_range_noise_within_the_bound() -> None:
+    # a fleet's sensors are noisier or quieter than the simulator's: each draw its own 1-sigma in [0, 4 cm]
+    xyz = _ring(10.0)
+    cfg = SegmenterTrainConfig(
+        yaw=False, mirror=False, scale=0.0, z_shift_m=0.0, range_noise_m=0.04, drop=0.0
+    )
+    rng = np.random.default_rng(4)
+    sigmas = [
+        float(np.std(np.linalg.norm(augment(xyz, "HDL-64E", cfg, rng)[0], axis=1) - 10.0)) for _ in range(40)
+    ]
+    assert max(sigmas) < 0.04 * 1.05
+    assert min(sigmas) < 0.008
+    assert np.mean(sigmas) == pytest.approx(0.02, rel=0.25)
+
+
 def test_augment_laser_offsets_move_elevations_not_ranges() -> None:
     rng = np.random.default_rng(2)
     xyz = rng.uniform(-20, 20, size=(2000, 3)).astype(np.float32)
