@@ -529,7 +529,7 @@ def train(
     _write_json(json_path, {k: best[k] for k in ("training", "data", "history", "epoch", "metrics")})
 
 
-_SEGMENTER_CHANNELS = (16, 32, 64)  # SegmenterConfig's default, without importing torch at start-up
+_SEGMENTER_CHANNELS = (16, 32, 64, 128)  # SegmenterConfig's default, without importing torch at start-up
 
 
 def _channel_list(text: str) -> tuple[int, ...]:

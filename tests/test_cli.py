@@ -78,6 +78,13 @@ def test_option_ranges_are_checked() -> None:
     assert res.exit_code == 2
 
 
+def test_train_segmenter_channels_default_is_the_models() -> None:
+    from poleimage.cli import _SEGMENTER_CHANNELS
+    from poleimage.segmentation.model import SegmenterConfig
+
+    assert SegmenterConfig().channels == _SEGMENTER_CHANNELS
+
+
 @pytest.mark.parametrize("channels", ["16,a", "16", "0,16", ""])
 def test_train_segmenter_refuses_bad_channels(tmp_path: Path, channels: str) -> None:
     out_dir = tmp_path / "run"

@@ -35,7 +35,9 @@ class SegmenterConfig:
     # at 1024 two firings share a pixel, and people were found half as often (README, "Segmentation")
     cols: int = 2048
     stem: tuple[int, int] = (2, 4)  # (rows, cols) of range-image pixels per cell
-    channels: tuple[int, ...] = (16, 32, 64)  # per U-Net level; each level halves the cell grid
+    # per U-Net level; each level halves the cell grid. A fourth level (cells of 16 x 32 pixels) sees a
+    # car, a truck or a wall whole at 5-10 m: real vehicles 0.53 from 0.45, a fifth level 0.48 (README)
+    channels: tuple[int, ...] = (16, 32, 64, 128)
     n_classes: int = N_CLASSES
     # one more input channel: how far each pixel's range leaves the line through its neighbours along the
     # azimuth (``roughness``); checkpoints without the field read as False

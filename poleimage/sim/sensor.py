@@ -48,6 +48,8 @@ def _hdl64e() -> tuple[float, ...]:
 
 
 BEAM_PATTERNS: dict[str, BeamPattern] = {
+    # 1 cm of range noise: the roughness of KITTI's walls, roads and cars (at the data sheet's 2 cm they came
+    # out twice as rough as the real ones; README, "The simulated fleet")
     "HDL-64E": BeamPattern("HDL-64E", _hdl64e(), 2083, 120.0, 2.5, 0.01, 0.03),
     "HDL-32E": BeamPattern(
         "HDL-32E", tuple(float(e) for e in np.linspace(10.67, -30.67, 32)), 2170, 100.0, 1.0, 0.02, 0.04

@@ -101,29 +101,28 @@ def test_segment_uses_the_bundled_segmenter() -> None:
 def test_bundled_segmenter_on_the_small_town(small_dataset: Dataset) -> None:
     rep = evaluate_segmentation(load_segmenter(), labelled_scans([small_dataset.root], 8))
     assert rep.scans == 27 and rep.sensors == {"HDL-64E": 27}
-    # measured 2026-12-16 (segmenter-e109d6a2f21f, with the roughness channel): movable 0.790, vehicle 0.809,
-    # person 0.418, foliage 0.583, static 0.957. Without the channel (segmenter-ea8de0c91742): 0.789, 0.818,
-    # 0.343, 0.232, 0.937; the one before dense foliage (segmenter-76585cd5c105): foliage 0.033
-    assert rep.iou["movable"] >= 0.77 and rep.iou["vehicle"] >= 0.79 and rep.iou["person"] >= 0.40
-    assert rep.iou["foliage"] >= 0.56 and rep.iou["static"] >= 0.945
-    # thin static things taken for people or foliage. Measured: poles 0.876, trunks 0.848, furniture 0.794
-    # labelled static (without the channel 0.78, 0.74, 0.70: rough foliage no longer looks like furniture)
-    assert rep.per_kitti["pole"][1] >= 0.86 and rep.per_kitti["trunk"][1] >= 0.83
-    assert rep.per_kitti["other-object"][1] >= 0.78
+    # measured 2026-12-16 (segmenter-341ac5c2d216, four levels, the simulator's 1 cm of range noise): movable
+    # 0.865, vehicle 0.885, person 0.466, foliage 0.619, static 0.971. The one before (segmenter-e109d6a2f21f,
+    # three levels, trained at 2 cm) on this town: 0.665, 0.675, 0.370, 0.573, 0.926
+    assert rep.iou["movable"] >= 0.84 and rep.iou["vehicle"] >= 0.86 and rep.iou["person"] >= 0.44
+    assert rep.iou["foliage"] >= 0.59 and rep.iou["static"] >= 0.96
+    # thin static things taken for people or foliage. Measured: poles 0.900, trunks 0.873, furniture 0.842
+    # labelled static (0.875, 0.856, 0.787 before)
+    assert rep.per_kitti["pole"][1] >= 0.88 and rep.per_kitti["trunk"][1] >= 0.85
+    assert rep.per_kitti["other-object"][1] >= 0.82
 
 
 @pytest.mark.real_data
 def test_bundled_segmenter_on_real_kitti07(real_data: Path) -> None:
     rep = evaluate_segmentation(load_segmenter(), labelled_scans([real_data / "kitti07"]))
     assert rep.scans == 4 and rep.sensors == {"HDL-64E": 4}  # the sensor told from the scans
-    # measured 2026-12-16 (segmenter-e109d6a2f21f, with the roughness channel): movable 0.421, vehicle 0.398
-    # (car 0.475), person 0.087, foliage 0.347, static 0.834, buildings labelled static 0.86. Without the
-    # channel (segmenter-ea8de0c91742): 0.496, 0.474 (0.538), 0.113, 0.131, 0.836, 0.92. The channel finds
-    # real foliage (0.59 of it, from 0.18) and costs real people (half of them now called foliage: they are
-    # rough too); the vehicles move as much between two training runs of the same settings (0.456 and 0.398,
-    # README "Segmentation"). Far below the targets (0.80, car 0.80, person 0.50, vegetation 0.70):
-    # a floor against losing more
-    assert rep.iou["movable"] >= 0.40 and rep.iou["vehicle"] >= 0.38 and rep.iou["static"] >= 0.81
-    assert rep.iou["person"] >= 0.07 and rep.iou["foliage"] >= 0.32
-    assert rep.per_kitti["building"][1] >= 0.84  # a house wall beside the car is no van
+    # measured 2026-12-16 (segmenter-341ac5c2d216, four levels, trained on the simulator's 1 cm of range
+    # noise): movable 0.542, vehicle 0.529 (car 0.600, truck found 0.41), person 0.145, foliage 0.396, static
+    # 0.859, buildings labelled static 0.89. Before (segmenter-e109d6a2f21f, three levels, 2 cm): 0.421, 0.398
+    # (0.475, 0.12), 0.087, 0.347, 0.834, 0.86; three levels at 1 cm: 0.446, 0.452, 0.129, 0.396, 0.849. Two
+    # training runs of the same settings differ by up to 0.06 in vehicles (README "Segmentation"). Far below
+    # the targets (0.80, car 0.80, person 0.50, vegetation 0.70): a floor against losing more
+    assert rep.iou["movable"] >= 0.51 and rep.iou["vehicle"] >= 0.50 and rep.iou["static"] >= 0.84
+    assert rep.iou["person"] >= 0.12 and rep.iou["foliage"] >= 0.37
+    assert rep.per_kitti["building"][1] >= 0.87  # a house wall beside the car is no van
     assert rep.per_kitti["road"][1] >= 0.98  # the road is never a car
