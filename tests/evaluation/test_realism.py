@@ -38,7 +38,8 @@ def test_simulated_scans_match_real_kitti_within_30_percent(small_dataset: Datas
     assert gaps["foliage_jump"] <= 0.30, (sim, real)
     # the roughness the segmenter reads (range against the line through its neighbours): at 2 cm of
     # HDL-64E range noise the simulator's walls and cars were rougher than the real ones (static 0.0037
-    # against 0.0022, vehicles 0.0054 against 0.0028) and its foliage stood out half as much; at 1 cm all three agree
+    # against 0.0022, vehicles 0.0054 against 0.0028) and its foliage stood out half as much; at 1 cm all
+    # three agree
     for rough in ("static_rough", "foliage_rough", "vehicle_rough"):
         assert gaps[rough] <= 0.30, (rough, sim, real)
 
