@@ -572,8 +572,8 @@ def train_segmenter_cmd(
     channels: Annotated[
         str,
         typer.Option(
-            help="channels per U-Net level, comma-separated (each level halves the cell grid; the "
-            "sensor's lasers must divide by 2 x 2 ** (levels - 1))"
+            help="channels per U-Net level, comma-separated (each level halves the cell grid; the range "
+            "image gets empty rows below where its lasers do not divide evenly)"
         ),
     ] = ",".join(str(c) for c in _SEGMENTER_CHANNELS),
     threads: Annotated[int, typer.Option(min=1, help="PyTorch threads")] = 2,
