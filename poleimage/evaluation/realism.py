@@ -192,9 +192,6 @@ def summarise(stats: Iterable[ScanRealism]) -> RealismSummary:
         j = np.concatenate([t[c][k] for t in tex]) if tex else np.zeros(0, np.float32)
         return float(np.median(j)) if len(j) else float("nan")
 
-    def jump(c: int) -> float:
-        return median_of(c, 2)
-
     return RealismSummary(
         scans=len(s),
         points_per_scan=float(np.median([st.points for st in s])),
@@ -207,9 +204,9 @@ def summarise(stats: Iterable[ScanRealism]) -> RealismSummary:
         movable_share=float(1.0 - np.median(static) / np.median(every)) if labelled else float("nan"),
         empty_share=float((static == 0).mean()) if labelled else float("nan"),
         foliage_holes=holes(FOLIAGE),
-        foliage_jump=jump(FOLIAGE),
+        foliage_jump=median_of(FOLIAGE, 2),
         vehicle_holes=holes(VEHICLE),
-        vehicle_jump=jump(VEHICLE),
+        vehicle_jump=median_of(VEHICLE, 2),
         static_rough=median_of(STATIC, 3),
         foliage_rough=median_of(FOLIAGE, 3),
         vehicle_rough=median_of(VEHICLE, 3),
