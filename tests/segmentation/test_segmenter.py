@@ -119,7 +119,7 @@ def test_bundled_segmenter_on_real_kitti07(real_data: Path) -> None:
     # measured 2026-12-16 (segmenter-341ac5c2d216, four levels, trained on the simulator's 1 cm of range
     # noise): movable 0.542, vehicle 0.529 (car 0.600, truck found 0.41), person 0.145, foliage 0.396, static
     # 0.859, buildings labelled static 0.89. Before (segmenter-e109d6a2f21f, three levels, 2 cm): 0.421, 0.398
-    # (0.475, 0.12), 0.087, 0.347, 0.834, 0.86; three levels at 1 cm: 0.446, 0.452, 0.129, 0.396, 0.849. Two
+    # (0.475, 0.19), 0.087, 0.347, 0.834, 0.86; three levels at 1 cm: 0.446, 0.452, 0.129, 0.396, 0.849. Two
     # training runs of the same settings differ by up to 0.06 in vehicles (README "Segmentation"). Far below
     # the targets (0.80, car 0.80, person 0.50, vegetation 0.70): a floor against losing more
     assert rep.iou["movable"] >= 0.51 and rep.iou["vehicle"] >= 0.50 and rep.iou["static"] >= 0.84
