@@ -6,7 +6,7 @@ import logging
 from typing import Any
 
 import numpy as np
-from sqlalchemy import func, select
+from sqlalchemy import Select, func, select
 from sqlalchemy.orm import Session
 
 from app.core.blobs import pack_vector, unpack_image, unpack_vector
@@ -14,6 +14,7 @@ from app.core.errors import BadInputError
 from app.core.models import AuditEntry, Calibration, Change, Observation, Pole, PoleState, Scan
 from app.maps.service import is_current
 from poleimage.change import CalibrationConfig, CalibrationError, Thresholds, calibrate
+from poleimage.change.tracker import TrackerConfig
 from poleimage.descriptor.encoder import Encoder
 
 logger = logging.getLogger(__name__)
@@ -37,11 +38,23 @@ def latest_thresholds(db: Session, encoder_version: str) -> Thresholds | None:
     return None if cal is None else Thresholds.from_json(cal.thresholds)
 
 
+def set_aside() -> Select[int]:
+    """The poles a calibration leaves out: those with a pending change that passes of two sessions confirmed
+    (likely real). A change one pass proposed stays in: most are false, and leaving out every pole that
+    raised one calibrates on the quiet poles only. Measured offline on a tuning city (seed 21, the service's
+    policy on its sessions 1-4): leaving out every proposed pole set the thresholds at 0.096 m^3 and let
+    11.6-19.5 % of the next sessions' unchanged passes propose; keeping them, 0.32 m^3 and 0.7-1.7 %
+    (target 1 %). Accepted changes need no rule: ``judged_until`` starts their poles afresh."""
+    return select(Change.pole_id).where(
+        Change.status == "pending", Change.kind != "new", Change.support >= TrackerConfig().confirm_passes
+    )
+
+
 def unchanged_drifts(db: Session, encoder_version: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(drift, range, pole id) of the observations of mapped poles against their current reference, for
-    poles with no change proposed or accepted: the observations of unchanged poles. Observations that made
-    the reference (up to the pole's ``judged_until``) are left out: they would match it too well."""
-    touched = select(Change.pole_id).where(Change.status != "rejected", Change.kind != "new")
+    """(drift, range, pole id) of the observations of mapped poles against their current reference, but
+    those of poles ``set_aside`` (a change confirmed and pending). Observations that made the reference (up
+    to the pole's ``judged_until``) are left out: they would match it too well."""
+    touched = set_aside()
     rows = db.execute(
         select(Observation.descriptor, Observation.range_m, Observation.pole_id, PoleState.descriptor)
         .join(Pole, Pole.id == Observation.pole_id)
@@ -67,9 +80,9 @@ def unchanged_drifts(db: Session, encoder_version: str) -> tuple[np.ndarray, np.
 
 
 def unchanged_pass_scores(db: Session) -> tuple[np.ndarray, np.ndarray]:
-    """(score, nearest range) of every pass (a robot's session) by an unchanged mapped pole: the score of
-    its last observation (the whole pass) and the nearest it came; unchanged as ``unchanged_drifts`` says."""
-    touched = select(Change.pole_id).where(Change.status != "rejected", Change.kind != "new")
+    """(score, nearest range) of every pass (a robot's session) by a mapped pole, but poles ``set_aside``:
+    the score of its last observation (the whole pass) and the nearest it came."""
+    touched = set_aside()
     passes = (
         select(func.max(Observation.id).label("last"), func.min(Observation.range_m).label("nearest"))
         .join(Scan, Scan.id == Observation.scan_id)

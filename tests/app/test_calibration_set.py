@@ -1,0 +1,94 @@
+"""Which passes the change-evidence calibration reads: every pass of a mapped pole, but a pole whose pending
+change two passes confirmed (a proposal one pass raised stays in: most are false, and leaving every such pole
+out calibrates on the quiet poles only)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from sqlalchemy.orm import Session
+
+from app.admin.service import unchanged_pass_scores
+from app.core.db import Base, make_engine
+from app.core.models import ApiKey, Change, EncoderVersion, Observation, Pole, Scan
+
+ENC = "enc-test"
+
+
+def _pole(db: Session, x: float) -> Pole:
+    p = Pole(status="mapped", x=x, y=0.0, z=0.0, radius=0.1)
+    db.add(p)
+    db.flush()
+    return p
+
+
+def _pass(db: Session, pole: Pole, session: str, score: float, range_m: float) -> None:
+    scan = Scan(
+        robot="r1",
+        session=session,
+        api_key_id=1,
+        request_sha256="0" * 64,
+        file_name="x.bin",
+        file_format="bin",
+        points=1,
+        pose_source="prior",
+        detections=1,
+        identified=1,
+        encoder_version=ENC,
+        response={},
+    )
+    db.add(scan)
+    db.flush()
+    db.add(
+        Observation(
+            scan_id=scan.id,
+            pole_id=pole.id,
+            detection=0,
+            sx=0.0,
+            sy=0.0,
+            sz=0.0,
+            range_m=range_m,
+            radius=0.1,
+            height=3.0,
+            score=1.0,
+            descriptor=b"",
+            encoder_version=ENC,
+            image=b"",
+            image_frame="world",
+            local_points=b"",
+            pass_score=score,
+        )
+    )
+    db.flush()
+
+
+def _change(db: Session, pole: Pole, status: str, support: int, kind: str = "changed") -> None:
+    db.add(Change(pole_id=pole.id, kind=kind, status=status, observation_ids=[], support=support))
+    db.flush()
+
+
+def test_calibration_keeps_proposed_poles_and_sets_aside_confirmed_ones(tmp_path: Path) -> None:
+    engine = make_engine(f"sqlite:///{tmp_path / 'c.db'}")
+    Base.metadata.create_all(engine)
+    with Session(engine) as db:
+        db.add(ApiKey(name="k", role="robot", prefix="p", key_hash="h"))
+        db.add(EncoderVersion(id=ENC, meta={}))
+        quiet, proposed, confirmed, rejected, candidate = (_pole(db, float(k)) for k in range(5))
+        candidate.status = "candidate"
+        _change(db, proposed, "pending", support=1)  # one pass: stays in
+        _change(db, confirmed, "pending", support=2)  # two passes: set aside
+        _change(db, rejected, "rejected", support=2)  # decided false: stays in
+        _change(db, quiet, "pending", support=3, kind="new")  # the pole's own mapping: no bearing
+        for pole, score in (
+            (quiet, 0.01),
+            (proposed, 0.4),
+            (confirmed, 0.9),
+            (rejected, 0.3),
+            (candidate, 0.7),
+        ):
+            _pass(db, pole, "s1", score / 2, 12.0)
+            _pass(db, pole, "s1", score, 8.0)  # the pass's last observation carries its score
+        scores, nearest = unchanged_pass_scores(db)
+        assert sorted(scores.tolist()) == [0.01, 0.3, 0.4]
+        assert np.all(nearest == 8.0)
