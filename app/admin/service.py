@@ -50,11 +50,10 @@ def set_aside() -> Select[int]:
     )
 
 
-def unchanged_drifts(db: Session, encoder_version: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def calibration_drifts(db: Session, encoder_version: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(drift, range, pole id) of the observations of mapped poles against their current reference, but
     those of poles ``set_aside`` (a change confirmed and pending). Observations that made the reference (up
     to the pole's ``judged_until``) are left out: they would match it too well."""
-    touched = set_aside()
     rows = db.execute(
         select(Observation.descriptor, Observation.range_m, Observation.pole_id, PoleState.descriptor)
         .join(Pole, Pole.id == Observation.pole_id)
@@ -67,7 +66,7 @@ def unchanged_drifts(db: Session, encoder_version: str) -> tuple[np.ndarray, np.
             Observation.encoder_version == encoder_version,
             PoleState.encoder_version == encoder_version,
             PoleState.descriptor.is_not(None),
-            Pole.id.not_in(touched),
+            Pole.id.not_in(set_aside()),
             Observation.id > Pole.judged_until,
         )
     ).all()
@@ -79,17 +78,16 @@ def unchanged_drifts(db: Session, encoder_version: str) -> tuple[np.ndarray, np.
     return drift, np.array([r[1] for r in rows]), np.array([r[2] for r in rows], np.int64)
 
 
-def unchanged_pass_scores(db: Session) -> tuple[np.ndarray, np.ndarray]:
+def calibration_pass_scores(db: Session) -> tuple[np.ndarray, np.ndarray]:
     """(score, nearest range) of every pass (a robot's session) by a mapped pole, but poles ``set_aside``:
     the score of its last observation (the whole pass) and the nearest it came."""
-    touched = set_aside()
     passes = (
         select(func.max(Observation.id).label("last"), func.min(Observation.range_m).label("nearest"))
         .join(Scan, Scan.id == Observation.scan_id)
         .join(Pole, Pole.id == Observation.pole_id)
         .where(
             Pole.status == "mapped",
-            Pole.id.not_in(touched),
+            Pole.id.not_in(set_aside()),
             Observation.pass_score.is_not(None),
             Observation.id > Pole.judged_until,
         )
@@ -114,13 +112,13 @@ def run_calibration(db: Session, encoder_version: str, actor: str, false_alarm_r
     from app.maps.service import lock_map
 
     lock_map(db)
-    drift, rng, ids = unchanged_drifts(db, encoder_version)
+    drift, rng, ids = calibration_drifts(db, encoder_version)
     cfg = CalibrationConfig(false_alarm_rate=false_alarm_rate)
     try:
         th = calibrate(drift, rng, ids, cfg)
     except CalibrationError as e:
         raise BadInputError(f"cannot calibrate: {e}") from e
-    scores, nearest = unchanged_pass_scores(db)
+    scores, nearest = calibration_pass_scores(db)
     evidence: dict[str, Any] | None = None
     try:
         evidence = calibrate(scores, nearest, None, cfg).to_json()

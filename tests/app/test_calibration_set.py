@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 from sqlalchemy.orm import Session
 
-from app.admin.service import unchanged_pass_scores
+from app.admin.service import calibration_pass_scores
 from app.core.db import Base, make_engine
 from app.core.models import ApiKey, Change, EncoderVersion, Observation, Pole, Scan
 
@@ -89,6 +89,6 @@ def test_calibration_keeps_proposed_poles_and_sets_aside_confirmed_ones(tmp_path
         ):
             _pass(db, pole, "s1", score / 2, 12.0)
             _pass(db, pole, "s1", score, 8.0)  # the pass's last observation carries its score
-        scores, nearest = unchanged_pass_scores(db)
+        scores, nearest = calibration_pass_scores(db)
         assert sorted(scores.tolist()) == [0.01, 0.3, 0.4]
         assert np.all(nearest == 8.0)
