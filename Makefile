@@ -26,11 +26,13 @@ format: $(STAMP)
 	$(VENV)/bin/ruff format poleimage app tests
 	$(VENV)/bin/ruff check --fix poleimage app tests
 
-# Reproduces the bundled models: the segmenter (poleimage/models/segmenter.pt) and the encoder
-# (poleimage/models/default.pt). A training city of its own seed (never the evaluation city) and two small
-# towns seen by the other beam layouts train the segmenter on their SemanticKITTI labels (a third town of
-# its own seed picks its best epoch); then the poles of the city, tracked without labels and drawn from the
-# returns the new segmenter calls static, train the encoder for 30 epochs, contrastive.
+# Reproduces the bundled models: the segmenter (poleimage/models/segmenter.pt), the encoder
+# (poleimage/models/default.pt) and the change scorer (poleimage/models/change_scorer.json). A training city
+# of its own seed (never the evaluation city) and two small towns seen by the other beam layouts train the
+# segmenter on their SemanticKITTI labels (a third town of its own seed picks its best epoch); then the poles
+# of the city, tracked without labels and drawn from the returns the new segmenter calls static, train the
+# encoder for 30 epochs, contrastive. Last, a city the segmenter never saw (seed 21, five sessions, 100
+# changes), its passes replayed as the service makes them, fits the change scorer.
 TRAIN_DIR := var/train-default
 # half the side streets narrow, so that the segmenter sees facades 3-6 m away as it does on real streets
 # (at the default fifth, the training city of seed 11 has none, and real walls that near were taken for vans)
@@ -48,6 +50,9 @@ train-default: $(STAMP)
 	$(VENV)/bin/poleimage train --data $(TRAIN_DIR)/city --out $(TRAIN_DIR)/run --obs $(TRAIN_DIR)/observations.npz \
 		$(TRAIN_ARGS) --json $(TRAIN_DIR)/metrics.json
 	cp $(TRAIN_DIR)/run/best.pt poleimage/models/default.pt
+	$(VENV)/bin/poleimage sim --out $(TRAIN_DIR)/changes --seed 21 --sessions 5 --changes 25 --overwrite
+	$(VENV)/bin/poleimage train change-scorer --data $(TRAIN_DIR)/changes --out poleimage/models/change_scorer.json \
+		--json $(TRAIN_DIR)/change_scorer.json
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

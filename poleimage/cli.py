@@ -10,7 +10,7 @@ from contextlib import contextmanager
 from datetime import UTC, datetime
 from enum import StrEnum
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Literal, NoReturn, cast
+from typing import TYPE_CHECKING, Annotated, Any, Literal, NoReturn, cast
 
 import typer
 from rich.console import Console
@@ -619,6 +619,112 @@ def train_segmenter_cmd(
     _write_json(json_path, {k: best[k] for k in ("training", "data", "history", "epoch", "metrics")})
 
 
+def _scorer_table(title: str, measures: dict[str, Any]) -> Table:
+    table = Table(title=title)
+    for col in (
+        "scorer",
+        "changed",
+        "unchanged",
+        "ROC AUC",
+        "recall @1 %",
+        "recall @5 %",
+        "default thr.",
+        "recall / false alarms at it",
+    ):
+        table.add_column(col, justify="left" if col == "scorer" else "right")
+    for name, m in measures.items():
+        table.add_row(
+            name,
+            str(m.changed),
+            str(m.unchanged),
+            f"{m.auc:.3f}",
+            f"{m.recall_at[0.01]:.2f}",
+            f"{m.recall_at[0.05]:.2f}",
+            f"{m.default_threshold:.3f}",
+            f"{m.recall_at_default:.2f} / {m.false_alarms_at_default:.3f}",
+        )
+    return table
+
+
+def _replayed(data: Path, label: str) -> list[Any]:
+    from poleimage.descriptor.encoder import Encoder
+    from poleimage.pipeline import ScanPipeline
+    from poleimage.sim import load_dataset
+    from poleimage.training.change_scorer import replay
+
+    ds = load_dataset(data)
+    if not ds.simulated:
+        _fail(f"{data}: the change scorer needs the simulator's changes; this is not a simulated data set")
+    pipeline = ScanPipeline(Encoder.load(None))
+    with _progress(label) as update:
+        return replay(ds, pipeline, progress=lambda stage, done, total: update(done, total))
+
+
+@train_app.command("change-scorer")
+def train_change_scorer_cmd(
+    data: Annotated[Path, typer.Option("--data", help="a simulated city of 2 or more sessions")],
+    out_path: Annotated[
+        Path, typer.Option("--out", help="the scorer, JSON (poleimage/models/change_scorer.json)")
+    ],
+    l2: Annotated[float, typer.Option(min=0.0, help="L2 penalty on the standardised weights")] = 1e-3,
+    json_path: Annotated[Path | None, typer.Option("--json", help="write the training figures")] = None,
+) -> None:
+    """Fit the change scorer (a logistic regression over each region of change evidence) on a simulated
+    city's passes, replayed as the service makes them; its default threshold: the score 1 % of the city's
+    unchanged passes exceed."""
+    from poleimage.change.scorer import VolumeScorer
+    from poleimage.training.change_scorer import fit_scorer, measure, region_table
+
+    _writable_file(out_path, "--out")
+    _writable_file(json_path, "--json")
+    with _errors():
+        passes = _replayed(data, "replaying the city")
+        x, y = region_table(passes)
+        scorer = fit_scorer(passes, l2, trained_on=f"{data.name}: {len(x)} regions, {int(y.sum())} real")
+        scorer.save(out_path)
+        res = measure(passes, {"learned": scorer, "volume": VolumeScorer()})
+    out.print(
+        f"{len(passes)} passes, {len(x)} regions ({int(y.sum())} real changes); wrote {out_path} "
+        f"({scorer.version})",
+        soft_wrap=True,
+    )
+    out.print(_scorer_table("on the training city", res))
+    out.print("weights (per SD): " + ", ".join(f"{n} {w:+.2f}" for n, w in scorer.explain()[:6]))
+    _write_json(json_path, {"scorer": scorer.to_json(), "measures": {k: v.to_json() for k, v in res.items()}})
+
+
+@eval_app.command("change-scorer")
+def eval_change_scorer(
+    data: Annotated[Path, typer.Option("--data", help="a simulated city the scorer was not trained on")],
+    scorer_path: Annotated[
+        Path | None, typer.Option("--scorer", help="a scorer JSON (default: the shipped one)")
+    ] = None,
+    json_path: Annotated[Path | None, typer.Option("--json", help="write the figures")] = None,
+    roc: Annotated[Path | None, typer.Option(help="draw the ROC curves into this PNG")] = None,
+) -> None:
+    """The change scorer against the volume of the largest region: changed and unchanged passes of a
+    simulated city, replayed as the service makes them (ROC AUC, recall at 1 % and 5 % false alarms, and
+    at the scorer's default threshold)."""
+    from poleimage.change.scorer import RegionScorer, VolumeScorer
+    from poleimage.evaluation.evidence import roc_png
+    from poleimage.training.change_scorer import measure
+
+    _writable_file(json_path, "--json")
+    _writable_file(roc, "--roc")
+    with _errors():
+        scorer = RegionScorer.load(scorer_path) if scorer_path else RegionScorer.default()
+        passes = _replayed(data, "replaying the city")
+        res = measure(passes, {scorer.version: scorer, "volume": VolumeScorer()})
+        if roc is not None:
+            m = next(iter(res.values()))
+            title = f"{data.name}: {m.changed} changed, {m.unchanged} unchanged passes"
+            roc_png({name: v.scores for name, v in res.items()}, roc, title)
+            console.print(f"wrote {roc}")
+    out.print(f"{scorer.version} against the largest region's volume, {len(passes)} passes", soft_wrap=True)
+    out.print(_scorer_table(data.name, res))
+    _write_json(json_path, {k: v.to_json() for k, v in res.items()})
+
+
 @eval_app.command("segmentation")
 def eval_segmentation(
     data: Annotated[
@@ -846,7 +952,7 @@ def changes_cmd(
         typer.Option(
             help="change-evidence thresholds as JSON: a Thresholds object, or the service's calibration "
             "(GET /v1/calibrations/latest) whose 'thresholds.evidence' it takes; default: the shipped "
-            "TrackerConfig threshold"
+            "scorer's default threshold"
         ),
     ] = None,
     json_path: Annotated[Path | None, typer.Option("--json", help="write the changes as JSON")] = None,
@@ -855,6 +961,7 @@ def changes_cmd(
     building from a map drive and its change policy (visibility-aware evidence per pass) on arrays."""
     from poleimage.change.drift import Thresholds
     from poleimage.change.drives import compare_drives
+    from poleimage.change.scorer import RegionScorer
     from poleimage.descriptor.encoder import Encoder
     from poleimage.pipeline import ScanPipeline
     from poleimage.sim import load_dataset
@@ -869,6 +976,12 @@ def changes_cmd(
                 thresholds = Thresholds.from_json(doc)
             except (ValueError, KeyError, TypeError, AttributeError) as e:
                 _fail(f"--calibration {calibration}: not a calibration with evidence thresholds ({e})")
+            scorer = RegionScorer.default().version
+            if doc.get("scorer", "volume") != scorer:
+                _fail(
+                    f"--calibration {calibration}: thresholds set on {doc.get('scorer', 'volume')} scores; "
+                    f"this version scores with {scorer}: calibrate again"
+                )
         ref, obs = (load_dataset(p) for p in (reference, observed))
         if len(ref.sessions) != 1 or len(obs.sessions) != 1:
             _fail("REF_DIR and OBS_DIR must each be one drive (velodyne/ and poses.txt)")
@@ -883,7 +996,7 @@ def changes_cmd(
             )
     out.print(f"{res.poles_mapped} poles mapped, {res.poles_compared} seen again, {len(res.changes)} changes")
     table = Table()
-    for col in ("kind", "pole x", "pole y", "m^3", "score/threshold", "where"):
+    for col in ("kind", "pole x", "pole y", "m^3", "score / threshold", "where"):
         table.add_column(col)
     for c in res.changes:
         j = c.to_json()

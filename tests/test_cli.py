@@ -5,6 +5,8 @@ import pytest
 from PIL import Image
 from typer.testing import CliRunner
 
+from poleimage.change.drift import Thresholds
+from poleimage.change.scorer import RegionScorer
 from poleimage.cli import app
 
 runner = CliRunner()
@@ -192,16 +194,28 @@ def test_changes_compares_two_drives_of_the_small_town(small_dataset, tmp_path: 
     res = runner.invoke(app, ["changes", str(s0), str(s1), "--json", str(out)])
     assert res.exit_code == 0, res.output
     doc = json.loads(out.read_text())
-    # measured on this town: 41 poles mapped, 18 seen again by session 1, 3 proposals. None of them lies at
-    # a change of session 1 since the simulator's foliage became as dense as real foliage (2 before), with
-    # the previous segmenter and encoder as well: what the change evidence finds on the small town is
-    # test_end_to_end.py's to measure (6 of 10 changes over both revisits), this is the command's test
+    # measured on this town: 41 poles mapped, 18 seen again by session 1. No proposal at the shipped
+    # scorer's own threshold (region-logreg-02df456138); the volume's 0.1 m^3 made 3, none of them at a change
+    # of session 1: what the change evidence finds on the small town is test_end_to_end.py's to measure, this
+    # is the command's test
     assert doc["poles_mapped"] >= 40 and doc["poles_compared"] >= 15
-    assert 1 <= len(doc["changes"]) <= 8
-    for c in doc["changes"]:
-        assert c["kind"] in ("added", "removed") and c["score"] > c["threshold"] == 0.1
-        assert c["region"]["z_max"] > c["region"]["z_min"] and c["region"]["volume_m3"] == c["score"]
+    assert doc["changes"] == []
     bad = tmp_path / "cal.json"
     bad.write_text("{}")
     res = runner.invoke(app, ["changes", str(s0), str(s1), "--calibration", str(bad)])
     assert res.exit_code == 2 and "--calibration" in res.output
+    # thresholds set on another scorer's scores (the volume's, m^3) are refused, not misread
+    shipped = RegionScorer.default()
+    low = Thresholds(0.05, 0.01, 100, (0.0, 5.0, 10.0, 20.0), (None, None, None))
+    bad.write_text(json.dumps({"thresholds": {"evidence": low.to_json()}}))
+    res = runner.invoke(app, ["changes", str(s0), str(s1), "--calibration", str(bad)])
+    assert res.exit_code == 2 and "set on volume scores" in res.output
+    # the shipped scorer's, as the service's calibration writes them: a low threshold proposes
+    bad.write_text(json.dumps({"thresholds": {"evidence": {**low.to_json(), "scorer": shipped.version}}}))
+    res = runner.invoke(app, ["changes", str(s0), str(s1), "--calibration", str(bad), "--json", str(out)])
+    assert res.exit_code == 0, res.output
+    changes = json.loads(out.read_text())["changes"]
+    assert 1 <= len(changes) <= 18
+    for c in changes:
+        assert c["kind"] in ("added", "removed") and 1.0 > c["score"] > c["threshold"] == 0.05
+        assert c["region"]["z_max"] > c["region"]["z_min"] and c["region"]["volume_m3"] > 0.0

@@ -14,6 +14,7 @@ from app.core.errors import BadInputError
 from app.core.models import AuditEntry, Calibration, Change, Observation, Pole, PoleState, Scan
 from app.maps.service import is_current
 from poleimage.change import CalibrationConfig, CalibrationError, Thresholds, calibrate
+from poleimage.change.scorer import RegionScorer
 from poleimage.change.tracker import TrackerConfig
 from poleimage.descriptor.encoder import Encoder
 
@@ -78,9 +79,10 @@ def calibration_drifts(db: Session, encoder_version: str) -> tuple[np.ndarray, n
     return drift, np.array([r[1] for r in rows]), np.array([r[2] for r in rows], np.int64)
 
 
-def calibration_pass_scores(db: Session) -> tuple[np.ndarray, np.ndarray]:
+def calibration_pass_scores(db: Session, scorer: str) -> tuple[np.ndarray, np.ndarray]:
     """(score, nearest range) of every pass (a robot's session) by a mapped pole, but poles ``set_aside``:
-    the score of its last observation (the whole pass) and the nearest it came."""
+    the score of its last observation (the whole pass) and the nearest it came; passes whose last score
+    another scorer than ``scorer`` (a version) gave are left out."""
     passes = (
         select(func.max(Observation.id).label("last"), func.min(Observation.range_m).label("nearest"))
         .join(Scan, Scan.id == Observation.scan_id)
@@ -95,16 +97,26 @@ def calibration_pass_scores(db: Session) -> tuple[np.ndarray, np.ndarray]:
         .subquery()
     )
     rows = db.execute(
-        select(Observation.pass_score, passes.c.nearest).join(passes, Observation.id == passes.c.last)
+        select(Observation.pass_score, passes.c.nearest)
+        .join(passes, Observation.id == passes.c.last)
+        .where(Observation.pass_scorer == scorer)
     ).all()
     return np.array([r[0] for r in rows], np.float64), np.array([r[1] for r in rows], np.float64)
 
 
 def latest_evidence_thresholds(db: Session, encoder_version: str) -> Thresholds | None:
-    """The change-evidence thresholds of the latest calibration, None where it had too few passes."""
+    """The change-evidence thresholds of the latest calibration, None where it had too few passes or
+    calibrated another scorer's scores (the scorer's default threshold then holds until a calibration)."""
     cal = latest_calibration(db, encoder_version)
     ev = None if cal is None else cal.thresholds.get("evidence")
-    return None if ev is None else Thresholds.from_json(ev)
+    if ev is None:
+        return None
+    if ev.get("scorer", "volume") != RegionScorer.default().version:
+        logger.info(
+            "the latest calibration set thresholds on %s scores: not used", ev.get("scorer", "volume")
+        )
+        return None
+    return Thresholds.from_json(ev)
 
 
 def run_calibration(db: Session, encoder_version: str, actor: str, false_alarm_rate: float) -> Calibration:
@@ -118,11 +130,12 @@ def run_calibration(db: Session, encoder_version: str, actor: str, false_alarm_r
         th = calibrate(drift, rng, ids, cfg)
     except CalibrationError as e:
         raise BadInputError(f"cannot calibrate: {e}") from e
-    scores, nearest = calibration_pass_scores(db)
+    scorer = RegionScorer.default().version
+    scores, nearest = calibration_pass_scores(db, scorer)
     evidence: dict[str, Any] | None = None
     try:
-        evidence = calibrate(scores, nearest, None, cfg).to_json()
-        note = f"change-evidence thresholds from {len(scores)} passes of unchanged poles"
+        evidence = {**calibrate(scores, nearest, None, cfg).to_json(), "scorer": scorer}
+        note = f"change-evidence thresholds from {len(scores)} passes scored by {scorer}"
     except CalibrationError as e:
         note = f"change-evidence thresholds not calibrated ({e}): the default holds"
     cal = Calibration(

@@ -50,6 +50,9 @@ class EvidenceRegion(BaseModel):
     bearing_deg: float = Field(description="of the region's centre from the pole, counter-clockwise from +x")
     distance_m: float = Field(description="of the region's centre from the pole's axis")
     centre: list[float] = Field(description="x, y, z, map frame")
+    score: float | None = Field(
+        None, description="the scorer's: the probability that the region is a real change (None: before it)"
+    )
 
 
 class PassEvidence(BaseModel):
@@ -61,7 +64,8 @@ class PassEvidence(BaseModel):
     compared: float = Field(description="share of the pole's 3 m cylinder both the pass and reference saw")
     unknown: float = Field(description="share that either did not see (occluded or out of view)")
     foliage_changed_m3: float = Field(description="foliage grown or trimmed: listed, never proposed")
-    regions: list[EvidenceRegion] = Field(description="added and removed regions, largest first")
+    regions: list[EvidenceRegion] = Field(description="added and removed regions, the best scored first")
+    scorer: str = Field("volume", description="the scorer that scored them (its version)")
 
 
 class ChangePublic(BaseModel):

@@ -104,6 +104,7 @@ def judge_pass_of(
     nearest = min(o.range_m for o in obs)
     judged = judge_pass(grid, Votes.from_bytes(state.votes), current, nearest, thresholds, cfg)
     latest.pass_score, latest.pass_threshold = judged.score, judged.threshold
+    latest.pass_scorer = judged.evidence.scorer
     latest.pass_exceeds = judged.exceeds
     key = f"{robot}/{session}"
     pending = pending_change(db, pole.id)
@@ -135,6 +136,7 @@ def judge_pass_of(
             "unknown": judged.evidence.unknown,
             "foliage_changed_m3": judged.evidence.foliage_changed_m3,
             "regions": [region_json(r) for r in judged.evidence.regions],
+            "scorer": judged.evidence.scorer,
             "region_cells": list(region.flat_cells),
             "grid_origin": list(grid.origin),
         },
@@ -147,7 +149,8 @@ def judge_pass_of(
 
 
 def region_json(r: ChangeRegion) -> dict[str, Any]:
-    """A region as a proposal keeps it (its cells are kept once, beside the proposed region's)."""
+    """A region as a proposal keeps it (its cells are kept once, beside the proposed region's; its
+    features stay, so that operators' decisions can train the scorer again)."""
     return {k: v for k, v in asdict(r).items() if k != "flat_cells"}
 
 

@@ -181,6 +181,7 @@ class Observation(Base):
     votes: Mapped[bytes | None] = mapped_column(LargeBinary)
     pass_score: Mapped[float | None] = mapped_column(Float)
     pass_threshold: Mapped[float | None] = mapped_column(Float)
+    pass_scorer: Mapped[str | None] = mapped_column(String(64))  # the scorer's version (scorer.Scorer)
     pass_exceeds: Mapped[bool | None] = mapped_column(Boolean)
     created_at: Mapped[datetime] = _now()
 

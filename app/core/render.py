@@ -11,6 +11,7 @@ from PIL import Image
 
 from app.core.blobs import unpack_labels, unpack_points
 from poleimage.change.evidence import CylinderGrid, Votes, cell_states, compare
+from poleimage.change.scorer import VolumeScorer
 from poleimage.segmentation.classes import FOLIAGE, PERSON, VEHICLE
 
 SCALE = 2
@@ -109,7 +110,7 @@ def evidence_png(
     from matplotlib.patches import Circle, Patch
 
     ref, cur = cell_states(reference, grid), cell_states(current, grid)
-    ev = compare(grid, reference, current)
+    ev = compare(grid, reference, current, np.inf, VolumeScorer())  # the regions only
     # per cell, in the order in which they show along a line of sight (the highest wins): 0 outside the
     # cylinder, 1 not seen by both, 2 seen empty by both, 3 the reference's, 4 the pass's, 5 both's,
     # 6 removed, 7 added

@@ -41,6 +41,14 @@ class Settings(BaseSettings):
         None, description="signs console sessions (several workers need the same); default: one per process"
     )
     false_alarm_rate: float = Field(0.01, gt=0.0, lt=0.5, description="default target of a calibration")
+    change_threshold: float | None = Field(
+        None,
+        ge=0.0,
+        le=1.0,
+        description="the change score a pass must exceed until a calibration sets thresholds; default: the "
+        "change scorer's own (the score 1 % of its training city's unchanged passes exceeded); lower it to "
+        "see more, and more false, proposals on a map too small to calibrate",
+    )
 
     @field_validator("database_url", mode="before")
     @classmethod

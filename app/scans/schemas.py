@@ -114,10 +114,11 @@ class DetectionPublic(BaseModel):
     foliage_share: float | None = Field(None, description="share of the returns around the pole on foliage")
     change_score: float | None = Field(
         None,
-        description="the change evidence of this robot's pass by the pole so far: the largest region added "
-        "or removed where the pass and the pole's reference both saw, m^3 (None: no reference, no pose)",
+        description="the change evidence of this robot's pass by the pole so far: the score of its best "
+        "region added or removed where the pass and the pole's reference both saw (the change scorer's "
+        "probability that it is a real change; None: no reference, no pose)",
     )
-    change_threshold: float | None = Field(None, description="the threshold of the pass's range band, m^3")
+    change_threshold: float | None = Field(None, description="the threshold of the pass's range band")
 
 
 class PosePublic(BaseModel):

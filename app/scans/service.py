@@ -273,7 +273,7 @@ def _store(
     db.add(scan)
     db.flush()  # the Idempotency-Key's unique constraint speaks here
     thresholds = latest_thresholds(db, enc)
-    tracker = TrackerConfig()
+    tracker = TrackerConfig(threshold=s.change_threshold)
     now = datetime.now(UTC)
     touched: dict[int, Pole] = {}
     voted: dict[int, Observation] = {}  # pole id -> its observation with votes in this scan

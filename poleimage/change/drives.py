@@ -20,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from poleimage.change.drift import Thresholds
-from poleimage.change.evidence import ChangeRegion, Votes
+from poleimage.change.evidence import ChangeRegion, CylinderGrid, Votes
 from poleimage.change.tracker import PassJudgement, TrackerConfig, judge_pass, pole_grid
 from poleimage.errors import PoleImageError
 from poleimage.matching import Identification, MapPoles, identify_with_prior
@@ -145,6 +145,66 @@ def compare_drives(
     )
 
 
+@dataclass(frozen=True)
+class MappedPole:
+    """A pole the reference drive mapped: its base (x, y, z) world frame, its evidence grid, and its
+    reference (the summed votes of its sightings)."""
+
+    x: float
+    y: float
+    z: float
+    grid: CylinderGrid
+    reference: Votes
+
+
+def map_drive(
+    scans: Iterable[tuple[npt.NDArray[np.float32], npt.NDArray[np.float64]]],
+    pipeline: ScanPipeline,
+    config: TrackerConfig | None = None,
+    min_sightings: int = 5,
+    sensor: str | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> list[MappedPole]:
+    """The poles a drive of posed scans (points (N, 4) sensor frame, pose (4, 4) sensor to world) maps, as
+    the service maps them from a map drive."""
+    cfg = config or TrackerConfig()
+    dim = pipeline.encoder.config.dim
+    found: list[_Pole] = []
+    for i, (points, pose) in enumerate(scans):
+        result = pipeline.process(points, sensor)
+        ident = _identified(result, found, pose, dim) if found else None
+        for k, det in enumerate(result.poles):
+            world = pose[:3, :3] @ np.array([det.x, det.y, det.z]) + pose[:3, 3]
+            j = int(ident.match[k]) if ident is not None else -1
+            if j < 0:
+                found.append(_Pole(float(world[0]), float(world[1]), float(world[2])))
+                j = len(found) - 1
+            p = found[j]
+            p.add(world, result.votes(k, pole_grid(p.x, p.y, p.z, cfg), pose))
+        if progress:
+            progress(i + 1)
+    out = []
+    for p in found:
+        if p.sightings >= min_sightings and p.votes is not None:
+            grid = pole_grid(p.x, p.y, p.z, cfg)
+            out.append(MappedPole(p.x, p.y, p.z, grid, Votes.total([p.votes], grid)))
+    return out
+
+
+def observe(
+    result: ScanPoles, mapped: list[MappedPole], pose: npt.NDArray[np.float64], dim: int
+) -> Iterator[tuple[int, Votes, float]]:
+    """The mapped poles one processed scan identified by its pose: (index into ``mapped``, the scan's votes
+    in its grid, its range from the sensor)."""
+    if not mapped or not result.poles:
+        return
+    ident = _identified(result, [_Pole(m.x, m.y, m.z) for m in mapped], pose, dim)
+    for k, det in enumerate(result.poles):
+        j = int(ident.match[k])
+        if j >= 0:
+            yield j, result.votes(k, mapped[j].grid, pose), float(det.range_m)
+
+
 def compare_scans(
     reference: Iterable[tuple[npt.NDArray[np.float32], npt.NDArray[np.float64]]],
     observed: Iterable[tuple[npt.NDArray[np.float32], npt.NDArray[np.float64]]],
@@ -160,43 +220,24 @@ def compare_scans(
     ``counts``: how many of each there are, for the progress."""
     cfg = config or TrackerConfig()
     dim = pipeline.encoder.config.dim
-    found: list[_Pole] = []
-    for i, (points, pose) in enumerate(reference):
-        result = pipeline.process(points, sensor)
-        ident = _identified(result, found, pose, dim) if found else None
-        for k, det in enumerate(result.poles):
-            world = pose[:3, :3] @ np.array([det.x, det.y, det.z]) + pose[:3, 3]
-            j = int(ident.match[k]) if ident is not None else -1
-            if j < 0:
-                found.append(_Pole(float(world[0]), float(world[1]), float(world[2])))
-                j = len(found) - 1
-            p = found[j]
-            p.add(world, result.votes(k, pole_grid(p.x, p.y, p.z, cfg), pose))
-        if progress:
-            progress("reference", i + 1, counts[0])
-    mapped = [p for p in found if p.sightings >= min_sightings and p.votes is not None]
-    grids = [pole_grid(p.x, p.y, p.z, cfg) for p in mapped]
-    refs = [Votes.total([p.votes] if p.votes else [], g) for p, g in zip(mapped, grids, strict=True)]
-    passes = [Votes.total([], g) for g in grids]
+    tick = (lambda i: progress("reference", i, counts[0])) if progress else None
+    mapped = map_drive(reference, pipeline, cfg, min_sightings, sensor, tick)
+    passes = [Votes.total([], m.grid) for m in mapped]
     nearest = [np.inf] * len(mapped)
     proposed: dict[int, DriveChange] = {}
     last: dict[int, float] = {}
     for i, (points, pose) in enumerate(observed):
         result = pipeline.process(points, sensor)
-        if mapped and result.poles:
-            ident = _identified(result, mapped, pose, dim)
-            for k, det in enumerate(result.poles):
-                j = int(ident.match[k])
-                if j < 0:
-                    continue
-                passes[j] += result.votes(k, grids[j], pose)
-                nearest[j] = min(nearest[j], det.range_m)
-                if j in proposed:
-                    continue
-                judged = judge_pass(grids[j], refs[j], passes[j], nearest[j], thresholds, cfg)
-                last[j] = judged.score
-                if judged.exceeds:
-                    proposed[j] = DriveChange((mapped[j].x, mapped[j].y, mapped[j].z), judged)
+        for j, votes, range_m in observe(result, mapped, pose, dim):
+            passes[j] += votes
+            nearest[j] = min(nearest[j], range_m)
+            if j in proposed:
+                continue
+            m = mapped[j]
+            judged = judge_pass(m.grid, m.reference, passes[j], nearest[j], thresholds, cfg)
+            last[j] = judged.score
+            if judged.exceeds:
+                proposed[j] = DriveChange((m.x, m.y, m.z), judged)
         if progress:
             progress("observed", i + 1, counts[1])
     changes = [proposed[j] for j in sorted(proposed)]

@@ -19,11 +19,12 @@ Connected added or removed cells make a region with its volume, height range and
     grid = CylinderGrid.around(pole_xyz)                       # (nx, ny, nz) cells, world frame
     ref = Votes.empty(grid.shape)
     ref += grid.votes(ScanView.of_scan(points, labels, pose))  # one scan's votes
-    evidence = compare(grid, ref, current)                     # regions, score, what was unknown
+    evidence = compare(grid, ref, current, nearest_m=8.0)      # regions, scores, what was unknown
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import struct
 import zlib
@@ -37,6 +38,7 @@ import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from scipy import ndimage
 
+from poleimage.change.scorer import RegionScorer, Scorer, region_features
 from poleimage.errors import PoleImageError
 from poleimage.segmentation.classes import FOLIAGE, STATIC, is_movable
 from poleimage.segmentation.range_image import ProjectionConfig, pixel_of, project
@@ -476,26 +478,30 @@ class ChangeRegion:
     distance_m: float
     centre: tuple[float, float, float]
     flat_cells: tuple[int, ...] = field(default=(), repr=False, compare=False)
+    score: float = 0.0
+    features: tuple[float, ...] = field(default=(), repr=False, compare=False)
 
     def describe(self) -> str:
         return (
-            f"{self.kind} {self.volume_m3:.2f} m3 at bearing {self.bearing_deg:.0f} deg, "
+            f"{self.kind} {self.volume_m3:.2f} m3 (score {self.score:.2f}) at bearing "
+            f"{self.bearing_deg:.0f} deg, "
             f"{self.distance_m:.1f} m from the pole, {self.z_from_m:.1f}-{self.z_to_m:.1f} m above its base"
         )
 
 
 @dataclass(frozen=True)
 class Evidence:
-    """A pass against the reference. regions: added and removed, largest first; score: the volume of the
-    largest (m^3), the drift that is calibrated; compared: the share of the cylinder's cells both saw;
-    unknown: the share that either did not see; foliage_changed_m3: cells foliage in one and free in the
-    other (listed, never proposed)."""
+    """A pass against the reference. regions: added and removed, the best scored first; score: the best
+    region's, the drift that is calibrated; scorer: the version of the scorer that gave it; compared: the
+    share of the cylinder's cells both saw; unknown: the share that either did not see; foliage_changed_m3:
+    cells foliage in one and free in the other (listed, never proposed)."""
 
     regions: tuple[ChangeRegion, ...]
     score: float
     compared: float
     unknown: float
     foliage_changed_m3: float
+    scorer: str = "volume"
 
     @property
     def text(self) -> str:
@@ -511,8 +517,11 @@ def _dilate(mask: BoolGrid, cells: int) -> BoolGrid:
     return out
 
 
-def _regions(kind: RegionKind, mask: BoolGrid, grid: CylinderGrid) -> list[ChangeRegion]:
-    """The connected regions of ``mask``, of at least ``min_region_cells``."""
+def _regions(
+    kind: RegionKind, mask: BoolGrid, grid: CylinderGrid, holding: Votes, free_side: Votes, nearest_m: float
+) -> list[ChangeRegion]:
+    """The connected regions of ``mask``, of at least ``min_region_cells``, with their features (the votes
+    of the side that holds them and of the side that saw them free)."""
     cfg = grid.config
     lab, n = ndimage.label(mask, structure=np.ones((3, 3, 3), bool))
     out = []
@@ -524,38 +533,55 @@ def _regions(kind: RegionKind, mask: BoolGrid, grid: CylinderGrid) -> list[Chang
         c = xyz.mean(axis=0)
         dx, dy = c[0] - grid.base[0], c[1] - grid.base[1]
         half = cfg.voxel_m / 2
+        z_from = float(xyz[:, 2].min() - half - grid.base[2])
+        z_to = float(xyz[:, 2].max() + half - grid.base[2])
+        distance = float(np.hypot(dx, dy))
+        feats = region_features(
+            cells, kind == "added", cfg.voxel_m, z_from, z_to, distance, holding, free_side, nearest_m
+        )
         out.append(
             ChangeRegion(
                 kind=kind,
                 cells=len(cells),
                 volume_m3=float(len(cells) * cfg.voxel_m**3),
-                z_from_m=float(xyz[:, 2].min() - half - grid.base[2]),
-                z_to_m=float(xyz[:, 2].max() + half - grid.base[2]),
+                z_from_m=z_from,
+                z_to_m=z_to,
                 bearing_deg=float(np.degrees(np.arctan2(dy, dx)) % 360.0),
-                distance_m=float(np.hypot(dx, dy)),
+                distance_m=distance,
                 centre=(float(c[0]), float(c[1]), float(c[2])),
                 flat_cells=tuple(int(f) for f in np.ravel_multi_index(tuple(cells.T), grid.shape).ravel()),
+                features=tuple(feats.tolist()),
             )
         )
     return out
 
 
-def compare(grid: CylinderGrid, reference: Votes, current: Votes) -> Evidence:
-    """Added and removed regions of ``current`` (one pass) against ``reference``, where both saw."""
+def compare(
+    grid: CylinderGrid, reference: Votes, current: Votes, nearest_m: float, scorer: Scorer | None = None
+) -> Evidence:
+    """Added and removed regions of ``current`` (one pass, whose nearest view of the pole was ``nearest_m``
+    metres away) against ``reference``, where both saw, each scored by ``scorer`` (the shipped
+    ``RegionScorer`` where None)."""
     cfg = grid.config
+    scorer = scorer or RegionScorer.default()
     ref, cur = cell_states(reference, grid), cell_states(current, grid)
     leaves = _dilate(ref.foliage | cur.foliage, cfg.foliage_clearance_cells)
     added = cur.occupied & ref.free & ~_dilate(ref.occupied, cfg.clearance_cells) & ~leaves
     removed = ref.occupied & cur.free & ~_dilate(cur.occupied, cfg.clearance_cells) & ~leaves
-    found = _regions("added", added, grid) + _regions("removed", removed, grid)
-    regions = sorted(found, key=lambda r: -r.volume_m3)
+    found = _regions("added", added, grid, current, reference, nearest_m)
+    found += _regions("removed", removed, grid, reference, current, nearest_m)
+    if found:
+        scores = scorer.score(np.array([r.features for r in found]), np.array([r.volume_m3 for r in found]))
+        found = [dataclasses.replace(r, score=float(v)) for r, v in zip(found, scores, strict=True)]
+    regions = sorted(found, key=lambda r: (-r.score, -r.volume_m3))
     inside = int(grid.inside.sum())
     both = int((ref.seen & cur.seen).sum())
     foliage_changed = int(((ref.foliage & cur.free) | (cur.foliage & ref.free)).sum())
     return Evidence(
         regions=tuple(regions),
-        score=regions[0].volume_m3 if regions else 0.0,
+        score=regions[0].score if regions else 0.0,
         compared=both / inside,
         unknown=1.0 - both / inside,
         foliage_changed_m3=foliage_changed * cfg.voxel_m**3,
+        scorer=scorer.version,
     )

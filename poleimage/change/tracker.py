@@ -2,18 +2,18 @@
 The service and ``poleimage changes`` both decide by it.
 
 A *pass* is one robot's observations of one pole in one session. Its votes, summed, are compared with the
-pole's reference where both saw (``evidence.compare``); the volume of the largest added or removed region is
-the pass's score, judged against a threshold per range band (the band of the pass's nearest view of the
-pole), calibrated on the passes of unchanged poles for a target false-alarm rate and held on the sessions
-after (``drift.calibrate`` sets both kinds of thresholds). A pass of at least ``min_pass_scans`` scans
-beyond its threshold proposes a change. Every later pass of another session then votes on the proposal's
-region, cell by cell, as a persistence filter does on a feature: it *supports* it (sees it as the proposal
-says: occupied where it was added, free where it was removed), *contradicts* it (sees it as the reference
-has it), or leaves it *unseen* (occluded, out of view, too few cells seen). A proposal is confirmed by
-``confirm_passes`` supporting passes, the proposing one included, and withdrawn once as many passes
-contradict it as support it (a parked car or a person the segmenter took for a static object is gone on
-the next pass; measured on the small town, every such proposal of its first revisit was contradicted by
-the second).
+pole's reference where both saw (``evidence.compare``); its best region's score (``scorer``: the probability
+that the region is a real change) is the pass's score, judged against a threshold per range band (the band of
+the pass's nearest view of the pole), calibrated on the passes of unchanged poles for a target false-alarm
+rate and held on the sessions after (``drift.calibrate`` sets both kinds of thresholds). A pass of at least
+``min_pass_scans`` scans beyond its threshold proposes a change. Every later pass of another session then
+votes on the proposal's region, cell by cell, as a persistence filter does on a feature: it *supports* it
+(sees it as the proposal says: occupied where it was added, free where it was removed), *contradicts* it (sees
+it as the reference has it), or leaves it *unseen* (occluded, out of view, too few cells seen). A proposal is
+confirmed by ``confirm_passes`` supporting passes, the proposing one included, and withdrawn once as many
+passes contradict it as support it (a parked car or a person the segmenter took for a static object is gone on
+the next pass; measured on the small town, every such proposal of its first revisit was contradicted by the
+second).
 
     judged = judge_pass(grid, reference, pass_votes, nearest_m, thresholds)
     if judged.exceeds: region = judged.evidence.regions[0]           # propose it
@@ -40,6 +40,7 @@ from poleimage.change.evidence import (
     cell_states,
     compare,
 )
+from poleimage.change.scorer import RegionScorer, Scorer
 
 Verdict = Literal["supports", "contradicts", "unseen"]
 Standing = Literal["proposed", "confirmed", "withdrawn"]
@@ -51,11 +52,11 @@ class TrackerConfig(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     evidence: EvidenceConfig = EvidenceConfig()
-    threshold_m3: float = Field(
-        0.1,
+    threshold: float | None = Field(
+        None,
         ge=0.0,
-        description="the score a pass must exceed where no calibration gives one, m^3; the size of the "
-        "smallest furniture change the targets count (0.1 m^3)",
+        description="the score a pass must exceed where no calibration gives one; None: the scorer's own "
+        "(the learned scorer's: the probability 1 % of its training city's unchanged passes exceeded)",
     )
     min_pass_scans: int = Field(2, ge=1, description="scans of a pass before it can propose")
     confirm_passes: int = Field(2, ge=1, description="supporting passes that confirm a proposal")
@@ -86,11 +87,16 @@ def pole_grid(x: float, y: float, z: float, config: TrackerConfig | None = None)
     return CylinderGrid.on_lattice((x, y, z), (config or TrackerConfig()).evidence)
 
 
-def pass_threshold(thresholds: Thresholds | None, nearest_m: float, config: TrackerConfig) -> float:
-    """The calibrated threshold of the pass's range band, or the config's where there is no calibration."""
-    if thresholds is None:
-        return config.threshold_m3
-    return thresholds.threshold(None, nearest_m)
+def pass_threshold(
+    thresholds: Thresholds | None, nearest_m: float, config: TrackerConfig, scorer: Scorer | None = None
+) -> float:
+    """The calibrated threshold of the pass's range band, or where there is no calibration the config's, or
+    the scorer's own."""
+    if thresholds is not None:
+        return thresholds.threshold(None, nearest_m)
+    if config.threshold is not None:
+        return config.threshold
+    return (scorer or RegionScorer.default()).default_threshold
 
 
 def judge_pass(
@@ -100,12 +106,14 @@ def judge_pass(
     nearest_m: float,
     thresholds: Thresholds | None = None,
     config: TrackerConfig | None = None,
+    scorer: Scorer | None = None,
 ) -> PassJudgement:
     """One pass (``current``: the sum of its scans' votes; ``nearest_m``: its nearest view of the pole)
-    against the pole's ``reference``."""
+    against the pole's ``reference``, its regions scored by ``scorer`` (the shipped one where None);
+    ``thresholds`` must have been calibrated on that scorer's scores."""
     cfg = config or TrackerConfig()
-    ev = compare(grid, reference, current)
-    th = pass_threshold(thresholds, nearest_m, cfg)
+    ev = compare(grid, reference, current, nearest_m, scorer)
+    th = pass_threshold(thresholds, nearest_m, cfg, scorer)
     exceeds = current.scans >= cfg.min_pass_scans and bool(ev.regions) and ev.score > th
     return PassJudgement(ev, th, current.scans, nearest_m, exceeds)
 

@@ -2,7 +2,8 @@
 
 Every surveyed pole gets a cylinder grid (``poleimage.change.evidence``); the scans of session 0 within
 ``pass_range_m`` of it vote its reference, the scans of each later session within that range vote that
-session's pass, and the pass's score is the volume of its largest added or removed region. A pair is
+session's pass, and the pass's score is the volume of its largest added or removed region (the evidence
+itself; ``poleimage eval change-scorer`` measures the learned scorer over it). A pair is
 *changed* when a real change of the simulator touches the pole's 3 m neighbourhood in that session or before.
 The poses are the simulator's and the poles its ground truth: this measures the evidence itself, not the
 detection or the identification in front of it. Labels come from the bundled segmenter (what the service
@@ -20,6 +21,7 @@ from typing import Literal
 import numpy as np
 
 from poleimage.change.evidence import ChangeRegion, CylinderGrid, EvidenceConfig, ScanView, Votes, compare
+from poleimage.change.scorer import VolumeScorer
 from poleimage.evaluation.drift import roc_auc
 from poleimage.segmentation import segment
 from poleimage.segmentation.classes import STATIC, from_semantic_kitti
@@ -130,14 +132,20 @@ def session_votes(
     pass_range_m: float,
     progress: Progress | None = None,
     max_range_m: float = 25.0,
-) -> dict[int, Votes]:
-    """The votes of every pole of ``grids`` from the scans of one session within ``pass_range_m``."""
+) -> tuple[dict[int, Votes], dict[int, float]]:
+    """The votes of every pole of ``grids`` from the scans of one session within ``pass_range_m``, and the
+    nearest of those scans' sensors came to each pole (horizontally, metres)."""
     ids = np.array(sorted(grids), np.int64)
     xy = np.array([grids[k].base[:2] for k in ids]).reshape(-1, 2)
     votes: dict[int, Votes] = {}
+    nearest: dict[int, float] = {}
     for i in range(len(session)):
         pose = session.poses[i]
-        near = ids[np.hypot(*(xy - pose[:2, 3]).T) <= pass_range_m]
+        dist = np.hypot(*(xy - pose[:2, 3]).T)
+        within = dist <= pass_range_m
+        near = ids[within]
+        for pid, d in zip(near.tolist(), dist[within].tolist(), strict=True):
+            nearest[pid] = min(nearest.get(pid, np.inf), d)
         if len(near) == 0:
             continue
         scan = session.scan(i)
@@ -151,7 +159,7 @@ def session_votes(
                 votes[pid] = v
         if progress is not None:
             progress(i + 1, len(session))
-    return votes
+    return votes, nearest
 
 
 def _touches(change: Change, pole_id: int) -> bool:
@@ -172,15 +180,15 @@ def evidence_scores(
     """Score every surveyed pole's pass in every later session against session 0."""
     cfg = config or EvidenceConfig()
     grids = {p.id: CylinderGrid.around((p.x, p.y, p.z), cfg) for p in ds.sessions[0].poles}
-    reference = session_votes(ds.sessions[0], grids, source, pass_range_m, progress)
+    reference, _ = session_votes(ds.sessions[0], grids, source, pass_range_m, progress)
     out: list[PassScore] = []
     for s in range(1, len(ds.sessions)):
-        current = session_votes(ds.sessions[s], grids, source, pass_range_m, progress)
+        current, nearest = session_votes(ds.sessions[s], grids, source, pass_range_m, progress)
         for pid, cur in sorted(current.items()):
             ref = reference.get(pid)
             if ref is None or ref.scans < min_scans or cur.scans < min_scans:
                 continue
-            ev = compare(grids[pid], ref, cur)
+            ev = compare(grids[pid], ref, cur, nearest[pid], VolumeScorer())
             touching = (c.kind for c in ds.changes if 0 < c.session <= s and _touches(c, pid))
             kinds = tuple(sorted(set(touching)))
             scans = (ref.scans, cur.scans)

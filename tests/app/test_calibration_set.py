@@ -14,6 +14,7 @@ from app.core.db import Base, make_engine
 from app.core.models import ApiKey, Change, EncoderVersion, Observation, Pole, Scan
 
 ENC = "enc-test"
+SCORER = "region-logreg-test"
 
 
 def _pole(db: Session, x: float) -> Pole:
@@ -23,7 +24,9 @@ def _pole(db: Session, x: float) -> Pole:
     return p
 
 
-def _pass(db: Session, pole: Pole, session: str, score: float, range_m: float) -> None:
+def _pass(
+    db: Session, pole: Pole, session: str, score: float, range_m: float, scorer: str = "region-logreg-test"
+) -> None:
     scan = Scan(
         robot="r1",
         session=session,
@@ -58,6 +61,7 @@ def _pass(db: Session, pole: Pole, session: str, score: float, range_m: float) -
             image_frame="world",
             local_points=b"",
             pass_score=score,
+            pass_scorer=scorer,
         )
     )
     db.flush()
@@ -89,6 +93,10 @@ def test_calibration_keeps_proposed_poles_and_sets_aside_confirmed_ones(tmp_path
         ):
             _pass(db, pole, "s1", score / 2, 12.0)
             _pass(db, pole, "s1", score, 8.0)  # the pass's last observation carries its score
-        scores, nearest = calibration_pass_scores(db)
+        scores, nearest = calibration_pass_scores(db, SCORER)
         assert sorted(scores.tolist()) == [0.01, 0.3, 0.4]
         assert np.all(nearest == 8.0)
+        # a pass another scorer judged last is not this scorer's to calibrate on
+        _pass(db, quiet, "s2", 0.2, 5.0, scorer="volume")
+        assert sorted(calibration_pass_scores(db, SCORER)[0].tolist()) == [0.01, 0.3, 0.4]
+        assert calibration_pass_scores(db, "volume")[0].tolist() == [0.2]

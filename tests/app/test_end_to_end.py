@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -13,7 +15,7 @@ import pytest
 from poleimage.client import Client
 from poleimage.evaluation.service import Keys, run
 from poleimage.sim import Dataset
-from tests.app.conftest import Service
+from tests.app.conftest import Service, make_service
 
 
 @pytest.mark.slow
@@ -46,25 +48,51 @@ def _vehicles(ds: Dataset, session: int) -> list[tuple[float, float]]:
     return [(o["x"], o["y"]) for o in objects if o["nuisance"] and o["kind"] not in PEOPLE]
 
 
+# The small town has too few passes to calibrate the change evidence (a calibration needs 50), so its passes
+# are judged by the threshold before a calibration: by default the change scorer's own, its 1 % false-alarm
+# point. Measured 2026-12-17 (region-logreg-02df456138, segmenter-341ac5c2d216, default-1b23a16618dc) over
+# both revisits: 6 of the 10 observable changes found, no false `changed` proposal, none confirmed (all four
+# true ones come from the second revisit, with no pass after it). The volume scorer of before, at its 0.1
+# m^3 (10.8 % of its training city's unchanged passes exceeded it), found 8 with 4 false, 1 true and 2 false
+# ones confirmed. At the learned score's threshold of that rate (0.243) the town gives 10 of 10, 3 false, 1
+# true and 1 false confirmed: the second test, which exercises confirmation.
+SENSITIVE_THRESHOLD = 0.243
+
+
+def _scores(service: Service, ds: Dataset) -> tuple[Keys, dict[str, Any]]:
+    keys = Keys(*(Client.over(service.client, k) for k in (service.robot, service.operator, service.admin)))
+    return keys, run(keys, ds, without_prior=None)  # every session with priors: two revisits
+
+
+@pytest.fixture
+def sensitive_service(database_url: str, tmp_path: Path) -> Iterator[Service]:
+    yield from make_service(database_url, tmp_path, change_threshold=SENSITIVE_THRESHOLD)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
-def test_a_real_change_is_proposed_confirmed_and_accepted_and_parked_cars_are_not(
-    service: Service, small_dataset: Dataset
+def test_a_lower_threshold_confirms_real_changes_by_the_second_revisit(
+    sensitive_service: Service, small_dataset: Dataset
 ) -> None:
-    keys = Keys(*(Client.over(service.client, k) for k in (service.robot, service.operator, service.admin)))
-    scores = run(keys, small_dataset, without_prior=None)  # every session with priors: two revisits
+    _, scores = _scores(sensitive_service, small_dataset)
     changes = scores["changes"]
-    # measured 2026-12-16 (segmenter-e109d6a2f21f with the roughness channel, default-332ba5d59321) on this
-    # town as the simulator now draws it (foliage in leaf as dense as real foliage, car windows): 8 of the 10
-    # observable changes found, 4 false `changed` proposals, 1 of the first revisit's changes confirmed by the
-    # second and 2 false ones confirmed, 4 false ones withdrawn. The models before the channel
-    # (segmenter-ea8de0c91742, default-d0cdf1d7db97): 6 of 10, 5 false, none confirmed true, 1 false one:
-    # the segmenter called a sixth of the furniture foliage, which is no evidence. The false `added` regions
-    # lie on people the segmenter missed (a pedestrian within 0.2 m of most of them); the false confirmed
-    # ones are removals, one 0.7 m from a removal the second revisit makes real (issue 14)
+    # measured 10 of 10, 3 false, 1 true and 1 false confirmed, 3 false withdrawn; one false proposal, an
+    # added 0.05 m^3 0.8 m from a parked car, is why the default threshold is the scorer's own
     assert changes["observable"] == 10 and changes["found"] >= 8
     assert changes["false_changed"] <= 5
     assert changes["changed_confirmed"]["true"] >= 1 and changes["changed_confirmed"]["false"] <= 2
+    assert changes["withdrawn"]["true"] == 0 and changes["passes_to_confirm_median"] == 2.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+def test_a_real_change_is_proposed_and_accepted_and_parked_cars_are_not(
+    service: Service, small_dataset: Dataset
+) -> None:
+    keys, scores = _scores(service, small_dataset)
+    changes = scores["changes"]
+    assert changes["observable"] == 10 and changes["found"] >= 6
+    assert changes["false_changed"] <= 1
     assert changes["withdrawn"]["true"] == 0
     proposals = keys.robot.changes(kind="changed") + keys.robot.changes(kind="changed", status="withdrawn")
     cars = [xy for s in range(1, len(small_dataset.sessions)) for xy in _vehicles(small_dataset, s)]

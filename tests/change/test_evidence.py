@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from poleimage.change.evidence import CylinderGrid, EvidenceConfig, ScanView, Votes, cell_states, compare
+from poleimage.change.scorer import VolumeScorer
 from poleimage.errors import PoleImageError
 from poleimage.segmentation.classes import FOLIAGE, STATIC, VEHICLE
 from poleimage.segmentation.range_image import ProjectionConfig
@@ -110,17 +111,17 @@ def test_labels_must_match_points_and_sensors_be_known() -> None:
 def test_object_in_space_the_reference_saw_free_is_added_with_its_volume() -> None:
     g = _grid()
     ref, cur = _votes(g, _scene()), _votes(g, _scene(20))  # a board 1.0-1.2 m ahead of the axis
-    ev = compare(g, ref, cur)
+    ev = compare(g, ref, cur, 8.0, VolumeScorer())
     assert [r.kind for r in ev.regions] == ["added"]
     r = ev.regions[0]
     assert r.cells == 9
     assert r.volume_m3 == pytest.approx(9 * 0.008)
-    assert ev.score == pytest.approx(0.072)
+    assert ev.score == pytest.approx(0.072)  # the volume scorer's score: the largest region's volume
     assert (r.z_from_m, r.z_to_m) == pytest.approx((0.65, 1.25))
     assert r.distance_m == pytest.approx(np.hypot(1.1, 0.1))
     assert r.bearing_deg == pytest.approx(np.degrees(np.arctan2(0.1, 1.1)))
     # and the other way round it is removed
-    back = compare(g, cur, ref)
+    back = compare(g, cur, ref, 8.0)
     assert [x.kind for x in back.regions] == ["removed"] and back.regions[0].cells == 9
 
 
@@ -129,14 +130,14 @@ def test_nothing_is_said_where_the_pass_saw_nothing() -> None:
     ref = _votes(g, _scene(20))
     # a van parked between the sensor and the cylinder hides it: no pixel of the pass sees into it
     van = _votes(g, _wall(-4.0, (-5.0, 5.0), (0.3, 2.5)), VEHICLE)
-    ev = compare(g, ref, van)
+    ev = compare(g, ref, van, 8.0)
     assert ev.regions == () and ev.score == 0.0
     assert ev.compared == 0.0 and ev.unknown == 1.0
 
 
 def test_unchanged_pass_raises_nothing() -> None:
     g = _grid()
-    ev = compare(g, _votes(g, _scene(20)), _votes(g, _scene(20)))
+    ev = compare(g, _votes(g, _scene(20)), _votes(g, _scene(20)), 8.0)
     assert ev.regions == () and ev.score == 0.0 and ev.compared > 0.0
 
 
@@ -146,7 +147,7 @@ def test_foliage_is_never_added_but_counted_apart() -> None:
     labels = np.full(len(scene), STATIC, np.uint8)
     labels[: len(_panel(20))] = FOLIAGE  # the board is a bush
     cur = _votes(g, scene, labels)
-    ev = compare(g, _votes(g, _scene()), cur)
+    ev = compare(g, _votes(g, _scene()), cur, 8.0)
     assert ev.regions == ()
     assert ev.foliage_changed_m3 == pytest.approx(9 * 0.008)
     states = cell_states(cur, g)
@@ -155,12 +156,12 @@ def test_foliage_is_never_added_but_counted_apart() -> None:
 
 def test_a_surface_seen_a_cell_off_is_no_evidence() -> None:
     g = _grid()
-    assert compare(g, _votes(g, _scene(20)), _votes(g, _scene(21))).regions == ()
+    assert compare(g, _votes(g, _scene(20)), _votes(g, _scene(21)), 8.0).regions == ()
 
 
 def test_a_small_region_is_dropped() -> None:
     g = _grid(min_region_cells=10)
-    assert compare(g, _votes(g, _scene()), _votes(g, _scene(20))).regions == ()
+    assert compare(g, _votes(g, _scene()), _votes(g, _scene(20)), 8.0).regions == ()
 
 
 def test_votes_of_other_grids_do_not_add() -> None:
@@ -183,7 +184,7 @@ def test_a_cell_the_segmenter_calls_a_vehicle_in_enough_scans_is_no_hit() -> Non
     votes = _votes(g, scene, scans=2)
     votes += _votes(g, scene, car, scans=2)
     assert not cell_states(votes, g).occupied[20].any()
-    assert compare(g, _votes(g, _scene()), votes).regions == ()
+    assert compare(g, _votes(g, _scene()), votes, 8.0).regions == ()
 
 
 def test_votes_do_not_depend_on_which_way_the_sensor_faces() -> None:

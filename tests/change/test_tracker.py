@@ -8,6 +8,7 @@ import pytest
 
 from poleimage.change.drift import calibrate
 from poleimage.change.evidence import CylinderGrid, EvidenceConfig, Votes
+from poleimage.change.scorer import RegionScorer, VolumeScorer
 from poleimage.change.tracker import TrackerConfig, judge_pass, region_verdict, standing
 from poleimage.errors import PoleImageError
 
@@ -31,12 +32,21 @@ def _with_box(scans: int = 3) -> Votes:
 
 
 def test_a_pass_that_adds_a_box_proposes_it_and_one_scan_does_not() -> None:
-    judged = judge_pass(GRID, _seen_free(), _with_box(3), nearest_m=8.0)
-    assert judged.exceeds and judged.threshold == TrackerConfig().threshold_m3
+    # ten scans a side, as a pass by a pole has (three leave the shipped scorer below its threshold)
+    judged = judge_pass(GRID, _seen_free(10), _with_box(10), nearest_m=8.0)
+    shipped = RegionScorer.default()
+    assert judged.exceeds and judged.threshold == shipped.default_threshold  # no calibration: its own
+    assert judged.evidence.scorer == shipped.version
     (region,) = judged.evidence.regions
     assert region.kind == "added" and region.cells == 27 and len(region.flat_cells) == 27
-    assert judged.score == pytest.approx(27 * 0.008)
+    assert judged.score == region.score and 0.0 < judged.score < 1.0  # a probability
     assert not judge_pass(GRID, _seen_free(), _with_box(1), nearest_m=8.0).exceeds  # one scan is no pass
+    # the volume scorer, and a threshold set in the config
+    by_volume = judge_pass(
+        GRID, _seen_free(), _with_box(3), 8.0, config=TrackerConfig(threshold=0.3), scorer=VolumeScorer()
+    )
+    assert by_volume.score == pytest.approx(27 * 0.008) and by_volume.threshold == 0.3
+    assert not by_volume.exceeds
     # nothing changed: no region, no proposal
     same = judge_pass(GRID, _with_box(), _with_box(), nearest_m=8.0)
     assert same.evidence.regions == () and not same.exceeds and same.score == 0.0
@@ -45,8 +55,9 @@ def test_a_pass_that_adds_a_box_proposes_it_and_one_scan_does_not() -> None:
 def test_the_threshold_of_the_pass_range_band_holds() -> None:
     # calibrated: passes at 0-5 m scored up to 0.3 m^3, passes at 5-10 m nothing
     th = calibrate(np.r_[np.linspace(0, 0.3, 60), np.zeros(60)], np.r_[np.full(60, 3.0), np.full(60, 7.0)])
-    near = judge_pass(GRID, _seen_free(), _with_box(), nearest_m=3.0, thresholds=th)
-    far = judge_pass(GRID, _seen_free(), _with_box(), nearest_m=7.0, thresholds=th)
+    vol = VolumeScorer()
+    near = judge_pass(GRID, _seen_free(), _with_box(), nearest_m=3.0, thresholds=th, scorer=vol)
+    far = judge_pass(GRID, _seen_free(), _with_box(), nearest_m=7.0, thresholds=th, scorer=vol)
     assert near.threshold > near.score and not near.exceeds  # 0.216 m^3 is within the near band's noise
     assert far.threshold == 0.0 and far.exceeds
 

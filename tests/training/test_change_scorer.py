@@ -1,0 +1,105 @@
+"""The change scorer's training on a simulated town: the passes replayed as the service makes them, each
+region's truth from the simulator's changes, the fit and its default threshold, and the commands."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from poleimage.change.scorer import FEATURES, RegionScorer, VolumeScorer
+from poleimage.cli import app
+from poleimage.descriptor.encoder import Encoder
+from poleimage.pipeline import ScanPipeline
+from poleimage.sim import Dataset
+from poleimage.training.change_scorer import (
+    MATCH_M,
+    ReplayedPass,
+    fit_scorer,
+    measure,
+    pass_scores,
+    region_table,
+    replay,
+)
+
+
+@pytest.fixture(scope="module")
+def passes(small_dataset: Dataset) -> list[ReplayedPass]:
+    return replay(small_dataset, ScanPipeline(Encoder.load(None)))
+
+
+def test_every_later_session_is_a_pass_of_each_mapped_pole_with_each_region_judged(
+    passes: list[ReplayedPass], small_dataset: Dataset
+) -> None:
+    assert {p.session for p in passes} == set(range(1, len(small_dataset.sessions)))
+    assert all(p.scans >= 2 for p in passes)  # a pass of one scan cannot propose
+    assert all(len(p.real) == len(p.regions) for p in passes)
+    assert {p.truth for p in passes} >= {"changed", "unchanged"}
+    # a region is real exactly when a change present by its session lies within MATCH_M of its centre
+    for p in passes:
+        places = [
+            xy
+            for c in small_dataset.changes
+            if 0 < c.session <= p.session
+            for xy in [c.position[:2], *([c.from_position[:2]] if c.from_position else [])]
+        ]
+        for r, real in zip(p.regions, p.real, strict=True):
+            near = any(np.hypot(r.centre[0] - x, r.centre[1] - y) <= MATCH_M for x, y in places)
+            assert real == near
+            assert len(r.features) == len(FEATURES)
+    x, y = region_table(passes)
+    assert x.shape == (sum(len(p.regions) for p in passes), len(FEATURES)) and y.dtype == bool
+
+
+def test_the_fit_sets_its_threshold_at_one_percent_of_the_unchanged_passes(
+    passes: list[ReplayedPass],
+) -> None:
+    scorer = fit_scorer(passes, trained_on="the small town")
+    quiet = [p for p in passes if p.truth == "unchanged"]
+    neg = pass_scores(quiet, scorer)
+    assert np.mean(neg > scorer.default_threshold) <= 0.01
+    assert scorer.default_threshold in neg  # an order statistic of them, not interpolated
+    m = measure(passes, {"learned": scorer, "volume": VolumeScorer()})
+    assert m["learned"].changed == sum(p.truth == "changed" for p in passes)
+    assert m["learned"].false_alarms_at_default <= 0.01
+    assert 0.0 <= m["volume"].auc <= 1.0 and m["volume"].default_threshold == 0.1
+
+
+def test_train_and_eval_commands(small_dataset: Dataset, passes: list[ReplayedPass], tmp_path: Path) -> None:
+    runner = CliRunner()
+    out, figures = tmp_path / "scorer.json", tmp_path / "train.json"
+    res = runner.invoke(
+        app,
+        [
+            "train",
+            "change-scorer",
+            "--data",
+            str(small_dataset.root),
+            "--out",
+            str(out),
+            "--json",
+            str(figures),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    scorer = RegionScorer.load(out)
+    assert json.loads(figures.read_text())["scorer"]["version"] == scorer.version
+    x, y = region_table(passes)  # the command replays the town as the fixture did
+    assert f"{len(x)} regions ({int(y.sum())} real changes)" in res.output
+    roc = tmp_path / "roc.png"
+    res = runner.invoke(
+        app,
+        ["eval", "change-scorer", "--data", str(small_dataset.root), "--scorer", str(out), "--roc", str(roc)],
+    )
+    assert res.exit_code == 0, res.output
+    assert scorer.version in res.output and "volume" in res.output
+    assert roc.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # a real drive has no changes to learn from: a clear error, exit 2
+    real = tmp_path / "drive"
+    (real / "velodyne").mkdir(parents=True)
+    (real / "poses.txt").write_text("")
+    res = runner.invoke(app, ["train", "change-scorer", "--data", str(real), "--out", str(out)])
+    assert res.exit_code == 2
