@@ -5,12 +5,12 @@ from __future__ import annotations
 import json
 import logging
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from datetime import UTC, datetime
 from enum import StrEnum
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any, Literal, NoReturn, cast
+from typing import TYPE_CHECKING, Annotated, Literal, NoReturn, cast
 
 import typer
 from rich.console import Console
@@ -28,6 +28,7 @@ from poleimage.errors import PoleImageError
 
 if TYPE_CHECKING:
     from poleimage.evaluation.retrieval import Method
+    from poleimage.training.change_scorer import ReplayedPass, ScorerMeasure
     from poleimage.training.tracking import Observations
 
 app = typer.Typer(
@@ -619,7 +620,7 @@ def train_segmenter_cmd(
     _write_json(json_path, {k: best[k] for k in ("training", "data", "history", "epoch", "metrics")})
 
 
-def _scorer_table(title: str, measures: dict[str, Any]) -> Table:
+def _scorer_table(title: str, measures: Mapping[str, ScorerMeasure]) -> Table:
     table = Table(title=title)
     for col in (
         "scorer",
@@ -646,7 +647,7 @@ def _scorer_table(title: str, measures: dict[str, Any]) -> Table:
     return table
 
 
-def _replayed(data: Path, label: str) -> list[Any]:
+def _replayed(data: Path, label: str) -> list[ReplayedPass]:
     from poleimage.descriptor.encoder import Encoder
     from poleimage.pipeline import ScanPipeline
     from poleimage.sim import load_dataset
@@ -950,8 +951,9 @@ def changes_cmd(
     calibration: Annotated[
         Path | None,
         typer.Option(
-            help="change-evidence thresholds as JSON: a Thresholds object, or the service's calibration "
-            "(GET /v1/calibrations/latest) whose 'thresholds.evidence' it takes; default: the shipped "
+            help="change-evidence thresholds as JSON: the service's calibration (GET "
+            "/v1/calibrations/latest) whose 'thresholds.evidence' it takes, or a Thresholds object with "
+            "'scorer' naming the shipped scorer's version; default: the shipped "
             "scorer's default threshold"
         ),
     ] = None,

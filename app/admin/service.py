@@ -6,7 +6,7 @@ import logging
 from typing import Any
 
 import numpy as np
-from sqlalchemy import Select, func, select
+from sqlalchemy import Select, case, func, select
 from sqlalchemy.orm import Session
 
 from app.core.blobs import pack_vector, unpack_image, unpack_vector
@@ -81,25 +81,41 @@ def calibration_drifts(db: Session, encoder_version: str) -> tuple[np.ndarray, n
 
 def calibration_pass_scores(db: Session, scorer: str) -> tuple[np.ndarray, np.ndarray]:
     """(score, nearest range) of every pass (a robot's session) by a mapped pole, but poles ``set_aside``:
-    the score of its last observation (the whole pass) and the nearest it came; passes whose last score
-    another scorer than ``scorer`` (a version) gave are left out."""
-    passes = (
-        select(func.max(Observation.id).label("last"), func.min(Observation.range_m).label("nearest"))
+    the highest score the pass reached as its scans came in (the service judges the pass after each and
+    proposes at the first beyond the threshold, so that is what a threshold must hold), of its
+    observations from the ``min_pass_scans``-th on (before, a pass cannot propose), and the nearest it
+    came. Only the scores ``scorer`` (a version) gave are read."""
+    cfg = TrackerConfig()
+    nth = (
+        func.row_number()
+        .over(partition_by=(Observation.pole_id, Scan.robot, Scan.session), order_by=Observation.id)
+        .label("nth")
+    )
+    judged = (
+        select(
+            Observation.pole_id,
+            Scan.robot,
+            Scan.session,
+            Observation.pass_score,
+            Observation.range_m,
+            nth,
+        )
         .join(Scan, Scan.id == Observation.scan_id)
         .join(Pole, Pole.id == Observation.pole_id)
         .where(
             Pole.status == "mapped",
             Pole.id.not_in(set_aside()),
             Observation.pass_score.is_not(None),
+            Observation.pass_scorer == scorer,
             Observation.id > Pole.judged_until,
         )
-        .group_by(Observation.pole_id, Scan.robot, Scan.session)
         .subquery()
     )
+    best = func.max(case((judged.c.nth >= cfg.min_pass_scans, judged.c.pass_score)))
     rows = db.execute(
-        select(Observation.pass_score, passes.c.nearest)
-        .join(passes, Observation.id == passes.c.last)
-        .where(Observation.pass_scorer == scorer)
+        select(best, func.min(judged.c.range_m))
+        .group_by(judged.c.pole_id, judged.c.robot, judged.c.session)
+        .having(best.is_not(None))
     ).all()
     return np.array([r[0] for r in rows], np.float64), np.array([r[1] for r in rows], np.float64)
 
@@ -112,7 +128,7 @@ def latest_evidence_thresholds(db: Session, encoder_version: str) -> Thresholds 
     if ev is None:
         return None
     if ev.get("scorer", "volume") != RegionScorer.default().version:
-        logger.info(
+        logger.debug(
             "the latest calibration set thresholds on %s scores: not used", ev.get("scorer", "volume")
         )
         return None

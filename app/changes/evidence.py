@@ -76,7 +76,14 @@ def picture_png(db: Session, change_id: int, picture: Picture) -> bytes:
             f"pole {ch.pole_id}: pass {ch.evidence['proposed_by']} ({ch.evidence['scans']} scans) against "
             f"the map's reference; {len(ch.passes or {})} pass(es), {ch.support} supporting"
         )
-        return evidence_png(grid, Votes.from_bytes(ref.votes), current, title, ch.evidence["region_cells"])
+        return evidence_png(
+            grid,
+            Votes.from_bytes(ref.votes),
+            current,
+            title,
+            ch.evidence["region_cells"],
+            float(ch.evidence.get("nearest_m", 0.0)),
+        )
     if picture == "drift":
         data = [(o, s) for o, s in rows if o.drift is not None]
         return drift_png(

@@ -98,7 +98,12 @@ def stored_points_png(points_raw: bytes, labels_raw: bytes | None) -> bytes:
 
 
 def evidence_png(
-    grid: CylinderGrid, reference: Votes, current: Votes, title: str, proposed: Sequence[int] = ()
+    grid: CylinderGrid,
+    reference: Votes,
+    current: Votes,
+    title: str,
+    proposed: Sequence[int] = (),
+    nearest_m: float = 0.0,
 ) -> bytes:
     """A pass against its pole's reference, from above and from the side (metres about the pole): static
     structure of the reference (grey) and of the pass (blue), added cells (green), removed (red), the
@@ -110,7 +115,7 @@ def evidence_png(
     from matplotlib.patches import Circle, Patch
 
     ref, cur = cell_states(reference, grid), cell_states(current, grid)
-    ev = compare(grid, reference, current, np.inf, VolumeScorer())  # the regions only
+    ev = compare(grid, reference, current, nearest_m, VolumeScorer())  # its regions, not their scores
     # per cell, in the order in which they show along a line of sight (the highest wins): 0 outside the
     # cylinder, 1 not seen by both, 2 seen empty by both, 3 the reference's, 4 the pass's, 5 both's,
     # 6 removed, 7 added

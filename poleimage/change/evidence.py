@@ -563,6 +563,8 @@ def compare(
     metres away) against ``reference``, where both saw, each scored by ``scorer`` (the shipped
     ``RegionScorer`` where None)."""
     cfg = grid.config
+    if not (np.isfinite(nearest_m) and nearest_m >= 0.0):
+        raise PoleImageError(f"a pass's nearest range must be a distance, not {nearest_m}")
     scorer = scorer or RegionScorer.default()
     ref, cur = cell_states(reference, grid), cell_states(current, grid)
     leaves = _dilate(ref.foliage | cur.foliage, cfg.foliage_clearance_cells)

@@ -16,9 +16,9 @@ foliage everywhere, and a 0.02 m^3 region in a real hedge (kitti00) then scored 
 threshold; without them the evaluation city measured better as well (recall at 1 % false alarms 0.56
 against 0.52, offline on the same passes).
 
-A logistic regression rather than a network: it measured nearly as well (a 16-unit MLP gained 0.01 of AUC),
-and its weights say what it learnt (``RegionScorer.explain``). ``VolumeScorer`` keeps the volume as the
-score, for comparison.
+A logistic regression rather than a network: a 16-unit MLP measured no better on the evaluation city, and
+the regression's weights say what it learnt (``RegionScorer.explain``). ``VolumeScorer`` keeps the volume
+as the score, for comparison.
 
     scorer = RegionScorer.default()
     ev = compare(grid, reference, current, nearest_m, scorer)   # each region's score, the pass's best
@@ -158,7 +158,7 @@ class VolumeScorer:
         return np.asarray(volumes_m3, np.float64)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class RegionScorer:
     """A logistic regression over standardised ``features``: p = sigmoid(bias + w . (x - mean) / std).
     ``default_threshold``: the probability that 1 % of the training city's unchanged passes exceeded;
@@ -262,6 +262,10 @@ class RegionScorer:
         arrays = (mean, std, weights)
         if any(a.shape != (len(feats),) for a in arrays) or not all(np.isfinite(a).all() for a in arrays):
             raise ScorerError("a change scorer needs one finite mean, std and weight per feature")
+        if not (std > 0).all() or not (np.isfinite(bias) and 0.0 <= threshold <= 1.0):
+            raise ScorerError(
+                "a change scorer needs positive spreads, a finite bias and a threshold in [0, 1]"
+            )
         return out
 
     def save(self, path: str | Path) -> None:

@@ -3,7 +3,8 @@
 Every surveyed pole gets a cylinder grid (``poleimage.change.evidence``); the scans of session 0 within
 ``pass_range_m`` of it vote its reference, the scans of each later session within that range vote that
 session's pass, and the pass's score is the volume of its largest added or removed region (the evidence
-itself; ``poleimage eval change-scorer`` measures the learned scorer over it). A pair is
+itself, on the simulator's poles and poses; ``poleimage eval change-scorer`` measures the learned scorer on
+passes replayed through detection and identification, ``training.change_scorer``). A pair is
 *changed* when a real change of the simulator touches the pole's 3 m neighbourhood in that session or before.
 The poses are the simulator's and the poles its ground truth: this measures the evidence itself, not the
 detection or the identification in front of it. Labels come from the bundled segmenter (what the service

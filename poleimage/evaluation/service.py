@@ -257,6 +257,7 @@ def _score_changes(
     confirmed_after: list[int] = []  # confirmation (the change's own session being pass 1)
     changes_by_id = {c.id: c for c in observable}
     true_props = false_changed = false_late = completion = correction = false_new = 0
+    false_new_by = {"no_pole": 0, "mapped_pole": 0}
     confirmed = {"true": 0, "false": 0}
     by_kind: dict[str, dict[str, int]] = {}
     for p in proposals:
@@ -285,6 +286,9 @@ def _score_changes(
             correction += 1  # a map pole that was never a real one: removing it corrects the map
         elif p["kind"] == "new":
             false_new += 1
+            # no pole of the world within 1 m (a false detection seen often enough), or a second candidate
+            # of a pole the map holds
+            false_new_by["no_pole" if gt is None else "mapped_pole"] += 1
         elif p["kind"] == "changed":
             false_changed += 1
             false_late += int(p["created_at"] > calibrated_at)
@@ -317,6 +321,7 @@ def _score_changes(
         "changed_confirmed": confirmed,
         "withdrawn": {"true": withdrawn_true, "false": len(withdrawn) - withdrawn_true},
         "false_new": false_new,
+        "false_new_by": false_new_by,
         "by_kind": by_kind,
         "recall_by_change_kind": {k: {"observable": n, "found": f} for k, (n, f) in sorted(found_by.items())},
         "recall_by_size_m3": {k: {"observable": n, "found": f} for k, (n, f) in by_size.items()},

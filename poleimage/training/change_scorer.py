@@ -185,7 +185,7 @@ class ScorerMeasure:
     recall_at_default: float
     false_alarms_at_default: float
     scores: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] = field(
-        default=(np.zeros(0), np.zeros(0)), repr=False
+        default_factory=lambda: (np.zeros(0), np.zeros(0)), repr=False
     )  # of the changed passes, of the unchanged ones: for ``evaluation.evidence.roc_png``
 
     def to_json(self) -> dict[str, object]:

@@ -96,7 +96,21 @@ def test_calibration_keeps_proposed_poles_and_sets_aside_confirmed_ones(tmp_path
         scores, nearest = calibration_pass_scores(db, SCORER)
         assert sorted(scores.tolist()) == [0.01, 0.3, 0.4]
         assert np.all(nearest == 8.0)
-        # a pass another scorer judged last is not this scorer's to calibrate on
+        # another scorer's scores are not this scorer's to calibrate on
+        _pass(db, quiet, "s2", 0.1, 6.0, scorer="volume")
         _pass(db, quiet, "s2", 0.2, 5.0, scorer="volume")
         assert sorted(calibration_pass_scores(db, SCORER)[0].tolist()) == [0.01, 0.3, 0.4]
         assert calibration_pass_scores(db, "volume")[0].tolist() == [0.2]
+        # a pass is judged after each scan: its highest score from its second scan on is what counts
+        # (0.6, where it would have proposed, not its last 0.05); its first scan alone never does (0.9)
+        _pass(db, proposed, "s3", 0.9, 9.0)
+        _pass(db, proposed, "s3", 0.6, 7.0)
+        _pass(db, proposed, "s3", 0.05, 4.0)
+        _pass(db, rejected, "s4", 0.9, 9.0)  # a pass of one scan: left out
+        scores, nearest = calibration_pass_scores(db, SCORER)
+        assert sorted(zip(scores.tolist(), nearest.tolist(), strict=True)) == [
+            (0.01, 8.0),
+            (0.3, 8.0),
+            (0.4, 8.0),
+            (0.6, 4.0),
+        ]

@@ -93,6 +93,7 @@ def test_a_real_change_is_proposed_and_accepted_and_parked_cars_are_not(
     changes = scores["changes"]
     assert changes["observable"] == 10 and changes["found"] >= 6
     assert changes["false_changed"] <= 1
+    assert sum(changes["false_new_by"].values()) == changes["false_new"]
     assert changes["withdrawn"]["true"] == 0
     proposals = keys.robot.changes(kind="changed") + keys.robot.changes(kind="changed", status="withdrawn")
     cars = [xy for s in range(1, len(small_dataset.sessions)) for xy in _vehicles(small_dataset, s)]

@@ -9,6 +9,7 @@ import pytest
 
 from poleimage.change.evidence import CylinderGrid, Votes, compare
 from poleimage.change.scorer import FEATURES, RegionScorer, ScorerError, VolumeScorer, region_features
+from poleimage.errors import PoleImageError
 
 GRID = CylinderGrid.around((0.0, 0.0, 0.0))  # 30 x 30 x 18 cells of 0.2 m
 BOX = (slice(20, 23), slice(14, 17), slice(2, 5))  # 27 cells, 1.3 m from the axis, 0.65-1.25 m up
@@ -61,6 +62,8 @@ def test_the_volume_scorer_scores_the_volume_and_regions_are_ordered_by_score() 
     ev = compare(GRID, _seen_free(3), _with_box(3), 6.0, VolumeScorer())
     assert ev.score == pytest.approx(27 * 0.008) and ev.scorer == "volume"
     assert ev.regions[0].score == ev.score
+    with pytest.raises(PoleImageError, match="nearest range must be a distance"):
+        compare(GRID, _seen_free(3), _with_box(3), float("inf"))
 
 
 def _separable(n: int = 400, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -99,6 +102,9 @@ def test_a_scorer_file_round_trips_and_a_foreign_one_is_refused(tmp_path) -> Non
         RegionScorer.load(path)
     path.write_text(json.dumps({**doc, "weights": doc["weights"][:-1]}))
     with pytest.raises(ScorerError, match="one finite mean"):
+        RegionScorer.load(path)
+    path.write_text(json.dumps({**doc, "std": [0.0] * len(FEATURES)}))
+    with pytest.raises(ScorerError, match="positive spreads"):
         RegionScorer.load(path)
     path.write_text("{")
     with pytest.raises(ScorerError, match=r"scorer\.json"):
