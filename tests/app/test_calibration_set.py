@@ -9,9 +9,11 @@ from pathlib import Path
 import numpy as np
 from sqlalchemy.orm import Session
 
-from app.admin.service import calibration_pass_scores
+from app.admin.service import calibration_pass_scores, latest_evidence_thresholds
 from app.core.db import Base, make_engine
-from app.core.models import ApiKey, Change, EncoderVersion, Observation, Pole, Scan
+from app.core.models import ApiKey, Calibration, Change, EncoderVersion, Observation, Pole, Scan
+from poleimage.change.drift import Thresholds
+from poleimage.change.scorer import RegionScorer
 
 ENC = "enc-test"
 SCORER = "region-logreg-test"
@@ -114,3 +116,27 @@ def test_calibration_keeps_proposed_poles_and_sets_aside_confirmed_ones(tmp_path
             (0.4, 8.0),
             (0.6, 4.0),
         ]
+
+
+def test_evidence_thresholds_set_on_another_scorers_scores_are_not_used(tmp_path: Path) -> None:
+    engine = make_engine(f"sqlite:///{tmp_path / 'c.db'}")
+    Base.metadata.create_all(engine)
+    evidence = Thresholds(0.3, 0.01, 100, (0.0, 5.0, 10.0, 20.0), (None, None, None)).to_json()
+    with Session(engine) as db:
+        db.add(EncoderVersion(id=ENC, meta={}))
+        db.flush()
+        for tag in ({}, {"scorer": "region-logreg-0000000000"}, {"scorer": RegionScorer.default().version}):
+            db.add(
+                Calibration(
+                    encoder_version=ENC,
+                    created_by="admin",
+                    false_alarm_rate=0.01,
+                    observations=100,
+                    thresholds={"evidence": {**evidence, **tag}},
+                )
+            )
+            db.flush()
+            used = latest_evidence_thresholds(db, ENC)
+            # untagged (the volume's m^3, before the scorer) and another scorer's: the default holds
+            assert (used is not None) == (tag.get("scorer") == RegionScorer.default().version)
+        assert used is not None and used.overall == 0.3
