@@ -26,6 +26,7 @@ as the score, for comparison.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import hashlib
 import json
@@ -72,7 +73,6 @@ class ScorerError(PoleImageError):
 
 class VotesLike(Protocol):
     hits: npt.NDArray[np.uint16]
-    foliage: npt.NDArray[np.uint16]
     free: npt.NDArray[np.uint16]
     movable: npt.NDArray[np.uint16]
     scans: int
@@ -236,9 +236,7 @@ class RegionScorer:
         return cls(features, mean, std, res.x[:-1].copy(), float(res.x[-1]), 0.5, trained_on)
 
     def with_threshold(self, threshold: float) -> RegionScorer:
-        return RegionScorer(
-            self.features, self.mean, self.std, self.weights, self.bias, float(threshold), self.trained_on
-        )
+        return dataclasses.replace(self, default_threshold=float(threshold))
 
     def to_json(self) -> dict[str, Any]:
         return {

@@ -27,7 +27,6 @@ from poleimage.evaluation.drift import roc_auc
 from poleimage.segmentation import segment
 from poleimage.segmentation.classes import STATIC, from_semantic_kitti
 from poleimage.sim.dataset import Dataset, SessionData
-from poleimage.sim.sessions import Change
 
 logger = logging.getLogger(__name__)
 LabelSource = Literal["segmenter", "true"]
@@ -163,13 +162,6 @@ def session_votes(
     return votes, nearest
 
 
-def _touches(change: Change, pole_id: int) -> bool:
-    """Whether ``change`` lies in the 3 m of ``pole_id`` (a pole removed or added is its own change)."""
-    return pole_id in change.poles_within_3m or (
-        change.kind.startswith("pole_") and change.pole_id == pole_id
-    )
-
-
 def evidence_scores(
     ds: Dataset,
     source: LabelSource = "segmenter",
@@ -190,7 +182,7 @@ def evidence_scores(
             if ref is None or ref.scans < min_scans or cur.scans < min_scans:
                 continue
             ev = compare(grids[pid], ref, cur, nearest[pid], VolumeScorer())
-            touching = (c.kind for c in ds.changes if 0 < c.session <= s and _touches(c, pid))
+            touching = (c.kind for c in ds.changes if 0 < c.session <= s and c.touches(pid))
             kinds = tuple(sorted(set(touching)))
             scans = (ref.scans, cur.scans)
             out.append(PassScore(pid, s, ev.score, ev.compared, scans, kinds, ev.regions[:5]))

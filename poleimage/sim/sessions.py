@@ -71,6 +71,10 @@ class Change:
     def to_json(self) -> dict[str, object]:
         return asdict(self)
 
+    def touches(self, pole_id: int) -> bool:
+        """Whether it lies in the 3 m of ``pole_id`` (a pole removed or added is its own change)."""
+        return pole_id in self.poles_within_3m or (self.kind.startswith("pole_") and self.pole_id == pole_id)
+
 
 @dataclass
 class SessionWorld:

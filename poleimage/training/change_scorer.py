@@ -67,12 +67,6 @@ def _places(change: Change) -> list[tuple[float, float]]:
     return out
 
 
-def _touches(change: Change, pole_id: int) -> bool:
-    return pole_id in change.poles_within_3m or (
-        change.kind.startswith("pole_") and change.pole_id == pole_id
-    )
-
-
 def replay(
     ds: Dataset,
     pipeline: ScanPipeline,
@@ -119,7 +113,7 @@ def replay(
                 for r in ev.regions
             )
             pid = truth_pole[j]
-            kinds = () if pid is None else tuple(sorted({c.kind for c in present if _touches(c, pid)}))
+            kinds = () if pid is None else tuple(sorted({c.kind for c in present if c.touches(pid)}))
             truth: Truth = "unknown" if pid is None else ("changed" if kinds else "unchanged")
             out.append(
                 ReplayedPass(
