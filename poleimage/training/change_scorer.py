@@ -36,6 +36,7 @@ from poleimage.sim.sessions import Change
 
 logger = logging.getLogger(__name__)
 Truth = Literal["changed", "unchanged", "unknown"]
+Judged = Literal["each_scan", "last"]
 Progress = Callable[[str, int, int], None]
 MATCH_M = 2.0  # a region this near a real change (its centre, horizontally) is that change
 POLE_MATCH_M = 1.0  # a mapped pole this near a ground-truth pole is that pole
@@ -44,8 +45,10 @@ POLE_MATCH_M = 1.0  # a mapped pole this near a ground-truth pole is that pole
 @dataclass(frozen=True)
 class ReplayedPass:
     """One mapped pole's pass in one session: its regions (features computed) and whether each is a real
-    change, the pole's truth, its scans and nearest range, and the votes compared (the pole's grid, its
-    reference and the pass), from which other evidence settings can be tried."""
+    change, the pole's truth, its scans and nearest range, the votes compared (the pole's grid, its
+    reference and the pass), from which other evidence settings can be tried, and ``judged``: the regions
+    of the pass as the service judges it, after each of its scans from the ``min_pass_scans``-th on (the
+    last of them ``regions``), each as (features (R, F), volumes (R,))."""
 
     session: int
     pole: int
@@ -58,6 +61,7 @@ class ReplayedPass:
     grid: CylinderGrid = field(repr=False)
     reference: Votes = field(repr=False)
     current: Votes = field(repr=False)
+    judged: tuple[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]], ...] = field(repr=False)
 
 
 def _places(change: Change) -> list[tuple[float, float]]:
@@ -95,11 +99,16 @@ def replay(
         session = ds.sessions[s]
         passes = [Votes.total([], m.grid) for m in mapped]
         nearest = [np.inf] * len(mapped)
+        judged: list[list[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]]] = [[] for _ in mapped]
         for i, (points, pose) in enumerate(drive_scans(session)):
             result = pipeline.process(points, session.sensor)
             for j, votes, range_m in observe(result, mapped, pose, dim):
                 passes[j] += votes
                 nearest[j] = min(nearest[j], range_m)
+                if passes[j].scans >= cfg.min_pass_scans:
+                    # the service judges the pass so far after each scan: what a threshold must hold
+                    so_far = compare(mapped[j].grid, mapped[j].reference, passes[j], nearest[j], volume)
+                    judged[j].append(_table(so_far.regions))
             if progress:
                 progress(f"session {s}", i + 1, len(session))
         present = [c for c in ds.changes if 0 < c.session <= s]
@@ -128,10 +137,16 @@ def replay(
                     m.grid,
                     m.reference,
                     passes[j],
+                    tuple(judged[j]),
                 )
             )
         logger.info("session %d: %d passes", s, sum(p.session == s for p in out))
     return out
+
+
+def _table(regions: tuple[ChangeRegion, ...]) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    feats = np.array([r.features for r in regions], np.float64).reshape(-1, len(FEATURES))
+    return feats, np.array([r.volume_m3 for r in regions], np.float64)
 
 
 def region_table(passes: list[ReplayedPass]) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]:
@@ -141,21 +156,25 @@ def region_table(passes: list[ReplayedPass]) -> tuple[npt.NDArray[np.float64], n
     return np.array(rows, np.float64).reshape(-1, len(FEATURES)), np.array(real, bool)
 
 
-def pass_scores(passes: list[ReplayedPass], scorer: Scorer) -> npt.NDArray[np.float64]:
-    """Each pass's score under ``scorer``: its best region's, 0 without regions."""
+def pass_scores(
+    passes: list[ReplayedPass], scorer: Scorer, judged: Judged = "each_scan"
+) -> npt.NDArray[np.float64]:
+    """Each pass's score under ``scorer``: its best region's, 0 without regions. ``judged``: "each_scan"
+    the highest over the judgements after each of its scans (what the service proposes by: the first
+    beyond the threshold), "last" the whole pass's."""
     out = np.zeros(len(passes))
     for k, p in enumerate(passes):
-        if p.regions:
-            feats = np.array([r.features for r in p.regions], np.float64)
-            out[k] = float(scorer.score(feats, np.array([r.volume_m3 for r in p.regions])).max())
+        tables = p.judged if judged == "each_scan" else (_table(p.regions),)
+        out[k] = max((float(scorer.score(f, v).max()) for f, v in tables if len(v)), default=0.0)
     return out
 
 
 def fit_scorer(
     passes: list[ReplayedPass], l2: float = 1e-3, false_alarm_rate: float = 0.01, trained_on: str = ""
 ) -> RegionScorer:
-    """The logistic regression of the regions' truth on their features, its default threshold the score
-    ``false_alarm_rate`` of the unchanged passes exceed."""
+    """The logistic regression of the regions' truth on their features (the whole passes' regions), its
+    default threshold the score ``false_alarm_rate`` of the unchanged passes exceed at any of their
+    judgements (the service proposes at the first beyond it)."""
     x, y = region_table(passes)
     scorer = RegionScorer.fit(x, y, l2, trained_on=trained_on)
     quiet = [p for p in passes if p.truth == "unchanged"]
@@ -197,7 +216,8 @@ class ScorerMeasure:
 def measure(
     passes: list[ReplayedPass], scorers: Mapping[str, Scorer], rates: tuple[float, ...] = (0.01, 0.05)
 ) -> dict[str, ScorerMeasure]:
-    """Each scorer's separation of changed from unchanged passes (passes of unknown poles left out)."""
+    """Each scorer's separation of changed from unchanged passes (passes of unknown poles left out), a
+    pass scored as the service judges it: its highest score after any of its scans."""
     changed = np.array([p.truth == "changed" for p in passes])
     unchanged = np.array([p.truth == "unchanged" for p in passes])
     if not changed.any() or not unchanged.any():

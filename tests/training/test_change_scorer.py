@@ -11,6 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from poleimage.change.scorer import FEATURES, RegionScorer, VolumeScorer
+from poleimage.change.tracker import TrackerConfig
 from poleimage.cli import app
 from poleimage.descriptor.encoder import Encoder
 from poleimage.pipeline import ScanPipeline
@@ -52,6 +53,26 @@ def test_every_later_session_is_a_pass_of_each_mapped_pole_with_each_region_judg
             assert len(r.features) == len(FEATURES)
     x, y = region_table(passes)
     assert x.shape == (sum(len(p.regions) for p in passes), len(FEATURES)) and y.dtype == bool
+
+
+def test_a_pass_is_judged_after_each_of_its_scans_as_the_service_judges_it(
+    passes: list[ReplayedPass],
+) -> None:
+    scorer = RegionScorer.default()
+    for p in passes:
+        assert len(p.judged) == p.scans - TrackerConfig().min_pass_scans + 1  # from the second scan on
+        feats, volumes = p.judged[-1]  # the last judgement is the whole pass
+        np.testing.assert_array_equal(
+            feats, np.array([r.features for r in p.regions]).reshape(-1, len(FEATURES))
+        )
+        np.testing.assert_array_equal(volumes, [r.volume_m3 for r in p.regions])
+    each, last = pass_scores(passes, scorer), pass_scores(passes, scorer, "last")
+    assert (each >= last).all()
+    assert (each > last).any()  # some pass looked more changed half-way than at its end
+    best = [
+        max((float(scorer.score(f, v).max()) for f, v in p.judged if len(v)), default=0.0) for p in passes
+    ]
+    np.testing.assert_array_equal(each, best)
 
 
 def test_the_fit_sets_its_threshold_at_one_percent_of_the_unchanged_passes(
