@@ -40,6 +40,11 @@ logger = logging.getLogger(__name__)
 # simulated scans compared when it was set they were, every one
 REFINE_MARGIN_M = 1.5
 
+# a detection whose own returns are more than this share vehicle or person (by the segmenter) is one of them:
+# on the tuning city (seed 21, session 0) 0.5 took 80 of 95 detections of standing people, and 221 of 8,624
+# detections of real poles (whose other sightings remain)
+MOVABLE_OWN_SHARE = 0.5
+
 # the stages of ``ScanPipeline.process``, in order: the keys of ``ScanPoles.seconds``
 PIPELINE_STAGES = ("segment", "ground", "detect", "image", "encode", "sight")
 
@@ -77,7 +82,8 @@ class ScanPoles:
     bearings, drawn from the static returns (and foliage with ``foliage_in_image``); descriptors: (P, D)
     float32; local: P arrays (M_k, 3) float32 of every return around each pole, relative to its axis at the
     base, sensor-frame axes; labels: P arrays (M_k,) uint8, the class of each of them (static, vehicle,
-    person, foliage); segmentation: the scan's summary; sight: what the sensor saw, for the change
+    person, foliage); own_movable: P shares of each pole's own returns (on its shaft) the segmenter calls
+    vehicle or person; segmentation: the scan's summary; sight: what the sensor saw, for the change
     evidence's free space (None without poles); seconds: time per stage."""
 
     poles: list[Pole]
@@ -85,6 +91,7 @@ class ScanPoles:
     descriptors: npt.NDArray[np.float32]
     local: list[npt.NDArray[np.float32]]
     labels: list[npt.NDArray[np.uint8]] = field(default_factory=list)
+    own_movable: list[float] = field(default_factory=list)
     segmentation: SegmentationSummary | None = None
     sight: RangeView | None = None
     seconds: dict[str, float] = field(default_factory=dict)
@@ -107,6 +114,11 @@ class ScanPoles:
         around = self.local[k].astype(np.float64) + np.array([p.x, p.y, p.z])
         lab = self.labels[k] if self.labels else np.zeros(len(around), np.uint8)
         return grid.votes_of(around @ to_world[:3, :3].T + to_world[:3, 3], lab, self.sight, to_world)
+
+    def movable(self, k: int) -> bool:
+        """Whether detection k is most likely a person or a vehicle (its own returns mostly theirs): never a
+        new pole (people standing near a sensor that sees no higher than their heads pass the detector)."""
+        return bool(self.own_movable) and self.own_movable[k] > MOVABLE_OWN_SHARE
 
     def shares(self, k: int) -> tuple[float, float]:
         """(movable, foliage): the shares of pole k's surrounding returns on vehicles and people, and on
@@ -144,9 +156,11 @@ class ScanPipeline:
         local = local_point_index_sets(points, poles, cfg.image)
         images = np.zeros((len(poles), cfg.image.rows, cfg.image.cols), np.uint8)
         labels: list[npt.NDArray[np.uint8]] = []
-        for k, (rel, idx) in enumerate(local):
+        own_movable: list[float] = []
+        for k, (rel, idx, own) in enumerate(local):
             lab = seg.labels[idx]
             labels.append(lab)
+            own_movable.append(float(is_movable(seg.labels[own]).mean()) if len(own) else 0.0)
             images[k] = image_from_local(rel[image_mask(lab, cfg.foliage_in_image)], cfg.image)
         t2 = time.perf_counter()
         desc = self.encoder.encode(images) if poles else np.zeros((0, self.encoder.config.dim), np.float32)
@@ -163,8 +177,9 @@ class ScanPipeline:
             poles,
             images,
             desc,
-            [rel.astype(np.float32) for rel, _ in local],
+            [rel.astype(np.float32) for rel, _, _ in local],
             labels,
+            own_movable,
             SegmentationSummary(self.segmenter.version, seg.sensor, seg.judged, seg.note, seg.counts()),
             sight,
             {

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -15,9 +16,9 @@ import pytest
 import torch
 
 from poleimage.descriptor.encoder import Encoder
-from poleimage.descriptor.image import pole_images
+from poleimage.descriptor.image import PoleImageConfig, pole_images
 from poleimage.pipeline import PIPELINE_STAGES, PipelineConfig, PipelinePool, ScanPipeline
-from poleimage.segmentation import FOLIAGE, STATIC, VEHICLE, Segmentation, Segmenter
+from poleimage.segmentation import FOLIAGE, PERSON, STATIC, VEHICLE, Segmentation, Segmenter
 from poleimage.sim import Dataset
 
 
@@ -138,3 +139,41 @@ def test_foliage_is_drawn_only_when_asked(small_dataset: Dataset) -> None:
     assert apart.images.sum() == 0 and apart.shares(0) == (0.0, 1.0)
     drawn = ScanPipeline(enc, PipelineConfig(foliage_in_image=True), segmenter=leaves).process(pts)
     assert np.array_equal(drawn.images, pole_images(pts, drawn.poles))
+
+
+class _PersonAt(Segmenter):
+    """Calls a person every return from ``inner_m`` to ``outer_m`` of (x, y), everything else static."""
+
+    version = "person-at"
+
+    def __init__(self, x: float, y: float, inner_m: float, outer_m: float) -> None:
+        self.x, self.y, self.inner_m, self.outer_m = x, y, inner_m, outer_m
+
+    def segment(self, points: np.ndarray, sensor: str | None = None) -> Segmentation:
+        r = np.hypot(points[:, 0] - self.x, points[:, 1] - self.y)
+        near = (r >= self.inner_m) & (r < self.outer_m)
+        return Segmentation(np.where(near, PERSON, STATIC).astype(np.uint8), sensor or "HDL-64E", True)
+
+
+def test_a_detection_whose_own_returns_are_a_persons_is_movable(small_dataset: Dataset) -> None:
+    enc = Encoder.load()
+    pts = small_dataset.sessions[0].scan(5).points
+    static = ScanPipeline(enc, segmenter=_Everything(STATIC)).process(pts)
+    assert len(static.poles) >= 2
+    assert static.own_movable == [0.0] * len(static.poles) and not any(map(static.movable, range(2)))
+    p = static.poles[0]
+    own = PoleImageConfig().own_margin_m
+    person = ScanPipeline(enc, segmenter=_PersonAt(p.x, p.y, 0.0, p.radius + own)).process(pts)
+    assert person.poles == static.poles
+    assert person.own_movable[0] == 1.0 and person.movable(0)
+    # the pole's own returns are not its surroundings: those stay static
+    assert person.shares(0) == (0.0, 0.0)
+    others = [
+        k
+        for k in range(1, len(person.poles))
+        if math.hypot(person.poles[k].x - p.x, person.poles[k].y - p.y) > 3.5
+    ]
+    assert others and all(person.own_movable[k] == 0.0 and not person.movable(k) for k in others)
+    # people around the pole, not on it: the pole stays a pole
+    beside = ScanPipeline(enc, segmenter=_PersonAt(p.x, p.y, p.radius + own, 3.0)).process(pts)
+    assert beside.own_movable[0] == 0.0 and not beside.movable(0) and beside.shares(0)[0] == 1.0

@@ -102,7 +102,11 @@ class DetectionPublic(BaseModel):
     height_m: float
     score: float
     world_xy: tuple[float, float] | None
-    status: Literal["identified", "candidate", "rejected", "unidentified"]
+    status: Literal["identified", "candidate", "rejected", "unidentified", "movable"] = Field(
+        description="identified: a mapped pole; candidate: an unmapped pole seen before or new; rejected: "
+        "where an operator rejected one; movable: its own returns are mostly a person's or a vehicle's (by "
+        "the segmenter), never a new pole; unidentified: no pose to place it"
+    )
     pole_id: int | None
     observation_id: int
     drift: float | None
@@ -112,6 +116,9 @@ class DetectionPublic(BaseModel):
         None, description="share of the returns around the pole on vehicles and people"
     )
     foliage_share: float | None = Field(None, description="share of the returns around the pole on foliage")
+    own_movable_share: float | None = Field(
+        None, description="share of the pole's own returns (on its shaft) on vehicles and people"
+    )
     change_score: float | None = Field(
         None,
         description="the change evidence of this robot's pass by the pole so far: the score of its best "

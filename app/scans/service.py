@@ -282,9 +282,12 @@ def _store(
     for i, det in enumerate(result.poles):
         world = None if pose is None else pose[:3, :3] @ np.array([det.x, det.y, det.z]) + pose[:3, 3]
         pole: Pole | None = None
+        movable = result.movable(i)
         if ident.match[i] >= 0:
             pole = region[int(ident.match[i])]  # match indexes the map poles, in the order of ``region``
-        elif world is not None:
+            if movable and pole.status == "candidate":
+                pole = None  # a person or a vehicle where a candidate stands is no sighting of it
+        elif world is not None and not movable:
             pole = Pole(
                 status="candidate", x=float(world[0]), y=float(world[1]), z=float(world[2]), radius=det.radius
             )
@@ -368,13 +371,14 @@ def _store(
                 "height_m": det.height,
                 "score": det.score,
                 "world_xy": None if world is None else [float(world[0]), float(world[1])],
-                "status": _status(pole, ident.match[i] >= 0),
+                "status": _status(pole, ident.match[i] >= 0, movable),
                 "pole_id": None if pole is None else pole.id,
                 "observation_id": obs.id,
                 "drift": drift,
                 "threshold": threshold,
                 "movable_share": movable_share,
                 "foliage_share": foliage_share,
+                "own_movable_share": result.own_movable[i] if result.own_movable else None,
             }
         )
     missed, present = (
@@ -438,9 +442,9 @@ def _segmentation_json(result: ScanPoles) -> dict[str, Any]:
     }
 
 
-def _status(pole: Pole | None, matched: bool) -> str:
+def _status(pole: Pole | None, matched: bool, movable: bool) -> str:
     if pole is None:
-        return "unidentified"
+        return "movable" if movable else "unidentified"
     if pole.status == "mapped" and matched:
         return "identified"
     if pole.status == "rejected":

@@ -3,7 +3,8 @@
 The reference drive makes the map as the service makes it from a map drive: each scan's detections are
 identified against the poles found so far by its pose (``identify_with_prior``), a pole's position is the
 running mean of its sightings, and a pole seen in ``min_sightings`` scans is mapped, its reference the
-summed votes of its sightings. The observed drive is then one pass by every pole: after each scan that
+summed votes of its sightings; a detection the segmenter calls a person or a vehicle (``ScanPoles.movable``)
+is no sighting. The observed drive is then one pass by every pole: after each scan that
 detects a mapped pole, the pass so far is judged against the reference by the service's policy
 (``tracker.judge_pass``), and the first judgement beyond the threshold proposes the change, as the service
 would while the pass comes in.
@@ -174,6 +175,8 @@ def map_drive(
         result = pipeline.process(points, sensor)
         ident = _identified(result, found, pose, dim) if found else None
         for k, det in enumerate(result.poles):
+            if result.movable(k):
+                continue  # a person or a vehicle: no pole, and no sighting of one
             world = pose[:3, :3] @ np.array([det.x, det.y, det.z]) + pose[:3, 3]
             j = int(ident.match[k]) if ident is not None else -1
             if j < 0:

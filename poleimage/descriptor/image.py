@@ -66,8 +66,9 @@ def local_points(
 
 def _local_with_index(
     pts: npt.NDArray[Any], anchor: Anchor, cfg: PoleImageConfig
-) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int64]]:
-    """``local_points`` and the rows of ``pts`` they come from."""
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """``local_points``, the rows of ``pts`` they come from, and the rows of the pole's own returns (within
+    its radius and margin, in the height band)."""
     if pts.ndim != 2 or pts.shape[1] < 3:
         raise PoleImageError(f"points must be (N, >=3), got {pts.shape}")
     # a box test on the raw columns first: one scan has 10^5 returns, a pole's surroundings 10^3
@@ -76,13 +77,10 @@ def _local_with_index(
     )
     rel = np.asarray(pts[near, :3], dtype=np.float64) - np.array([anchor.x, anchor.y, anchor.z])
     r = np.hypot(rel[:, 0], rel[:, 1])
-    keep = (
-        (r < cfg.radius_m)
-        & (r >= anchor.radius + cfg.own_margin_m)
-        & (rel[:, 2] >= cfg.min_height_m)
-        & (rel[:, 2] < cfg.max_height_m)
-    )
-    return np.asarray(rel[keep], dtype=np.float64), near[keep]
+    band = (rel[:, 2] >= cfg.min_height_m) & (rel[:, 2] < cfg.max_height_m)
+    own = r < anchor.radius + cfg.own_margin_m
+    keep = band & (r < cfg.radius_m) & ~own
+    return np.asarray(rel[keep], dtype=np.float64), near[keep], near[band & own]
 
 
 def pole_image(points: npt.ArrayLike, anchor: Anchor, config: PoleImageConfig | None = None) -> Image:
@@ -130,14 +128,15 @@ def local_point_sets(
     points: npt.ArrayLike, anchors: Sequence[Anchor], config: PoleImageConfig | None = None
 ) -> list[npt.NDArray[np.float64]]:
     """``local_points`` of every anchor of one scan: one (M_k, 3) float64 array per anchor."""
-    return [rel for rel, _ in local_point_index_sets(points, anchors, config)]
+    return [rel for rel, _, _ in local_point_index_sets(points, anchors, config)]
 
 
 def local_point_index_sets(
     points: npt.ArrayLike, anchors: Sequence[Anchor], config: PoleImageConfig | None = None
-) -> list[tuple[npt.NDArray[np.float64], npt.NDArray[np.int64]]]:
-    """``local_points`` of every anchor of one scan, each with the rows of ``points`` it holds: one
-    ((M_k, 3) float64, (M_k,) int64) pair per anchor (the rows pick the returns' labels, say).
+) -> list[tuple[npt.NDArray[np.float64], npt.NDArray[np.int64], npt.NDArray[np.int64]]]:
+    """``local_points`` of every anchor of one scan, each with the rows of ``points`` it holds and the rows
+    of the anchor's own returns: one ((M_k, 3) float64, (M_k,) int64, (O_k,) int64) triple per anchor (the
+    rows pick the returns' labels, say).
 
     The points are binned once into cells as wide as the image's radius, so that each anchor looks at the
     3 x 3 cells around it instead of the whole scan.
@@ -146,7 +145,7 @@ def local_point_index_sets(
     pts = np.asarray(points)
     if pts.ndim != 2 or pts.shape[1] < 3:
         raise PoleImageError(f"points must be (N, >=3), got {pts.shape}")
-    none = (np.zeros((0, 3)), np.zeros(0, np.int64))
+    none = (np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0, np.int64))
     if not anchors or len(pts) == 0:
         return [none for _ in anchors]
     size = cfg.radius_m
@@ -166,7 +165,7 @@ def local_point_index_sets(
     # small integer keys sort by radix (linear time); a scan spans a few thousand cells
     order = np.argsort(key.astype(np.int16) if n_i * n_j < 2**15 else key, kind="stable")
     starts = np.searchsorted(key[order], np.arange(n_i * n_j + 1))
-    out: list[tuple[npt.NDArray[np.float64], npt.NDArray[np.int64]]] = []
+    out: list[tuple[npt.NDArray[np.float64], npt.NDArray[np.int64], npt.NDArray[np.int64]]] = []
     for a in anchors:
         ci, cj = int(np.floor((a.x - lo[0]) / size)), int(np.floor((a.y - lo[1]) / size))
         parts = [
@@ -178,6 +177,6 @@ def local_point_index_sets(
             out.append(none)
             continue
         rows = inside[np.concatenate(parts)]
-        rel, idx = _local_with_index(pts[rows], a, cfg)
-        out.append((rel, rows[idx]))
+        rel, idx, own = _local_with_index(pts[rows], a, cfg)
+        out.append((rel, rows[idx], rows[own]))
     return out

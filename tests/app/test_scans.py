@@ -12,6 +12,7 @@ import pytest
 
 from app.scans.service import IDEMPOTENCY_REUSED
 from poleimage.matching import yaw_of
+from poleimage.segmentation import PERSON, Segmentation, Segmenter
 from poleimage.sim import Dataset
 from tests.app.conftest import Service
 
@@ -49,6 +50,47 @@ def test_upload_detects_poles_and_stores_the_scan(service: Service, small_datase
     assert obs.status_code == 200 and obs.json()["scan_id"] == body["id"]
     png = service.get(f"/v1/observations/{body['detections'][0]['observation_id']}/image.png")
     assert png.status_code == 200 and png.content[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+class _AllPeople(Segmenter):
+    """Calls every return a person's (no network: the service's wiring)."""
+
+    def __init__(self) -> None:
+        self.version = "all-people"
+
+    def segment(self, points: np.ndarray, sensor: str | None = None) -> Segmentation:
+        return Segmentation(np.full(len(points), PERSON, np.uint8), sensor or "HDL-64E", True)
+
+
+def _upload_seen_as_people(service: Service, ds: Dataset, i: int) -> dict[str, Any]:
+    pipeline = service.client.app.state.service.pipeline  # type: ignore[attr-defined]
+    segmenter, pipeline.segmenter = pipeline.segmenter, _AllPeople()
+    try:
+        res = service.upload(scan_bytes(ds, 0, i), meta_for(ds, 0, i))
+    finally:
+        pipeline.segmenter = segmenter
+    assert res.status_code == 201, res.text
+    body: dict[str, Any] = res.json()
+    return body
+
+
+def test_people_where_the_map_has_nothing_are_no_candidate_and_no_sighting_of_one(
+    service: Service, small_dataset: Dataset
+) -> None:
+    people = _upload_seen_as_people(service, small_dataset, 0)
+    assert people["detections"]
+    for d in people["detections"]:
+        assert d["status"] == "movable" and d["pole_id"] is None and d["own_movable_share"] == 1.0
+    assert service.count("/v1/poles") == 0
+    seen = service.upload(scan_bytes(small_dataset, 0, 1), meta_for(small_dataset, 0, 1)).json()
+    ids = {d["pole_id"] for d in seen["detections"] if d["status"] == "candidate"}
+    assert ids and service.count("/v1/poles") == len(ids)
+    counts = {i: service.get(f"/v1/poles/{i}").json()["observation_count"] for i in ids}
+    # the same poles again, each of its own returns a person's: no sighting of the candidates
+    again = _upload_seen_as_people(service, small_dataset, 2)
+    assert again["detections"] and all(d["status"] == "movable" for d in again["detections"])
+    assert {i: service.get(f"/v1/poles/{i}").json()["observation_count"] for i in ids} == counts
+    assert service.count("/v1/poles") == len(ids)
 
 
 def test_retried_idempotency_key_returns_the_first_answer_and_stores_once(
