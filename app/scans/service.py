@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from sqlalchemy import select
+from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -382,7 +382,7 @@ def _store(
             }
         )
     missed, present = (
-        ([], []) if pose is None else _count_misses(region, touched, pose, points, s.removal_range_m)
+        ([], []) if pose is None else _count_misses(db, region, touched, pose, points, s.removal_range_m)
     )
     for pole in present:
         withdraw_removal(db, pole, f"returns at its place in scan {scan.id}")
@@ -453,11 +453,16 @@ def _status(pole: Pole | None, matched: bool, movable: bool) -> str:
 
 
 def _count_misses(
-    region: list[Pole], seen: dict[int, Pole], pose: F64, points: npt.NDArray[np.float32], reach_m: float
+    db: Session,
+    region: list[Pole],
+    seen: dict[int, Pole],
+    pose: F64,
+    points: npt.NDArray[np.float32],
+    reach_m: float,
 ) -> tuple[list[Pole], list[Pole]]:
     """Mapped poles within reach that this scan did not detect: one miss more where the sensor saw through
-    their place, none where something hid it, and a clean slate where returns stand at their place.
-    Returns (missed, present)."""
+    their place (below the highest any observation saw of it), none where something hid it, and a clean
+    slate where returns stand at their place. Returns (missed, present)."""
     cand = [
         p
         for p in region
@@ -469,8 +474,17 @@ def _count_misses(
         return [], []
     world = np.array([(p.x, p.y, p.z) for p in cand])
     local = (world - pose[:3, 3]) @ pose[:3, :3]  # world -> sensor frame
+    seen_to = dict(
+        db.execute(
+            select(Observation.pole_id, func.max(Observation.height))
+            .where(Observation.pole_id.in_([p.id for p in cand]))
+            .group_by(Observation.pole_id)
+        ).all()
+    )
+    # a pole no observation measured (a map imported without them): the whole band
+    tops = [math.inf if seen_to.get(p.id) is None else float(seen_to[p.id]) for p in cand]
     missed, present = [], []
-    for p, sight in zip(cand, line_of_sight(points, local), strict=True):
+    for p, sight in zip(cand, line_of_sight(points, local, tops_m=tops), strict=True):
         if sight == "seen_through":
             p.miss_count += 1
             missed.append(p)

@@ -85,3 +85,26 @@ def test_line_of_sight_tells_present_occluded_seen_through_and_unknown() -> None
     pts = np.concatenate([wall_behind, box_in_front, pole_there])
     targets = np.array([[10.0, 0.0, -1.7], [0.0, 12.0, -1.7], [-8.0, 0.0, -1.7], [0.0, -9.0, -1.7]])
     assert line_of_sight(pts, targets) == ["seen_through", "occluded", "present", "unknown"]
+
+
+def test_rays_over_a_car_that_crossed_the_place_see_it_empty() -> None:
+    from poleimage.change import line_of_sight
+
+    def column(x: float, y: float, z0: float, z1: float) -> np.ndarray:
+        z = np.linspace(z0, z1, 20)
+        return np.stack([np.full(20, x), np.full(20, y), z], axis=1)
+
+    car = column(0.0, -4.0, -1.2, -0.2)  # 0.5-1.5 m above the ground (sensor 1.7 m up), in front of the place
+    target = np.array([[0.0, -12.0, -1.7]])
+    # a wall 20 m away: the rays that reach it cross the place (12 m) 0.68-2.3 m above the ground
+    wall = column(0.0, -20.0, -1.7, 1.0)
+    assert line_of_sight(np.concatenate([car, wall]), target) == ["seen_through"]
+    # only the wall's top, whose rays crossed the place above 2.5 m: the car hides the place
+    top = column(0.0, -20.0, 2.0, 3.0)
+    assert line_of_sight(np.concatenate([car, top]), target) == ["occluded"]
+    # returns at the place win over rays that passed beside them
+    there = column(0.05, -12.0, -1.2, 0.8)
+    assert line_of_sight(np.concatenate([car, wall, there]), target) == ["present"]
+    # a pole seen no higher than 0.6 m (a bollard): the rays that crossed its place above that passed over it
+    assert line_of_sight(np.concatenate([car, wall]), target, tops_m=[0.6]) == ["occluded"]
+    assert line_of_sight(np.concatenate([car, wall]), target, tops_m=[2.5]) == ["seen_through"]
