@@ -627,8 +627,9 @@ def _scorer_table(title: str, measures: Mapping[str, ScorerMeasure]) -> Table:
         "changed",
         "unchanged",
         "ROC AUC",
-        "recall @1 %",
-        "recall @5 %",
+        "recall @1 % (thr.)",
+        "recall @5 % (thr.)",
+        "recall @10 % (thr.)",
         "default thr.",
         "recall / false alarms at it",
     ):
@@ -639,8 +640,7 @@ def _scorer_table(title: str, measures: Mapping[str, ScorerMeasure]) -> Table:
             str(m.changed),
             str(m.unchanged),
             f"{m.auc:.3f}",
-            f"{m.recall_at[0.01]:.2f}",
-            f"{m.recall_at[0.05]:.2f}",
+            *(f"{m.recall_at[r]:.2f} ({m.threshold_at[r]:.3f})" for r in (0.01, 0.05, 0.1)),
             f"{m.default_threshold:.3f}",
             f"{m.recall_at_default:.2f} / {m.false_alarms_at_default:.3f}",
         )
@@ -704,8 +704,9 @@ def eval_change_scorer(
     roc: Annotated[Path | None, typer.Option(help="draw the ROC curves into this PNG")] = None,
 ) -> None:
     """The change scorer against the volume of the largest region: changed and unchanged passes of a
-    simulated city, replayed as the service makes them (ROC AUC, recall at 1 % and 5 % false alarms, and
-    at the scorer's default threshold)."""
+    simulated city, replayed as the service makes them, each pass judged after each of its scans (ROC AUC,
+    recall at 1, 5 and 10 % false alarms with the threshold of each, and at the scorer's default
+    threshold)."""
     from poleimage.change.scorer import RegionScorer, VolumeScorer
     from poleimage.evaluation.evidence import roc_png
     from poleimage.training.change_scorer import measure

@@ -187,13 +187,14 @@ def fit_scorer(
 @dataclass(frozen=True)
 class ScorerMeasure:
     """A scorer on replayed passes: changed and unchanged passes, ROC AUC, recall at false-alarm rates
-    (the threshold the rate of unchanged passes exceed, set on these passes), and at its own default
-    threshold the recall and the false-alarm rate."""
+    (at the threshold that rate of unchanged passes exceed, set on these passes: ``threshold_at``), and at
+    its own default threshold the recall and the false-alarm rate."""
 
     changed: int
     unchanged: int
     auc: float
     recall_at: dict[float, float]
+    threshold_at: dict[float, float]  # the threshold of each rate: a ``POLEIMAGE_CHANGE_THRESHOLD`` to use
     default_threshold: float
     recall_at_default: float
     false_alarms_at_default: float
@@ -207,6 +208,7 @@ class ScorerMeasure:
             "unchanged": self.unchanged,
             "auc": self.auc,
             "recall_at": {str(k): v for k, v in self.recall_at.items()},
+            "threshold_at": {str(k): v for k, v in self.threshold_at.items()},
             "default_threshold": self.default_threshold,
             "recall_at_default": self.recall_at_default,
             "false_alarms_at_default": self.false_alarms_at_default,
@@ -214,7 +216,7 @@ class ScorerMeasure:
 
 
 def measure(
-    passes: list[ReplayedPass], scorers: Mapping[str, Scorer], rates: tuple[float, ...] = (0.01, 0.05)
+    passes: list[ReplayedPass], scorers: Mapping[str, Scorer], rates: tuple[float, ...] = (0.01, 0.05, 0.1)
 ) -> dict[str, ScorerMeasure]:
     """Each scorer's separation of changed from unchanged passes (passes of unknown poles left out), a
     pass scored as the service judges it: its highest score after any of its scans."""
@@ -226,13 +228,14 @@ def measure(
     for name, scorer in scorers.items():
         score = pass_scores(passes, scorer)
         pos, neg = score[changed], score[unchanged]
-        at = {r: float(np.mean(pos > np.quantile(neg, 1 - r, method="higher"))) for r in rates}
+        cut = {r: float(np.quantile(neg, 1 - r, method="higher")) for r in rates}
         th = scorer.default_threshold
         out[name] = ScorerMeasure(
             int(changed.sum()),
             int(unchanged.sum()),
             roc_auc(pos, neg),
-            at,
+            {r: float(np.mean(pos > c)) for r, c in cut.items()},
+            cut,
             th,
             float(np.mean(pos > th)),
             float(np.mean(neg > th)),

@@ -86,6 +86,12 @@ def test_the_fit_sets_its_threshold_at_one_percent_of_the_unchanged_passes(
     m = measure(passes, {"learned": scorer, "volume": VolumeScorer()})
     assert m["learned"].changed == sum(p.truth == "changed" for p in passes)
     assert m["learned"].false_alarms_at_default <= 0.01
+    # the threshold of each false-alarm rate, on the same passes: the fit's own at 1 %
+    assert set(m["learned"].threshold_at) == {0.01, 0.05, 0.1}
+    assert m["learned"].threshold_at[0.01] == scorer.default_threshold
+    for rate, th in m["volume"].threshold_at.items():
+        assert m["volume"].recall_at[rate] == float(np.mean(m["volume"].scores[0] > th))
+        assert float(np.mean(m["volume"].scores[1] > th)) <= rate
     assert 0.0 <= m["volume"].auc <= 1.0 and m["volume"].default_threshold == 0.1
 
 
