@@ -194,11 +194,12 @@ def test_changes_compares_two_drives_of_the_small_town(small_dataset, tmp_path: 
     res = runner.invoke(app, ["changes", str(s0), str(s1), "--json", str(out)])
     assert res.exit_code == 0, res.output
     doc = json.loads(out.read_text())
-    # measured on this town: 41 poles mapped, 18 seen again by session 1. No proposal at the shipped
-    # scorer's own threshold (region-logreg-02df456138); the volume's 0.1 m^3 made 3, none of them at a change
-    # of session 1: what the change evidence finds on the small town is test_end_to_end.py's to measure, this
-    # is the command's test
-    assert doc["poles_mapped"] >= 40 and doc["poles_compared"] >= 15
+    # measured on this town: 39 poles mapped, all real (41 before detections the segmenter calls people or
+    # vehicles were left out: 2 real poles lost sightings to it), 18 seen again by session 1. No proposal at
+    # the shipped scorer's own threshold (region-logreg-863deaea50); the volume's 0.1 m^3 made 3, none of
+    # them at a change of session 1: what the change evidence finds on the small town is
+    # test_end_to_end.py's to measure, this is the command's test
+    assert doc["poles_mapped"] >= 39 and doc["poles_compared"] >= 15
     assert doc["changes"] == []
     bad = tmp_path / "cal.json"
     bad.write_text("{}")

@@ -50,12 +50,13 @@ def _vehicles(ds: Dataset, session: int) -> list[tuple[float, float]]:
 
 # The small town has too few passes to calibrate the change evidence (a calibration needs 50), so its passes
 # are judged by the threshold before a calibration: by default the change scorer's own, its 1 % false-alarm
-# point. Measured 2026-12-17 (region-logreg-02df456138, segmenter-341ac5c2d216, default-1b23a16618dc) over
-# both revisits: 6 of the 10 observable changes found, no false `changed` proposal, none confirmed (all four
-# true ones come from the second revisit, with no pass after it). The volume scorer of before, at its 0.1
-# m^3 (10.8 % of its training city's unchanged passes exceeded it), found 8 with 4 false, 1 true and 2 false
-# ones confirmed. At the learned score's threshold of that rate (0.243) the town gives 10 of 10, 3 false, 1
-# true and 1 false confirmed: the second test, which exercises confirmation.
+# point. Measured 2026-12-17 evening (region-logreg-863deaea50, default 0.599: 1 % of its training city's
+# unchanged passes at any of their judgements; segmenter-341ac5c2d216, default-1b23a16618dc) over both
+# revisits: 4 of the 10 observable changes found. The scorer before (region-logreg-02df456138, 0.532 set on
+# last scores, 1.5 % of the evaluation city's unchanged passes beyond it as the service judges) found 6 of
+# 10: its threshold did not hold its rate, and the town's 4 is what the held rate leaves. At 0.243 (the
+# scorer before's point of the volume's old 10.8 %; for this scorer 19.5 % of the evaluation city's
+# unchanged passes, recall 0.85) the town gives 10 of 10 and sees confirmation: the second test.
 SENSITIVE_THRESHOLD = 0.243
 
 
@@ -69,12 +70,34 @@ def sensitive_service(database_url: str, tmp_path: Path) -> Iterator[Service]:
     yield from make_service(database_url, tmp_path, change_threshold=SENSITIVE_THRESHOLD)
 
 
+def _accept_the_best_supported_true_proposal(service: Service, keys: Keys, ds: Dataset) -> None:
+    """The best-supported pending proposal at a real change: accepted, it makes map version 2 and the pole's
+    new reference."""
+    real = [c.position for c in ds.changes if c.session == 1]
+
+    def at_a_real_change(p: dict[str, Any]) -> bool:
+        cx, cy = p["evidence"]["regions"][0]["centre"][:2]
+        return min(math.hypot(x - cx, y - cy) for x, y, _ in real) <= 2.0
+
+    true = [p for p in keys.robot.changes(kind="changed") if at_a_real_change(p)]
+    assert true, "no pending proposal at a real change"
+    ch = max(true, key=lambda p: p["support"])
+    assert ch["support"] >= 2 and list(ch["passes"].values()).count("supports") >= 2  # confirmed
+    assert ch["evidence"]["scans"] >= 2 and 0.0 < ch["evidence"]["compared"] <= 1.0
+    picture = service.get(f"/v1/changes/{ch['id']}/evidence.png")
+    assert picture.status_code == 200 and picture.content[:8] == b"\x89PNG\r\n\x1a\n"
+    done = keys.operator.post(f"/v1/changes/{ch['id']}/accept", {"note": "seen on site"})
+    assert done["status"] == "accepted" and done["map_version"] == 2
+    history = keys.robot.get(f"/v1/poles/{ch['pole_id']}/history")
+    assert [s["version_from"] for s in history["states"]][-2:] == [1, 2]
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
-def test_a_lower_threshold_confirms_real_changes_by_the_second_revisit(
+def test_a_lower_threshold_confirms_a_real_change_by_the_second_revisit_and_it_is_accepted(
     sensitive_service: Service, small_dataset: Dataset
 ) -> None:
-    _, scores = _scores(sensitive_service, small_dataset)
+    keys, scores = _scores(sensitive_service, small_dataset)
     changes = scores["changes"]
     # measured 10 of 10, 3 false, 1 true and 1 false confirmed, 3 false withdrawn; one false proposal, an
     # added 0.05 m^3 0.8 m from a parked car, is why the default threshold is the scorer's own
@@ -82,16 +105,17 @@ def test_a_lower_threshold_confirms_real_changes_by_the_second_revisit(
     assert changes["false_changed"] <= 5
     assert changes["changed_confirmed"]["true"] >= 1 and changes["changed_confirmed"]["false"] <= 2
     assert changes["withdrawn"]["true"] == 0 and changes["passes_to_confirm_median"] == 2.0
+    _accept_the_best_supported_true_proposal(sensitive_service, keys, small_dataset)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
-def test_a_real_change_is_proposed_and_accepted_and_parked_cars_are_not(
+def test_at_the_scorer_s_own_threshold_changes_are_found_and_parked_cars_are_not(
     service: Service, small_dataset: Dataset
 ) -> None:
     keys, scores = _scores(service, small_dataset)
     changes = scores["changes"]
-    assert changes["observable"] == 10 and changes["found"] >= 6
+    assert changes["observable"] == 10 and changes["found"] >= 4
     assert changes["false_changed"] <= 1
     assert sum(changes["false_new_by"].values()) == changes["false_new"]
     assert changes["withdrawn"]["true"] == 0
@@ -102,26 +126,8 @@ def test_a_real_change_is_proposed_and_accepted_and_parked_cars_are_not(
         cx, cy = p["evidence"]["regions"][0]["centre"][:2]
         nearest = min(math.hypot(x - cx, y - cy) for x, y in cars)
         assert nearest > 1.5, f"change {p['id']} proposed at a vehicle {nearest:.1f} m away"
-    # the best-supported true proposal: accepted, it makes map version 2 and the pole's new reference
-    real = [c.position for c in small_dataset.changes if c.session == 1]
-
-    def at_a_real_change(p: dict[str, Any]) -> bool:
-        cx, cy = p["evidence"]["regions"][0]["centre"][:2]
-        return min(math.hypot(x - cx, y - cy) for x, y, _ in real) <= 2.0
-
-    true = [p for p in proposals if p["status"] == "pending" and at_a_real_change(p)]
-    assert true, "no pending proposal at a real change"
-    ch = max(true, key=lambda p: p["support"])
-    assert ch["support"] >= 1 and "supports" in ch["passes"].values()
-    assert ch["evidence"]["scans"] >= 2 and 0.0 < ch["evidence"]["compared"] <= 1.0
     # the robot is told each pass's evidence so far: the scans of the second revisit carry it
     listed = keys.robot.get("/v1/scans", session="session_02", limit=1000)["data"]
     answers = [keys.robot.get(f"/v1/scans/{row['id']}") for row in listed]
     told = [d for a in answers for d in a["detections"] if d["change_score"] is not None]
     assert len(told) >= 50 and all(d["change_threshold"] is not None for d in told)
-    picture = service.get(f"/v1/changes/{ch['id']}/evidence.png")
-    assert picture.status_code == 200 and picture.content[:8] == b"\x89PNG\r\n\x1a\n"
-    done = keys.operator.post(f"/v1/changes/{ch['id']}/accept", {"note": "seen on site"})
-    assert done["status"] == "accepted" and done["map_version"] == 2
-    history = keys.robot.get(f"/v1/poles/{ch['pole_id']}/history")
-    assert [s["version_from"] for s in history["states"]][-2:] == [1, 2]
