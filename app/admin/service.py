@@ -45,7 +45,7 @@ def set_aside() -> Select[int]:
     raised one calibrates on the quiet poles only. Measured offline on a tuning city (seed 21, the service's
     policy on its sessions 1-4): leaving out every proposed pole set the thresholds at 0.096 m^3 and let
     11.6-19.5 % of the next sessions' unchanged passes propose; keeping them, 0.32 m^3 and 0.7-1.7 %
-    (target 1 %). Accepted changes need no rule: ``judged_until`` starts their poles afresh."""
+    (target 1 %). Accepted changes need no rule: ``reference_until`` starts their poles afresh."""
     return select(Change.pole_id).where(
         Change.status == "pending", Change.kind != "new", Change.support >= TrackerConfig().confirm_passes
     )
@@ -54,7 +54,8 @@ def set_aside() -> Select[int]:
 def calibration_drifts(db: Session, encoder_version: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(drift, range, pole id) of the observations of mapped poles against their current reference, but
     those of poles ``set_aside`` (a change confirmed and pending). Observations that made the reference (up
-    to the pole's ``judged_until``) are left out: they would match it too well."""
+    to the pole's ``reference_until``) are left out: they would match it too well. Those of a change
+    withdrawn or rejected since stay in: they are the false alarms a threshold must hold."""
     rows = db.execute(
         select(Observation.descriptor, Observation.range_m, Observation.pole_id, PoleState.descriptor)
         .join(Pole, Pole.id == Observation.pole_id)
@@ -68,7 +69,7 @@ def calibration_drifts(db: Session, encoder_version: str) -> tuple[np.ndarray, n
             PoleState.encoder_version == encoder_version,
             PoleState.descriptor.is_not(None),
             Pole.id.not_in(set_aside()),
-            Observation.id > Pole.judged_until,
+            Observation.id > Pole.reference_until,
         )
     ).all()
     if not rows:
@@ -107,7 +108,7 @@ def calibration_pass_scores(db: Session, scorer: str) -> tuple[np.ndarray, np.nd
             Pole.id.not_in(set_aside()),
             Observation.pass_score.is_not(None),
             Observation.pass_scorer == scorer,
-            Observation.id > Pole.judged_until,
+            Observation.id > Pole.reference_until,
         )
         .subquery()
     )

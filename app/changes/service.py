@@ -360,6 +360,7 @@ def _apply(db: Session, ch: Change, number: int, encoder: Encoder) -> None:
     pole.status = "mapped"
     pole.miss_count = 0
     pole.judged_until = max((o.id for o in obs), default=pole.judged_until)
+    pole.reference_until = pole.judged_until
     enc = encoder.version if descriptor is not None else None
     open_state(db, pole, number, descriptor, image, enc, ch.id, reference_votes(pole, obs))
 

@@ -88,6 +88,10 @@ class Pole(Base):
     miss_count: Mapped[int] = mapped_column(Integer, default=0)
     # observations up to this id were judged by a decision already: they never raise a change again
     judged_until: Mapped[int] = mapped_column(Integer, default=0)
+    # observations up to this id made the pole's current reference: a calibration leaves them out (they would
+    # match it too well), but not the passes of a change withdrawn or rejected since (the false alarms it
+    # must hold)
+    reference_until: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
 
     __table_args__ = (Index("ix_poles_xy", "x", "y"),)
 

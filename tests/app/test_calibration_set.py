@@ -7,6 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from app.admin.service import calibration_pass_scores, latest_evidence_thresholds
@@ -116,6 +117,16 @@ def test_calibration_keeps_proposed_poles_and_sets_aside_confirmed_ones(tmp_path
             (0.4, 8.0),
             (0.6, 4.0),
         ]
+        # a decision (a rejection, a withdrawal) marks the passes it rested on judged, never to propose again,
+        # but they stay the calibration's: the false alarms its thresholds must hold
+        last = int(db.scalar(select(func.max(Observation.id))) or 0)
+        rejected.judged_until = last
+        db.flush()
+        assert sorted(calibration_pass_scores(db, SCORER)[0].tolist()) == [0.01, 0.3, 0.4, 0.6]
+        # what made a pole's reference is left out: it would match the reference too well
+        quiet.reference_until = last
+        db.flush()
+        assert sorted(calibration_pass_scores(db, SCORER)[0].tolist()) == [0.3, 0.4, 0.6]
 
 
 def test_evidence_thresholds_set_on_another_scorers_scores_are_not_used(tmp_path: Path) -> None:
