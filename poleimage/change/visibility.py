@@ -12,6 +12,8 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
+from poleimage.errors import PoleImageError
+
 Sight = Literal["present", "occluded", "seen_through", "unknown"]
 MIN_RANGE_M = 2.0  # returns nearer the sensor than this are the robot's own or too near to tell by
 _SECTORS = 2048  # bearing sectors of the scan
@@ -40,7 +42,7 @@ def line_of_sight(
         return []
     tops = np.full(len(tg), np.inf) if tops_m is None else np.asarray(tops_m, np.float64).reshape(-1)
     if tops.shape != (len(tg),):
-        raise ValueError(f"{len(tg)} targets but {tops.size} tops")
+        raise PoleImageError(f"{len(tg)} targets but {tops.size} tops")
     pts = np.asarray(points)
     # the returns by bearing sector, so that each line of sight reads the few sectors about it: a scan holds
     # 10^5 returns, a line of sight a few thousand

@@ -14,6 +14,7 @@ from poleimage.change import (
     explain,
     persists,
 )
+from poleimage.errors import PoleImageError
 
 
 def test_drift_is_the_l2_distance() -> None:
@@ -108,3 +109,5 @@ def test_rays_over_a_car_that_crossed_the_place_see_it_empty() -> None:
     # a pole seen no higher than 0.6 m (a bollard): the rays that crossed its place above that passed over it
     assert line_of_sight(np.concatenate([car, wall]), target, tops_m=[0.6]) == ["occluded"]
     assert line_of_sight(np.concatenate([car, wall]), target, tops_m=[2.5]) == ["seen_through"]
+    with pytest.raises(PoleImageError, match="1 targets but 2 tops"):
+        line_of_sight(wall, target, tops_m=[1.0, 2.0])
