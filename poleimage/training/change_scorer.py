@@ -25,7 +25,7 @@ import numpy as np
 import numpy.typing as npt
 
 from poleimage.change.drives import drive_scans, map_drive, observe
-from poleimage.change.evidence import ChangeRegion, CylinderGrid, Votes, compare
+from poleimage.change.evidence import ChangeRegion, CylinderGrid, Evidence, Votes, compare
 from poleimage.change.scorer import FEATURES, RegionScorer, Scorer, VolumeScorer
 from poleimage.change.tracker import TrackerConfig
 from poleimage.errors import PoleImageError
@@ -100,6 +100,7 @@ def replay(
         passes = [Votes.total([], m.grid) for m in mapped]
         nearest = [np.inf] * len(mapped)
         judged: list[list[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]]] = [[] for _ in mapped]
+        last: list[Evidence | None] = [None] * len(mapped)  # the whole pass: its last judgement
         for i, (points, pose) in enumerate(drive_scans(session)):
             result = pipeline.process(points, session.sensor)
             for j, votes, range_m in observe(result, mapped, pose, dim):
@@ -109,14 +110,15 @@ def replay(
                     # the service judges the pass so far after each scan: what a threshold must hold
                     so_far = compare(mapped[j].grid, mapped[j].reference, passes[j], nearest[j], volume)
                     judged[j].append(_table(so_far.regions))
+                    last[j] = so_far
             if progress:
                 progress(f"session {s}", i + 1, len(session))
         present = [c for c in ds.changes if 0 < c.session <= s]
         places = np.array([xy for c in present for xy in _places(c)], np.float64).reshape(-1, 2)
         for j, m in enumerate(mapped):
-            if passes[j].scans < cfg.min_pass_scans:
+            ev = last[j]
+            if ev is None:  # fewer than ``min_pass_scans`` scans: a pass that cannot propose
                 continue
-            ev = compare(m.grid, m.reference, passes[j], nearest[j], volume)
             real = tuple(
                 bool(len(places)) and bool(np.hypot(*(places - r.centre[:2]).T).min() <= MATCH_M)
                 for r in ev.regions
