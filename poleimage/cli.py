@@ -1292,15 +1292,27 @@ class RoleChoice(StrEnum):
 
 @keys_app.command("create")
 def keys_create(
-    name: Annotated[str, typer.Option(help="who holds it: a robot's or a person's name")],
-    role: Annotated[RoleChoice, typer.Option(help="robot: upload and read; operator: decide; admin: all")],
+    name: Annotated[
+        list[str], typer.Option(help="who holds it: a robot's or a person's name (repeat with --role)")
+    ],
+    role: Annotated[
+        list[RoleChoice],
+        typer.Option(help="robot: upload and read; operator: decide; admin: all (one per --name)"),
+    ],
 ) -> None:
-    """Create an API key; it is printed once and stored only as a hash."""
+    """Create an API key; it is printed once and stored only as a hash. Several keys at once: repeat
+    --name and --role in pairs (--name a --role robot --name b --role admin); each key is printed on a
+    line of its own, in the order given."""
+    if len(name) != len(role):
+        _fail(f"{len(name)} --name and {len(role)} --role: give one --role for each --name")
     mod = _service_module("app.admin.cli")
-    with _errors():
-        made = mod.create(name, role.value)  # type: ignore[attr-defined]
-    console.print(f"key {made['id']} ({made['role']}, {made['name']}); store it now, it is not shown again:")
-    out.print(made["key"], highlight=False)
+    for who, what in zip(name, role, strict=True):
+        with _errors():
+            made = mod.create(who, what.value)  # type: ignore[attr-defined]
+        console.print(
+            f"key {made['id']} ({made['role']}, {made['name']}); store it now, it is not shown again:"
+        )
+        out.print(made["key"], highlight=False)
 
 
 @keys_app.command("revoke")

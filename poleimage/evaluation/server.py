@@ -61,10 +61,13 @@ class LocalServer:
         return res.stdout.strip()
 
     def create_keys(self) -> dict[str, str]:
-        for role in ROLES:
-            self.keys[role] = self._cli(
-                "keys", "create", "--name", f"local-{role}", "--role", role
-            ).splitlines()[-1]
+        """One key of each role, named local-<role>: one ``poleimage keys create`` for all three (each
+        process imports the service and migrates the database: seconds)."""
+        args = [a for role in ROLES for a in ("--name", f"local-{role}", "--role", role)]
+        printed = self._cli("keys", "create", *args).splitlines()  # one key a line, in the order given
+        if len(printed) < len(ROLES):
+            raise PoleImageError(f"poleimage keys create printed {len(printed)} lines, not {len(ROLES)} keys")
+        self.keys.update(zip(ROLES, printed[-len(ROLES) :], strict=True))
         return self.keys
 
     def start(self) -> None:

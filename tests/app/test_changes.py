@@ -109,6 +109,18 @@ def test_keys_cli_creates_a_working_key(tmp_path: Path, monkeypatch: object) -> 
         assert "robot-1" in listed.stdout and key not in listed.stdout
         assert CliRunner().invoke(app, ["keys", "revoke", "1"]).exit_code == 0
         assert CliRunner().invoke(app, ["keys", "revoke", "7"]).exit_code == 2
+        # several at once (LocalServer's three): --name and --role in pairs, a key a line in their order
+        pairs = ["--name", "op", "--role", "operator", "--name", "boss", "--role", "admin"]
+        made = CliRunner().invoke(app, ["keys", "create", *pairs])
+        assert made.exit_code == 0, made.output
+        keys = made.stdout.strip().splitlines()
+        assert len(keys) == 2 and all(k.startswith("pik_") for k in keys) and keys[0] != keys[1]
+        from app.admin.cli import listing
+
+        rows = [(k["name"], k["role"], k["prefix"]) for k in listing()[1:]]
+        assert rows == [("op", "operator", keys[0].split("_")[1]), ("boss", "admin", keys[1].split("_")[1])]
+        made = CliRunner().invoke(app, ["keys", "create", "--name", "x", "--name", "y", "--role", "robot"])
+        assert made.exit_code == 2 and "--role" in made.output
     finally:
         get_settings.cache_clear()
 

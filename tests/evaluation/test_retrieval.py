@@ -10,8 +10,7 @@ from poleimage.evaluation.retrieval import (
     cross_session_set,
     evaluate_retrieval,
 )
-from poleimage.sim import Dataset
-from poleimage.training.tracking import collect
+from poleimage.training.tracking import Observations
 
 
 def test_recall_and_mrr_of_given_ranks() -> None:
@@ -32,8 +31,8 @@ def test_rolled_copies_are_found_first_by_iris() -> None:
     assert rep.by_range["IRIS"]["5-10 m"].ranks == [1, 1, 1]
 
 
-def test_bundled_encoder_beats_iris_across_sessions(small_dataset: Dataset) -> None:
-    obs = collect(small_dataset, workers=1)
+def test_bundled_encoder_beats_iris_across_sessions(small_observations: Observations) -> None:
+    obs = small_observations  # collect(small_dataset, workers=1)
     rs = cross_session_set(obs, "scan-pass")
     assert len(rs.db_labels) > 30 and len(rs.q_labels) > 80
     rep = evaluate_retrieval(rs, {"IRIS": "iris", "CL": Encoder.load(None)})

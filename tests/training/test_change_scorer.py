@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from poleimage import cli
 from poleimage.change.scorer import FEATURES, RegionScorer, VolumeScorer
 from poleimage.change.tracker import TrackerConfig
 from poleimage.cli import app
@@ -116,12 +117,33 @@ def test_train_and_eval_commands(small_dataset: Dataset, passes: list[ReplayedPa
     assert json.loads(figures.read_text())["scorer"]["version"] == scorer.version
     x, y = region_table(passes)  # the command replays the town as the fixture did
     assert f"{len(x)} regions ({int(y.sum())} real changes)" in res.output
+    # the eval command on the scorer just trained, on the same town: its replay (cli._replayed, the one
+    # the train command has just run for real) is the fixture's passes, not a third replay of the town
+    asked: list[Path] = []
+
+    def replayed(data: Path, label: str) -> list[ReplayedPass]:
+        asked.append(data)
+        return passes
+
     roc = tmp_path / "roc.png"
-    res = runner.invoke(
-        app,
-        ["eval", "change-scorer", "--data", str(small_dataset.root), "--scorer", str(out), "--roc", str(roc)],
-    )
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(cli, "_replayed", replayed)
+        res = runner.invoke(
+            app,
+            [
+                "eval",
+                "change-scorer",
+                "--data",
+                str(small_dataset.root),
+                "--scorer",
+                str(out),
+                "--roc",
+                str(roc),
+            ],
+        )
     assert res.exit_code == 0, res.output
+    assert asked == [small_dataset.root]  # it asked for the town's passes, once
+    assert f"{len(passes)} passes" in res.output
     assert scorer.version in res.output and "volume" in res.output
     assert roc.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # a real drive has no changes to learn from: a clear error, exit 2

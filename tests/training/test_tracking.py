@@ -8,8 +8,10 @@ from poleimage.sim import Dataset
 from poleimage.training.tracking import Observations, collect
 
 
-def test_tracks_follow_one_pole_each(small_dataset: Dataset, tmp_path: Path) -> None:
-    obs = collect(small_dataset, workers=1)
+def test_tracks_follow_one_pole_each(
+    small_dataset: Dataset, small_observations: Observations, tmp_path: Path
+) -> None:
+    obs = small_observations  # collect(small_dataset, workers=1)
     assert len(obs) > 500 and obs.n_tracks > 100
     # every observation's nearest ground-truth pole; a track should hold one pole only
     purity = []
