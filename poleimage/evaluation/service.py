@@ -36,6 +36,9 @@ Progress = Callable[[str, int, int], None]
 GT_MATCH_M = 0.5
 SIZE_CLASSES = (("< 0.05", 0.05), ("0.05-0.2", 0.2), ("0.2-0.5", 0.5), ("> 0.5", float("inf")))
 REGION_MATCH_M = 2.0  # a proposed region's centre this near a real change's position is that change
+# the target: recall of the observable changes of TARGET_MIN_M3 or more, seen within TARGET_RANGE_M by
+# TARGET_SCANS or more scans of one pass (a session from the change's on)
+TARGET_MIN_M3, TARGET_RANGE_M, TARGET_SCANS = 0.1, 15.0, 2
 
 
 @dataclass(frozen=True)
@@ -220,6 +223,22 @@ def _score_changes(
             for k in range(c.session, len(ds.sessions))
         )
 
+    def seen_by_a_pass(c: Any) -> bool:  # TARGET_SCANS scans of one session within TARGET_RANGE_M of it
+        places = [q for q in (c.position, c.from_position) if q is not None]
+        return any(
+            int(
+                (
+                    np.min(
+                        [np.hypot(poses[:, 0, 3] - q[0], poses[:, 1, 3] - q[1]) for q in places],
+                        axis=0,
+                    )
+                    <= TARGET_RANGE_M
+                ).sum()
+            )
+            >= TARGET_SCANS
+            for poses in (ds.sessions[k].poses for k in range(c.session, len(ds.sessions)))
+        )
+
     # a change is observable when a pole it touches is in the map, or when it is a new pole driven by
     observable = [
         c
@@ -295,6 +314,7 @@ def _score_changes(
     withdrawn_true = sum(1 for p in withdrawn if matches_of(p)[1])
     withdrawn_late = sum(1 for p in withdrawn if not matches_of(p)[1] and p["created_at"] > calibrated_at)
     judged = len(proposals) - completion - correction
+    target = [c for c in observable if c.volume_m3 >= TARGET_MIN_M3 and seen_by_a_pass(c)]
     found_by: dict[str, list[int]] = {}
     by_size: dict[str, list[int]] = {}
     for c in observable:
@@ -310,6 +330,10 @@ def _score_changes(
         "observable": len(observable),
         "found": len(hit),
         "recall": len(hit) / len(observable) if observable else None,
+        # the target set: observable, TARGET_MIN_M3 or more, seen by a pass within TARGET_RANGE_M
+        "target_observable": len(target),
+        "target_found": sum(c.id in hit for c in target),
+        "target_recall": sum(c.id in hit for c in target) / len(target) if target else None,
         "proposals": len(proposals),
         "map_completion": completion,
         "map_correction": correction,
