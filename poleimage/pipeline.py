@@ -84,7 +84,8 @@ class ScanPoles:
     base, sensor-frame axes; labels: P arrays (M_k,) uint8, the class of each of them (static, vehicle,
     person, foliage); own_movable: P shares of each pole's own returns (on its shaft) the segmenter calls
     vehicle or person; segmentation: the scan's summary; sight: what the sensor saw, for the change
-    evidence's free space (None without poles); seconds: time per stage."""
+    evidence's free space (None without poles); seconds: time per stage; doubted: P arrays (M_k,) bool, the
+    static returns around each pole the segmenter doubted (``Segmentation.doubted``)."""
 
     poles: list[Pole]
     images: npt.NDArray[np.uint8]
@@ -95,6 +96,7 @@ class ScanPoles:
     segmentation: SegmentationSummary | None = None
     sight: RangeView | None = None
     seconds: dict[str, float] = field(default_factory=dict)
+    doubted: list[npt.NDArray[np.bool_]] = field(default_factory=list)
 
     @property
     def xy(self) -> npt.NDArray[np.float64]:
@@ -113,7 +115,9 @@ class ScanPoles:
         p = self.poles[k]
         around = self.local[k].astype(np.float64) + np.array([p.x, p.y, p.z])
         lab = self.labels[k] if self.labels else np.zeros(len(around), np.uint8)
-        return grid.votes_of(around @ to_world[:3, :3].T + to_world[:3, 3], lab, self.sight, to_world)
+        doubted = self.doubted[k] if self.doubted else None
+        world = around @ to_world[:3, :3].T + to_world[:3, 3]
+        return grid.votes_of(world, lab, self.sight, to_world, doubted)
 
     def movable(self, k: int) -> bool:
         """Whether detection k is most likely a person or a vehicle (its own returns mostly theirs): never a
@@ -157,9 +161,11 @@ class ScanPipeline:
         images = np.zeros((len(poles), cfg.image.rows, cfg.image.cols), np.uint8)
         labels: list[npt.NDArray[np.uint8]] = []
         own_movable: list[float] = []
+        doubted: list[npt.NDArray[np.bool_]] = []
         for k, (rel, idx, own) in enumerate(local):
             lab = seg.labels[idx]
             labels.append(lab)
+            doubted.append(seg.doubted[idx] if seg.doubted is not None else np.zeros(len(idx), bool))
             own_movable.append(float(is_movable(seg.labels[own]).mean()) if len(own) else 0.0)
             images[k] = image_from_local(rel[image_mask(lab, cfg.foliage_in_image)], cfg.image)
         t2 = time.perf_counter()
@@ -190,6 +196,7 @@ class ScanPipeline:
                 "encode": t3 - t2,
                 "sight": t4 - t3,
             },
+            doubted,
         )
 
 

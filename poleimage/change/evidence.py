@@ -97,20 +97,24 @@ class EvidenceConfig(BaseModel):
 class Votes:
     """Per cell of a grid, (nx, ny, nz) uint16 each, the scans that voted: a static return in it (``hits``),
     a foliage return, a vehicle or person return (``movable``), a return beyond it (``free``: seen
-    through); ``scans`` that voted; ``origin``: the world lattice index of the grid's lowest cell (cells of
-    ``voxel_m``, see ``CylinderGrid.origin``), by which votes of grids a few cells apart line up."""
+    through), static returns the segmenter doubted (``doubted``: most of the cell's static returns were
+    given a vehicle or a person ``segmenter.DOUBT_P`` or more: a bicycle or a person it took for static
+    looks like that, a cabinet seldom does); ``scans`` that voted; ``origin``: the world lattice index of
+    the grid's lowest cell (cells of ``voxel_m``, see ``CylinderGrid.origin``), by which votes of grids a
+    few cells apart line up."""
 
     hits: U16
     foliage: U16
     free: U16
     movable: U16
+    doubted: U16
     scans: int = 0
     origin: tuple[int, int, int] = (0, 0, 0)
 
     @classmethod
     def empty(cls, shape: tuple[int, int, int]) -> Votes:
         z = np.zeros(shape, np.uint16)
-        return cls(hits=z, foliage=z.copy(), free=z.copy(), movable=z.copy(), scans=0)
+        return cls(hits=z, foliage=z.copy(), free=z.copy(), movable=z.copy(), doubted=z.copy(), scans=0)
 
     def __iadd__(self, other: Votes) -> Votes:
         if other.hits.shape != self.hits.shape:
@@ -119,7 +123,7 @@ class Votes:
             self.origin = other.origin  # empty votes take the grid of the first they are given
         if other.origin != self.origin:
             raise PoleImageError(f"votes of grids at {other.origin} and {self.origin}: align them first")
-        for name in ("hits", "foliage", "free", "movable"):
+        for name in CHANNELS:
             a = getattr(self, name).astype(np.int32) + getattr(other, name)
             setattr(self, name, np.minimum(a, np.iinfo(np.uint16).max).astype(np.uint16))
         self.scans += other.scans
@@ -135,7 +139,7 @@ class Votes:
         dst = tuple(slice(max(0, -d), min(n, n - d)) for d, n in zip(k, shape, strict=True))
         src = tuple(slice(max(0, d), min(n, n + d)) for d, n in zip(k, shape, strict=True))
         out = Votes.empty(shape)
-        for name in ("hits", "foliage", "free", "movable"):
+        for name in CHANNELS:
             getattr(out, name)[dst] = getattr(self, name)[src]
         out.scans, out.origin = self.scans, origin
         return out
@@ -150,9 +154,9 @@ class Votes:
         return out
 
     def to_bytes(self) -> bytes:
-        """The votes as stored: a header (format, shape, origin, scans) and the four counts, zlib-compressed,
-        one byte per count where they fit (a scan's votes are 1-2 kB, mostly zeros)."""
-        stack = np.stack([self.hits, self.foliage, self.free, self.movable])
+        """The votes as stored: a header (format, shape, origin, scans) and the counts of ``CHANNELS``,
+        zlib-compressed, one byte per count where they fit (a scan's votes are 1-2 kB, mostly zeros)."""
+        stack = np.stack([getattr(self, name) for name in CHANNELS])
         wide = int(stack.max(initial=0)) > 255
         header = _HEADER.pack(_MAGIC, 2 if wide else 1, *stack.shape[1:], *self.origin, self.scans)
         return header + zlib.compress(stack.astype(np.uint16 if wide else np.uint8).tobytes(), 1)
@@ -167,11 +171,19 @@ class Votes:
         except zlib.error as e:
             raise PoleImageError(f"not stored votes: {e}") from e
         dtype = np.uint16 if width == 2 else np.uint8
-        if width not in (1, 2) or len(raw) != 4 * nx * ny * nz * width:
+        cell = nx * ny * nz * width
+        # votes stored before the doubted count (four counts) read with none doubted
+        if width not in (1, 2) or cell == 0 or len(raw) not in (4 * cell, len(CHANNELS) * cell):
             raise PoleImageError(f"stored votes of {len(raw)} bytes do not fill a {nx} x {ny} x {nz} grid")
-        counts = np.frombuffer(raw, dtype).reshape(4, nx, ny, nz).astype(np.uint16)
-        hits, foliage, free, movable = (counts[k].copy() for k in range(4))
-        return cls(hits, foliage, free, movable, scans=scans, origin=(ox, oy, oz))
+        counts = np.frombuffer(raw, dtype).reshape(-1, nx, ny, nz).astype(np.uint16)
+        out = cls.empty((nx, ny, nz))
+        for name, c in zip(CHANNELS, counts, strict=False):
+            setattr(out, name, c.copy())
+        out.scans, out.origin = scans, (ox, oy, oz)
+        return out
+
+
+CHANNELS = ("hits", "foliage", "free", "movable", "doubted")  # the counts of Votes, in their stored order
 
 
 # azimuth columns of the range image a cell's free vote is looked up in: two HDL-64E firings per column,
@@ -261,6 +273,7 @@ class ScanView:
     pose: npt.NDArray[np.float64]
     points: npt.NDArray[np.float64]
     labels: npt.NDArray[np.uint8]
+    doubted: npt.NDArray[np.bool_] | None = None
 
     @classmethod
     def of_scan(
@@ -270,18 +283,21 @@ class ScanView:
         pose: npt.ArrayLike,
         image: ProjectionConfig | str | None = None,
         max_range_m: float = 25.0,
+        doubted: npt.NDArray[np.bool_] | None = None,
     ) -> ScanView:
         """points: (N, >=3) sensor frame, metres; labels: (N,) STATIC, VEHICLE, PERSON or FOLIAGE; pose:
-        (4, 4) sensor to world; image: as ``RangeView.of_points``."""
+        (4, 4) sensor to world; image: as ``RangeView.of_points``; doubted: (N,) the static returns the
+        segmenter doubted (``Segmentation.doubted``; None: none)."""
         pts = np.asarray(points, np.float64)[:, :3]
-        if len(labels) != len(pts):
+        if len(labels) != len(pts) or (doubted is not None and len(doubted) != len(pts)):
             raise PoleImageError(f"{len(labels)} labels for {len(pts)} points")
         sight = RangeView.of_points(pts, image, max_range_m)
         to_world = np.asarray(pose, np.float64).reshape(4, 4)
         near = np.einsum("ij,ij->i", pts, pts) <= max_range_m**2
         world = pts[near] @ to_world[:3, :3].T + to_world[:3, 3]
         order = np.argsort(world[:, 0])
-        return cls(sight, to_world, world[order], np.asarray(labels)[near][order])
+        doubt = None if doubted is None else np.asarray(doubted, bool)[near][order]
+        return cls(sight, to_world, world[order], np.asarray(labels)[near][order], doubt)
 
 
 def _image_of(pts: npt.NDArray[np.float64], sensor: str | None) -> ProjectionConfig:
@@ -354,7 +370,8 @@ class CylinderGrid:
         """One scan's votes in this grid (see ``votes_of``), its returns found among the view's."""
         lo, hi = self.lower, self.upper
         a, b = np.searchsorted(view.points[:, 0], [lo[0], hi[0]])
-        return self.votes_of(view.points[a:b], view.labels[a:b], view.sight, view.pose)
+        doubted = None if view.doubted is None else view.doubted[a:b]
+        return self.votes_of(view.points[a:b], view.labels[a:b], view.sight, view.pose, doubted)
 
     def votes_of(
         self,
@@ -362,19 +379,22 @@ class CylinderGrid:
         labels: npt.NDArray[np.uint8],
         sight: RangeView,
         pose: npt.ArrayLike,
+        doubted: npt.NDArray[np.bool_] | None = None,
     ) -> Votes:
         """One scan's votes in this grid from its returns near it (points (N, 3) world frame, labels (N,);
         returns outside the grid are left out) and what its sensor saw: a cell holding one of its static
         returns is hit (once per scan), one holding foliage or a vehicle or person counts as such, and a
         cell that holds nothing is free when its centre's pixel (with those above and below, see
         ``RangeView.nearest``) holds a return more than ``free_margin_m`` beyond it; a pixel nearer
-        (something in front), empty (no return) or out of the field of view says nothing."""
+        (something in front), empty (no return) or out of the field of view says nothing. ``doubted``
+        (N,): the static returns the segmenter doubted; a hit cell most of whose static returns it doubted
+        is also doubted."""
         cfg = self.config
         out = Votes.empty(self.shape)
         out.scans, out.origin = 1, self.origin
         pts = np.asarray(points, np.float64).reshape(-1, 3)
         labels = np.asarray(labels)
-        if len(labels) != len(pts):
+        if len(labels) != len(pts) or (doubted is not None and len(doubted) != len(pts)):
             raise PoleImageError(f"{len(labels)} labels for {len(pts)} points")
         box = np.all((pts >= self.lower) & (pts < self.upper), axis=1)
         pts, labels = pts[box], labels[box]
@@ -382,13 +402,19 @@ class CylinderGrid:
         # every return's cell once, then per class the cells that hold any (one vote per scan)
         cells, kept = self._flat_cells(pts)
         labels = labels[kept]
+        static = labels == STATIC
         for name, mask in (
-            ("hits", labels == STATIC),
+            ("hits", static),
             ("foliage", labels == FOLIAGE),
             ("movable", is_movable(labels)),
         ):
             held_by = np.bincount(cells[mask], minlength=size) > 0
             setattr(out, name, held_by.astype(np.uint16).reshape(self.shape))
+        if doubted is not None:
+            doubt = np.asarray(doubted, bool)[box][kept] & static
+            n_static = np.bincount(cells[static], minlength=size)
+            n_doubt = np.bincount(cells[doubt], minlength=size)
+            out.doubted = ((n_doubt > 0) & (2 * n_doubt >= n_static)).astype(np.uint16).reshape(self.shape)
         flat, centres = self.cells_inside
         to_world = np.asarray(pose, np.float64).reshape(4, 4)
         rot, t = to_world[:3, :3], to_world[:3, 3]

@@ -62,6 +62,8 @@ FEATURES = (
     "log_scans_occupied",  # log(1 + scans) of the holding side
     "log_scans_free",  # ... and of the other
     "log_nearest_m",  # log(1 + the pass's nearest range to the pole): evidence from afar is noisier
+    "doubted_share",  # the holding side's doubted votes per hit of its cells: static returns the segmenter
+    # gave a vehicle or a person 0.1 or more (a bicycle or a person it took for static)
 )
 NEAR_CELLS = 2
 DEFAULT_MODEL = "change_scorer.json"
@@ -75,6 +77,7 @@ class VotesLike(Protocol):
     hits: npt.NDArray[np.uint16]
     free: npt.NDArray[np.uint16]
     movable: npt.NDArray[np.uint16]
+    doubted: npt.NDArray[np.uint16]
     scans: int
 
 
@@ -128,6 +131,7 @@ def region_features(
             np.log1p(occupied_side.scans),
             np.log1p(free_side.scans),
             np.log1p(nearest_m),
+            float(np.mean(occupied_side.doubted[idx] / np.maximum(hits, 1.0))),
         ],
         np.float64,
     )
@@ -233,7 +237,21 @@ class RegionScorer:
         res = optimize.minimize(loss, np.zeros(z.shape[1] + 1), jac=True, method="L-BFGS-B")
         if not res.success:
             logger.warning("the change scorer's fit did not converge: %s", res.message)
-        return cls(features, mean, std, res.x[:-1].copy(), float(res.x[-1]), 0.5, trained_on)
+
+        # the numbers as stored (8 decimals), so that a threshold set on this scorer's scores holds for the
+        # scorer saved and loaded again
+        def stored(a: F64) -> F64:
+            return np.array([round(float(v), 8) for v in a], np.float64)
+
+        return cls(
+            features,
+            stored(mean),
+            stored(std),
+            stored(res.x[:-1]),
+            round(float(res.x[-1]), 8),
+            0.5,
+            trained_on,
+        )
 
     def with_threshold(self, threshold: float) -> RegionScorer:
         return dataclasses.replace(self, default_threshold=float(threshold))

@@ -181,6 +181,10 @@ class RangeSegNet(nn.Module):
         """The class of every return: (P,) uint8, the argmax of ``forward``'s logits."""
         return argmax_classes(self._gather(image, slots))
 
+    def logits(self, image: torch.Tensor, slots: torch.Tensor) -> torch.Tensor:
+        """``forward``'s logits laid out (n_classes, P), as ``argmax_classes`` takes them."""
+        return self._gather(image, slots)
+
     def _gather(self, image: torch.Tensor, slots: torch.Tensor) -> torch.Tensor:
         """(K, P): the logits of the returns, read only where they are (a scan's returns fill about a
         quarter of the head's slots)."""

@@ -29,8 +29,8 @@ from poleimage.descriptor.encoder import (
     weights_version,
 )
 from poleimage.errors import PoleImageError
-from poleimage.segmentation.classes import CLASS_NAMES, FOLIAGE, STATIC, is_movable
-from poleimage.segmentation.model import RangeSegNet, SegmenterConfig
+from poleimage.segmentation.classes import CLASS_NAMES, FOLIAGE, PERSON, STATIC, VEHICLE, is_movable
+from poleimage.segmentation.model import RangeSegNet, SegmenterConfig, argmax_classes
 from poleimage.segmentation.range_image import Projection, ProjectionConfig, project, ranges_of
 from poleimage.sim.sensor import BEAM_PATTERNS
 
@@ -41,6 +41,11 @@ CHECKPOINT_KIND = "segmenter"
 # a scan fits a sensor when the lowest and highest elevations of its returns lie this close (degrees) to the
 # sensor's steepest and highest lasers (the highest may see only sky above 1-2 degrees: more slack)
 FIT_LOW_DEG, FIT_HIGH_DEG = 1.5, 3.5
+# a return called static that the segmenter gave a vehicle or a person this probability or more is *doubted*:
+# measured on the evaluation city (seed 7, every 12th scan of session 1, returns within 15 m above the
+# ground called static), a tenth of the truly static ones reach 0.11, against half of the bicycles (0.12)
+# and three quarters of the people (0.14) the segmenter took for static
+DOUBT_P = 0.1
 MIN_TELL = 150  # sampled returns needed to tell a sensor (every 7th of them: about 1,050 returns)
 
 
@@ -116,7 +121,9 @@ class Segmentation:
     sensor: the beam layout it was read with (None when none fitted); judged: False when the segmenter
     could not judge the scan and every return was taken as static; note: why, in words; grid and
     nearest: the range image it read the scan on and the nearest return of each pixel (metres, inf where
-    none; None when it did not judge the scan), for what else looks pixels up (the change evidence)."""
+    none; None when it did not judge the scan), for what else looks pixels up (the change evidence);
+    doubted: (N,) bool, the static returns it gave a vehicle or a person ``DOUBT_P`` or more (None when it
+    did not judge the scan)."""
 
     labels: npt.NDArray[np.uint8]
     sensor: str | None
@@ -125,6 +132,7 @@ class Segmentation:
     seconds: dict[str, float] = field(default_factory=dict)
     grid: ProjectionConfig | None = None
     nearest: npt.NDArray[np.float32] | None = field(default=None, repr=False)
+    doubted: npt.NDArray[np.bool_] | None = field(default=None, repr=False)
 
     @property
     def movable(self) -> npt.NDArray[np.bool_]:
@@ -202,12 +210,14 @@ class Segmenter:
         # a named sensor is taken at its word; a scan that looks like another is said so
         note = "" if told in (None, name) else f"named {name}, but the scan's beam layout looks like {told}"
         if len(pts) == 0:
-            return Segmentation(np.zeros(0, np.uint8), name, True, note, {"segment": 0.0})
+            return Segmentation(
+                np.zeros(0, np.uint8), name, True, note, {"segment": 0.0}, doubted=np.zeros(0, bool)
+            )
         grid = self.projection(name).padded(self.config.row_multiple)
         proj = project(pts[:, :3], grid)
-        labels = self._labels(proj)
+        labels, doubted = self._classes(proj)
         seconds = {"segment": time.perf_counter() - t0}
-        return Segmentation(labels, name, True, note, seconds, grid, proj.nearest_range())
+        return Segmentation(labels, name, True, note, seconds, grid, proj.nearest_range(), doubted)
 
     def predict(self, xyz: npt.NDArray[np.floating], projection: ProjectionConfig) -> npt.NDArray[np.uint8]:
         """(N, 3) sensor-frame returns -> (N,) uint8 classes, on the range image ``projection``."""
@@ -219,6 +229,16 @@ class Segmenter:
             labels = self.model.labels(torch.from_numpy(proj.image)[None], torch.from_numpy(slots))
         out: npt.NDArray[np.uint8] = labels.numpy()
         return out
+
+    def _classes(self, proj: Projection) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.bool_]]:
+        """The class of every return and whether it is a doubted static one (see ``DOUBT_P``)."""
+        slots = self.model.slots(proj.row, proj.col, proj.behind, (1, proj.rows, proj.cols))
+        with torch.inference_mode():
+            logits = self.model.logits(torch.from_numpy(proj.image)[None], torch.from_numpy(slots))  # (K, P)
+            labels = argmax_classes(logits)
+            p = torch.softmax(logits, dim=0)
+            doubted = (labels == STATIC) & (p[VEHICLE] + p[PERSON] >= DOUBT_P)
+        return labels.numpy(), doubted.numpy()
 
 
 @functools.lru_cache(maxsize=4)

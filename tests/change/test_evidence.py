@@ -86,6 +86,28 @@ def test_vehicle_returns_free_the_space_before_them_but_are_no_hits() -> None:
     assert v.free[:19, 15, 3].tolist() == [2] * 19 and v.free[20, 15, 3] == 0
 
 
+def test_a_cell_is_doubted_where_most_of_its_static_returns_were_doubted() -> None:
+    g = _grid()
+    world = _scene(20)
+    x = world[:, 0] - g.lower[0]
+    board = (x >= 20 * 0.2) & (x < 21 * 0.2)
+    # every return of the board's lower rows doubted, a third of the returns in its top row
+    cell_z = np.floor((world[:, 2] - g.lower[2]) / 0.2).astype(int)
+    third = np.arange(len(world)) % 3 == 0
+    doubted = board & ((cell_z < 4) | third)
+    lab = np.full(len(world), STATIC, np.uint8)
+    v = Votes.empty(g.shape)
+    for _ in range(2):
+        v += g.votes(ScanView.of_scan(world - SENSOR, lab, POSE, IMAGE, doubted=doubted))
+    assert (v.doubted[20, 14:17, 2:4] == 2).all() and (v.doubted[20, 14:17, 4] == 0).all()
+    assert v.doubted.sum() == 12 and (v.hits == _votes(g, world).hits).all()  # the hits as they were
+    # a vehicle's returns are no hits, so never doubted ones
+    veh = np.full(len(world), VEHICLE, np.uint8)
+    assert g.votes(ScanView.of_scan(world - SENSOR, veh, POSE, IMAGE, doubted=board)).doubted.sum() == 0
+    with pytest.raises(PoleImageError, match="labels for"):
+        ScanView.of_scan(world - SENSOR, lab, POSE, IMAGE, doubted=board[:-1])
+
+
 def test_cells_beyond_the_field_of_view_or_range_get_no_vote() -> None:
     g = _grid()
     # a wall high behind the cylinder: the top layers lie above the highest laser (+10 deg from 1 m up

@@ -94,7 +94,9 @@ def test_a_scorer_file_round_trips_and_a_foreign_one_is_refused(tmp_path) -> Non
     s.save(path)
     back = RegionScorer.load(path)
     assert back.version == s.version and back.default_threshold == 0.7
-    assert np.allclose(back.score(x, np.zeros(len(x))), s.score(x, np.zeros(len(x))))
+    # the fit keeps the numbers as stored: the loaded scorer scores exactly as the fitted one, so that a
+    # threshold set on the fitted one's scores (the default) holds for the file
+    assert np.array_equal(back.score(x, np.zeros(len(x))), s.score(x, np.zeros(len(x))))
     assert RegionScorer.fit(x, ~y).version != s.version  # the version names the numbers
     doc = json.loads(path.read_text())
     path.write_text(json.dumps({**doc, "features": doc["features"][:-1]}))
@@ -118,3 +120,5 @@ def test_the_shipped_scorer_loads_and_learnt_what_the_segmenter_says() -> None:
     w = dict(s.explain())
     # larger regions are likelier changes; vehicle or person votes beside a region make it less likely
     assert w["log_cells"] > 0 and w["movable_near_occupied"] < 0
+    # and static returns the segmenter doubted (a bicycle or a person it took for static) make it less likely
+    assert w["doubted_share"] < 0

@@ -3,11 +3,13 @@ votes' storage and alignment that the service relies on."""
 
 from __future__ import annotations
 
+import zlib
+
 import numpy as np
 import pytest
 
 from poleimage.change.drift import calibrate
-from poleimage.change.evidence import CylinderGrid, EvidenceConfig, Votes
+from poleimage.change.evidence import _HEADER, CHANNELS, CylinderGrid, EvidenceConfig, Votes
 from poleimage.change.scorer import RegionScorer, VolumeScorer
 from poleimage.change.tracker import TrackerConfig, judge_pass, region_verdict, standing
 from poleimage.errors import PoleImageError
@@ -93,11 +95,18 @@ def test_standing_of_a_proposal_by_its_passes() -> None:
 
 def test_votes_survive_storage_with_their_origin() -> None:
     v = _with_box()
-    v.foliage[1, 2, 3], v.movable[4, 5, 6], v.origin = 7, 9, (3, -4, 5)
+    v.foliage[1, 2, 3], v.movable[4, 5, 6], v.doubted[2, 2, 2], v.origin = 7, 9, 2, (3, -4, 5)
     back = Votes.from_bytes(v.to_bytes())
     assert back.origin == (3, -4, 5) and back.scans == 3
-    for name in ("hits", "foliage", "free", "movable"):
+    assert CHANNELS == ("hits", "foliage", "free", "movable", "doubted")
+    for name in CHANNELS:
         np.testing.assert_array_equal(getattr(back, name), getattr(v, name))
+    # votes stored before the doubted count (four counts, the same header) read with none doubted
+    header, body = v.to_bytes()[: _HEADER.size], zlib.decompress(v.to_bytes()[_HEADER.size :])
+    old = Votes.from_bytes(header + zlib.compress(body[: len(body) * 4 // 5]))
+    for name in CHANNELS[:4]:
+        np.testing.assert_array_equal(getattr(old, name), getattr(v, name))
+    assert not old.doubted.any() and old.scans == 3
     assert len(_seen_free().to_bytes()) < 2_000  # a scan's votes are small: mostly alike
     with pytest.raises(PoleImageError, match="not stored votes"):
         Votes.from_bytes(b"not an archive")

@@ -13,8 +13,10 @@ from poleimage.descriptor.encoder import CheckpointError
 from poleimage.errors import PoleImageError
 from poleimage.evaluation.segmentation import evaluate_segmentation
 from poleimage.segmentation import STATIC, Segmentation, Segmenter, load_segmenter, segment, tell_sensor
+from poleimage.segmentation.classes import PERSON, VEHICLE
 from poleimage.segmentation.model import RangeSegNet, SegmenterConfig
-from poleimage.segmentation.segmenter import segmenter_checkpoint, sensor_elevations
+from poleimage.segmentation.range_image import project
+from poleimage.segmentation.segmenter import DOUBT_P, segmenter_checkpoint, sensor_elevations
 from poleimage.sim import Dataset
 from poleimage.training.segmenter import labelled_scans
 
@@ -96,6 +98,25 @@ def test_segment_uses_the_bundled_segmenter() -> None:
     pts = _rings(sensor_elevations()["HDL-64E"])
     seg = segment(pts)
     assert seg.sensor == "HDL-64E" and seg.judged and seg.labels.shape == (len(pts),)
+
+
+def test_doubted_returns_are_static_ones_given_a_vehicle_or_a_person_doubt_p_or_more(
+    small_dataset: Dataset,
+) -> None:
+    seg = load_segmenter()
+    pts = small_dataset.sessions[0].scan(3).points
+    out = seg.segment(pts, "HDL-64E")
+    assert out.doubted is not None and out.doubted.shape == (len(pts),)
+    np.testing.assert_array_equal(out.labels, seg.predict(pts[:, :3], seg.projection("HDL-64E")))
+    assert (out.labels[out.doubted] == STATIC).all()
+    grid = seg.projection("HDL-64E").padded(seg.config.row_multiple)
+    proj = project(pts[:, :3], grid)
+    slots = seg.model.slots(proj.row, proj.col, proj.behind, (1, proj.rows, proj.cols))
+    with torch.inference_mode():
+        p = torch.softmax(seg.model(torch.from_numpy(proj.image)[None], torch.from_numpy(slots)), 1).numpy()
+    want = (out.labels == STATIC) & (p[:, VEHICLE] + p[:, PERSON] >= DOUBT_P)
+    assert (out.doubted != want).sum() <= 2  # float rounding at the edge
+    assert 0 < out.doubted.sum() < 0.2 * (out.labels == STATIC).sum()
 
 
 def test_bundled_segmenter_on_the_small_town(small_dataset: Dataset) -> None:
