@@ -669,11 +669,14 @@ def train_change_scorer_cmd(
     ],
     l2: Annotated[float, typer.Option(min=0.0, help="L2 penalty on the standardised weights")] = 1e-3,
     json_path: Annotated[Path | None, typer.Option("--json", help="write the training figures")] = None,
+    all_features: Annotated[
+        bool, typer.Option(help="fit every feature, the doubted share too (default: all but it)")
+    ] = False,
 ) -> None:
     """Fit the change scorer (a logistic regression over each region of change evidence) on a simulated
     city's passes, replayed as the service makes them; its default threshold: the score 1 % of the city's
     unchanged passes exceed."""
-    from poleimage.change.scorer import VolumeScorer
+    from poleimage.change.scorer import FEATURES, TRAINED_FEATURES, VolumeScorer
     from poleimage.training.change_scorer import fit_scorer, measure, region_table
 
     _writable_file(out_path, "--out")
@@ -681,7 +684,9 @@ def train_change_scorer_cmd(
     with _errors():
         passes = _replayed(data, "replaying the city")
         x, y = region_table(passes)
-        scorer = fit_scorer(passes, l2, trained_on=f"{data.name}: {len(x)} regions, {int(y.sum())} real")
+        label = f"{data.name}: {len(x)} regions, {int(y.sum())} real"
+        features = FEATURES if all_features else TRAINED_FEATURES
+        scorer = fit_scorer(passes, l2, trained_on=label, features=features)
         scorer.save(out_path)
         res = measure(passes, {"learned": scorer, "volume": VolumeScorer()})
     out.print(

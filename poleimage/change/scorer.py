@@ -5,10 +5,17 @@ The volume of the largest region alone separates changed from unchanged passes w
 evaluation city) but finds few changes at 1 % false alarms, because what is left of parked cars, people and
 leaves makes regions as large as a bin. What else the votes say tells them apart: a region beside cells the
 segmenter called vehicle or person, or one seen by a single scan, or a thin slab a cell wide, is seldom a
-real change; a compact region at bench height seen through by many scans of the other side is. Sixteen such
-numbers per region (``FEATURES``, the pass's range among them), standardised, weighted by a logistic
-regression fitted on the regions of a city the segmenter never saw (``poleimage train change-scorer``), give
-each region the probability that a real change lies within 2 m of it; a pass's score is its best region's.
+real change; a compact region at bench height seen through by many scans of the other side is. Seventeen
+such numbers per region (``FEATURES``, the pass's range among them) are computed; a scorer reads those it
+names (``TRAINED_FEATURES`` by default), standardised, weighted by a logistic regression fitted on the
+regions of a city the segmenter never saw (``poleimage train change-scorer``), and gives each region the
+probability that a real change lies within 2 m of it; a pass's score is its best region's.
+
+The share of a region's hits the segmenter doubted (``doubted_share``: bicycles and people it took for
+static) is computed and stored with the votes but not read by default: fitted with it, the evaluation city
+separated better offline (recall at 5 % false alarms 0.76 against 0.69, at 1 % 0.55 against 0.53) but the
+service on it, calibrated at 1 %, found 60 changes against 59 with 4 false ``changed`` against 1
+(precision 0.844 against 0.878): no gain where the service works, so the shipped scorer leaves it out.
 
 The segmenter's foliage votes beside a region are not among them: on the simulator they marked new
 furniture (which it partly calls foliage) and a fit weighted them +0.50 per SD, but real streets have
@@ -65,6 +72,8 @@ FEATURES = (
     "doubted_share",  # the holding side's doubted votes per hit of its cells: static returns the segmenter
     # gave a vehicle or a person 0.1 or more (a bicycle or a person it took for static)
 )
+# what ``poleimage train change-scorer`` fits by default (see the module's text for the doubted share)
+TRAINED_FEATURES = tuple(f for f in FEATURES if f != "doubted_share")
 NEAR_CELLS = 2
 DEFAULT_MODEL = "change_scorer.json"
 
@@ -164,7 +173,8 @@ class VolumeScorer:
 
 @dataclass(frozen=True, eq=False)
 class RegionScorer:
-    """A logistic regression over standardised ``features``: p = sigmoid(bias + w . (x - mean) / std).
+    """A logistic regression over standardised ``features`` (some of ``FEATURES``, in their order): p =
+    sigmoid(bias + w . (x - mean) / std), x those columns of the (R, len(FEATURES)) table it is given.
     ``default_threshold``: the probability that 1 % of the training city's unchanged passes exceeded;
     ``trained_on``: what it was fitted on, in words; ``version`` names it by a hash of its numbers."""
 
@@ -190,8 +200,12 @@ class RegionScorer:
             "bias": round(float(self.bias), 8),
         }
 
+    @functools.cached_property
+    def _columns(self) -> npt.NDArray[np.intp]:
+        return columns_of(self.features)
+
     def score(self, features: F64, volumes_m3: F64) -> F64:
-        x = np.asarray(features, np.float64).reshape(-1, len(self.features))
+        x = np.asarray(features, np.float64).reshape(-1, len(FEATURES))[:, self._columns]
         z = (x - self.mean) / self.std
         out: F64 = 1.0 / (1.0 + np.exp(-(self.bias + z @ self.weights)))
         return out
@@ -206,17 +220,20 @@ class RegionScorer:
         x: npt.ArrayLike,
         y: npt.ArrayLike,
         l2: float = 1e-3,
-        features: tuple[str, ...] = FEATURES,
+        features: tuple[str, ...] = TRAINED_FEATURES,
         trained_on: str = "",
     ) -> RegionScorer:
-        """The regression of labels ``y`` (M,) 0/1 on ``x`` (M, F), an L2 penalty ``l2`` on the weights;
-        ``default_threshold`` left at 0.5 (set it with ``with_threshold``)."""
+        """The regression of labels ``y`` (M,) 0/1 on the ``features`` columns of ``x`` (M, len(FEATURES)),
+        an L2 penalty ``l2`` on the weights; ``default_threshold`` left at 0.5 (set it with
+        ``with_threshold``)."""
+        cols = columns_of(features)
         xs = np.asarray(x, np.float64)
         ys = np.asarray(y, np.float64).reshape(-1)
-        if xs.ndim != 2 or xs.shape[1] != len(features) or len(xs) != len(ys):
+        if xs.ndim != 2 or xs.shape[1] != len(FEATURES) or len(xs) != len(ys):
             raise ScorerError(
-                f"features {xs.shape} and labels {ys.shape} do not fit {len(features)} features"
+                f"features {xs.shape} and labels {ys.shape} do not fit {len(FEATURES)} features"
             )
+        xs = xs[:, cols]
         if not (0 < ys.sum() < len(ys)):
             raise ScorerError("fitting needs regions of both labels")
         mean = xs.mean(axis=0)
@@ -273,8 +290,7 @@ class RegionScorer:
             out = cls(feats, mean, std, weights, bias, threshold, str(d.get("trained_on", "")))
         except (KeyError, TypeError, ValueError) as e:
             raise ScorerError(f"not a change scorer: {e}") from e
-        if feats != FEATURES:
-            raise ScorerError(f"a scorer of features {feats}; this version computes {FEATURES}")
+        columns_of(feats)
         arrays = (mean, std, weights)
         if any(a.shape != (len(feats),) for a in arrays) or not all(np.isfinite(a).all() for a in arrays):
             raise ScorerError("a change scorer needs one finite mean, std and weight per feature")
@@ -298,6 +314,17 @@ class RegionScorer:
     def default(cls) -> RegionScorer:
         """The scorer shipped in ``poleimage/models`` (read once)."""
         return _shipped()
+
+
+def columns_of(features: tuple[str, ...]) -> npt.NDArray[np.intp]:
+    """The columns of ``FEATURES`` a scorer of ``features`` reads; ScorerError unless they are distinct
+    names of ``FEATURES`` in its order."""
+    if not features or any(f not in FEATURES for f in features):
+        raise ScorerError(f"a scorer of features {features}; this version computes {FEATURES}")
+    cols = np.array([FEATURES.index(f) for f in features], np.intp)
+    if np.any(np.diff(cols) <= 0):
+        raise ScorerError(f"a scorer's features {features} must be distinct and in the order of {FEATURES}")
+    return cols
 
 
 @functools.lru_cache(maxsize=1)

@@ -26,7 +26,7 @@ import numpy.typing as npt
 
 from poleimage.change.drives import drive_scans, map_drive, observe
 from poleimage.change.evidence import ChangeRegion, CylinderGrid, Evidence, Votes, compare
-from poleimage.change.scorer import FEATURES, RegionScorer, Scorer, VolumeScorer
+from poleimage.change.scorer import FEATURES, TRAINED_FEATURES, RegionScorer, Scorer, VolumeScorer
 from poleimage.change.tracker import TrackerConfig
 from poleimage.errors import PoleImageError
 from poleimage.evaluation.drift import roc_auc
@@ -172,13 +172,17 @@ def pass_scores(
 
 
 def fit_scorer(
-    passes: list[ReplayedPass], l2: float = 1e-3, false_alarm_rate: float = 0.01, trained_on: str = ""
+    passes: list[ReplayedPass],
+    l2: float = 1e-3,
+    false_alarm_rate: float = 0.01,
+    trained_on: str = "",
+    features: tuple[str, ...] = TRAINED_FEATURES,
 ) -> RegionScorer:
-    """The logistic regression of the regions' truth on their features (the whole passes' regions), its
+    """The logistic regression of the regions' truth on their ``features`` (the whole passes' regions), its
     default threshold the score ``false_alarm_rate`` of the unchanged passes exceed at any of their
     judgements (the service proposes at the first beyond it)."""
     x, y = region_table(passes)
-    scorer = RegionScorer.fit(x, y, l2, trained_on=trained_on)
+    scorer = RegionScorer.fit(x, y, l2, features, trained_on=trained_on)
     quiet = [p for p in passes if p.truth == "unchanged"]
     if not quiet:
         raise PoleImageError("no unchanged passes to set the default threshold on")

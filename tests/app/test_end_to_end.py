@@ -50,13 +50,13 @@ def _vehicles(ds: Dataset, session: int) -> list[tuple[float, float]]:
 
 # The small town has too few passes to calibrate the change evidence (a calibration needs 50), so its passes
 # are judged by the threshold before a calibration: by default the change scorer's own, its 1 % false-alarm
-# point. Measured 2026-12-17 (region-logreg-497c30f7a5, default 0.576: 1 % of its training city's unchanged
-# passes at any of their judgements; segmenter-341ac5c2d216, default-1b23a16618dc) over both revisits: 7 of
-# the 10 observable changes found (4 of the 7 of the target set: 0.1 m^3 or more, seen within 15 m by
-# 2 scans of a pass), no false `changed`. The scorer before, which did not read the segmenter's doubt
-# (region-logreg-863deaea50, 0.599), found 4 of 10 with at most one false. At 0.243 (for the scorer before
-# its point of 19.5 % of the evaluation city's unchanged passes) the town gives 10 of 10, 3 false, and sees
-# confirmation: the second test.
+# point. Measured 2026-12-17 evening (region-logreg-863deaea50, default 0.599: 1 % of its training city's
+# unchanged passes at any of their judgements; segmenter-341ac5c2d216, default-1b23a16618dc) over both
+# revisits: 4 of the 10 observable changes found. The scorer before (region-logreg-02df456138, 0.532 set on
+# last scores, 1.5 % of the evaluation city's unchanged passes beyond it as the service judges) found 6 of
+# 10: its threshold did not hold its rate, and the town's 4 is what the held rate leaves. At 0.243 (the
+# scorer before's point of the volume's old 10.8 %; for this scorer 19.5 % of the evaluation city's
+# unchanged passes, recall 0.85) the town gives 10 of 10 and sees confirmation: the second test.
 SENSITIVE_THRESHOLD = 0.243
 
 
@@ -99,9 +99,10 @@ def test_a_lower_threshold_confirms_a_real_change_by_the_second_revisit_and_it_i
 ) -> None:
     keys, scores = _scores(sensitive_service, small_dataset)
     changes = scores["changes"]
-    # measured 10 of 10 (7 of 7 of the target set), 3 false, 1 true and no false confirmed, 2 false withdrawn
-    # (the scorer before: 10 of 10, 3 false, 1 true and 1 false confirmed, 3 false withdrawn)
+    # measured 10 of 10, 3 false, 1 true and 1 false confirmed, 3 false withdrawn; one false proposal, an
+    # added 0.05 m^3 0.8 m from a parked car, is why the default threshold is the scorer's own
     assert changes["observable"] == 10 and changes["found"] >= 8
+    # the target set (0.1 m^3 or more, seen within 15 m by 2 scans of a pass): measured 7 of 7
     assert changes["target_observable"] == 7 and changes["target_found"] >= 6
     assert changes["false_changed"] <= 5
     assert changes["changed_confirmed"]["true"] >= 1 and changes["changed_confirmed"]["false"] <= 2
@@ -116,9 +117,9 @@ def test_at_the_scorer_s_own_threshold_changes_are_found_and_parked_cars_are_not
 ) -> None:
     keys, scores = _scores(service, small_dataset)
     changes = scores["changes"]
-    assert changes["observable"] == 10 and changes["found"] >= 7
-    assert changes["target_observable"] == 7 and changes["target_found"] >= 4
-    assert changes["false_changed"] == 0
+    assert changes["observable"] == 10 and changes["found"] >= 4
+    assert changes["target_observable"] == 7 and changes["target_found"] >= 2  # measured 2 of 7
+    assert changes["false_changed"] <= 1
     assert sum(changes["false_new_by"].values()) == changes["false_new"]
     assert changes["withdrawn"]["true"] == 0
     proposals = keys.robot.changes(kind="changed") + keys.robot.changes(kind="changed", status="withdrawn")

@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 
 from poleimage.change.evidence import CylinderGrid, Votes, compare
-from poleimage.change.scorer import FEATURES, RegionScorer, ScorerError, VolumeScorer, region_features
+from poleimage.change.scorer import (
+    FEATURES,
+    TRAINED_FEATURES,
+    RegionScorer,
+    ScorerError,
+    VolumeScorer,
+    region_features,
+)
 from poleimage.errors import PoleImageError
 
 GRID = CylinderGrid.around((0.0, 0.0, 0.0))  # 30 x 30 x 18 cells of 0.2 m
@@ -78,9 +85,22 @@ def test_the_fit_learns_which_features_tell() -> None:
     s = RegionScorer.fit(x, y)
     w = dict(s.explain())
     assert w["log_cells"] > 1.0 and w["movable_near_occupied"] < -0.5
-    assert max(abs(w[n]) for n in FEATURES if n not in ("log_cells", "movable_near_occupied")) < 0.5
+    assert max(abs(w[n]) for n in s.features if n not in ("log_cells", "movable_near_occupied")) < 0.5
     p = s.score(x, np.zeros(len(x)))
     assert ((p > 0.5) == y).mean() > 0.9 and np.all((p > 0) & (p < 1))
+    # by default it fits all features but the doubted share, and reads only those of the table it is given
+    assert s.features == TRAINED_FEATURES and "doubted_share" not in s.features
+    k = FEATURES.index("doubted_share")
+    shuffled = x.copy()
+    shuffled[:, k] = np.random.default_rng(1).permutation(shuffled[:, k]) * 100.0
+    assert np.array_equal(s.score(shuffled, np.zeros(len(x))), p)
+    every = RegionScorer.fit(x, y, features=FEATURES)
+    assert every.features == FEATURES and "doubted_share" in dict(every.explain())
+    assert not np.array_equal(every.score(shuffled, np.zeros(len(x))), every.score(x, np.zeros(len(x))))
+    with pytest.raises(ScorerError, match="this version computes"):
+        RegionScorer.fit(x, y, features=("log_cells", "size"))
+    with pytest.raises(ScorerError, match="in the order"):
+        RegionScorer.fit(x, y, features=("added", "log_cells"))
     with pytest.raises(ScorerError, match="both labels"):
         RegionScorer.fit(x, np.zeros(len(x), bool))
     with pytest.raises(ScorerError, match="do not fit"):
@@ -99,13 +119,13 @@ def test_a_scorer_file_round_trips_and_a_foreign_one_is_refused(tmp_path) -> Non
     assert np.array_equal(back.score(x, np.zeros(len(x))), s.score(x, np.zeros(len(x))))
     assert RegionScorer.fit(x, ~y).version != s.version  # the version names the numbers
     doc = json.loads(path.read_text())
-    path.write_text(json.dumps({**doc, "features": doc["features"][:-1]}))
+    path.write_text(json.dumps({**doc, "features": [*doc["features"][:-1], "colour"]}))
     with pytest.raises(ScorerError, match="this version computes"):
         RegionScorer.load(path)
     path.write_text(json.dumps({**doc, "weights": doc["weights"][:-1]}))
     with pytest.raises(ScorerError, match="one finite mean"):
         RegionScorer.load(path)
-    path.write_text(json.dumps({**doc, "std": [0.0] * len(FEATURES)}))
+    path.write_text(json.dumps({**doc, "std": [0.0] * len(doc["std"])}))
     with pytest.raises(ScorerError, match="positive spreads"):
         RegionScorer.load(path)
     path.write_text("{")
@@ -120,5 +140,5 @@ def test_the_shipped_scorer_loads_and_learnt_what_the_segmenter_says() -> None:
     w = dict(s.explain())
     # larger regions are likelier changes; vehicle or person votes beside a region make it less likely
     assert w["log_cells"] > 0 and w["movable_near_occupied"] < 0
-    # and static returns the segmenter doubted (a bicycle or a person it took for static) make it less likely
-    assert w["doubted_share"] < 0
+    # what it reads: the features fitted by default (not the doubted share: see poleimage.change.scorer)
+    assert s.features == TRAINED_FEATURES
