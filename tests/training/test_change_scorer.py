@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from poleimage import cli
-from poleimage.change.scorer import FEATURES, RegionScorer, VolumeScorer
+from poleimage.change.scorer import FEATURES, TRAINED_FEATURES, RegionScorer, VolumeScorer
 from poleimage.change.tracker import TrackerConfig
 from poleimage.cli import app
 from poleimage.descriptor.encoder import Encoder
@@ -146,6 +146,15 @@ def test_train_and_eval_commands(small_dataset: Dataset, passes: list[ReplayedPa
     assert f"{len(passes)} passes" in res.output
     assert scorer.version in res.output and "volume" in res.output
     assert roc.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # by default the command fits TRAINED_FEATURES (not the doubted share); --all-features fits every one
+    assert scorer.features == TRAINED_FEATURES
+    every = tmp_path / "every.json"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(cli, "_replayed", replayed)
+        train = ["train", "change-scorer", "--data", str(small_dataset.root), "--out", str(every)]
+        res = runner.invoke(app, [*train, "--all-features"])
+    assert res.exit_code == 0, res.output
+    assert RegionScorer.load(every).features == FEATURES
     # a real drive has no changes to learn from: a clear error, exit 2
     real = tmp_path / "drive"
     (real / "velodyne").mkdir(parents=True)
