@@ -165,7 +165,7 @@ class ScanPipeline:
         for k, (rel, idx, own) in enumerate(local):
             lab = seg.labels[idx]
             labels.append(lab)
-            doubted.append(seg.doubted[idx] if seg.doubted is not None else np.zeros(len(idx), bool))
+            doubted.append(seg.doubted(idx))
             own_movable.append(float(is_movable(seg.labels[own]).mean()) if len(own) else 0.0)
             images[k] = image_from_local(rel[image_mask(lab, cfg.foliage_in_image)], cfg.image)
         t2 = time.perf_counter()

@@ -122,8 +122,8 @@ class Segmentation:
     could not judge the scan and every return was taken as static; note: why, in words; grid and
     nearest: the range image it read the scan on and the nearest return of each pixel (metres, inf where
     none; None when it did not judge the scan), for what else looks pixels up (the change evidence);
-    doubted: (N,) bool, the static returns it gave a vehicle or a person ``DOUBT_P`` or more (None when it
-    did not judge the scan)."""
+    logits: (K, N) the network's logits of the returns (None when it did not judge the scan), from which
+    ``doubted`` reads the returns it doubted."""
 
     labels: npt.NDArray[np.uint8]
     sensor: str | None
@@ -132,7 +132,7 @@ class Segmentation:
     seconds: dict[str, float] = field(default_factory=dict)
     grid: ProjectionConfig | None = None
     nearest: npt.NDArray[np.float32] | None = field(default=None, repr=False)
-    doubted: npt.NDArray[np.bool_] | None = field(default=None, repr=False)
+    logits: torch.Tensor | None = field(default=None, repr=False)
 
     @property
     def movable(self) -> npt.NDArray[np.bool_]:
@@ -143,6 +143,21 @@ class Segmentation:
     def foliage(self) -> npt.NDArray[np.bool_]:
         """(N,) bool: leaves and canopy, kept apart because they change with the season."""
         out: npt.NDArray[np.bool_] = self.labels == FOLIAGE
+        return out
+
+    def doubted(self, idx: npt.NDArray[np.intp] | None = None) -> npt.NDArray[np.bool_]:
+        """(M,) bool for the returns ``idx`` (all when None): static ones it gave a vehicle or a person
+        ``DOUBT_P`` or more (none where it did not judge the scan). Read for the returns asked only: the
+        pipeline asks for those around its poles, a tenth of a scan's (the whole scan's softmax took 3 ms
+        of a real scan's 28)."""
+        labels = self.labels if idx is None else self.labels[idx]
+        if self.logits is None:
+            return np.zeros(len(labels), bool)
+        at = self.logits if idx is None else self.logits[:, torch.from_numpy(np.asarray(idx, np.int64))]
+        with torch.inference_mode():
+            p = torch.softmax(at, dim=0)
+            doubt = (p[VEHICLE] + p[PERSON] >= DOUBT_P).numpy()
+        out: npt.NDArray[np.bool_] = (labels == STATIC) & doubt
         return out
 
     def counts(self) -> dict[str, int]:
@@ -210,14 +225,12 @@ class Segmenter:
         # a named sensor is taken at its word; a scan that looks like another is said so
         note = "" if told in (None, name) else f"named {name}, but the scan's beam layout looks like {told}"
         if len(pts) == 0:
-            return Segmentation(
-                np.zeros(0, np.uint8), name, True, note, {"segment": 0.0}, doubted=np.zeros(0, bool)
-            )
+            return Segmentation(np.zeros(0, np.uint8), name, True, note, {"segment": 0.0})
         grid = self.projection(name).padded(self.config.row_multiple)
         proj = project(pts[:, :3], grid)
-        labels, doubted = self._classes(proj)
+        labels, logits = self._classes(proj)
         seconds = {"segment": time.perf_counter() - t0}
-        return Segmentation(labels, name, True, note, seconds, grid, proj.nearest_range(), doubted)
+        return Segmentation(labels, name, True, note, seconds, grid, proj.nearest_range(), logits)
 
     def predict(self, xyz: npt.NDArray[np.floating], projection: ProjectionConfig) -> npt.NDArray[np.uint8]:
         """(N, 3) sensor-frame returns -> (N,) uint8 classes, on the range image ``projection``."""
@@ -230,15 +243,13 @@ class Segmenter:
         out: npt.NDArray[np.uint8] = labels.numpy()
         return out
 
-    def _classes(self, proj: Projection) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.bool_]]:
-        """The class of every return and whether it is a doubted static one (see ``DOUBT_P``)."""
+    def _classes(self, proj: Projection) -> tuple[npt.NDArray[np.uint8], torch.Tensor]:
+        """The class of every return (P,) and the logits (K, P) it was read from."""
         slots = self.model.slots(proj.row, proj.col, proj.behind, (1, proj.rows, proj.cols))
         with torch.inference_mode():
-            logits = self.model.logits(torch.from_numpy(proj.image)[None], torch.from_numpy(slots))  # (K, P)
+            logits = self.model.logits(torch.from_numpy(proj.image)[None], torch.from_numpy(slots))
             labels = argmax_classes(logits)
-            p = torch.softmax(logits, dim=0)
-            doubted = (labels == STATIC) & (p[VEHICLE] + p[PERSON] >= DOUBT_P)
-        return labels.numpy(), doubted.numpy()
+        return labels.numpy(), logits
 
 
 @functools.lru_cache(maxsize=4)

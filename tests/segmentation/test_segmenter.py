@@ -106,17 +106,23 @@ def test_doubted_returns_are_static_ones_given_a_vehicle_or_a_person_doubt_p_or_
     seg = load_segmenter()
     pts = small_dataset.sessions[0].scan(3).points
     out = seg.segment(pts, "HDL-64E")
-    assert out.doubted is not None and out.doubted.shape == (len(pts),)
+    doubted = out.doubted()
+    assert doubted.shape == (len(pts),)
     np.testing.assert_array_equal(out.labels, seg.predict(pts[:, :3], seg.projection("HDL-64E")))
-    assert (out.labels[out.doubted] == STATIC).all()
+    assert (out.labels[doubted] == STATIC).all()
+    some = np.arange(0, len(pts), 7)
+    np.testing.assert_array_equal(out.doubted(some), doubted[some])  # read for the returns asked alone
     grid = seg.projection("HDL-64E").padded(seg.config.row_multiple)
     proj = project(pts[:, :3], grid)
     slots = seg.model.slots(proj.row, proj.col, proj.behind, (1, proj.rows, proj.cols))
     with torch.inference_mode():
         p = torch.softmax(seg.model(torch.from_numpy(proj.image)[None], torch.from_numpy(slots)), 1).numpy()
     want = (out.labels == STATIC) & (p[:, VEHICLE] + p[:, PERSON] >= DOUBT_P)
-    assert (out.doubted != want).sum() <= 2  # float rounding at the edge
-    assert 0 < out.doubted.sum() < 0.2 * (out.labels == STATIC).sum()
+    assert (doubted != want).sum() <= 2  # float rounding at the edge
+    assert 0 < doubted.sum() < 0.2 * (out.labels == STATIC).sum()
+    # a scan it could not judge (no sensor fits a handful of returns): every return static, none doubted
+    blind = seg.segment(pts[:50])
+    assert not blind.judged and not blind.doubted().any() and len(blind.doubted()) == 50
 
 
 def test_bundled_segmenter_on_the_small_town(small_dataset: Dataset) -> None:
