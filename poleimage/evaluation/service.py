@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import tempfile
@@ -271,7 +272,40 @@ def _score_changes(
             gt = gt_ids[j] if d <= 1.0 else None
         return gt, [c.id for c in observable if gt is not None and gt in {c.pole_id, *c.poles_within_3m}]
 
+    objects: dict[int, list[dict[str, Any]]] = {}
+
+    def nearest_object(k: int, x: float, y: float) -> dict[str, Any] | None:
+        """The object of session k (objects.json: furniture, parked cars, people) nearest to (x, y)."""
+        if k not in objects:
+            path = ds.sessions[k].root / "objects.json" if k < len(ds.sessions) else None
+            objects[k] = json.loads(path.read_text())["objects"] if path and path.exists() else []
+        if not objects[k]:
+            return None
+        o = min(objects[k], key=lambda o: math.hypot(o["x"] - x, o["y"] - y))
+        return {
+            "kind": o["kind"],
+            "nuisance": bool(o["nuisance"]),
+            "distance_m": math.hypot(o["x"] - x, o["y"] - y),
+        }
+
+    def false_one(p: dict[str, Any]) -> dict[str, Any]:
+        """A false proposal as an operator would want it explained: where, its region and score, and the
+        object of the proposing session nearest to it (a parked car, a person, a bicycle...)."""
+        ev = p.get("evidence") or {}
+        regions = ev.get("regions") or []
+        pole = poles[p["pole_id"]]
+        x, y = regions[0]["centre"][:2] if regions else (pole["x"], pole["y"])
+        k = session_index.get(str(ev.get("proposed_by", "")).split("/", 1)[-1], len(ds.sessions))
+        out: dict[str, Any] = {"id": p["id"], "kind": p["kind"], "x": float(x), "y": float(y)}
+        if regions:
+            r = regions[0]
+            out["region"] = {"kind": r["kind"], "volume_m3": r["volume_m3"], "score": r["score"]}
+            out["session"] = k
+            out["nearest_object"] = nearest_object(k, float(x), float(y))
+        return out
+
     hit: set[int] = set()
+    false_list: list[dict[str, Any]] = []
     proposed_after: list[int] = []  # per true changed proposal: passes from its change to it, and to its
     confirmed_after: list[int] = []  # confirmation (the change's own session being pass 1)
     changes_by_id = {c.id: c for c in observable}
@@ -305,11 +339,13 @@ def _score_changes(
             correction += 1  # a map pole that was never a real one: removing it corrects the map
         elif p["kind"] == "new":
             false_new += 1
+            false_list.append(false_one(p))
             # no pole of the world within 1 m (a false detection seen often enough), or a second candidate
             # of a pole the map holds
             false_new_by["no_pole" if gt is None else "mapped_pole"] += 1
         elif p["kind"] == "changed":
             false_changed += 1
+            false_list.append(false_one(p))
             false_late += int(p["created_at"] > calibrated_at)
     withdrawn_true = sum(1 for p in withdrawn if matches_of(p)[1])
     withdrawn_late = sum(1 for p in withdrawn if not matches_of(p)[1] and p["created_at"] > calibrated_at)
@@ -356,6 +392,7 @@ def _score_changes(
             for c in observable
             if c.id not in hit
         ],
+        "false_proposals": false_list,  # pending, neither true nor completing or correcting the map
     }
 
 

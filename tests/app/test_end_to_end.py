@@ -104,6 +104,12 @@ def test_a_lower_threshold_confirms_a_real_change_by_the_second_revisit_and_it_i
     assert changes["observable"] == 10 and changes["found"] >= 8
     # the target set (0.1 m^3 or more, seen within 15 m by 2 scans of a pass): measured 7 of 7
     assert changes["target_observable"] == 7 and changes["target_found"] >= 6
+    # each false proposal explained: where, and for `changed` its region and the nearest object of its pass
+    false = changes["false_proposals"]
+    assert len(false) == changes["false_changed"] + changes["false_new"]
+    wrong = [f for f in false if f["kind"] == "changed"]
+    assert len(wrong) == changes["false_changed"] and all(0.0 < f["region"]["score"] < 1.0 for f in wrong)
+    assert all(f["session"] in (1, 2) and f["nearest_object"]["distance_m"] >= 0.0 for f in wrong)
     assert changes["false_changed"] <= 5
     assert changes["changed_confirmed"]["true"] >= 1 and changes["changed_confirmed"]["false"] <= 2
     assert changes["withdrawn"]["true"] == 0 and changes["passes_to_confirm_median"] == 2.0
