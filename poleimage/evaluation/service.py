@@ -302,6 +302,13 @@ def _score_changes(
             out["region"] = {"kind": r["kind"], "volume_m3": r["volume_m3"], "score": r["score"]}
             out["session"] = k
             out["nearest_object"] = nearest_object(k, float(x), float(y))
+        else:  # a new pole: the nearest object of any session after the map drive, and its session
+            near = [
+                (s, o) for s in range(1, len(ds.sessions)) if (o := nearest_object(s, float(x), float(y)))
+            ]
+            if near:
+                s_best, o_best = min(near, key=lambda t: t[1]["distance_m"])
+                out["nearest_object"] = {**o_best, "session": s_best}
         return out
 
     hit: set[int] = set()

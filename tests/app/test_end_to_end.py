@@ -110,6 +110,8 @@ def test_a_lower_threshold_confirms_a_real_change_by_the_second_revisit_and_it_i
     wrong = [f for f in false if f["kind"] == "changed"]
     assert len(wrong) == changes["false_changed"] and all(0.0 < f["region"]["score"] < 1.0 for f in wrong)
     assert all(f["session"] in (1, 2) and f["nearest_object"]["distance_m"] >= 0.0 for f in wrong)
+    new = [f for f in false if f["kind"] == "new"]  # a new pole: the nearest object of any later session
+    assert len(new) == changes["false_new"] and all(f["nearest_object"]["session"] in (1, 2) for f in new)
     assert changes["false_changed"] <= 5
     assert changes["changed_confirmed"]["true"] >= 1 and changes["changed_confirmed"]["false"] <= 2
     assert changes["withdrawn"]["true"] == 0 and changes["passes_to_confirm_median"] == 2.0
