@@ -194,9 +194,9 @@ class RegionScorer:
     def _numbers(self) -> dict[str, Any]:
         return {
             "features": list(self.features),
-            "mean": [round(float(v), 8) for v in self.mean],
-            "std": [round(float(v), 8) for v in self.std],
-            "weights": [round(float(v), 8) for v in self.weights],
+            "mean": _stored(self.mean).tolist(),
+            "std": _stored(self.std).tolist(),
+            "weights": _stored(self.weights).tolist(),
             "bias": round(float(self.bias), 8),
         }
 
@@ -254,17 +254,13 @@ class RegionScorer:
         res = optimize.minimize(loss, np.zeros(z.shape[1] + 1), jac=True, method="L-BFGS-B")
         if not res.success:
             logger.warning("the change scorer's fit did not converge: %s", res.message)
-
-        # the numbers as stored (8 decimals), so that a threshold set on this scorer's scores holds for the
-        # scorer saved and loaded again
-        def stored(a: F64) -> F64:
-            return np.array([round(float(v), 8) for v in a], np.float64)
-
+        # the numbers as stored, so that a threshold set on this scorer's scores holds for the scorer saved
+        # and loaded again
         return cls(
             features,
-            stored(mean),
-            stored(std),
-            stored(res.x[:-1]),
+            _stored(mean),
+            _stored(std),
+            _stored(res.x[:-1]),
             round(float(res.x[-1]), 8),
             0.5,
             trained_on,
@@ -314,6 +310,11 @@ class RegionScorer:
     def default(cls) -> RegionScorer:
         """The scorer shipped in ``poleimage/models`` (read once)."""
         return _shipped()
+
+
+def _stored(a: F64) -> F64:
+    """The numbers as a scorer file keeps them: 8 decimals."""
+    return np.array([round(float(v), 8) for v in a], np.float64)
 
 
 def columns_of(features: tuple[str, ...]) -> npt.NDArray[np.intp]:

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 from scipy.spatial import cKDTree
 
 from poleimage.client import Client
@@ -210,34 +211,24 @@ def _score_changes(
     real = [c for c in ds.changes if c.session >= 1]
     calibrated_at = keys.admin.get("/v1/calibrations/latest")["created_at"]
 
+    def scan_distances(k: int, places: list[Any]) -> npt.NDArray[np.float64]:
+        """Each scan of session k: its horizontal distance to the nearest of ``places`` (x, y, ...)."""
+        poses = ds.sessions[k].poses
+        out: npt.NDArray[np.float64] = np.min(
+            [np.hypot(poses[:, 0, 3] - q[0], poses[:, 1, 3] - q[1]) for q in places], axis=0
+        )
+        return out
+
     def driven_by(c: Any) -> bool:  # a later session came within 20 m of where it changed
         return any(
-            bool(
-                (
-                    np.hypot(
-                        ds.sessions[k].poses[:, 0, 3] - c.position[0],
-                        ds.sessions[k].poses[:, 1, 3] - c.position[1],
-                    )
-                    < 20.0
-                ).any()
-            )
-            for k in range(c.session, len(ds.sessions))
+            bool((scan_distances(k, [c.position]) < 20.0).any()) for k in range(c.session, len(ds.sessions))
         )
 
     def seen_by_a_pass(c: Any) -> bool:  # TARGET_SCANS scans of one session within TARGET_RANGE_M of it
         places = [q for q in (c.position, c.from_position) if q is not None]
         return any(
-            int(
-                (
-                    np.min(
-                        [np.hypot(poses[:, 0, 3] - q[0], poses[:, 1, 3] - q[1]) for q in places],
-                        axis=0,
-                    )
-                    <= TARGET_RANGE_M
-                ).sum()
-            )
-            >= TARGET_SCANS
-            for poses in (ds.sessions[k].poses for k in range(c.session, len(ds.sessions)))
+            int((scan_distances(k, places) <= TARGET_RANGE_M).sum()) >= TARGET_SCANS
+            for k in range(c.session, len(ds.sessions))
         )
 
     # a change is observable when a pole it touches is in the map, or when it is a new pole driven by
@@ -281,12 +272,8 @@ def _score_changes(
             objects[k] = json.loads(path.read_text())["objects"] if path and path.exists() else []
         if not objects[k]:
             return None
-        o = min(objects[k], key=lambda o: math.hypot(o["x"] - x, o["y"] - y))
-        return {
-            "kind": o["kind"],
-            "nuisance": bool(o["nuisance"]),
-            "distance_m": math.hypot(o["x"] - x, o["y"] - y),
-        }
+        d, o = min(((math.hypot(o["x"] - x, o["y"] - y), o) for o in objects[k]), key=lambda t: t[0])
+        return {"kind": o["kind"], "nuisance": bool(o["nuisance"]), "distance_m": d}
 
     def false_one(p: dict[str, Any]) -> dict[str, Any]:
         """A false proposal as an operator would want it explained: where, its region and score, and the

@@ -148,7 +148,7 @@ class Segmentation:
     def doubted(self, idx: npt.NDArray[np.intp] | None = None) -> npt.NDArray[np.bool_]:
         """(M,) bool for the returns ``idx`` (all when None): static ones it gave a vehicle or a person
         ``DOUBT_P`` or more (none where it did not judge the scan). Read for the returns asked only: the
-        pipeline asks for those around its poles, a tenth of a scan's (the whole scan's softmax took 3 ms
+        pipeline asks for those around its poles, 6.5 % of a real scan's (the whole scan's softmax took 3 ms
         of a real scan's 28)."""
         labels = self.labels if idx is None else self.labels[idx]
         if self.logits is None:
@@ -237,11 +237,7 @@ class Segmenter:
         return self._labels(project(xyz, projection.padded(self.config.row_multiple)))
 
     def _labels(self, proj: Projection) -> npt.NDArray[np.uint8]:
-        slots = self.model.slots(proj.row, proj.col, proj.behind, (1, proj.rows, proj.cols))
-        with torch.inference_mode():
-            labels = self.model.labels(torch.from_numpy(proj.image)[None], torch.from_numpy(slots))
-        out: npt.NDArray[np.uint8] = labels.numpy()
-        return out
+        return self._classes(proj)[0]
 
     def _classes(self, proj: Projection) -> tuple[npt.NDArray[np.uint8], torch.Tensor]:
         """The class of every return (P,) and the logits (K, P) it was read from."""
