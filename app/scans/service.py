@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import math
+from collections.abc import Sequence
 from datetime import UTC, datetime
 from typing import Any
 
@@ -33,24 +34,13 @@ from poleimage.change import line_of_sight
 from poleimage.change.tracker import TrackerConfig, pole_grid
 from poleimage.errors import ScanFormatError
 from poleimage.io.formats import read_scan_bytes, sniff_format
-from poleimage.matching import (
-    Identification,
-    MapPoles,
-    MatchConfig,
-    PairIndex,
-    identify_with_prior,
-    identify_without_prior,
-    pose_from_xyyaw,
-    yaw_of,
-)
+from poleimage.matching import MapPoles, PairIndex, yaw_of
+from poleimage.matching.localise import TRACK_SCANS, Localised, PosePrior, localise
 from poleimage.pipeline import ScanPoles, roll_to_world
 
 logger = logging.getLogger(__name__)
 F64 = npt.NDArray[np.float64]
 REGION_STATUSES = ("mapped", "candidate", "rejected")
-TRACK_SCANS = 12  # a robot is tracked from its posed scans among its last few of the session
-TRACK_RADIUS_M = 10.0  # how far from the predicted pose the robot may be
-TRACK_YAW_DEG = 30.0
 IDEMPOTENCY_REUSED = "Idempotency-Key {key!r} was used before for a different scan"
 
 
@@ -130,107 +120,54 @@ def process_scan(
     return response
 
 
-def _identify(
-    db: Session, state: ServiceState, meta: ScanMetadata, result: ScanPoles
-) -> tuple[Identification, list[Pole], MapPoles]:
-    """The identification, the poles it matched against and their arrays (``match`` indexes both)."""
-    cfg = MatchConfig()
-    dim = state.encoder.config.dim
-    enc = state.encoder.version
-    reach = state.pipeline.config.max_range_m + cfg.max_gate_m
-    xy, z, desc = result.xy, result.z, result.descriptors
-    if meta.pose_prior is not None:
-        prior = meta.pose_prior.as_matrix()
-        reach += 3.0 * meta.pose_prior.sigma_xy_m
-        poles, rows = map_poles(db, REGION_STATUSES, (prior[0, 3], prior[1, 3]), reach, dim, enc)
-        ident = identify_with_prior(
-            xy, z, desc, poles, prior, meta.pose_prior.sigma_xy_m, meta.pose_prior.sigma_yaw_deg, cfg
-        )
-        return ident, rows, poles
-    version = latest_version(db)
-    cached = state.constellation
-    if cached is None or cached[0] != version:
-        # the map only changes when a version is published: its pole pairs are built once per version
-        mapped, _ = map_poles(db, ("mapped",), dim=dim, encoder_version=enc)
-        cached = (version, mapped, PairIndex.build(mapped))
-        state.constellation = cached
-    _, mapped, pairs = cached
-    found = identify_without_prior(xy, z, desc, mapped, cfg, pairs)
-    if found.pose is None:
-        # no unique place in the whole map: where the robot's last scans of this session put it now
-        predicted = predicted_pose(db, meta.robot, meta.session)
-        if predicted is None:
-            return found, [], MapPoles.empty(dim)
-        guess, steps, moving = predicted
-        radius = TRACK_RADIUS_M
-        local, _ = map_poles(db, ("mapped",), (guess[0, 3], guess[1, 3]), reach + radius, dim, enc)
-        tracked_cfg = cfg.model_copy(update={"min_inliers": 2})
-        found = identify_without_prior(
-            xy,
-            z,
-            desc,
-            local,
-            tracked_cfg,
-            around=(guess, radius, min(TRACK_YAW_DEG + 5.0 * (steps - 1), 60.0)),
-        )
-        if found.pose is None:
-            # one pole fixes the pose only right after a posed scan and where no other map pole is near: a
-            # looser rule matched the nearest mapped pole where the map is incomplete (precision 0.74)
-            one = _one_pole_fix(xy, z, desc, local, guess, cfg) if steps == 1 and moving else None
-            if one is None:
-                return found, [], MapPoles.empty(dim)
-            found = Identification(one.pose, "tracked", one.match, one.residual_m, one.inliers)
-    # with the pose found, match again among everything near it (candidates included)
-    pose = found.pose
-    assert pose is not None
-    poles, rows = map_poles(db, REGION_STATUSES, (pose[0, 3], pose[1, 3]), reach, dim, enc)
-    again = identify_with_prior(xy, z, desc, poles, pose, 0.2, 0.5, cfg)
-    return Identification(again.pose, found.source, again.match, again.residual_m, again.inliers), rows, poles
+class _DbMap:
+    """The map as localisation reads it (``poleimage.matching.localise.PoleMap``), from the database; the
+    mapped poles' pair index is built once per map version and kept in the service's state."""
+
+    def __init__(self, db: Session, state: ServiceState) -> None:
+        self.db, self.state = db, state
+        self.dim, self.encoder = state.encoder.config.dim, state.encoder.version
+
+    def near(self, centre: tuple[float, float], radius_m: float) -> tuple[MapPoles, list[Pole]]:
+        return map_poles(self.db, REGION_STATUSES, centre, radius_m, self.dim, self.encoder)
+
+    def mapped(self) -> tuple[MapPoles, PairIndex]:
+        version = latest_version(self.db)
+        cached = self.state.constellation
+        if cached is None or cached[0] != version:
+            # the map only changes when a version is published: its pole pairs are built once per version
+            mapped, _ = map_poles(self.db, ("mapped",), dim=self.dim, encoder_version=self.encoder)
+            cached = (version, mapped, PairIndex.build(mapped))
+            self.state.constellation = cached
+        return cached[1], cached[2]
+
+    def mapped_near(self, centre: tuple[float, float], radius_m: float) -> MapPoles:
+        return map_poles(self.db, ("mapped",), centre, radius_m, self.dim, self.encoder)[0]
 
 
-def predicted_pose(db: Session, robot: str, session: str) -> tuple[F64, int, bool] | None:
-    """Where the robot is now by its last posed scans of this session, moving on as it moved between the
-    last two of them: (pose, scans since the last posed one, whether a motion was known); None without a
-    posed scan among its last few."""
+def _recent_poses(db: Session, robot: str, session: str) -> list[F64 | None]:
+    """The poses of the robot's last ``TRACK_SCANS`` scans of the session, newest first (None: unposed)."""
     recent = db.execute(
-        select(Scan.id, Scan.pose)
+        select(Scan.pose)
         .where(Scan.robot == robot, Scan.session == session)
         .order_by(Scan.id.desc())
         .limit(TRACK_SCANS)
-    ).all()
-    posed = [
-        (k, np.array(p, dtype=np.float64).reshape(4, 4)) for k, (_, p) in enumerate(recent) if p is not None
-    ]
-    if not posed:
-        return None
-    k_last, last = posed[0]
-    steps = k_last + 1  # scans from the last posed one to this one
-    if len(posed) < 2:
-        return last, steps, False
-    k_prev, prev = posed[1]
-    per_step = (k_prev - k_last) or 1
-    delta = np.linalg.inv(prev) @ last  # the motion over per_step scans, in the robot's frame
-    yaw = math.atan2(delta[1, 0], delta[0, 0]) * steps / per_step
-    move = delta[:2, 3] * steps / per_step
-    step = pose_from_xyyaw(float(move[0]), float(move[1]), 0.0, yaw)
-    out: F64 = last @ step
-    return out, steps, True
+    ).scalars()
+    return [None if p is None else np.array(p, dtype=np.float64).reshape(4, 4) for p in recent]
 
 
-def _one_pole_fix(
-    xy: F64, z: F64, desc: npt.NDArray[np.float32], local: MapPoles, guess: F64, cfg: MatchConfig
-) -> Identification | None:
-    """Right after a posed scan, with the robot's motion known, one detected pole may fix the pose: when
-    the prediction puts it within 1.5 m of a map pole and no other map pole stands within 4 m of it."""
-    found = identify_with_prior(xy, z, desc, local, guess, 0.7, 2.0, cfg)
-    if found.matched != 1 or len(local) == 0:
-        return None
-    i = int(np.flatnonzero(found.match >= 0)[0])
-    w = xy[i] @ guess[:2, :2].T + guess[:2, 3]
-    d = np.sort(np.linalg.norm(local.xy - w, axis=1))
-    if d[0] > 1.5 or (len(d) > 1 and d[1] < 4.0):
-        return None
-    return found
+def _identify(db: Session, state: ServiceState, meta: ScanMetadata, result: ScanPoles) -> Localised[Pole]:
+    """The identification, the poles it matched against and their arrays (``match`` indexes both)."""
+    prior = meta.pose_prior
+    return localise(
+        result.xy,
+        result.z,
+        result.descriptors,
+        _DbMap(db, state),
+        prior=None if prior is None else PosePrior(prior.as_matrix(), prior.sigma_xy_m, prior.sigma_yaw_deg),
+        recent=lambda: _recent_poses(db, meta.robot, meta.session),
+        max_range_m=state.pipeline.config.max_range_m,
+    )
 
 
 def _store(
@@ -249,7 +186,8 @@ def _store(
     n_points = len(points)
     enc = state.encoder.version
     lock_map(db)
-    ident, region, arrays = _identify(db, state, meta, result)
+    found = _identify(db, state, meta, result)
+    ident, region, arrays = found.identification, found.rows, found.poles
     pose = ident.pose
     scan = Scan(
         robot=meta.robot,
@@ -454,7 +392,7 @@ def _status(pole: Pole | None, matched: bool, movable: bool) -> str:
 
 def _count_misses(
     db: Session,
-    region: list[Pole],
+    region: Sequence[Pole],
     seen: dict[int, Pole],
     pose: F64,
     points: npt.NDArray[np.float32],
