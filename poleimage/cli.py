@@ -567,6 +567,20 @@ def train_segmenter_cmd(
     paste_people: Annotated[
         int, typer.Option(min=0, help="people of the training scans pasted into each scan as it is drawn")
     ] = 8,
+    paste_two_wheelers: Annotated[
+        int, typer.Option(min=0, help="parked bicycles and motorcycles pasted into each scan as it is drawn")
+    ] = 0,
+    paste_furniture: Annotated[
+        int, typer.Option(min=0, help="pieces of street furniture pasted into each scan as it is drawn")
+    ] = 0,
+    thin_weight: Annotated[
+        float,
+        typer.Option(
+            min=0.01,
+            help="returns of trunks, poles, signs, furniture and parked two-wheelers weigh this many times "
+            "their class",
+        ),
+    ] = 1.0,
     roughness: Annotated[
         bool, typer.Option(help="feed the network the range's roughness along the azimuth as a channel")
     ] = True,
@@ -596,6 +610,9 @@ def train_segmenter_cmd(
         weight_power=weight_power,
         lovasz=lovasz,
         paste_people=paste_people,
+        paste_two_wheelers=paste_two_wheelers,
+        paste_furniture=paste_furniture,
+        thin_weight=thin_weight,
         threads=threads,
     )
     with _errors():

@@ -30,7 +30,7 @@ from torch.nn import functional as F  # noqa: N812
 
 from poleimage.errors import PoleImageError
 from poleimage.io.kitti import read_kitti_bin
-from poleimage.segmentation.classes import IGNORE, N_CLASSES, PERSON, from_semantic_kitti
+from poleimage.segmentation.classes import FOLIAGE, IGNORE, N_CLASSES, PERSON, STATIC, from_semantic_kitti
 from poleimage.segmentation.model import RangeSegNet, SegmenterConfig
 from poleimage.segmentation.range_image import (
     BEHIND_M,
@@ -90,6 +90,18 @@ class SegmenterTrainConfig(BaseModel):
         ge=0,
         description="people pasted into each scan as it is drawn, each one of the training scans' people "
         "turned about the sensor's axis (PolarMix's rotate-pasting)",
+    )
+    paste_two_wheelers: int = Field(
+        0, ge=0, description="parked bicycles and motorcycles of the training scans pasted into each scan"
+    )
+    paste_furniture: int = Field(
+        0, ge=0, description="pieces of street furniture of the training scans pasted into each scan"
+    )
+    thin_weight: float = Field(
+        1.0,
+        gt=0.0,
+        description="returns of trunks, poles, signs, furniture and parked two-wheelers weigh this many "
+        "times their class's weight: change detection reads them, and they are a sliver of the returns",
     )
     seed: int = 0
     threads: int = Field(2, ge=1)
@@ -187,17 +199,50 @@ class Instance:
     semantic: npt.NDArray[np.uint16]
 
 
-def person_bank(scans: Sequence[LabelledScan], min_points: int = 15) -> dict[str, list[Instance]]:
-    """Every object with a person's returns and at least ``min_points`` returns in ``scans``, by sensor
-    (a pasted person must keep the beam pattern of the scan it joins)."""
+# What can be pasted into a training scan (SemanticKITTI classes): people and riders; two-wheelers parked
+# without a rider (a bicycle at a rack beside a pole, which the segmenter of 2026-12-16 called static 0.77 of
+# the time); and street furniture, objects of static (and a planter's foliage) returns 2.5 m across at most.
+PASTE_KINDS = ("person", "two-wheeler", "furniture")
+_TWO_WHEELERS = (11, 15)  # bicycle, motorcycle
+_FURNITURE = (52, 99)  # other-structure (a cabinet), other-object (a bench, a bin, a rack, ...)
+_FURNITURE_ACROSS_M = 2.5
+# the thin static things change detection reads (trunk, pole, traffic-sign, other-object) and the parked
+# two-wheelers beside them: what ``SegmenterTrainConfig.thin_weight`` weighs up
+THIN = (71, 80, 81, 99, *_TWO_WHEELERS)
+
+
+def _kind_of(
+    semantic: npt.NDArray[np.uint16], classes: npt.NDArray[np.uint8], xyz: npt.NDArray[np.float32]
+) -> str | None:
+    """What one object's returns are, of ``PASTE_KINDS``, or None."""
+    if (classes == PERSON).any():
+        return "person"
+    if np.isin(semantic, _TWO_WHEELERS).all():
+        return "two-wheeler"
+    if np.isin(semantic, _FURNITURE).any() and np.isin(classes, (STATIC, FOLIAGE)).all():
+        span = xyz[:, :2].max(axis=0) - xyz[:, :2].min(axis=0)
+        if float(np.hypot(*span)) <= _FURNITURE_ACROSS_M:
+            return "furniture"
+    return None
+
+
+def object_bank(
+    scans: Sequence[LabelledScan], kind: str = "person", min_points: int = 15
+) -> dict[str, list[Instance]]:
+    """Every object of ``kind`` (one of ``PASTE_KINDS``) with at least ``min_points`` returns in ``scans``,
+    by sensor (a pasted object must keep the beam pattern of the scan it joins)."""
+    if kind not in PASTE_KINDS:
+        raise ValueError(f"unknown kind {kind!r}: one of {', '.join(PASTE_KINDS)}")
     bank: dict[str, list[Instance]] = {}
     for s in scans:
         if s.instance is None:
             continue
-        ids = np.unique(s.instance[(s.classes == PERSON) & (s.instance > 0)])
-        for uid in ids:
+        for uid in np.unique(s.instance[s.instance > 0]):
             on = np.flatnonzero(s.instance == uid)
-            if len(on) >= min_points:
+            if len(on) < min_points:
+                continue
+            sem = s.semantic[on] & 0xFFFF
+            if _kind_of(sem, s.classes[on], s.xyz[on]) == kind:
                 bank.setdefault(s.sensor, []).append(Instance(s.xyz[on].copy(), s.semantic[on].copy()))
     return bank
 
@@ -304,20 +349,42 @@ def iou(conf: npt.NDArray[np.int64]) -> npt.NDArray[np.float64]:
     return out
 
 
-def _with_people(
+def _with_pasted(
     scan: LabelledScan,
-    bank: dict[str, list[Instance]],
-    n: int,
+    banks: Sequence[tuple[dict[str, list[Instance]], int]],
     config: SegmenterConfig,
     rng: np.random.Generator,
 ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint16]]:
-    """The scan's returns and SemanticKITTI classes with ``n`` people of the bank (of its sensor) pasted
-    in."""
-    pool = bank.get(scan.sensor, [])
-    if n == 0 or not pool:
+    """The scan's returns and SemanticKITTI classes with objects of each bank (of its sensor) pasted in:
+    ``banks`` holds (bank, how many of it)."""
+    picks: list[Instance] = []
+    for bank, n in banks:
+        pool = bank.get(scan.sensor, [])
+        if n and pool:
+            picks += [pool[k] for k in rng.integers(0, len(pool), n)]
+    if not picks:
         return scan.xyz, scan.semantic
-    picks = [pool[k] for k in rng.integers(0, len(pool), n)]
     return paste(scan.xyz, scan.semantic, picks, range_grid(config, scan.sensor), rng)
+
+
+def _loss(
+    logits: torch.Tensor, semantic: npt.NDArray[np.uint16], weights: torch.Tensor, cfg: SegmenterTrainConfig
+) -> torch.Tensor:
+    """Class-weighted cross-entropy over the returns (and the Lovasz-softmax beside it where asked); the
+    thin static things and parked two-wheelers weigh ``cfg.thin_weight`` times their class."""
+    target = torch.from_numpy(from_semantic_kitti(semantic).astype(np.int64))
+    if cfg.thin_weight == 1.0:
+        loss = F.cross_entropy(logits, target, weight=weights, ignore_index=IGNORE)
+    else:
+        ok = target != IGNORE
+        w = weights[target.clamp(max=N_CLASSES - 1)] * ok
+        thin = torch.from_numpy(np.isin(semantic & 0xFFFF, THIN))
+        w = torch.where(thin, w * cfg.thin_weight, w)
+        ce = F.cross_entropy(logits, target, reduction="none", ignore_index=IGNORE)
+        loss = (ce * w).sum() / w.sum().clamp(min=1e-12)
+    if cfg.lovasz > 0:
+        loss = loss + cfg.lovasz * lovasz_softmax(logits, target, IGNORE)
+    return loss
 
 
 @reproducible
@@ -341,7 +408,12 @@ def train_segmenter(
     torch.manual_seed(cfg.seed)
     model = RangeSegNet(model_config or SegmenterConfig())
     weights = torch.from_numpy(class_weights(train, cfg.weight_power))
-    bank = person_bank(train) if cfg.paste_people else {}
+    counts = {
+        "person": cfg.paste_people,
+        "two-wheeler": cfg.paste_two_wheelers,
+        "furniture": cfg.paste_furniture,
+    }
+    banks = [(object_bank(train, kind) if n else {}, n) for kind, n in counts.items()]
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     by_sensor: dict[str, list[int]] = {}
     for k, s in enumerate(train):
@@ -364,15 +436,11 @@ def train_segmenter(
         model.train()
         losses = []
         for step, b in enumerate(batches):
-            scenes = [_with_people(train[i], bank, cfg.paste_people, model.config, rng) for i in b]
+            scenes = [_with_pasted(train[i], banks, model.config, rng) for i in b]
             views = [augment(xyz, train[i].sensor, cfg, rng) for (xyz, _), i in zip(scenes, b, strict=True)]
             images, slots = _batch(model, [(v[0], train[i].sensor) for v, i in zip(views, b, strict=True)])
             semantic = np.concatenate([sem[v[1]] for v, (_, sem) in zip(views, scenes, strict=True)])
-            target = torch.from_numpy(from_semantic_kitti(semantic).astype(np.int64))
-            logits = model(images, slots)
-            loss = F.cross_entropy(logits, target, weight=weights, ignore_index=IGNORE)
-            if cfg.lovasz > 0:
-                loss = loss + cfg.lovasz * lovasz_softmax(logits, target, IGNORE)
+            loss = _loss(model(images, slots), semantic, weights, cfg)
             opt.zero_grad()
             loss.backward()  # type: ignore[no-untyped-call]
             opt.step()

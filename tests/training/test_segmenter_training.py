@@ -18,12 +18,13 @@ from poleimage.training.segmenter import (
     Instance,
     LabelledScan,
     SegmenterTrainConfig,
+    _loss,
     augment,
     class_weights,
     iou,
     labelled_scans,
+    object_bank,
     paste,
-    person_bank,
     train_segmenter,
 )
 
@@ -136,7 +137,7 @@ def test_person_bank_cuts_out_whole_people_by_sensor() -> None:
     semantic = np.array([31] * 20 + [11] * 5 + [30] * 5 + [50] * 10, np.uint16)
     instance = np.array([7] * 25 + [8] * 5 + [0] * 10, np.uint16)
     scan = LabelledScan(xyz, semantic, from_semantic_kitti(semantic), "HDL-32E", "", instance)
-    bank = person_bank([scan], min_points=15)
+    bank = object_bank([scan], "person", min_points=15)
     assert list(bank) == ["HDL-32E"] and len(bank["HDL-32E"]) == 1
     assert sorted(bank["HDL-32E"][0].semantic.tolist()) == [11] * 5 + [31] * 20
 
@@ -165,3 +166,47 @@ def test_paste_hides_what_lies_behind_and_keeps_ranges() -> None:
     far = Instance(near * 3.0, np.full(12, 30, np.uint16))
     out, out_semantic = paste(wall, semantic, [far], grid, np.random.default_rng(0))
     assert len(out) == len(wall) and not (out_semantic == 30).any()
+
+
+def test_object_bank_tells_parked_two_wheelers_and_furniture_from_people() -> None:
+    rng = np.random.default_rng(0)
+
+    def blob(n: int, across: float) -> np.ndarray:
+        return (rng.uniform(0.0, across / 1.5, (n, 3)) + [8.0, 0.0, -1.0]).astype(np.float32)
+
+    parts = [
+        (np.full(20, 11), 1, blob(20, 1.5)),  # a parked bicycle
+        (np.array([31] * 10 + [11] * 10), 2, blob(20, 1.5)),  # a cyclist on its bicycle
+        (np.full(20, 99), 3, blob(20, 1.8)),  # a bench
+        (np.array([99] * 12 + [70] * 8), 4, blob(20, 1.0)),  # a planter: its box and its shrub
+        (np.full(20, 99), 5, blob(20, 6.0)),  # something 6 m across is no furniture
+        (np.full(20, 10), 6, blob(20, 4.0)),  # a car
+        (np.full(8, 99), 7, blob(8, 0.5)),  # too few returns
+    ]
+    semantic = np.concatenate([p[0] for p in parts]).astype(np.uint16)
+    instance = np.concatenate([np.full(len(p[0]), p[1]) for p in parts]).astype(np.uint16)
+    xyz = np.concatenate([p[2] for p in parts])
+    scan = LabelledScan(xyz, semantic, from_semantic_kitti(semantic), "HDL-64E", "", instance)
+
+    def ids(kind: str) -> list[int]:
+        bank = object_bank([scan], kind, min_points=15)
+        return sorted(
+            int(instance[np.flatnonzero((xyz == i.xyz[0]).all(axis=1))[0]]) for i in bank.get("HDL-64E", [])
+        )
+
+    assert ids("person") == [2]
+    assert ids("two-wheeler") == [1]
+    assert ids("furniture") == [3, 4]
+    with pytest.raises(ValueError, match="unknown kind"):
+        object_bank([scan], "tree")
+
+
+def test_thin_weight_counts_thin_static_returns_more() -> None:
+    logits = torch.tensor([[2.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 3.0]])
+    semantic = np.array([80, 50, 0], np.uint16)  # a pole, a building, an unlabelled return
+    weights = torch.tensor([1.0, 2.0, 3.0, 4.0])
+    ce = -torch.log_softmax(logits, dim=1)[:2, 0]  # both static
+    plain = _loss(logits, semantic, weights, SegmenterTrainConfig())
+    torch.testing.assert_close(plain, ce.mean())
+    heavy = _loss(logits, semantic, weights, SegmenterTrainConfig(thin_weight=3.0))
+    torch.testing.assert_close(heavy, (3 * ce[0] + ce[1]) / 4)
