@@ -110,6 +110,23 @@ def _write_json(path: Path | None, payload: object) -> None:
         console.print(f"wrote {path}")
 
 
+def _change_kinds(text: str) -> tuple[str, ...]:
+    from poleimage.sim.config import ALL_CHANGE_KINDS, CHANGE_KINDS
+
+    if text == "basic":
+        return CHANGE_KINDS
+    if text == "all":
+        return ALL_CHANGE_KINDS
+    kinds = tuple(k.strip() for k in text.split(",") if k.strip())
+    unknown = [k for k in kinds if k not in ALL_CHANGE_KINDS]
+    if unknown or not kinds:
+        _fail(
+            f"--change-kinds: unknown {', '.join(unknown) or 'nothing given'}; 'basic', 'all' or of "
+            + ", ".join(ALL_CHANGE_KINDS)
+        )
+    return kinds
+
+
 @app.command()
 def sim(
     out_dir: Annotated[Path, typer.Option("--out", help="folder to write the data set into (empty or new)")],
@@ -121,6 +138,14 @@ def sim(
     route_length: Annotated[float | None, typer.Option(help="metres driven per session")] = None,
     scan_spacing: Annotated[float | None, typer.Option(help="metres between consecutive scans")] = None,
     changes: Annotated[int | None, typer.Option(help="static changes introduced per later session")] = None,
+    change_kinds: Annotated[
+        str | None,
+        typer.Option(
+            help="the kinds of change, drawn in turn: 'basic' (furniture added, removed, moved; poles "
+            "removed, added: the default), 'all' (also sign plates removed, poles tilted, trees felled, "
+            "bus shelters and fence, wall or hedge segments built), or kind names, comma-separated"
+        ),
+    ] = None,
     sensor: Annotated[SensorChoice | None, typer.Option(help="the beam pattern")] = None,
     narrow_streets: Annotated[
         float | None, typer.Option(help="share of side streets that are narrow, facades close to the drive")
@@ -150,6 +175,8 @@ def sim(
             data["sessions"]["scan_spacing_m"] = scan_spacing
         if changes is not None:
             data["changes"]["per_session"] = changes
+        if change_kinds is not None:
+            data["changes"]["kinds"] = _change_kinds(change_kinds)
         if sensor is not None:
             data["sensor"]["model"] = sensor.value
         if narrow_streets is not None:

@@ -463,17 +463,33 @@ def _property_line(city: City, st: Street, side: int, u0: float, u1: float, rng:
     za = float(city.ground_z(*a2)[0]) - 0.03
     zb = float(city.ground_z(*b2)[0]) - 0.03
     a, b = (a2[0], a2[1], za), (b2[0], b2[1], zb)
-    if r < 0.6:
-        kind = "fence"
+    add_boundary(city, "fence" if r < 0.6 else "wall" if r < 0.8 else "hedge", a, b, rng)
+
+
+BOUNDARY_KINDS = ("fence", "wall", "hedge")
+
+
+def add_boundary(
+    city: City,
+    kind: str,
+    a: tuple[float, float, float],
+    b: tuple[float, float, float],
+    rng: np.random.Generator,
+) -> ob.SimObject:
+    """A fence (panel, picket or railing, 1.0-1.8 m), a wall (0.6-2.0 m) or a hedge (0.9-1.8 m) from ``a``
+    to ``b`` (their z: the ground's), added to the city."""
+    if kind == "fence":
         mesh = ob.make_fence(
             a, b, str(rng.choice(["panel", "picket", "railing"])), float(rng.uniform(1.0, 1.8))
         )
-    elif r < 0.8:
-        kind, mesh = "wall", ob.make_wall(a, b, float(rng.uniform(0.6, 2.0)))
+    elif kind == "wall":
+        mesh = ob.make_wall(a, b, float(rng.uniform(0.6, 2.0)))
+    elif kind == "hedge":
+        mesh = ob.make_hedge(a, b, float(rng.uniform(0.9, 1.8)), rng)
     else:
-        kind, mesh = "hedge", ob.make_hedge(a, b, float(rng.uniform(0.9, 1.8)), rng)
+        raise KeyError(kind)
     cx, cy = (a[0] + b[0]) / 2, (a[1] + b[1]) / 2
-    _add(city, kind, cx, cy, min(za, zb), 0.0, mesh)
+    return _add(city, kind, cx, cy, min(a[2], b[2]), 0.0, mesh)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -592,10 +608,7 @@ def _place_bus_shelters(city: City, taken: Footprints, rng: np.random.Generator)
             x, y = st.point(u, side, st.sidewalk_width - 1.0)
             if not taken.free(x, y, 2.0, 0.2):
                 continue
-            z = float(city.ground_z(x, y)[0])
-            yaw = st.toward_road(side) - np.pi / 2  # the shelter's open side (local +y) faces the road
-            _add(city, "bus_shelter", x, y, z, 2.0, ob.make_bus_shelter((x, y, z - 0.03), yaw))
-            taken.add(x, y, 2.0)
+            add_bus_shelter(city, taken, x, y, st.toward_road(side) - np.pi / 2)
             sx, sy = st.point(u + 3.0, side, 0.4)
             if taken.free(sx, sy, 0.2, 0.3):
                 add_pole(city, taken, "sign_tall", sx, sy, st.toward_road(side), rng)
@@ -625,6 +638,15 @@ def free_spot(
         if taken.free(x, y, foot):
             return (x, y)
     return None
+
+
+def add_bus_shelter(city: City, taken: Footprints | None, x: float, y: float, yaw: float) -> ob.SimObject:
+    """A bus shelter centred at (x, y), its open side (local +y, ``yaw`` + 90 degrees) toward the road."""
+    z = float(city.ground_z(x, y)[0])
+    obj = _add(city, "bus_shelter", x, y, z, 2.0, ob.make_bus_shelter((x, y, z - 0.03), yaw))
+    if taken is not None:
+        taken.add(x, y, 2.0)
+    return obj
 
 
 def add_furniture(

@@ -7,6 +7,36 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 SensorName = Literal["HDL-64E", "HDL-32E", "VLP-16"]
+ChangeKind = Literal[
+    "object_added",
+    "object_removed",
+    "object_moved",
+    "pole_removed",
+    "pole_added",
+    "sign_removed",
+    "pole_tilted",
+    "tree_felled",
+    "shelter_added",
+    "boundary_built",
+]
+# the five kinds of the standard data sets (street furniture and poles), drawn in turn
+CHANGE_KINDS: tuple[ChangeKind, ...] = (
+    "object_added",
+    "object_removed",
+    "object_moved",
+    "pole_removed",
+    "pole_added",
+)
+# what map maintainers care about besides: a sign's plate taken off its post, a pole tilted by 5-10
+# degrees, a tree felled, a bus shelter put up, a fence, wall or hedge segment built beside a pole
+MORE_CHANGE_KINDS: tuple[ChangeKind, ...] = (
+    "sign_removed",
+    "pole_tilted",
+    "tree_felled",
+    "shelter_added",
+    "boundary_built",
+)
+ALL_CHANGE_KINDS: tuple[ChangeKind, ...] = CHANGE_KINDS + MORE_CHANGE_KINDS
 
 
 class _Frozen(BaseModel):
@@ -63,6 +93,9 @@ class ChangesConfig(_Frozen):
         ge=0,
         le=500,
         description="changes introduced in each later session (fewer where the drives share too few poles)",
+    )
+    kinds: tuple[ChangeKind, ...] = Field(
+        CHANGE_KINDS, min_length=1, description="the kinds of change, drawn in turn (each as often)"
     )
 
 

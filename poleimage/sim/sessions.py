@@ -9,8 +9,8 @@ map is built from and has no changes.
 from __future__ import annotations
 
 import logging
-from dataclasses import asdict, dataclass
-from typing import Literal
+import math
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -18,30 +18,29 @@ import numpy.typing as npt
 from poleimage.errors import SimulationError
 from poleimage.sim import objects as ob
 from poleimage.sim.city import (
+    BOUNDARY_KINDS,
     NUISANCE_UID0,
     City,
     Footprints,
     Street,
+    add_boundary,
+    add_bus_shelter,
     add_furniture,
     add_pole,
     free_spot,
     street_span,
 )
-from poleimage.sim.config import SimConfig
+from poleimage.sim.config import CHANGE_KINDS, MORE_CHANGE_KINDS, ChangeKind, SimConfig
 from poleimage.sim.geometry import Mesh, concat
 from poleimage.sim.sensor import SceneArrays
 
 logger = logging.getLogger(__name__)
 
 F64 = npt.NDArray[np.float64]
-ChangeKind = Literal["object_added", "object_removed", "object_moved", "pole_removed", "pole_added"]
-CHANGE_KINDS: tuple[ChangeKind, ...] = (
-    "object_added",
-    "object_removed",
-    "object_moved",
-    "pole_removed",
-    "pole_added",
-)
+# poles whose own change it is (a pole's 3 m is touched by every change within it; these are the pole)
+OWN_POLE_KINDS = ("pole_removed", "pole_added", "tree_felled", "sign_removed", "pole_tilted")
+IN_PLACE_KINDS = ("sign_removed", "pole_tilted")  # the pole stays where it stood, its shape changed
+TILT_DEG = (5.0, 10.0)
 SEASONS = {"summer": 1.0, "autumn": 0.65, "winter": 0.22, "spring": 0.55}
 NEAR_POLE_M = 3.0
 
@@ -73,7 +72,7 @@ class Change:
 
     def touches(self, pole_id: int) -> bool:
         """Whether it lies in the 3 m of ``pole_id`` (a pole removed or added is its own change)."""
-        return pole_id in self.poles_within_3m or (self.kind.startswith("pole_") and self.pole_id == pole_id)
+        return pole_id in self.poles_within_3m or (self.kind in OWN_POLE_KINDS and self.pole_id == pole_id)
 
 
 @dataclass
@@ -300,8 +299,10 @@ def make_changes(
     used: set[int],
     first_id: int,
     rng: np.random.Generator,
+    cycle: tuple[ChangeKind, ...] = CHANGE_KINDS,
 ) -> tuple[list[ob.SimObject], list[Change]]:
-    """Introduce up to ``n`` static changes around poles seen from both the map drive and this drive.
+    """Introduce up to ``n`` static changes around poles seen from both the map drive and this drive, of
+    the kinds of ``cycle`` in turn.
 
     ``used`` holds the ids of poles and objects changed before; each is changed at most once over the
     data set, so every change record describes the world exactly. Returns the new world (a new list;
@@ -315,7 +316,7 @@ def make_changes(
     seen = (_dist_to_path(pxy, poses_ref) < 14.0) & (_dist_to_path(pxy, poses_now) < 14.0)
     candidates = [p for p, s in zip(poles, seen, strict=True) if s]
     rng.shuffle(candidates)
-    kinds = [CHANGE_KINDS[k % 5] for k in range(n)]
+    kinds = [cycle[k % len(cycle)] for k in range(n)]
     rng.shuffle(kinds)
     changes: list[Change] = []
     taken = _registry(world)
@@ -349,7 +350,8 @@ def make_changes(
             changed = obj_new if obj_new is not None else obj_old
             assert changed is not None
             pos = (changed.x, changed.y, changed.z)
-            frm = (obj_old.x, obj_old.y, obj_old.z) if (obj_old is not None and obj_new is not None) else None
+            moved = obj_old is not None and obj_new is not None and kind not in IN_PLACE_KINDS
+            frm = (obj_old.x, obj_old.y, obj_old.z) if moved and obj_old is not None else None
             near = set(_poles_near(world, changed.x, changed.y, NEAR_POLE_M))
             if frm is not None:
                 near |= set(_poles_near(world, frm[0], frm[1], NEAR_POLE_M))
@@ -365,7 +367,7 @@ def make_changes(
                     object_kind=changed.kind,
                     position=_round3(pos),
                     from_position=None if frm is None else _round3(frm),
-                    volume_m3=round(changed.volume(), 4),
+                    volume_m3=round(_changed_volume(kind, obj_new, obj_old), 4),
                     distance_to_pole_m=round(
                         float(np.hypot(changed.x - target_obj.x, changed.y - target_obj.y)), 3
                     ),
@@ -377,6 +379,15 @@ def make_changes(
     if len(changes) < n:
         logger.warning("session %d: only %d of %d changes could be placed", session, len(changes), n)
     return world, changes
+
+
+def _changed_volume(kind: str, new: ob.SimObject | None, old: ob.SimObject | None) -> float:
+    """What appeared, disappeared or moved, m^3: a sign's plate, a tilted pole whole, else the object."""
+    if kind == "sign_removed" and new is not None and old is not None:
+        return old.volume() - new.volume()
+    obj = new if new is not None else old
+    assert obj is not None
+    return obj.volume()
 
 
 def _round3(p: tuple[float, float, float]) -> tuple[float, float, float]:
@@ -422,6 +433,8 @@ def _apply(
         return None
     if kind == "pole_removed":
         return None, pole, pole.uid
+    if kind in MORE_CHANGE_KINDS:
+        return _apply_more(city, taken, kind, pole, rng)
     # pole_added: a new sign post or streetlight on the sidewalk, 4-9 m from a pole the robots pass
     for _ in range(30):
         spot = free_spot(city, taken, rng, pole.xy, 4.0, 9.0, 0.35, tries=1)
@@ -433,6 +446,87 @@ def _apply(
         city.objects.remove(new)
         return new, None, new.uid
     return None
+
+
+def _without_signs(pole: ob.SimObject) -> ob.SimObject | None:
+    """The pole with its sign plates taken off, or None if it has none."""
+    m = pole.mesh
+    keep = ob.semantic(m.labels) != ob.TRAFFIC_SIGN
+    if keep.all():
+        return None
+    return replace(pole, mesh=Mesh(m.vertices, m.triangles[keep], m.labels[keep]))
+
+
+def _tilted(pole: ob.SimObject, rng: np.random.Generator) -> ob.SimObject:
+    """The pole leaning by 5-10 degrees toward a random bearing, about its base."""
+    lean = math.radians(float(rng.uniform(*TILT_DEG)))
+    toward = float(rng.uniform(0.0, 2 * math.pi))
+    axis = np.array([-math.sin(toward), math.cos(toward), 0.0])  # horizontal, across the lean
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    rot = np.eye(3) + math.sin(lean) * k + (1.0 - math.cos(lean)) * (k @ k)  # Rodrigues
+    base = np.array([pole.x, pole.y, pole.z])
+    m = pole.mesh
+    return replace(pole, mesh=Mesh((m.vertices - base) @ rot.T + base, m.triangles, m.labels))
+
+
+def _boundary_segment(
+    city: City, taken: Footprints, pole: ob.SimObject, rng: np.random.Generator
+) -> tuple[tuple[float, float, float], tuple[float, float, float]] | None:
+    """A free stretch of 2-3.5 m along the street, 1.2-2.6 m from ``pole``, off the road, clear of
+    buildings, property lines and what stands there: its ends (z: the ground's)."""
+    for _ in range(20):
+        spot = free_spot(city, taken, rng, pole.xy, 1.2, 2.6, 0.4, tries=1)
+        if spot is None:
+            continue
+        st, _side = city.nearest_street(*spot)
+        half = float(rng.uniform(1.0, 1.75))
+        d = np.array([math.cos(st.yaw), math.sin(st.yaw)])
+        pts = np.asarray(spot) + np.linspace(-half, half, 9)[:, None] * d
+        if (city.zone(pts[:, 0], pts[:, 1]) == 0).any() or city.in_building(pts[:, 0], pts[:, 1], 0.3).any():
+            continue
+        if any(
+            not taken.free(float(x), float(y), 0.3) or city.on_property_line(float(x), float(y), 0.3)
+            for x, y in pts
+        ):
+            continue
+        for x, y in pts:
+            taken.add(float(x), float(y), 0.3)
+        za, zb = (float(city.ground_z(*q)[0]) - 0.03 for q in (pts[0], pts[-1]))
+        return (float(pts[0, 0]), float(pts[0, 1]), za), (float(pts[-1, 0]), float(pts[-1, 1]), zb)
+    return None
+
+
+def _apply_more(
+    city: City, taken: Footprints, kind: ChangeKind, pole: ob.SimObject, rng: np.random.Generator
+) -> tuple[ob.SimObject | None, ob.SimObject | None, int] | None:
+    """The changes of ``MORE_CHANGE_KINDS`` at ``pole`` (``_apply``'s contract)."""
+    info = pole.pole
+    if info is None:
+        return None
+    if kind == "sign_removed":
+        bare = _without_signs(pole) if info.kind == "sign" else None
+        return None if bare is None else (bare, pole, pole.uid)
+    if kind == "pole_tilted":
+        if info.kind not in ("streetlight", "utility", "sign", "traffic_light"):
+            return None
+        return _tilted(pole, rng), pole, pole.uid
+    if kind == "tree_felled":
+        return (None, pole, pole.uid) if info.kind == "tree" else None
+    if kind == "shelter_added":
+        spot = free_spot(city, taken, rng, pole.xy, 0.5 + 2.0, 3.5, 2.0)
+        if spot is None:
+            return None
+        st, side = city.nearest_street(*spot)
+        new = add_bus_shelter(city, taken, *spot, st.toward_road(side) - np.pi / 2)
+        city.objects.remove(new)
+        return new, None, pole.uid
+    # boundary_built
+    ends = _boundary_segment(city, taken, pole, rng)
+    if ends is None:
+        return None
+    new = add_boundary(city, str(rng.choice(BOUNDARY_KINDS)), *ends, rng)
+    city.objects.remove(new)
+    return new, None, pole.uid
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -879,7 +973,16 @@ def build_sessions(city: City, config: SimConfig) -> tuple[list[SessionWorld], l
         rng = _rng(seed, 4, s)
         if s > 0:
             world, new = make_changes(
-                city, world, s, poses[0], poses[s], config.changes.per_session, used, len(changes) + 1, rng
+                city,
+                world,
+                s,
+                poses[0],
+                poses[s],
+                config.changes.per_session,
+                used,
+                len(changes) + 1,
+                rng,
+                config.changes.kinds,
             )
             changes += new
         season = seasons[s]

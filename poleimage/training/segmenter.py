@@ -241,8 +241,7 @@ def object_bank(
             on = np.flatnonzero(s.instance == uid)
             if len(on) < min_points:
                 continue
-            sem = s.semantic[on] & 0xFFFF
-            if _kind_of(sem, s.classes[on], s.xyz[on]) == kind:
+            if _kind_of(s.semantic[on], s.classes[on], s.xyz[on]) == kind:
                 bank.setdefault(s.sensor, []).append(Instance(s.xyz[on].copy(), s.semantic[on].copy()))
     return bank
 
