@@ -72,4 +72,3 @@ def test_each_new_kind_changes_the_world_as_it_says(worlds: tuple[list[SessionWo
             assert pole is not None and math.hypot(after.x - pole.x, after.y - pole.y) <= 3.5
             assert c.pole_id in c.poles_within_3m
     assert seen == set(MORE_CHANGE_KINDS)
-
