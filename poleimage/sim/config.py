@@ -14,6 +14,7 @@ ChangeKind = Literal[
     "pole_removed",
     "pole_added",
     "sign_removed",
+    "sign_replaced",
     "pole_tilted",
     "tree_felled",
     "shelter_added",
@@ -27,10 +28,12 @@ CHANGE_KINDS: tuple[ChangeKind, ...] = (
     "pole_removed",
     "pole_added",
 )
-# what map maintainers care about besides: a sign's plate taken off its post, a pole tilted by 5-10
-# degrees, a tree felled, a bus shelter put up, a fence, wall or hedge segment built beside a pole
+# what map maintainers care about besides: a sign's plates taken off its post or replaced by a plate of
+# another shape, a pole tilted by 5-10 degrees, a tree felled, a bus shelter put up, a fence, wall or hedge
+# segment built beside a pole
 MORE_CHANGE_KINDS: tuple[ChangeKind, ...] = (
     "sign_removed",
+    "sign_replaced",
     "pole_tilted",
     "tree_felled",
     "shelter_added",

@@ -31,15 +31,17 @@ from poleimage.sim.city import (
     street_span,
 )
 from poleimage.sim.config import CHANGE_KINDS, MORE_CHANGE_KINDS, ChangeKind, SimConfig
-from poleimage.sim.geometry import Mesh, concat
+from poleimage.sim.geometry import Mesh, box, concat
 from poleimage.sim.sensor import SceneArrays
 
 logger = logging.getLogger(__name__)
 
 F64 = npt.NDArray[np.float64]
 # poles whose own change it is (a pole's 3 m is touched by every change within it; these are the pole)
-OWN_POLE_KINDS = ("pole_removed", "pole_added", "tree_felled", "sign_removed", "pole_tilted")
-IN_PLACE_KINDS = ("sign_removed", "pole_tilted")  # the pole stays where it stood, its shape changed
+OWN_POLE_KINDS = ("pole_removed", "pole_added", "tree_felled", "sign_removed", "sign_replaced", "pole_tilted")
+IN_PLACE_KINDS = ("sign_removed", "sign_replaced", "pole_tilted")  # the pole stays, its shape changed
+# plates a sign may be given instead of its own (width, height), metres
+PLATES = {"square": (0.62, 0.62), "round": (0.66, 0.66), "tall": (0.55, 0.85), "wide": (0.95, 0.45)}
 TILT_DEG = (5.0, 10.0)
 SEASONS = {"summer": 1.0, "autumn": 0.65, "winter": 0.22, "spring": 0.55}
 NEAR_POLE_M = 3.0
@@ -316,7 +318,10 @@ def make_changes(
     seen = (_dist_to_path(pxy, poses_ref) < 14.0) & (_dist_to_path(pxy, poses_now) < 14.0)
     candidates = [p for p, s in zip(poles, seen, strict=True) if s]
     rng.shuffle(candidates)
-    kinds = [cycle[k % len(cycle)] for k in range(n)]
+    # the turn goes on from session to session (the five standard kinds start it again in each, as they
+    # always did: their data sets keep their bytes)
+    start = 0 if cycle == CHANGE_KINDS else (session - 1) * n
+    kinds = [cycle[(start + k) % len(cycle)] for k in range(n)]
     rng.shuffle(kinds)
     changes: list[Change] = []
     taken = _registry(world)
@@ -385,6 +390,10 @@ def _changed_volume(kind: str, new: ob.SimObject | None, old: ob.SimObject | Non
     """What appeared, disappeared or moved, m^3: a sign's plate, a tilted pole whole, else the object."""
     if kind == "sign_removed" and new is not None and old is not None:
         return old.volume() - new.volume()
+    if kind == "sign_replaced" and new is not None and old is not None:
+        bare = _without_signs(old)
+        assert bare is not None
+        return max(old.volume(), new.volume()) - bare.volume()  # the larger of the two plates
     obj = new if new is not None else old
     assert obj is not None
     return obj.volume()
@@ -457,6 +466,26 @@ def _without_signs(pole: ob.SimObject) -> ob.SimObject | None:
     return replace(pole, mesh=Mesh(m.vertices, m.triangles[keep], m.labels[keep]))
 
 
+def _replaced_sign(pole: ob.SimObject, rng: np.random.Generator) -> ob.SimObject | None:
+    """The sign with its plates replaced by one plate of another size, facing as its top plate did."""
+    bare = _without_signs(pole)
+    if bare is None:
+        return None
+    m = pole.mesh
+    plate_tris = m.triangles[ob.semantic(m.labels) == ob.TRAFFIC_SIGN]
+    v = m.vertices[np.unique(plate_tris)]
+    top = v[v[:, 2] >= v[:, 2].max() - 0.9]  # the top plate (a round sign has a second one below)
+    xy = top[:, :2] - top[:, :2].mean(axis=0)
+    across = np.linalg.eigh(xy.T @ xy)[1][:, -1]  # the plate's width runs along its longest horizontal axis
+    yaw = math.atan2(across[1], across[0])
+    old_size = (float(np.ptp(xy @ across)), float(np.ptp(top[:, 2])))
+    options = [wh for wh in PLATES.values() if abs(wh[0] - old_size[0]) + abs(wh[1] - old_size[1]) > 0.1]
+    w, h = options[int(rng.integers(len(options)))]
+    centre = np.array([*top[:, :2].mean(axis=0), top[:, 2].max() - h])
+    plate = box((w, 0.03, h), centre, ob.TRAFFIC_SIGN, yaw=yaw)
+    return replace(bare, mesh=concat([bare.mesh, plate]))
+
+
 def _tilted(pole: ob.SimObject, rng: np.random.Generator) -> ob.SimObject:
     """The pole leaning by 5-10 degrees toward a random bearing, about its base."""
     lean = math.radians(float(rng.uniform(*TILT_DEG)))
@@ -506,6 +535,9 @@ def _apply_more(
     if kind == "sign_removed":
         bare = _without_signs(pole) if info.kind == "sign" else None
         return None if bare is None else (bare, pole, pole.uid)
+    if kind == "sign_replaced":
+        other = _replaced_sign(pole, rng) if info.kind == "sign" else None
+        return None if other is None else (other, pole, pole.uid)
     if kind == "pole_tilted":
         if info.kind not in ("streetlight", "utility", "sign", "traffic_light"):
             return None
@@ -513,7 +545,7 @@ def _apply_more(
     if kind == "tree_felled":
         return (None, pole, pole.uid) if info.kind == "tree" else None
     if kind == "shelter_added":
-        spot = free_spot(city, taken, rng, pole.xy, 0.5 + 2.0, 3.5, 2.0)
+        spot = free_spot(city, taken, rng, pole.xy, 0.5 + 2.0, NEAR_POLE_M, 2.0)
         if spot is None:
             return None
         st, side = city.nearest_street(*spot)

@@ -51,6 +51,28 @@ def test_each_new_kind_changes_the_world_as_it_says(worlds: tuple[list[SessionWo
             ).any()
             assert c.volume_m3 == pytest.approx(before.volume() - after.volume(), abs=1e-4)
             assert c.touches(c.pole_id)
+        elif c.kind == "sign_replaced":
+            assert before is not None and after is not None
+
+            def plates(o: ob.SimObject) -> np.ndarray:
+                m = o.mesh
+                return m.vertices[np.unique(m.triangles[ob.semantic(m.labels) == ob.TRAFFIC_SIGN])]
+
+            old, new = plates(before), plates(after)
+            assert len(new) == 8  # one plate, a box
+            assert new[:, 2].max() == pytest.approx(old[:, 2].max(), abs=1e-6)  # hung as high as before
+            spans = [
+                (np.ptp(v[:, 2]), np.ptp(v[:, :2], axis=0).max())
+                for v in (old[old[:, 2] > old[:, 2].max() - 0.9], new)
+            ]
+            assert abs(spans[0][0] - spans[1][0]) + abs(spans[0][1] - spans[1][1]) > 0.05  # another shape
+            # the post is the same
+            post = ob.semantic(before.mesh.labels) != ob.TRAFFIC_SIGN
+            assert (
+                ob.semantic(after.mesh.labels)[: int(post.sum())].tolist()
+                == ob.semantic(before.mesh.labels)[post].tolist()
+            )
+            assert c.touches(c.pole_id)
         elif c.kind == "pole_tilted":
             assert before is not None and after is not None
             top_before = before.mesh.vertices[np.argmax(before.mesh.vertices[:, 2])]
