@@ -44,6 +44,7 @@ def test_boxes_beside_real_poles_are_found_and_the_unchanged_pass_raises_nothing
     )
     # two passes of the same street, 3 frames each: nothing proposed without a box
     assert rep.unchanged_proposals == 0 and rep.poles_compared >= 10
-    # measured 2 of 7 (segmenter-ea8de0c91742; the previous one 3 of 7: both call the boxes within 8 m of
-    # the sensor vehicles); no other proposal beside them
+    # measured 2 of 7 (segmenter-341ac5c2d216 and segmenter-ea8de0c91742; 3 of 7 before them): the
+    # bundled segmenter calls the boxes' returns static, and the misses score below the default threshold
+    # (README, "Semi-real changes"); no other proposal beside them
     assert rep.cases == 7 and rep.found >= 2 and rep.false_with_box == 0
