@@ -1422,14 +1422,22 @@ def eval_service(
 ) -> None:
     """The service end to end over HTTP: map drive, first map, calibration, two sessions; scored against the
     simulator's ground truth (identification, pose, change proposals, nuisance)."""
-    from poleimage.evaluation.service import run_against
+    from poleimage.evaluation.service import run_against, summary
 
     _writable_file(json_out, "--json")
     with _errors(), _progress("uploading") as tick:
         scores = run_against(
             data, server, (robot_key, operator_key, admin_key), every, lambda _s, d, t: tick(d, t)
         )
-    out.print_json(data=scores)
+    for title, rows in summary(scores).items():
+        table = Table(title=title)
+        table.add_column("")
+        table.add_column("figure", justify="right")
+        for row in rows:
+            table.add_row(*row)
+        out.print(table)
+    if json_out is None:
+        out.print("every figure, the false proposals and the misses: --json OUT")
     _write_json(json_out, scores)
 
 

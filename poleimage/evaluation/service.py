@@ -37,6 +37,8 @@ logger = logging.getLogger(__name__)
 Progress = Callable[[str, int, int], None]
 GT_MATCH_M = 0.5
 SIZE_CLASSES = (("< 0.05", 0.05), ("0.05-0.2", 0.2), ("0.2-0.5", 0.5), ("> 0.5", float("inf")))
+# a change's range band: the nearest any scan came to it from its session on
+RANGE_BANDS = (("0-5", 5.0), ("5-10", 10.0), ("10-15", 15.0), ("15-20", 20.0), ("> 20", float("inf")))
 REGION_MATCH_M = 2.0  # a proposed region's centre this near a real change's position is that change
 # the issue's target: recall of the observable changes of TARGET_MIN_M3 or more, seen within TARGET_RANGE_M by
 # TARGET_SCANS or more scans of one pass (a session from the change's on)
@@ -346,15 +348,19 @@ def _score_changes(
     judged = len(proposals) - completion - correction
     target = [c for c in observable if c.volume_m3 >= TARGET_MIN_M3 and seen_by_a_pass(c)]
     found_by: dict[str, list[int]] = {}
-    by_size: dict[str, list[int]] = {}
+    by_size: dict[str, list[int]] = {name: [0, 0] for name, _ in SIZE_CLASSES}
+    by_range: dict[str, list[int]] = {name: [0, 0] for name, _ in RANGE_BANDS}
+
+    def nearest_m(c: Any) -> float:  # the nearest any scan came to the change from its session on
+        places = [q for q in (c.position, c.from_position) if q is not None]
+        return min(float(scan_distances(k, places).min()) for k in range(c.session, len(ds.sessions)))
+
     for c in observable:
-        f = found_by.setdefault(c.kind, [0, 0])
-        f[0] += 1
-        f[1] += int(c.id in hit)
         size = next(name for name, top in SIZE_CLASSES if c.volume_m3 < top)
-        g = by_size.setdefault(size, [0, 0])
-        g[0] += 1
-        g[1] += int(c.id in hit)
+        band = next(name for name, top in RANGE_BANDS if nearest_m(c) < top)
+        for tally in (found_by.setdefault(c.kind, [0, 0]), by_size[size], by_range[band]):
+            tally[0] += 1
+            tally[1] += int(c.id in hit)
     return {
         "real_changes": len(real),
         "observable": len(observable),
@@ -379,6 +385,7 @@ def _score_changes(
         "by_kind": by_kind,
         "recall_by_change_kind": {k: {"observable": n, "found": f} for k, (n, f) in sorted(found_by.items())},
         "recall_by_size_m3": {k: {"observable": n, "found": f} for k, (n, f) in by_size.items()},
+        "recall_by_range_m": {k: {"observable": n, "found": f} for k, (n, f) in by_range.items()},
         "passes_to_propose_median": float(np.median(proposed_after)) if proposed_after else None,
         "passes_to_confirm_median": float(np.median(confirmed_after)) if confirmed_after else None,
         "missed": [
@@ -413,3 +420,50 @@ def run_against(
     ):
         clients = Keys(*(Client(srv.url, srv.keys[role], timeout_s=120.0) for role in ROLES))
         return run(clients, ds, every=every, progress=progress)
+
+
+def _share(found: int, n: int) -> str:
+    return f"{found} of {n} ({found / n:.3f})" if n else "none"
+
+
+def summary(scores: dict[str, Any]) -> dict[str, list[tuple[str, str]]]:
+    """The scores of ``run`` as tables to read: title -> rows of (what, figure)."""
+    ch, nu = scores["changes"], scores["nuisance"]
+    judged = ch["proposals"] - ch["map_completion"] - ch["map_correction"]
+    head = [
+        ("recall, observable changes", _share(ch["found"], ch["observable"])),
+        (
+            "recall, the target set (>= 0.1 m^3, seen by a pass)",
+            _share(ch["target_found"], ch["target_observable"]),
+        ),
+        ("precision, pending proposals", _share(ch["true_proposals"], judged)),
+        (
+            "nuisance: unchanged passes proposing after calibration",
+            _share(
+                nu["proposals_on_unchanged_poles_after_calibration"], nu["unchanged_passes_after_calibration"]
+            ),
+        ),
+        (
+            "passes to propose / confirm (median)",
+            f"{ch['passes_to_propose_median']} / {ch['passes_to_confirm_median']}",
+        ),
+        ("false new poles / false changed", f"{ch['false_new']} / {ch['false_changed']}"),
+        ("map completions / corrections (not judged)", f"{ch['map_completion']} / {ch['map_correction']}"),
+    ]
+    tables = {"change proposals": head}
+    for title, key in (
+        ("recall by change kind", "recall_by_change_kind"),
+        ("recall by size (m^3)", "recall_by_size_m3"),
+        ("recall by range band (nearest scan, m)", "recall_by_range_m"),
+    ):
+        tables[title] = [(k, _share(v["found"], v["observable"])) for k, v in ch[key].items()]
+    tables["identification"] = [
+        (
+            f"{name}, {'with' if v['prior'] else 'without'} a prior",
+            f"{v['identification_rate']:.3f} identified, {v['identification_precision']:.3f} right, "
+            f"{v['scans_posed']} of {v['scans']} scans posed",
+        )
+        for name, v in scores.items()
+        if name.startswith("session_")
+    ]
+    return tables
