@@ -13,7 +13,7 @@ from typing import Any
 import pytest
 
 from poleimage.client import Client
-from poleimage.evaluation.service import Keys, run
+from poleimage.evaluation.service import Keys, run, summary
 from poleimage.sim import Dataset
 from tests.app.conftest import Service, make_service
 
@@ -129,6 +129,24 @@ def test_at_the_scorer_s_own_threshold_changes_are_found_and_parked_cars_are_not
     assert changes["target_observable"] == 7 and changes["target_found"] >= 2  # measured 2 of 7
     assert changes["false_changed"] <= 1
     assert sum(changes["false_new_by"].values()) == changes["false_new"]
+    # every observable change in one size class and one range band (the nearest a scan came to it)
+    for key in ("recall_by_size_m3", "recall_by_range_m", "recall_by_change_kind"):
+        tally = changes[key].values()
+        assert sum(v["observable"] for v in tally) == changes["observable"], key
+        assert sum(v["found"] for v in tally) == changes["found"], key
+    assert list(changes["recall_by_range_m"]) == ["0-5", "5-10", "10-15", "15-20", "> 20"]
+    tables = summary(scores)
+    assert list(tables) == [
+        "change proposals",
+        "recall by change kind",
+        "recall by size (m^3)",
+        "recall by range band (nearest scan, m)",
+        "identification",
+    ]
+    assert tables["change proposals"][0] == (
+        "recall, observable changes",
+        f"{changes['found']} of 10 ({changes['found'] / 10:.3f})",
+    )
     assert changes["withdrawn"]["true"] == 0
     proposals = keys.robot.changes(kind="changed") + keys.robot.changes(kind="changed", status="withdrawn")
     cars = [xy for s in range(1, len(small_dataset.sessions)) for xy in _vehicles(small_dataset, s)]
