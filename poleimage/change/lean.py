@@ -1,0 +1,78 @@
+"""A pole's lean, read from the returns on its shaft: the signal of a pole tilted (a car's knock, frost
+heave), which the evidence around a pole leaves out with the pole's own returns.
+
+The shaft is fitted as a line x(z), y(z) by least squares over the returns near the detected axis from
+``z_from_m`` to ``z_to_m`` above the base, the search widening with height so that a leaning shaft stays
+inside it; returns more than ``trim_m`` off the first fit (a sign's plate, a bracket) are dropped and the
+line fitted again. A pass's lean is the median of its scans' leans; a change is the angle between the
+pass's and the reference's.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+from pydantic import BaseModel, ConfigDict, Field
+
+F64 = npt.NDArray[np.float64]
+
+
+class LeanConfig(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    z_from_m: float = Field(0.5, ge=0.0, description="the shaft is read from this height above its base")
+    z_to_m: float = Field(3.5, gt=0.0, description="... up to this height")
+    margin_m: float = Field(0.1, ge=0.0, description="returns this far beyond the shaft's radius count")
+    widen: float = Field(0.2, ge=0.0, description="and the search widens by this per metre of height")
+    trim_m: float = Field(0.08, gt=0.0, description="returns this far off the first fit are dropped")
+    min_returns: int = Field(15, ge=3, description="fewer returns on the shaft: no lean")
+    min_span_m: float = Field(1.5, gt=0.0, description="a shaft seen over less height: no lean")
+
+
+def shaft_lean(
+    rel: npt.ArrayLike, radius_m: float, config: LeanConfig | None = None
+) -> tuple[float, float] | None:
+    """The lean (dx/dz, dy/dz) of a pole's shaft from returns ``rel`` (N, 3) relative to its base (the
+    detected axis at the ground), or None where too little of the shaft was seen."""
+    cfg = config or LeanConfig()
+    p = np.asarray(rel, np.float64).reshape(-1, 3)
+    z = p[:, 2]
+    reach = radius_m + cfg.margin_m + cfg.widen * np.maximum(z, 0.0)
+    on = (z >= cfg.z_from_m) & (z <= cfg.z_to_m) & (np.hypot(p[:, 0], p[:, 1]) <= reach)
+    shaft = p[on]
+    for _ in range(2):
+        if len(shaft) < cfg.min_returns or float(np.ptp(shaft[:, 2])) < cfg.min_span_m:
+            return None
+        design = np.c_[shaft[:, 2], np.ones(len(shaft))]
+        coef, *_ = np.linalg.lstsq(design, shaft[:, :2], rcond=None)  # (2, 2): slopes, offsets
+        off = np.hypot(*(shaft[:, :2] - design @ coef).T)
+        # the surface of a round shaft lies a radius off its axis: trim around the median residual
+        keep = off <= np.median(off) + cfg.trim_m
+        if keep.all():
+            break
+        shaft = shaft[keep]
+    return float(coef[0, 0]), float(coef[0, 1])
+
+
+def lean_deg(lean: tuple[float, float]) -> float:
+    """The angle from the vertical of a lean (dx/dz, dy/dz), degrees."""
+    return math.degrees(math.atan(math.hypot(*lean)))
+
+
+def pass_lean(leans: Sequence[tuple[float, float] | None]) -> tuple[float, float] | None:
+    """The median lean of a pass's scans (rotated into one frame by the caller); None without any."""
+    got = np.array([v for v in leans if v is not None], np.float64).reshape(-1, 2)
+    if not len(got):
+        return None
+    m = np.median(got, axis=0)
+    return float(m[0]), float(m[1])
+
+
+def lean_change_deg(reference: tuple[float, float], current: tuple[float, float]) -> float:
+    """The angle between two shaft directions given as leans, degrees."""
+    a = np.array([reference[0], reference[1], 1.0])
+    b = np.array([current[0], current[1], 1.0])
+    return math.degrees(math.atan2(float(np.linalg.norm(np.cross(a, b))), float(a @ b)))

@@ -1,0 +1,54 @@
+"""A pole's lean from the returns on its shaft (``poleimage.change.lean``): upright, tilted, a sign's plate,
+too little seen."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from poleimage.change.lean import LeanConfig, lean_change_deg, lean_deg, pass_lean, shaft_lean
+
+
+def _shaft(lean_deg_: float, toward_deg: float, radius: float = 0.1, seed: int = 0) -> np.ndarray:
+    """Returns on the near side of a round shaft from 0 to 4 m, leaning ``lean_deg_`` toward a bearing."""
+    rng = np.random.default_rng(seed)
+    z = rng.uniform(0.0, 4.0, 400)
+    a = rng.uniform(-math.pi / 3, math.pi / 3, 400)  # the side the sensor sees
+    t = math.tan(math.radians(lean_deg_))
+    axis = np.c_[z * t * math.cos(math.radians(toward_deg)), z * t * math.sin(math.radians(toward_deg))]
+    surface = axis + radius * np.c_[np.cos(a), np.sin(a)]
+    return np.c_[surface + rng.normal(0, 0.01, (400, 2)), z]
+
+
+@pytest.mark.parametrize(("tilt", "toward"), [(0.0, 0.0), (5.0, 30.0), (10.0, 200.0)])
+def test_the_lean_of_a_shaft_is_read_to_half_a_degree(tilt: float, toward: float) -> None:
+    lean = shaft_lean(_shaft(tilt, toward), 0.1)
+    assert lean is not None and lean_deg(lean) == pytest.approx(tilt, abs=0.5)
+    if tilt:
+        assert math.degrees(math.atan2(lean[1], lean[0])) % 360 == pytest.approx(toward, abs=5.0)
+
+
+def test_a_sign_plate_beside_the_shaft_does_not_tilt_it() -> None:
+    rng = np.random.default_rng(1)
+    plate = np.c_[rng.uniform(-0.3, 0.3, 150), np.full(150, 0.12), rng.uniform(2.2, 2.8, 150)]
+    pts = np.vstack([_shaft(0.0, 0.0), plate])
+    untrimmed = shaft_lean(pts, 0.1, LeanConfig(trim_m=10.0))
+    lean = shaft_lean(pts, 0.1)
+    assert untrimmed is not None and lean is not None
+    assert lean_deg(lean) < 1.0 < lean_deg(untrimmed)
+
+
+def test_too_little_of_the_shaft_gives_no_lean() -> None:
+    pts = _shaft(0.0, 0.0)
+    assert shaft_lean(pts[pts[:, 2] < 1.5], 0.1) is None  # seen over 1 m of height only
+    assert shaft_lean(pts[:10], 0.1) is None
+    assert pass_lean([None, None]) is None
+
+
+def test_a_pass_and_the_change_between_two_leans() -> None:
+    assert pass_lean([(0.0, 0.1), None, (0.0, 0.3), (0.0, 0.2)]) == pytest.approx((0.0, 0.2))
+    up, tilted = (0.0, 0.0), (math.tan(math.radians(7.0)), 0.0)
+    assert lean_change_deg(up, tilted) == pytest.approx(7.0)
+    assert lean_change_deg(tilted, tilted) == pytest.approx(0.0, abs=1e-6)
