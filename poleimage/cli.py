@@ -120,10 +120,8 @@ def _change_kinds(text: str) -> tuple[str, ...]:
     kinds = tuple(k.strip() for k in text.split(",") if k.strip())
     unknown = [k for k in kinds if k not in ALL_CHANGE_KINDS]
     if unknown or not kinds:
-        _fail(
-            f"--change-kinds: unknown {', '.join(unknown) or 'nothing given'}; 'basic', 'all' or of "
-            + ", ".join(ALL_CHANGE_KINDS)
-        )
+        what = f"no such kind: {', '.join(unknown)}" if unknown else "no kind given"
+        _fail(f"--change-kinds: {what}; give 'basic', 'all' or some of " + ", ".join(ALL_CHANGE_KINDS))
     return kinds
 
 

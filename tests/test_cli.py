@@ -58,7 +58,22 @@ def test_sim_bad_settings_fail_with_message(tmp_path: Path) -> None:
     assert res.exit_code == 2 and "--size" in res.output
     res = runner.invoke(app, ["sim", "--out", str(tmp_path / "d"), "--sessions", "0"])
     assert res.exit_code == 2 and "invalid simulator settings" in res.output
+    for kinds, says in (("sign_removed,hovercraft", "no such kind: hovercraft"), (",", "no kind given")):
+        res = runner.invoke(app, ["sim", "--out", str(tmp_path / "d"), "--change-kinds", kinds])
+        assert res.exit_code == 2 and says in res.output and "pole_tilted" in res.output, res.output
     assert not (tmp_path / "d").exists()
+
+
+def test_sim_draws_the_change_kinds_asked_for(tmp_path: Path) -> None:
+    out = tmp_path / "d"
+    args = ["sim", "--out", str(out), "--size", "tiny", "--change-kinds", "tree_felled,pole_tilted"]
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0, res.output
+    meta = json.loads((out / "dataset.json").read_text())
+    assert meta["config"]["changes"]["kinds"] == ["tree_felled", "pole_tilted"]
+    changes = json.loads((out / "changes.json").read_text())
+    listed = changes["changes"] if isinstance(changes, dict) else changes
+    assert listed and {c["kind"] for c in listed} <= {"tree_felled", "pole_tilted"}
 
 
 def test_sim_checks_output_paths_before_simulating(tmp_path: Path) -> None:
