@@ -22,6 +22,7 @@ import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 
 from poleimage.change.evidence import SIGHT_COLS, CylinderGrid, RangeView, Votes
+from poleimage.change.lean import shaft_lean
 from poleimage.descriptor.image import PoleImageConfig, image_from_local, local_point_index_sets
 from poleimage.detection import DetectionConfig, Pole, detect_poles, pole_ground
 from poleimage.errors import PoleImageError
@@ -40,6 +41,7 @@ logger = logging.getLogger(__name__)
 # simulated scans compared when it was set they were, every one
 REFINE_MARGIN_M = 1.5
 
+LEAN_REACH_M = 1.5  # the returns a leaning shaft can reach (lean.py's widening search stays within it)
 # a detection whose own returns are more than this share vehicle or person (by the segmenter) is one of them:
 # on the tuning city (seed 21, session 0) 0.5 took 80 of 95 detections of standing people, and 221 of 8,624
 # detections of real poles (whose other sightings remain)
@@ -85,7 +87,9 @@ class ScanPoles:
     person, foliage); own_movable: P shares of each pole's own returns (on its shaft) the segmenter calls
     vehicle or person; segmentation: the scan's summary; sight: what the sensor saw, for the change
     evidence's free space (None without poles); seconds: time per stage; doubted: P arrays (M_k,) bool, the
-    static returns around each pole the segmenter doubted (``Segmentation.doubted``)."""
+    static returns around each pole the segmenter doubted (``Segmentation.doubted``); lean: P leans (dx/dz,
+    dy/dz) of each pole's shaft, sensor-frame axes, or None where too little of it was seen
+    (``poleimage.change.lean``)."""
 
     poles: list[Pole]
     images: npt.NDArray[np.uint8]
@@ -97,6 +101,7 @@ class ScanPoles:
     sight: RangeView | None = None
     seconds: dict[str, float] = field(default_factory=dict)
     doubted: list[npt.NDArray[np.bool_]] = field(default_factory=list)
+    lean: list[tuple[float, float] | None] = field(default_factory=list)
 
     @property
     def xy(self) -> npt.NDArray[np.float64]:
@@ -118,6 +123,10 @@ class ScanPoles:
         doubted = self.doubted[k] if self.doubted else None
         world = around @ to_world[:3, :3].T + to_world[:3, 3]
         return grid.votes_of(world, lab, self.sight, to_world, doubted)
+
+    def lean_of(self, k: int) -> tuple[float, float] | None:
+        """Detection k's shaft lean (``lean``), or None where it was not seen well enough or not computed."""
+        return self.lean[k] if self.lean else None
 
     def movable(self, k: int) -> bool:
         """Whether detection k is most likely a person or a vehicle (its own returns mostly theirs): never a
@@ -162,11 +171,18 @@ class ScanPipeline:
         labels: list[npt.NDArray[np.uint8]] = []
         own_movable: list[float] = []
         doubted: list[npt.NDArray[np.bool_]] = []
+        leans: list[tuple[float, float] | None] = []
         for k, (rel, idx, own) in enumerate(local):
             lab = seg.labels[idx]
             labels.append(lab)
             doubted.append(seg.doubted(idx))
             own_movable.append(float(is_movable(seg.labels[own]).mean()) if len(own) else 0.0)
+            # the shaft's lean, from its own returns and those a leaning shaft takes beyond them
+            close = np.flatnonzero((np.abs(rel[:, 0]) < LEAN_REACH_M) & (np.abs(rel[:, 1]) < LEAN_REACH_M))
+            base = np.array([poles[k].x, poles[k].y, poles[k].z])
+            shaft = np.vstack([rel[close], np.asarray(points[own, :3], np.float64) - base])
+            still = ~is_movable(np.concatenate([lab[close], seg.labels[own]]))
+            leans.append(shaft_lean(shaft[still], poles[k].radius))
             images[k] = image_from_local(rel[image_mask(lab, cfg.foliage_in_image)], cfg.image)
         t2 = time.perf_counter()
         desc = self.encoder.encode(images) if poles else np.zeros((0, self.encoder.config.dim), np.float32)
@@ -197,6 +213,7 @@ class ScanPipeline:
                 "sight": t4 - t3,
             },
             doubted,
+            leans,
         )
 
 

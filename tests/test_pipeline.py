@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import torch
 
+from poleimage.change.lean import lean_change_deg
 from poleimage.descriptor.encoder import Encoder
 from poleimage.descriptor.image import PoleImageConfig, pole_images
 from poleimage.pipeline import PIPELINE_STAGES, PipelineConfig, PipelinePool, ScanPipeline
@@ -177,3 +178,39 @@ def test_a_detection_whose_own_returns_are_a_persons_is_movable(small_dataset: D
     # people around the pole, not on it: the pole stays a pole
     beside = ScanPipeline(enc, segmenter=_PersonAt(p.x, p.y, p.radius + own, 3.0)).process(pts)
     assert beside.own_movable[0] == 0.0 and not beside.movable(0) and beside.shares(0)[0] == 1.0
+
+
+def test_each_detection_carries_its_shaft_s_lean_and_a_tilted_shaft_reads_tilted(
+    small_dataset: Dataset,
+) -> None:
+    enc = Encoder.load()
+    pts = small_dataset.sessions[0].scan(5).points
+    pipe = ScanPipeline(enc, segmenter=_Everything(STATIC))
+    res = pipe.process(pts)
+    leans = [res.lean_of(k) for k in range(len(res.poles))]
+    seen = [k for k, v in enumerate(leans) if v is not None]
+    assert seen, "no shaft seen well enough to read its lean"
+    upright = [math.degrees(math.atan(math.hypot(*leans[k]))) for k in seen]  # type: ignore[arg-type]
+    assert np.median(upright) < 2.0  # the simulated poles stand upright
+    # lean the best-seen pole by 8 degrees toward +x about its base: its shaft's returns turned
+    k = seen[int(np.argmin(upright))]
+    p = res.poles[k]
+    rel = pts[:, :3] - np.array([p.x, p.y, p.z], np.float32)
+    shaft = (np.hypot(rel[:, 0], rel[:, 1]) < p.radius + 0.2) & (rel[:, 2] > 0.1) & (rel[:, 2] < 4.5)
+    a = math.radians(8.0)
+    turned = pts.copy()
+    x, z = rel[shaft, 0], rel[shaft, 2]
+    turned[shaft, 0] = p.x + x * math.cos(a) + z * math.sin(a)
+    turned[shaft, 2] = p.z - x * math.sin(a) + z * math.cos(a)
+    again = pipe.process(turned)
+    near = [j for j, q in enumerate(again.poles) if math.hypot(q.x - p.x, q.y - p.y) < 0.5]
+    assert near, "the tilted pole is still detected"
+    lean = again.lean_of(near[0])
+    assert lean is not None
+    # the shaft leant 1.1 degrees before: what was added is the 8 degrees, toward +x, read to within a
+    # degree (measured 8.5: the fit runs through the surface the sensor sees, a radius off the axis)
+    before = leans[k]
+    assert before is not None
+    assert lean_change_deg(before, lean) == pytest.approx(8.0, abs=1.0)
+    dx, dy = lean[0] - before[0], lean[1] - before[1]
+    assert dx > 0.0 and abs(dy) < 0.1 * dx

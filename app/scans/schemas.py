@@ -119,6 +119,11 @@ class DetectionPublic(BaseModel):
     own_movable_share: float | None = Field(
         None, description="share of the pole's own returns (on its shaft) on vehicles and people"
     )
+    lean_deg: float | None = Field(
+        None,
+        description="the shaft's lean from the vertical, degrees (a line fitted to its returns 0.5-3.5 m "
+        "above its base); null where too little of it was seen, and in answers stored before 2026-12-17",
+    )
     change_score: float | None = Field(
         None,
         description="the change evidence of this robot's pass by the pole so far: the score of its best "

@@ -31,6 +31,7 @@ from app.core.state import ServiceState
 from app.maps.service import latest_version, lock_map, map_poles
 from app.scans.schemas import ScanMetadata, ScanPublic
 from poleimage.change import line_of_sight
+from poleimage.change.lean import lean_deg
 from poleimage.change.tracker import TrackerConfig, pole_grid
 from poleimage.errors import ScanFormatError
 from poleimage.io.formats import read_scan_bytes, sniff_format
@@ -317,6 +318,7 @@ def _store(
                 "movable_share": movable_share,
                 "foliage_share": foliage_share,
                 "own_movable_share": result.own_movable[i] if result.own_movable else None,
+                "lean_deg": None if (lean := result.lean_of(i)) is None else lean_deg(lean),
             }
         )
     missed, present = (

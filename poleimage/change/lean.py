@@ -41,20 +41,25 @@ def shaft_lean(
     p = np.asarray(rel, np.float64).reshape(-1, 3)
     z = p[:, 2]
     reach = radius_m + cfg.margin_m + cfg.widen * np.maximum(z, 0.0)
-    on = (z >= cfg.z_from_m) & (z <= cfg.z_to_m) & (np.hypot(p[:, 0], p[:, 1]) <= reach)
+    band = np.flatnonzero((z >= cfg.z_from_m) & (z <= cfg.z_to_m))
+    p, reach = p[band], reach[band]
+    on = p[:, 0] ** 2 + p[:, 1] ** 2 <= reach**2
     shaft = p[on]
+    slope = np.zeros(2)
     for _ in range(2):
         if len(shaft) < cfg.min_returns or float(np.ptp(shaft[:, 2])) < cfg.min_span_m:
             return None
-        design = np.c_[shaft[:, 2], np.ones(len(shaft))]
-        coef, *_ = np.linalg.lstsq(design, shaft[:, :2], rcond=None)  # (2, 2): slopes, offsets
-        off = np.hypot(*(shaft[:, :2] - design @ coef).T)
+        # least squares of x and y on z, in closed form
+        zc = shaft[:, 2] - shaft[:, 2].mean()
+        xy = shaft[:, :2] - shaft[:, :2].mean(axis=0)
+        slope = zc @ xy / (zc @ zc)
+        off = np.hypot(*(xy - np.outer(zc, slope)).T)
         # the surface of a round shaft lies a radius off its axis: trim around the median residual
         keep = off <= np.median(off) + cfg.trim_m
         if keep.all():
             break
         shaft = shaft[keep]
-    return float(coef[0, 0]), float(coef[0, 1])
+    return float(slope[0]), float(slope[1])
 
 
 def lean_deg(lean: tuple[float, float]) -> float:
