@@ -68,6 +68,11 @@ def test_predicted_pose_carries_the_last_motion_on() -> None:
     assert math.degrees(yaw_of(guess)) == pytest.approx(4.0)
     expect = b @ pose_from_xyyaw(1.0, 0.0, 0.0, math.radians(2.0))
     np.testing.assert_allclose(guess, expect, atol=1e-12)
+    # three scans on from b, a motion of one scan (1 m, 2 degrees) each: 3 m and 6 degrees more
+    guess, steps, moving = predicted_pose([None, None, b, a])  # type: ignore[misc]
+    assert (steps, moving) == (3, True)
+    assert math.degrees(yaw_of(guess)) == pytest.approx(8.0)
+    np.testing.assert_allclose(guess, b @ pose_from_xyyaw(3.0, 0.0, 0.0, math.radians(6.0)), atol=1e-12)
     assert predicted_pose([None, None]) is None
     only, steps, moving = predicted_pose([b])  # type: ignore[misc]
     assert steps == 1 and not moving and only is b
