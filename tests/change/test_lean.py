@@ -48,7 +48,8 @@ def test_too_little_of_the_shaft_gives_no_lean() -> None:
 
 
 def test_a_pass_and_the_change_between_two_leans() -> None:
-    assert pass_lean([(0.0, 0.1), None, (0.0, 0.3), (0.0, 0.2)]) == pytest.approx((0.0, 0.2))
+    # the median: one scan's stray fit (0.9) does not move the pass
+    assert pass_lean([(0.0, 0.1), None, (0.0, 0.9), (0.0, 0.2)]) == pytest.approx((0.0, 0.2))
     up, tilted = (0.0, 0.0), (math.tan(math.radians(7.0)), 0.0)
     assert lean_change_deg(up, tilted) == pytest.approx(7.0)
     assert lean_change_deg(tilted, tilted) == pytest.approx(0.0, abs=1e-6)
