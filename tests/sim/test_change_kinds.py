@@ -94,3 +94,30 @@ def test_each_new_kind_changes_the_world_as_it_says(worlds: tuple[list[SessionWo
             assert pole is not None and math.hypot(after.x - pole.x, after.y - pole.y) <= 3.5
             assert c.pole_id in c.poles_within_3m
     assert seen == set(MORE_CHANGE_KINDS)
+
+
+def _size(v: np.ndarray) -> tuple[float, float]:
+    return float(np.ptp(v[:, 2])), float(np.hypot(*np.ptp(v[:, :2], axis=0)))
+
+
+@pytest.mark.parametrize("model", ["sign_square", "sign_round", "sign_tall", "sign_wide"])
+def test_a_replaced_sign_gets_a_plate_of_another_shape_hung_as_high(model: str) -> None:
+    from poleimage.sim.sessions import _replaced_sign
+
+    mesh, info = ob.make_pole(model, (0.0, 0.0, 0.0), 0.3)
+    sign = ob.SimObject(uid=1, kind="sign", x=0.0, y=0.0, z=0.0, footprint=0.3, mesh=mesh, pole=info)
+
+    def top_plate(o: ob.SimObject) -> np.ndarray:
+        m = o.mesh
+        v = m.vertices[np.unique(m.triangles[ob.semantic(m.labels) == ob.TRAFFIC_SIGN])]
+        return v[v[:, 2] >= v[:, 2].max() - 0.9]
+
+    old = top_plate(sign)
+    for seed in range(6):
+        new = _replaced_sign(sign, np.random.default_rng(seed))
+        assert new is not None
+        plate = top_plate(new)
+        assert plate[:, 2].max() == pytest.approx(old[:, 2].max(), abs=1e-9)
+        # height and width (the plate's horizontal extent): not the old ones
+        (h0, w0), (h1, w1) = (_size(v) for v in (old, plate))
+        assert abs(h1 - h0) + abs(w1 - w0) > 0.05, (model, seed)
