@@ -19,6 +19,7 @@ from poleimage.training.segmenter import (
     LabelledScan,
     SegmenterTrainConfig,
     _loss,
+    _with_pasted,
     augment,
     class_weights,
     iou,
@@ -182,6 +183,7 @@ def test_object_bank_tells_parked_two_wheelers_and_furniture_from_people() -> No
         (np.full(20, 99), 5, blob(20, 6.0)),  # something 6 m across is no furniture
         (np.full(20, 10), 6, blob(20, 4.0)),  # a car
         (np.full(8, 99), 7, blob(8, 0.5)),  # too few returns
+        (np.array([11] * 10 + [20] * 10), 8, blob(20, 2.0)),  # bicycles on a carrier: no parked two-wheeler
     ]
     semantic = np.concatenate([p[0] for p in parts]).astype(np.uint16)
     instance = np.concatenate([np.full(len(p[0]), p[1]) for p in parts]).astype(np.uint16)
@@ -210,3 +212,17 @@ def test_thin_weight_counts_thin_static_returns_more() -> None:
     torch.testing.assert_close(plain, ce.mean())
     heavy = _loss(logits, semantic, weights, SegmenterTrainConfig(thin_weight=3.0))
     torch.testing.assert_close(heavy, (3 * ce[0] + ce[1]) / 4)
+
+
+def test_each_bank_pastes_as_many_as_asked() -> None:
+    grid_cfg = SegmenterConfig()
+    wall = _ring(20.0)
+    scan = LabelledScan(wall, np.full(len(wall), 50, np.uint16), np.zeros(len(wall), np.uint8), "HDL-64E", "")
+    a = np.deg2rad(np.linspace(0.0, 1.0, 12))
+    near = np.stack([5 * np.cos(a), 5 * np.sin(a), np.zeros(12)], axis=1).astype(np.float32)
+    people = {"HDL-64E": [Instance(near, np.full(12, 30, np.uint16))]}
+    benches = {"HDL-64E": [Instance(near, np.full(12, 99, np.uint16))]}
+    _, semantic = _with_pasted(scan, [(people, 2), (benches, 3), ({}, 4)], grid_cfg, np.random.default_rng(0))
+    assert (semantic == 30).sum() == 2 * 12 and (semantic == 99).sum() == 3 * 12
+    same, _ = _with_pasted(scan, [(people, 0), (benches, 0)], grid_cfg, np.random.default_rng(0))
+    assert same is scan.xyz  # nothing asked: the scan as it was
