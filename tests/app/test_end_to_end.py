@@ -134,7 +134,9 @@ def test_at_the_scorer_s_own_threshold_changes_are_found_and_parked_cars_are_not
         tally = changes[key].values()
         assert sum(v["observable"] for v in tally) == changes["observable"], key
         assert sum(v["found"] for v in tally) == changes["found"], key
-    assert list(changes["recall_by_range_m"]) == ["0-5", "5-10", "10-15", "15-20", "> 20"]
+    # the nearest any scan of a later session came to each change (measured: 3, 4, 2 and 1)
+    bands = {k: v["observable"] for k, v in changes["recall_by_range_m"].items()}
+    assert bands == {"0-5": 3, "5-10": 4, "10-15": 2, "15-20": 1, "> 20": 0}
     tables = summary(scores)
     assert list(tables) == [
         "change proposals",
