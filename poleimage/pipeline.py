@@ -22,7 +22,7 @@ import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 
 from poleimage.change.evidence import SIGHT_COLS, CylinderGrid, RangeView, Votes
-from poleimage.change.lean import shaft_lean
+from poleimage.change.lean import LeanConfig, shaft_lean
 from poleimage.descriptor.image import PoleImageConfig, image_from_local, local_point_index_sets
 from poleimage.detection import DetectionConfig, Pole, detect_poles, pole_ground
 from poleimage.errors import PoleImageError
@@ -41,7 +41,7 @@ logger = logging.getLogger(__name__)
 # simulated scans compared when it was set they were, every one
 REFINE_MARGIN_M = 1.5
 
-LEAN_REACH_M = 1.5  # the returns a leaning shaft can reach (lean.py's widening search stays within it)
+LEAN = LeanConfig()  # how the pipeline reads each shaft's lean
 # a detection whose own returns are more than this share vehicle or person (by the segmenter) is one of them:
 # on the tuning city (seed 21, session 0) 0.5 took 80 of 95 detections of standing people, and 221 of 8,624
 # detections of real poles (whose other sightings remain)
@@ -178,11 +178,12 @@ class ScanPipeline:
             doubted.append(seg.doubted(idx))
             own_movable.append(float(is_movable(seg.labels[own]).mean()) if len(own) else 0.0)
             # the shaft's lean, from its own returns and those a leaning shaft takes beyond them
-            close = np.flatnonzero((np.abs(rel[:, 0]) < LEAN_REACH_M) & (np.abs(rel[:, 1]) < LEAN_REACH_M))
+            reach = float(LEAN.reach_m(poles[k].radius, LEAN.z_to_m))
+            close = np.flatnonzero((np.abs(rel[:, 0]) <= reach) & (np.abs(rel[:, 1]) <= reach))
             base = np.array([poles[k].x, poles[k].y, poles[k].z])
             shaft = np.vstack([rel[close], np.asarray(points[own, :3], np.float64) - base])
             still = ~is_movable(np.concatenate([lab[close], seg.labels[own]]))
-            leans.append(shaft_lean(shaft[still], poles[k].radius))
+            leans.append(shaft_lean(shaft[still], poles[k].radius, LEAN))
             images[k] = image_from_local(rel[image_mask(lab, cfg.foliage_in_image)], cfg.image)
         t2 = time.perf_counter()
         desc = self.encoder.encode(images) if poles else np.zeros((0, self.encoder.config.dim), np.float32)

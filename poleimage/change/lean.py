@@ -31,6 +31,11 @@ class LeanConfig(BaseModel):
     min_returns: int = Field(15, ge=3, description="fewer returns on the shaft: no lean")
     min_span_m: float = Field(1.5, gt=0.0, description="a shaft seen over less height: no lean")
 
+    def reach_m(self, radius_m: float, z_m: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """How far from the detected axis a return at height ``z_m`` may lie on the shaft."""
+        out: npt.NDArray[np.float64] = radius_m + self.margin_m + self.widen * np.maximum(z_m, 0.0)
+        return out
+
 
 def shaft_lean(
     rel: npt.ArrayLike, radius_m: float, config: LeanConfig | None = None
@@ -40,7 +45,7 @@ def shaft_lean(
     cfg = config or LeanConfig()
     p = np.asarray(rel, np.float64).reshape(-1, 3)
     z = p[:, 2]
-    reach = radius_m + cfg.margin_m + cfg.widen * np.maximum(z, 0.0)
+    reach = cfg.reach_m(radius_m, z)
     band = np.flatnonzero((z >= cfg.z_from_m) & (z <= cfg.z_to_m))
     p, reach = p[band], reach[band]
     on = p[:, 0] ** 2 + p[:, 1] ** 2 <= reach**2

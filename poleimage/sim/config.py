@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 SensorName = Literal["HDL-64E", "HDL-32E", "VLP-16"]
+# the kinds of change the simulator makes, in the order they are drawn
 ChangeKind = Literal[
     "object_added",
     "object_removed",
@@ -20,26 +21,12 @@ ChangeKind = Literal[
     "shelter_added",
     "boundary_built",
 ]
-# the five kinds of the standard data sets (street furniture and poles), drawn in turn
-CHANGE_KINDS: tuple[ChangeKind, ...] = (
-    "object_added",
-    "object_removed",
-    "object_moved",
-    "pole_removed",
-    "pole_added",
-)
-# what map maintainers care about besides: a sign's plates taken off its post or replaced by a plate of
-# another shape, a pole tilted by 5-10 degrees, a tree felled, a bus shelter put up, a fence, wall or hedge
-# segment built beside a pole
-MORE_CHANGE_KINDS: tuple[ChangeKind, ...] = (
-    "sign_removed",
-    "sign_replaced",
-    "pole_tilted",
-    "tree_felled",
-    "shelter_added",
-    "boundary_built",
-)
-ALL_CHANGE_KINDS: tuple[ChangeKind, ...] = CHANGE_KINDS + MORE_CHANGE_KINDS
+ALL_CHANGE_KINDS: tuple[ChangeKind, ...] = get_args(ChangeKind)
+# the first five are the kinds of the standard data sets (street furniture and poles), drawn in turn; the
+# rest what map maintainers care about besides: a sign's plates taken off its post or replaced by a plate
+# of another shape, a pole tilted by 5-10 degrees, a tree felled, a bus shelter put up, a fence, wall or
+# hedge segment built beside a pole
+CHANGE_KINDS, MORE_CHANGE_KINDS = ALL_CHANGE_KINDS[:5], ALL_CHANGE_KINDS[5:]
 
 
 class _Frozen(BaseModel):
