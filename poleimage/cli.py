@@ -1054,7 +1054,7 @@ def changes_cmd(
             j["kind"],
             f"{j['pole']['x']:.2f}",
             f"{j['pole']['y']:.2f}",
-            f"{j['region']['volume_m3']:.3f}",
+            "–" if j["region"] is None else f"{j['region']['volume_m3']:.3f}",
             f"{j['score']:.3f}/{j['threshold']:.3f}",
             j["description"],
         )

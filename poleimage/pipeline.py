@@ -27,7 +27,7 @@ from poleimage.descriptor.image import PoleImageConfig, image_from_local, local_
 from poleimage.detection import DetectionConfig, Pole, detect_poles, pole_ground
 from poleimage.errors import PoleImageError
 from poleimage.segmentation import FOLIAGE, SegmentationConfig, image_mask
-from poleimage.segmentation.classes import is_movable
+from poleimage.segmentation.classes import STATIC, is_movable
 from poleimage.segmentation.segmenter import Segmenter, load_segmenter
 
 if TYPE_CHECKING:
@@ -182,7 +182,8 @@ class ScanPipeline:
             close = np.flatnonzero((np.abs(rel[:, 0]) <= reach) & (np.abs(rel[:, 1]) <= reach))
             base = np.array([poles[k].x, poles[k].y, poles[k].z])
             shaft = np.vstack([rel[close], np.asarray(points[own, :3], np.float64) - base])
-            still = ~is_movable(np.concatenate([lab[close], seg.labels[own]]))
+            # static returns only: a tree's low branches and leaves around its trunk bent its fit
+            still = np.concatenate([lab[close], seg.labels[own]]) == STATIC
             leans.append(shaft_lean(shaft[still], poles[k].radius, LEAN))
             images[k] = image_from_local(rel[image_mask(lab, cfg.foliage_in_image)], cfg.image)
         t2 = time.perf_counter()

@@ -220,7 +220,7 @@ def reembed(db: Session, encoder: Encoder, actor: str, batch: int = 512) -> dict
         desc = encoder.encode(images)
         for st, d in zip(states, desc, strict=True):
             st.version_to = number
-            open_state(db, st, number, pack_vector(d), st.image, enc, st.change_id, st.votes)
+            open_state(db, st, number, pack_vector(d), st.image, enc, st.change_id, st.votes, st.lean)
     done = 0
     while True:
         rows = list(

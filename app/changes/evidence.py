@@ -9,10 +9,10 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.changes.service import get_change, world_images
-from app.core.blobs import unpack_image
+from app.core.blobs import unpack_image, unpack_points
 from app.core.errors import NotFoundError
 from app.core.models import Change, Observation, PoleState, Scan
-from app.core.render import drift_png, evidence_png, png, pole_image_png
+from app.core.render import drift_png, evidence_png, png, pole_image_png, tilt_png
 from poleimage.change import difference_rgb, explain
 from poleimage.change.evidence import Votes
 from poleimage.change.tracker import pole_grid
@@ -67,6 +67,19 @@ def picture_png(db: Session, change_id: int, picture: Picture) -> bytes:
     """The reference or observed Pole-Image, their difference (green added, red removed), or the drift."""
     ch = get_change(db, change_id)
     ref, obs, rows = evidence_rows(db, ch)
+    if picture == "evidence" and ch.kind == "tilted" and ch.evidence is not None:
+        ev = ch.evidence
+        title = (
+            f"pole {ch.pole_id}: pass {ev['proposed_by']} ({ev['scans']} scans) leans "
+            f"{ev['change_deg']:.1f}° off the map's axis; {ch.support} supporting pass(es)"
+        )
+        return tilt_png(
+            [unpack_points(o.local_points) for o in obs if o.image_frame == "world"],
+            (ev["reference_lean"][0], ev["reference_lean"][1]),
+            (ev["pass_lean"][0], ev["pass_lean"][1]),
+            float(ev["azimuth_deg"]),
+            title,
+        )
     if picture == "evidence":
         if ref is None or ref.votes is None or ch.evidence is None:
             raise NotFoundError(f"change {change_id} ({ch.kind}) has no evidence of a pass to draw")

@@ -13,7 +13,7 @@ from app.changes.evidence import PICTURES, Picture, evidence, picture_png
 from app.changes.service import accept, get_change, reject
 from app.core.deps import MAX_ID, IdPath, OperatorDep, RobotDep, SessionDep, StateDep, WriteSessionDep
 from app.core.errors import BadInputError, NotFoundError
-from app.core.models import Change
+from app.core.models import Change, ChangeKind
 from app.core.paging import page
 
 router = APIRouter(prefix="/v1/changes", tags=["changes"])
@@ -66,6 +66,25 @@ class PassEvidence(BaseModel):
     foliage_changed_m3: float = Field(description="foliage grown or trimmed: listed, never proposed")
     regions: list[EvidenceRegion] = Field(description="added and removed regions, the best scored first")
     scorer: str = Field("volume", description="the scorer that scored them (its version)")
+    rule: Literal["score", "plate"] = Field(
+        "score",
+        description="why it was proposed: its best region's score beyond the threshold, or a sign's plate "
+        "gone from its post (a removed region at the pole's axis, above head height)",
+    )
+
+
+class TiltEvidence(BaseModel):
+    """What the pass that proposed a ``tilted`` proposal saw of the pole's shaft, against its reference."""
+
+    proposed_by: str = Field(description="the pass: robot/session")
+    scans: int = Field(description="its scans that saw enough of the shaft to measure its lean")
+    nearest_m: float = Field(description="the nearest the pass came to the pole")
+    reference_lean: list[float] = Field(description="the map's lean of the shaft: dx/dz, dy/dz, map frame")
+    pass_lean: list[float] = Field(description="the pass's (the median of its scans')")
+    reference_deg: float = Field(description="the map's lean from the vertical, degrees")
+    pass_deg: float = Field(description="the pass's")
+    change_deg: float = Field(description="the angle between the two")
+    azimuth_deg: float = Field(description="toward which the top moved, counter-clockwise from +x")
 
 
 class ChangePublic(BaseModel):
@@ -86,7 +105,9 @@ class ChangePublic(BaseModel):
     passes: dict[str, Literal["supports", "contradicts", "unseen"]] | None = Field(
         None, description="each pass (robot/session) that looked at its region since, and what it saw"
     )
-    evidence: PassEvidence | None = None
+    evidence: PassEvidence | TiltEvidence | None = Field(
+        None, description="a changed proposal's pass and its regions; a tilted one's pass and leans"
+    )
 
 
 class ChangeDetail(ChangePublic):
@@ -112,7 +133,7 @@ class BatchAccept(BaseModel):
     ids: list[Annotated[int, Field(ge=0, le=MAX_ID)]] | None = Field(
         None, max_length=10_000, description="the changes to accept; or all pending of a kind"
     )
-    kind: Literal["changed", "new", "removed"] | None = None
+    kind: ChangeKind | None = None
     note: str = Field("", max_length=2000)
 
 
@@ -130,7 +151,7 @@ def list_changes(
     db: SessionDep,
     _who: RobotDep,
     status: Literal["pending", "accepted", "rejected", "withdrawn"] | None = None,
-    kind: Literal["changed", "new", "removed"] | None = None,
+    kind: ChangeKind | None = None,
     pole_id: Annotated[int | None, Query(ge=0, le=MAX_ID)] = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
     offset: Annotated[int, Query(ge=0, le=MAX_ID)] = 0,

@@ -1,10 +1,12 @@
 """Proposing map updates from observations, and deciding them.
 
-Three kinds: ``changed`` (a pass by a mapped pole added or removed static structure beyond its calibrated
+Four kinds: ``changed`` (a pass by a mapped pole added or removed static structure beyond its calibrated
 threshold where both it and the pole's reference saw: ``poleimage.change.tracker`` decides, later passes
-confirm or withdraw it), ``new`` (an unknown pole seen often enough), ``removed`` (a mapped pole in view
-but not detected, scan after scan). Accepting publishes a map version in the same transaction; rejecting
-records the reason, and the observations it judged never raise the same proposal again.
+confirm or withdraw it), ``tilted`` (a pass saw the pole's shaft lean beyond ``TrackerConfig.tilt_deg``
+off its reference's; confirmed and withdrawn as ``changed`` is), ``new`` (an unknown pole seen often
+enough), ``removed`` (a mapped pole in view but not detected, scan after scan). Accepting publishes a map
+version in the same transaction; rejecting records the reason, and the observations it judged never raise
+the same proposal again.
 """
 
 from __future__ import annotations
@@ -29,17 +31,22 @@ from app.core.settings import Settings
 from app.maps.service import current_state, lock_map, open_state, publish
 from poleimage.change import Thresholds, explain
 from poleimage.change.evidence import ChangeRegion, CylinderGrid, Votes
+from poleimage.change.lean import Lean, lean_deg
 from poleimage.change.tracker import (
     TrackerConfig,
     Verdict,
     judge_pass,
+    judge_tilt,
     pole_grid,
+    reference_lean,
     region_verdict,
     standing,
+    tilt_verdict,
 )
 from poleimage.descriptor.encoder import Encoder
 
 logger = logging.getLogger(__name__)
+PLATE_TEXT = "a sign's plate gone from its post: "
 
 
 def pending_change(db: Session, pole_id: int) -> Change | None:
@@ -64,8 +71,11 @@ def describe_change(reference: PoleState, obs: Sequence[Observation]) -> str:
     return explain(unpack_image(reference.image), imgs, bearings).text
 
 
-def _pass_observations(db: Session, pole: Pole, robot: str, session: str) -> list[Observation]:
-    """The observations of ``pole`` in one robot's session that carry votes and were not judged yet."""
+def _pass_observations(
+    db: Session, pole: Pole, robot: str, session: str, having: Any = Observation.votes
+) -> list[Observation]:
+    """The observations of ``pole`` in one robot's session that were not judged yet and carry ``having``
+    (votes, or a lean)."""
     return list(
         db.scalars(
             select(Observation)
@@ -73,7 +83,7 @@ def _pass_observations(db: Session, pole: Pole, robot: str, session: str) -> lis
             .where(
                 Observation.pole_id == pole.id,
                 Observation.id > pole.judged_until,
-                Observation.votes.is_not(None),
+                having.is_not(None),
                 Scan.robot == robot,
                 Scan.session == session,
             )
@@ -100,9 +110,13 @@ def judge_pass_of(
         return None
     grid = pole_grid(state.x, state.y, state.z, cfg)
     obs = _pass_observations(db, pole, robot, session)
+    if not obs:  # a decision a moment ago judged them all (a tilt of this pole withdrawn by this scan)
+        return None
     current = Votes.total((Votes.from_bytes(o.votes) for o in obs if o.votes is not None), grid)
     nearest = min(o.range_m for o in obs)
-    judged = judge_pass(grid, Votes.from_bytes(state.votes), current, nearest, thresholds, cfg)
+    judged = judge_pass(
+        grid, Votes.from_bytes(state.votes), current, nearest, thresholds, cfg, radius_m=state.radius
+    )
     latest.pass_score, latest.pass_threshold = judged.score, judged.threshold
     latest.pass_scorer = judged.evidence.scorer
     latest.pass_exceeds = judged.exceeds
@@ -127,9 +141,10 @@ def judge_pass_of(
         observation_ids=[o.id for o in obs],
         drift=judged.score,
         threshold=judged.threshold,
-        description=judged.evidence.text,
+        description=(PLATE_TEXT if judged.rule == "plate" else "") + judged.evidence.text,
         evidence={
             "proposed_by": key,
+            "rule": judged.rule,
             "scans": judged.scans,
             "nearest_m": nearest,
             "compared": judged.evidence.compared,
@@ -139,6 +154,57 @@ def judge_pass_of(
             "scorer": judged.evidence.scorer,
             "region_cells": list(region.flat_cells),
             "grid_origin": list(grid.origin),
+        },
+        passes={key: "supports"},
+        support=1,
+    )
+    db.add(change)
+    db.flush()
+    return change
+
+
+def judge_tilt_of(db: Session, pole: Pole, robot: str, session: str, cfg: TrackerConfig) -> Change | None:
+    """After an observation of ``pole`` with a lean: the lean of the pole's pass in this robot's session so
+    far against its reference's. With no change pending, a pass beyond ``cfg.tilt_deg`` proposes a tilt
+    (returned); with a tilt pending from another pass, this pass's verdict on it is recorded."""
+    state = current_state(db, pole.id)
+    if state is None or state.lean is None:
+        return None
+    obs = _pass_observations(db, pole, robot, session, Observation.lean_x)
+    leans = [o.lean for o in obs]
+    key = f"{robot}/{session}"
+    pending = pending_change(db, pole.id)
+    if pending is not None:
+        ev = pending.evidence
+        if pending.kind == "tilted" and ev is not None and ev["proposed_by"] != key:
+            proposed = cast(Lean, tuple(ev["pass_lean"]))
+            _record_verdict(db, pending, pole, key, tilt_verdict(state.lean, proposed, leans, cfg), cfg)
+        return None
+    judged = judge_tilt(state.lean, leans, cfg)
+    if not judged.exceeds or judged.current is None or judged.change_deg is None:
+        return None
+    now_deg, was_deg = lean_deg(judged.current), lean_deg(state.lean)
+    change = Change(
+        pole_id=pole.id,
+        kind="tilted",
+        status="pending",
+        reference_state_id=state.id,
+        observation_ids=[o.id for o in obs],
+        drift=judged.change_deg,
+        threshold=judged.threshold_deg,
+        description=f"the pole leans {judged.change_deg:.1f}° off its reference, toward bearing "
+        f"{judged.azimuth_deg:.0f}°: {now_deg:.1f}° from the vertical in {judged.leans} scans of {key}, "
+        f"{was_deg:.1f}° in the map",
+        evidence={
+            "proposed_by": key,
+            "scans": judged.leans,
+            "nearest_m": min(o.range_m for o in obs),
+            "reference_lean": list(state.lean),
+            "pass_lean": list(judged.current),
+            "reference_deg": was_deg,
+            "pass_deg": now_deg,
+            "change_deg": judged.change_deg,
+            "azimuth_deg": judged.azimuth_deg,
         },
         passes={key: "supports"},
         support=1,
@@ -164,6 +230,13 @@ def _vote(
     verdict: Verdict = "unseen"
     if same_grid:
         verdict = region_verdict(grid, kind, ch.evidence["region_cells"], current, cfg)
+    _record_verdict(db, ch, pole, key, verdict, cfg)
+
+
+def _record_verdict(
+    db: Session, ch: Change, pole: Pole, key: str, verdict: Verdict, cfg: TrackerConfig
+) -> None:
+    """A later pass's verdict on a pending proposal, and the proposal withdrawn where its passes say so."""
     passes = {**(ch.passes or {}), key: verdict}
     ch.passes = passes
     ch.support = sum(v == "supports" for v in passes.values())
@@ -362,7 +435,8 @@ def _apply(db: Session, ch: Change, number: int, encoder: Encoder) -> None:
     pole.judged_until = max((o.id for o in obs), default=pole.judged_until)
     pole.reference_until = pole.judged_until
     enc = encoder.version if descriptor is not None else None
-    open_state(db, pole, number, descriptor, image, enc, ch.id, reference_votes(pole, obs))
+    lean = reference_lean([o.lean for o in obs])
+    open_state(db, pole, number, descriptor, image, enc, ch.id, reference_votes(pole, obs), lean)
 
 
 def reference_votes(pole: Pole, obs: Sequence[Observation], cfg: TrackerConfig | None = None) -> bytes | None:

@@ -38,7 +38,7 @@ from app.maps.service import current_state, latest_version
 router = APIRouter(prefix="/console", include_in_schema=False)
 templates = Jinja2Templates(directory=str(Path(__file__).parent / "templates"))
 PNG_HEADERS = {"Cache-Control": "private, max-age=60"}
-STATUS_OF_KIND = {"changed": "pending", "new": "new", "removed": "removal"}
+STATUS_OF_KIND = {"changed": "pending", "tilted": "pending", "new": "new", "removed": "removal"}
 MAX_BATCH = 500  # the queue page lists this many
 TIMELINE_PAGE = 100  # observations per page of a pole's timeline
 

@@ -9,7 +9,7 @@ version N is every present state with version_from <= N < version_to.
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Any
+from typing import Any, Literal, get_args
 
 from sqlalchemy import (
     JSON,
@@ -31,7 +31,8 @@ from app.core.db import Base
 
 ROLES = ("robot", "operator", "admin")
 POLE_STATUSES = ("candidate", "mapped", "removed", "rejected")
-CHANGE_KINDS = ("changed", "new", "removed")
+ChangeKind = Literal["changed", "tilted", "new", "removed"]
+CHANGE_KINDS: tuple[ChangeKind, ...] = get_args(ChangeKind)
 CHANGE_STATUSES = ("pending", "accepted", "rejected", "withdrawn")
 
 
@@ -116,6 +117,13 @@ class PoleState(Base):
     # the static reference with visibility: the summed votes of the observations that made this state
     # (poleimage.change.evidence.Votes.to_bytes; None: made before the service kept votes, or no posed one)
     votes: Mapped[bytes | None] = mapped_column(LargeBinary)
+    # the reference's lean (dx/dz, dy/dz, world frame): the median of those observations' (None: unknown)
+    lean_x: Mapped[float | None] = mapped_column(Float)
+    lean_y: Mapped[float | None] = mapped_column(Float)
+
+    @property
+    def lean(self) -> tuple[float, float] | None:
+        return None if self.lean_x is None or self.lean_y is None else (self.lean_x, self.lean_y)
 
 
 class Scan(Base):
@@ -187,7 +195,14 @@ class Observation(Base):
     pass_threshold: Mapped[float | None] = mapped_column(Float)
     pass_scorer: Mapped[str | None] = mapped_column(String(64))  # the scorer's version (scorer.Scorer)
     pass_exceeds: Mapped[bool | None] = mapped_column(Boolean)
+    # the shaft's lean (dx/dz, dy/dz, world frame; None: no pose, or too little of the shaft seen)
+    lean_x: Mapped[float | None] = mapped_column(Float)
+    lean_y: Mapped[float | None] = mapped_column(Float)
     created_at: Mapped[datetime] = _now()
+
+    @property
+    def lean(self) -> tuple[float, float] | None:
+        return None if self.lean_x is None or self.lean_y is None else (self.lean_x, self.lean_y)
 
 
 class Change(Base):
@@ -210,7 +225,8 @@ class Change(Base):
     decided_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
     decision_note: Mapped[str | None] = mapped_column(Text)
     map_version: Mapped[int | None] = mapped_column(ForeignKey("map_versions.number"))
-    # a "changed" proposal's evidence: the pass that raised it, its regions, the proposed region's cells;
+    # a "changed" proposal's evidence: the pass that raised it, its regions, the proposed region's cells (a
+    # "tilted" one's: the pass, the reference's lean and the pass's);
     # passes: "robot/session" -> supports, contradicts or unseen; support: the passes that support it
     evidence: Mapped[dict[str, Any] | None] = mapped_column(JSON)
     passes: Mapped[dict[str, str] | None] = mapped_column(JSON)

@@ -191,3 +191,51 @@ def evidence_png(
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     return buf.getvalue()
+
+
+def tilt_png(
+    points: Sequence[npt.NDArray[np.float32]],
+    reference_lean: tuple[float, float],
+    pass_lean: tuple[float, float],
+    azimuth_deg: float,
+    title: str,
+    height_m: float = 4.0,
+) -> bytes:
+    """A pole's shaft seen from two sides, across the way it tilted and along it (metres about its base):
+    the returns of the pass (each observation's local points, map-frame axes), the map's axis (grey, dashed)
+    and the pass's (blue)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    p = np.vstack([np.asarray(q, np.float64).reshape(-1, 3) for q in points] or [np.zeros((0, 3))])
+    a = np.radians(azimuth_deg)
+    along, across = np.array([np.cos(a), np.sin(a)]), np.array([-np.sin(a), np.cos(a)])
+    z = np.linspace(0.0, height_m, 2)
+    fig = Figure(figsize=(6.4, 4.0), dpi=100)
+    for ax, axis, name in zip(
+        fig.subplots(1, 2, sharey=True),
+        (along, across),
+        ("from the side: the tilt left to right", "facing the tilt"),
+        strict=True,
+    ):
+        near = (np.abs(p[:, :2] @ np.array([-axis[1], axis[0]])) <= 1.0) & (p[:, 2] <= height_m + 0.5)
+        ax.scatter(p[near, :2] @ axis, p[near, 2], s=2, c="#333", lw=0, label="returns of the pass")
+        for lean, style, colour, label in (
+            (reference_lean, "--", "#888", "axis in the map"),
+            (pass_lean, "-", "#1f6feb", "axis of the pass"),
+        ):
+            ax.plot(z * float(np.dot(lean, axis)), z, ls=style, color=colour, lw=1.5, label=label)
+        ax.set_xlim(-1.0, 1.0)
+        ax.set_ylim(0.0, height_m + 0.5)
+        ax.set_aspect("equal")
+        ax.set_xlabel("metres from the base")
+        ax.set_title(name, fontsize=9)
+    fig.axes[0].set_ylabel("above the base (m)")
+    fig.axes[0].legend(loc="upper left", fontsize=7, frameon=False)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout(rect=(0, 0, 1, 0.94))
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    return buf.getvalue()

@@ -8,6 +8,7 @@ from pathlib import Path
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from poleimage.change.tracker import TrackerConfig
 from poleimage.pipeline import usable_cores
 
 
@@ -48,6 +49,12 @@ class Settings(BaseSettings):
         description="the change score a pass must exceed until a calibration sets thresholds; default: the "
         "change scorer's own (the score 1 % of its training city's unchanged passes exceeded); lower it to "
         "see more, and more false, proposals on a map too small to calibrate",
+    )
+    tilt_deg: float = Field(
+        TrackerConfig.model_fields["tilt_deg"].default,
+        gt=0.0,
+        lt=45.0,
+        description="a pass's lean this far off its pole's reference proposes a tilt, degrees",
     )
 
     @field_validator("database_url", mode="before")

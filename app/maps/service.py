@@ -83,10 +83,11 @@ def open_state(
     encoder_version: str | None,
     change_id: int | None,
     votes: bytes | None = None,
+    lean: tuple[float, float] | None = None,
 ) -> PoleState:
     """A pole's new present state from map version ``number`` on, at the position of ``place`` (the pole, or
-    the state it follows), with its reference (descriptor, Pole-Image, change-evidence votes); the caller
-    closes the state before it."""
+    the state it follows), with its reference (descriptor, Pole-Image, change-evidence votes, lean); the
+    caller closes the state before it."""
     st = PoleState(
         pole_id=place.id if isinstance(place, Pole) else place.pole_id,
         version_from=number,
@@ -100,6 +101,8 @@ def open_state(
         encoder_version=encoder_version,
         change_id=change_id,
         votes=votes,
+        lean_x=None if lean is None else lean[0],
+        lean_y=None if lean is None else lean[1],
     )
     db.add(st)
     return st

@@ -6,7 +6,7 @@ from datetime import datetime
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query, Response
-from pydantic import BaseModel
+from pydantic import BaseModel, Field, computed_field
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
@@ -18,6 +18,7 @@ from app.core.models import Change, MapVersion, Observation, Pole, PoleState, Sc
 from app.core.paging import page
 from app.core.render import pole_image_png, stored_points_png
 from app.maps.service import check_version, current_state, valid_at
+from poleimage.change.lean import lean_deg
 
 router = APIRouter(tags=["poles"])
 
@@ -33,6 +34,15 @@ class StatePublic(BaseModel):
     radius: float
     encoder_version: str | None
     change_id: int | None
+    lean: tuple[float, float] | None = Field(
+        None, description="the shaft's lean in the map (dx/dz, dy/dz, map frame; None: not measured)"
+    )
+
+    @computed_field  # type: ignore[prop-decorator]
+    @property
+    def lean_deg(self) -> float | None:
+        """The shaft's lean from the vertical, degrees."""
+        return None if self.lean is None else lean_deg(self.lean)
 
 
 class PolePublic(BaseModel):

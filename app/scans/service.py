@@ -19,6 +19,7 @@ from sqlalchemy.orm import Session
 from app.admin.service import latest_evidence_thresholds, latest_thresholds
 from app.changes.service import (
     judge_pass_of,
+    judge_tilt_of,
     propose_new,
     propose_removed,
     withdraw_removal,
@@ -31,7 +32,7 @@ from app.core.state import ServiceState
 from app.maps.service import latest_version, lock_map, map_poles
 from app.scans.schemas import ScanMetadata, ScanPublic
 from poleimage.change import line_of_sight
-from poleimage.change.lean import lean_deg
+from poleimage.change.lean import lean_deg, rotate_lean
 from poleimage.change.tracker import TrackerConfig, pole_grid
 from poleimage.errors import ScanFormatError
 from poleimage.io.formats import read_scan_bytes, sniff_format
@@ -212,10 +213,11 @@ def _store(
     db.add(scan)
     db.flush()  # the Idempotency-Key's unique constraint speaks here
     thresholds = latest_thresholds(db, enc)
-    tracker = TrackerConfig(threshold=s.change_threshold)
+    tracker = TrackerConfig(threshold=s.change_threshold, tilt_deg=s.tilt_deg)
     now = datetime.now(UTC)
     touched: dict[int, Pole] = {}
     voted: dict[int, Observation] = {}  # pole id -> its observation with votes in this scan
+    leaning: set[int] = set()  # the mapped poles whose lean this scan measured
     images = result.images if pose is None else roll_to_world(result.images, yaw_of(pose))
     detections: list[dict[str, Any]] = []
     for i, det in enumerate(result.poles):
@@ -250,6 +252,8 @@ def _store(
             # this scan's votes in the pole's evidence grid: what it saw occupied and seen through there
             votes = result.votes(i, pole_grid(pole.x, pole.y, pole.z, tracker), pose).to_bytes()
         movable_share, foliage_share = result.shares(i)
+        lean = result.lean_of(i)
+        world_lean = None if lean is None or pose is None else rotate_lean(lean, pose[:3, :3])
         bearing = None
         if world is not None and pose is not None:
             bearing = math.degrees(math.atan2(pose[1, 3] - world[1], pose[0, 3] - world[0])) % 360.0
@@ -281,11 +285,15 @@ def _store(
             threshold=threshold,
             exceeds=exceeds,
             votes=votes,
+            lean_x=None if world_lean is None else world_lean[0],
+            lean_y=None if world_lean is None else world_lean[1],
         )
         db.add(obs)
         db.flush()
         if votes is not None and pole is not None and pole.status == "mapped":
             voted[pole.id] = obs
+        if world_lean is not None and pole is not None and pole.status == "mapped":
+            leaning.add(pole.id)
         if pole is not None:
             pole.observation_count += 1
             pole.last_seen_at = now
@@ -318,7 +326,7 @@ def _store(
                 "movable_share": movable_share,
                 "foliage_share": foliage_share,
                 "own_movable_share": result.own_movable[i] if result.own_movable else None,
-                "lean_deg": None if (lean := result.lean_of(i)) is None else lean_deg(lean),
+                "lean_deg": None if lean is None else lean_deg(lean),
             }
         )
     missed, present = (
@@ -330,12 +338,14 @@ def _store(
     ev_thresholds = latest_evidence_thresholds(db, enc) if voted else None
     by_observation = {d["observation_id"]: d for d in detections}
     for pole in touched.values():
+        # a tilt first: a leaning shaft can leave a region behind, but the tilt is what changed
+        tilted = judge_tilt_of(db, pole, meta.robot, meta.session, tracker) if pole.id in leaning else None
         changed = None
         if pole.id in voted:
             obs = voted[pole.id]
             changed = judge_pass_of(db, pole, obs, meta.robot, meta.session, ev_thresholds, tracker)
             by_observation[obs.id].update(change_score=obs.pass_score, change_threshold=obs.pass_threshold)
-        for ch in (changed, propose_new(db, pole, s)):
+        for ch in (tilted, changed, propose_new(db, pole, s)):
             if ch is not None:
                 proposed.append(ch)
     for pole in missed:

@@ -6,8 +6,9 @@ running mean of its sightings, and a pole seen in ``min_sightings`` scans is map
 summed votes of its sightings; a detection the segmenter calls a person or a vehicle (``ScanPoles.movable``)
 is no sighting. The observed drive is then one pass by every pole: after each scan that
 detects a mapped pole, the pass so far is judged against the reference by the service's policy
-(``tracker.judge_pass``), and the first judgement beyond the threshold proposes the change, as the service
-would while the pass comes in.
+(``tracker.judge_pass``, and its lean by ``tracker.judge_tilt``), and the first judgement beyond the
+threshold proposes the change, as the service would while the pass comes in; a tilt first, as the service
+judges it first.
 """
 
 from __future__ import annotations
@@ -15,14 +16,23 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
 from poleimage.change.drift import Thresholds
 from poleimage.change.evidence import ChangeRegion, CylinderGrid, Votes
-from poleimage.change.tracker import PassJudgement, TrackerConfig, judge_pass, pole_grid
+from poleimage.change.lean import Lean, lean_deg, rotate_lean
+from poleimage.change.tracker import (
+    PassJudgement,
+    TiltJudgement,
+    TrackerConfig,
+    judge_pass,
+    judge_tilt,
+    pole_grid,
+    reference_lean,
+)
 from poleimage.errors import PoleImageError
 from poleimage.matching import Identification, MapPoles, identify_with_prior
 from poleimage.pipeline import ScanPipeline, ScanPoles
@@ -40,9 +50,15 @@ class _Pole:
     z: float
     sightings: int = 0
     votes: Votes | None = None
+    leans: list[Lean | None] = field(default_factory=list)
+    radii: list[float] = field(default_factory=list)
 
-    def add(self, world: npt.NDArray[np.float64], votes: Votes) -> None:
+    def add(
+        self, world: npt.NDArray[np.float64], votes: Votes, lean: Lean | None = None, radius_m: float = 0.0
+    ) -> None:
         self.sightings += 1
+        self.leans.append(lean)
+        self.radii.append(radius_m)
         k = self.sightings
         self.x += (world[0] - self.x) / k
         self.y += (world[1] - self.y) / k
@@ -55,20 +71,41 @@ class _Pole:
 
 @dataclass
 class DriveChange:
-    """A proposed change of a pole between the drives: where, the region, its score and threshold."""
+    """A proposed change of a pole between the drives: where, and the judgement that proposed it: a region
+    (``judged``) or a tilt (``tilt``)."""
 
     pole: tuple[float, float, float]
-    judged: PassJudgement
+    judged: PassJudgement | None = None
+    tilt: TiltJudgement | None = None
 
     @property
-    def region(self) -> ChangeRegion:
-        return self.judged.evidence.regions[0]
+    def region(self) -> ChangeRegion | None:
+        return None if self.judged is None else self.judged.evidence.regions[0]
 
     def to_json(self) -> dict[str, Any]:
-        r = self.region
+        where = {"x": self.pole[0], "y": self.pole[1]}
+        t = self.tilt
+        if t is not None and t.current is not None:
+            return {
+                "kind": "tilted",
+                "pole": where,
+                "region": None,
+                "tilt": {
+                    "reference_deg": lean_deg(t.reference),
+                    "pass_deg": lean_deg(t.current),
+                    "azimuth_deg": t.azimuth_deg,
+                },
+                "score": t.change_deg,
+                "threshold": t.threshold_deg,
+                "passes": 1,
+                "scans": t.leans,
+                "description": f"the pole leans {t.change_deg:.1f}° off its reference",
+            }
+        assert self.judged is not None
+        r = self.judged.evidence.regions[0]
         return {
             "kind": r.kind,
-            "pole": {"x": self.pole[0], "y": self.pole[1]},
+            "pole": where,
             "region": {
                 "x": r.centre[0],
                 "y": r.centre[1],
@@ -78,6 +115,7 @@ class DriveChange:
             },
             "score": self.judged.score,
             "threshold": self.judged.threshold,
+            "rule": self.judged.rule,
             "passes": 1,
             "scans": self.judged.scans,
             "description": self.judged.evidence.text,
@@ -148,14 +186,27 @@ def compare_drives(
 
 @dataclass(frozen=True)
 class MappedPole:
-    """A pole the reference drive mapped: its base (x, y, z) world frame, its evidence grid, and its
-    reference (the summed votes of its sightings)."""
+    """A pole the reference drive mapped: its base (x, y, z) world frame, its evidence grid, its reference
+    (the summed votes of its sightings) and its lean (their median; None where none measured it)."""
 
     x: float
     y: float
     z: float
     grid: CylinderGrid
     reference: Votes
+    lean: Lean | None = None
+    radius: float | None = None  # the median of its sightings'
+
+
+class Sighting(NamedTuple):
+    """A mapped pole one scan identified: its index into the mapped poles (``pole``), the scan's votes in
+    its grid, its range from the sensor, and its lean (world frame; None where the scan saw too little of
+    the shaft)."""
+
+    pole: int
+    votes: Votes
+    range_m: float
+    lean: Lean | None
 
 
 def map_drive(
@@ -183,29 +234,37 @@ def map_drive(
                 found.append(_Pole(float(world[0]), float(world[1]), float(world[2])))
                 j = len(found) - 1
             p = found[j]
-            p.add(world, result.votes(k, pole_grid(p.x, p.y, p.z, cfg), pose))
+            votes = result.votes(k, pole_grid(p.x, p.y, p.z, cfg), pose)
+            p.add(world, votes, _world_lean(result, k, pose), float(det.radius))
         if progress:
             progress(i + 1)
     out = []
     for p in found:
         if p.sightings >= min_sightings and p.votes is not None:
             grid = pole_grid(p.x, p.y, p.z, cfg)
-            out.append(MappedPole(p.x, p.y, p.z, grid, Votes.total([p.votes], grid)))
+            lean, radius = reference_lean(p.leans, cfg), float(np.median(p.radii))
+            out.append(MappedPole(p.x, p.y, p.z, grid, Votes.total([p.votes], grid), lean, radius))
     return out
+
+
+def _world_lean(result: ScanPoles, k: int, pose: npt.NDArray[np.float64]) -> Lean | None:
+    lean = result.lean_of(k)
+    return None if lean is None else rotate_lean(lean, pose[:3, :3])
 
 
 def observe(
     result: ScanPoles, mapped: list[MappedPole], pose: npt.NDArray[np.float64], dim: int
-) -> Iterator[tuple[int, Votes, float]]:
-    """The mapped poles one processed scan identified by its pose: (index into ``mapped``, the scan's votes
-    in its grid, its range from the sensor)."""
+) -> Iterator[Sighting]:
+    """The mapped poles one processed scan identified by its pose."""
     if not mapped or not result.poles:
         return
     ident = _identified(result, [_Pole(m.x, m.y, m.z) for m in mapped], pose, dim)
     for k, det in enumerate(result.poles):
         j = int(ident.match[k])
         if j >= 0:
-            yield j, result.votes(k, mapped[j].grid, pose), float(det.range_m)
+            yield Sighting(
+                j, result.votes(k, mapped[j].grid, pose), float(det.range_m), _world_lean(result, k, pose)
+            )
 
 
 def compare_scans(
@@ -226,18 +285,27 @@ def compare_scans(
     tick = (lambda i: progress("reference", i, counts[0])) if progress else None
     mapped = map_drive(reference, pipeline, cfg, min_sightings, sensor, tick)
     passes = [Votes.total([], m.grid) for m in mapped]
+    leans: list[list[Lean | None]] = [[] for _ in mapped]
     nearest = [np.inf] * len(mapped)
     proposed: dict[int, DriveChange] = {}
     last: dict[int, float] = {}
     for i, (points, pose) in enumerate(observed):
         result = pipeline.process(points, sensor)
-        for j, votes, range_m in observe(result, mapped, pose, dim):
+        for j, votes, range_m, lean in observe(result, mapped, pose, dim):
             passes[j] += votes
+            leans[j].append(lean)
             nearest[j] = min(nearest[j], range_m)
             if j in proposed:
                 continue
             m = mapped[j]
-            judged = judge_pass(m.grid, m.reference, passes[j], nearest[j], thresholds, cfg)
+            if m.lean is not None and lean is not None:
+                tilt = judge_tilt(m.lean, leans[j], cfg)
+                if tilt.exceeds:
+                    proposed[j] = DriveChange((m.x, m.y, m.z), tilt=tilt)
+                    continue
+            judged = judge_pass(
+                m.grid, m.reference, passes[j], nearest[j], thresholds, cfg, radius_m=m.radius
+            )
             last[j] = judged.score
             if judged.exceeds:
                 proposed[j] = DriveChange((m.x, m.y, m.z), judged)

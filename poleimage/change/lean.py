@@ -17,7 +17,10 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 
+from poleimage.errors import PoleImageError
+
 F64 = npt.NDArray[np.float64]
+Lean = tuple[float, float]  # a shaft's direction as (dx/dz, dy/dz)
 
 
 class LeanConfig(BaseModel):
@@ -37,9 +40,7 @@ class LeanConfig(BaseModel):
         return out
 
 
-def shaft_lean(
-    rel: npt.ArrayLike, radius_m: float, config: LeanConfig | None = None
-) -> tuple[float, float] | None:
+def shaft_lean(rel: npt.ArrayLike, radius_m: float, config: LeanConfig | None = None) -> Lean | None:
     """The lean (dx/dz, dy/dz) of a pole's shaft from returns ``rel`` (N, 3) relative to its base (the
     detected axis at the ground), or None where too little of the shaft was seen."""
     cfg = config or LeanConfig()
@@ -67,12 +68,21 @@ def shaft_lean(
     return float(slope[0]), float(slope[1])
 
 
-def lean_deg(lean: tuple[float, float]) -> float:
+def rotate_lean(lean: Lean, rotation: npt.ArrayLike) -> Lean:
+    """A lean in another frame: ``rotation`` (3, 3) takes this frame's vectors to the other's (a pose's
+    rotation: sensor to world)."""
+    d = np.asarray(rotation, np.float64).reshape(3, 3) @ np.array([lean[0], lean[1], 1.0])
+    if d[2] <= 0.0:
+        raise PoleImageError("a lean rotated past the horizontal is no shaft's")
+    return float(d[0] / d[2]), float(d[1] / d[2])
+
+
+def lean_deg(lean: Lean) -> float:
     """The angle from the vertical of a lean (dx/dz, dy/dz), degrees."""
     return math.degrees(math.atan(math.hypot(*lean)))
 
 
-def pass_lean(leans: Sequence[tuple[float, float] | None]) -> tuple[float, float] | None:
+def pass_lean(leans: Sequence[Lean | None]) -> Lean | None:
     """The median lean of a pass's scans (rotated into one frame by the caller); None without any."""
     got = np.array([v for v in leans if v is not None], np.float64).reshape(-1, 2)
     if not len(got):
@@ -81,7 +91,17 @@ def pass_lean(leans: Sequence[tuple[float, float] | None]) -> tuple[float, float
     return float(m[0]), float(m[1])
 
 
-def lean_change_deg(reference: tuple[float, float], current: tuple[float, float]) -> float:
+def lean_spread_deg(leans: Sequence[Lean | None]) -> float | None:
+    """How far a set of leans scatters: the median angle of each from their median, degrees (None
+    without any). A straight shaft read from a few scans scatters by under a degree, a tree's trunk more."""
+    got = [v for v in leans if v is not None]
+    centre = pass_lean(got)
+    if centre is None:
+        return None
+    return float(np.median([lean_change_deg(centre, v) for v in got]))
+
+
+def lean_change_deg(reference: Lean, current: Lean) -> float:
     """The angle between two shaft directions given as leans, degrees."""
     a = np.array([reference[0], reference[1], 1.0])
     b = np.array([current[0], current[1], 1.0])

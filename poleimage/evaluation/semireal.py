@@ -110,7 +110,8 @@ def semireal_cases(
             hits = [
                 c
                 for c in res.changes
-                if math.hypot(c.region.centre[0] - bx, c.region.centre[1] - by) <= FOUND_M
+                if c.region is not None
+                and math.hypot(c.region.centre[0] - bx, c.region.centre[1] - by) <= FOUND_M
             ]
             n, f = report.by_box.get(name, (0, 0))
             report.by_box[name] = (n + 1, f + int(bool(hits)))

@@ -39,6 +39,7 @@ GT_MATCH_M = 0.5
 SIZE_CLASSES = (("< 0.05", 0.05), ("0.05-0.2", 0.2), ("0.2-0.5", 0.5), ("> 0.5", float("inf")))
 # a change's range band: the nearest any scan came to it from its session on
 RANGE_BANDS = (("0-5", 5.0), ("5-10", 10.0), ("10-15", 15.0), ("15-20", 20.0), ("> 20", float("inf")))
+PASS_KINDS = ("changed", "tilted")  # the proposals a pass raises, which later passes confirm or withdraw
 REGION_MATCH_M = 2.0  # a proposed region's centre this near a real change's position is that change
 # the target: recall of the observable changes of TARGET_MIN_M3 or more, seen within TARGET_RANGE_M by
 # TARGET_SCANS or more scans of one pass (a session from the change's on)
@@ -259,6 +260,11 @@ def _score_changes(
                     for q in (c.position, c.from_position)
                 )
             ]
+        if p["kind"] == "tilted":  # a tilt proposed at a pole that was tilted by then
+            k = session_index.get(str(ev["proposed_by"]).split("/", 1)[-1], len(ds.sessions)) if ev else 0
+            return gt, [
+                c.id for c in observable if c.kind == "pole_tilted" and c.pole_id == gt and c.session <= k
+            ]
         if p["kind"] == "new":
             pole = poles[p["pole_id"]]
             d, j = gt_tree.query([pole["x"], pole["y"]])
@@ -286,7 +292,10 @@ def _score_changes(
         x, y = regions[0]["centre"][:2] if regions else (pole["x"], pole["y"])
         k = session_index.get(str(ev.get("proposed_by", "")).split("/", 1)[-1], len(ds.sessions))
         out: dict[str, Any] = {"id": p["id"], "kind": p["kind"], "x": float(x), "y": float(y)}
-        if regions:
+        if p["kind"] == "tilted":
+            out["tilt"] = {"change_deg": ev["change_deg"], "scans": ev["scans"]}
+            out["session"] = k
+        elif regions:
             r = regions[0]
             out["region"] = {"kind": r["kind"], "volume_m3": r["volume_m3"], "score": r["score"]}
             out["session"] = k
@@ -305,7 +314,7 @@ def _score_changes(
     proposed_after: list[int] = []  # per true changed proposal: passes from its change to it, and to its
     confirmed_after: list[int] = []  # confirmation (the change's own session being pass 1)
     changes_by_id = {c.id: c for c in observable}
-    true_props = false_changed = false_late = completion = correction = false_new = 0
+    true_props = false_changed = false_tilted = false_late = completion = correction = false_new = 0
     false_new_by = {"no_pole": 0, "mapped_pole": 0}
     confirmed = {"true": 0, "false": 0}
     by_kind: dict[str, dict[str, int]] = {}
@@ -313,13 +322,13 @@ def _score_changes(
         gt, matches = matches_of(p)
         k = by_kind.setdefault(p["kind"], {"proposed": 0, "true": 0})
         k["proposed"] += 1
-        if p["kind"] == "changed" and p["support"] >= 2:
+        if p["kind"] in PASS_KINDS and p["support"] >= 2:
             confirmed["true" if matches else "false"] += 1
         if matches:
             hit.update(matches)
             true_props += 1
             k["true"] += 1
-            if p["kind"] == "changed" and p.get("passes"):
+            if p["kind"] in PASS_KINDS and p.get("passes"):
                 start = min(changes_by_id[m].session for m in matches)
                 support = [session_index.get(key.split("/", 1)[-1], 0) for key, v in p["passes"].items()]
                 supporting = sorted(
@@ -339,8 +348,9 @@ def _score_changes(
             # no pole of the world within 1 m (a false detection seen often enough), or a second candidate
             # of a pole the map holds
             false_new_by["no_pole" if gt is None else "mapped_pole"] += 1
-        elif p["kind"] == "changed":
+        elif p["kind"] in PASS_KINDS:
             false_changed += 1
+            false_tilted += int(p["kind"] == "tilted")
             false_list.append(false_one(p))
             false_late += int(p["created_at"] > calibrated_at)
     withdrawn_true = sum(1 for p in withdrawn if matches_of(p)[1])
@@ -375,7 +385,8 @@ def _score_changes(
         "map_correction": correction,
         "true_proposals": true_props,
         "precision": true_props / judged if judged else None,
-        "false_changed": false_changed,
+        "false_changed": false_changed,  # changed and tilted
+        "false_tilted": false_tilted,
         "false_changed_after_calibration": false_late,
         "false_changed_raised_after_calibration": false_late + withdrawn_late,  # pending or withdrawn
         "changed_confirmed": confirmed,
@@ -447,7 +458,10 @@ def summary(scores: dict[str, Any]) -> dict[str, list[tuple[str, str]]]:
             "passes to propose / confirm (median)",
             f"{ch['passes_to_propose_median']} / {ch['passes_to_confirm_median']}",
         ),
-        ("false new poles / false changed", f"{ch['false_new']} / {ch['false_changed']}"),
+        (
+            "false new poles / false changed (of them tilted)",
+            f"{ch['false_new']} / {ch['false_changed']} ({ch['false_tilted']})",
+        ),
         ("map completions / corrections (not judged)", f"{ch['map_completion']} / {ch['map_correction']}"),
     ]
     tables = {"change proposals": head}

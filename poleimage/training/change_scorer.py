@@ -103,7 +103,7 @@ def replay(
         last: list[Evidence | None] = [None] * len(mapped)  # the whole pass: its last judgement
         for i, (points, pose) in enumerate(drive_scans(session)):
             result = pipeline.process(points, session.sensor)
-            for j, votes, range_m in observe(result, mapped, pose, dim):
+            for j, votes, range_m, _ in observe(result, mapped, pose, dim):
                 passes[j] += votes
                 nearest[j] = min(nearest[j], range_m)
                 if passes[j].scans >= cfg.min_pass_scans:

@@ -108,7 +108,10 @@ def test_a_lower_threshold_confirms_a_real_change_by_the_second_revisit_and_it_i
     false = changes["false_proposals"]
     assert len(false) == changes["false_changed"] + changes["false_new"]
     wrong = [f for f in false if f["kind"] == "changed"]
-    assert len(wrong) == changes["false_changed"] and all(0.0 < f["region"]["score"] < 1.0 for f in wrong)
+    tilts = [f for f in false if f["kind"] == "tilted"]  # the town has no tilted pole: each one is false
+    assert len(tilts) == changes["false_tilted"] == changes["by_kind"].get("tilted", {}).get("proposed", 0)
+    assert len(wrong) + len(tilts) == changes["false_changed"]
+    assert all(0.0 < f["region"]["score"] < 1.0 for f in wrong)
     assert all(f["session"] in (1, 2) and f["nearest_object"]["distance_m"] >= 0.0 for f in wrong)
     new = [f for f in false if f["kind"] == "new"]  # a new pole: the nearest object of any later session
     assert len(new) == changes["false_new"] and all(f["nearest_object"]["session"] in (1, 2) for f in new)

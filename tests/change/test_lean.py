@@ -8,7 +8,15 @@ import math
 import numpy as np
 import pytest
 
-from poleimage.change.lean import LeanConfig, lean_change_deg, lean_deg, pass_lean, shaft_lean
+from poleimage.change.lean import (
+    LeanConfig,
+    lean_change_deg,
+    lean_deg,
+    pass_lean,
+    rotate_lean,
+    shaft_lean,
+)
+from poleimage.errors import PoleImageError
 
 
 def _shaft(lean_deg_: float, toward_deg: float, radius: float = 0.1, seed: int = 0) -> np.ndarray:
@@ -53,3 +61,18 @@ def test_a_pass_and_the_change_between_two_leans() -> None:
     up, tilted = (0.0, 0.0), (math.tan(math.radians(7.0)), 0.0)
     assert lean_change_deg(up, tilted) == pytest.approx(7.0)
     assert lean_change_deg(tilted, tilted) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_a_lean_rotated_into_the_world_keeps_its_angle_and_turns_with_the_heading() -> None:
+    from scipy.spatial.transform import Rotation
+
+    lean = (math.tan(math.radians(6.0)), 0.0)  # 6 degrees toward the sensor's x axis
+    heading = Rotation.from_euler("z", 90, degrees=True).as_matrix()
+    world = rotate_lean(lean, heading)
+    assert world == pytest.approx((0.0, lean[0]), abs=1e-12)  # toward the world's y axis
+    assert rotate_lean(lean, np.eye(3)) == pytest.approx(lean, abs=1e-12)
+    # a sensor pitched 2 degrees about its y axis sees a shaft 2 degrees off what it is
+    pitched = Rotation.from_euler("y", 2, degrees=True).as_matrix()
+    assert lean_deg(rotate_lean((0.0, 0.0), pitched)) == pytest.approx(2.0, abs=1e-9)
+    with pytest.raises(PoleImageError, match="past the horizontal"):
+        rotate_lean(lean, Rotation.from_euler("x", 180, degrees=True).as_matrix())

@@ -3,6 +3,7 @@ votes' storage and alignment that the service relies on."""
 
 from __future__ import annotations
 
+import math
 import zlib
 
 import numpy as np
@@ -10,8 +11,17 @@ import pytest
 
 from poleimage.change.drift import calibrate
 from poleimage.change.evidence import _HEADER, CHANNELS, CylinderGrid, EvidenceConfig, Votes
+from poleimage.change.lean import lean_change_deg, lean_spread_deg
 from poleimage.change.scorer import RegionScorer, VolumeScorer
-from poleimage.change.tracker import TrackerConfig, judge_pass, region_verdict, standing
+from poleimage.change.tracker import (
+    TrackerConfig,
+    judge_pass,
+    judge_tilt,
+    reference_lean,
+    region_verdict,
+    standing,
+    tilt_verdict,
+)
 from poleimage.errors import PoleImageError
 
 GRID = CylinderGrid.around((0.0, 0.0, 0.0))  # 30 x 30 x 18 cells of 0.2 m
@@ -132,3 +142,109 @@ def test_grids_on_the_lattice_line_up_votes_of_a_pole_seen_a_little_apart() -> N
         w = Votes.empty(c.shape)
         w.scans, w.origin = 1, a.origin
         w += v
+
+
+def _lean(deg: float, toward_deg: float = 0.0) -> tuple[float, float]:
+    t = math.tan(math.radians(deg))
+    return t * math.cos(math.radians(toward_deg)), t * math.sin(math.radians(toward_deg))
+
+
+def test_a_pass_leaning_beyond_the_tilt_threshold_proposes_a_tilt_and_one_scan_does_not() -> None:
+    upright = _lean(0.5, 10.0)
+    tilted = [
+        _lean(7.0, 120.0),
+        _lean(7.4, 118.0),
+        None,
+        _lean(6.6, 122.0),
+        _lean(7.1, 119.0),
+        _lean(6.9, 121.0),
+    ]
+    judged = judge_tilt(upright, tilted)
+    assert judged.exceeds and judged.leans == 5 and judged.threshold_deg == 4.0
+    assert judged.current == pytest.approx(_lean(7.0, 120.0), abs=0.004)
+    assert judged.change_deg == pytest.approx(lean_change_deg(upright, _lean(7.0, 120.0)), abs=0.2)
+    assert judged.azimuth_deg == pytest.approx(124.0, abs=2.0)  # the top moved from 10 toward 120
+    # four scans are too few; the angle is measured all the same
+    assert not judge_tilt(upright, tilted[:5]).exceeds
+    one = judge_tilt(upright, tilted[:1])
+    assert not one.exceeds and one.leans == 1
+    assert one.change_deg == pytest.approx(7.19, abs=0.005)  # 7 and 0.5 degrees, 110 degrees apart
+    # a shaft that sways within the threshold, or a pass that never saw the shaft, proposes nothing
+    sway = judge_tilt(upright, [_lean(3.0, 200.0), _lean(3.2, 190.0)] * 3)
+    assert not sway.exceeds and sway.change_deg is not None and 3.0 < sway.change_deg < 4.0
+    blind = judge_tilt(upright, [None, None, None])
+    assert not blind.exceeds and blind.current is None and blind.change_deg is None
+    assert blind.azimuth_deg is None
+    assert judge_tilt(upright, tilted, TrackerConfig(tilt_deg=8.0)).exceeds is False
+    assert judge_tilt(upright, tilted[:2], TrackerConfig(min_tilt_scans=2)).exceeds is True
+
+
+def test_later_passes_support_contradict_or_leave_a_tilt_unseen() -> None:
+    reference, proposed = _lean(0.5), _lean(7.0, 90.0)
+    assert tilt_verdict(reference, proposed, [_lean(6.5, 95.0), _lean(7.2, 88.0)]) == "supports"
+    assert tilt_verdict(reference, proposed, [_lean(0.8), _lean(0.2, 180.0)]) == "contradicts"
+    # leaning half way: nearer the proposal than the reference's upright shaft
+    assert tilt_verdict(reference, proposed, [_lean(4.5, 90.0), _lean(4.4, 90.0)]) == "supports"
+    assert tilt_verdict(reference, proposed, [_lean(3.0, 90.0), _lean(3.0, 90.0)]) == "contradicts"
+    assert tilt_verdict(reference, proposed, [_lean(7.0, 90.0), None]) == "unseen"
+    assert tilt_verdict(reference, proposed, []) == "unseen"
+
+
+def _with(cells: tuple[slice, slice, slice], scans: int = 3) -> Votes:
+    v = _seen_free(scans)
+    v.free[cells] = 0
+    v.hits[cells] = scans
+    return v
+
+
+def test_a_sign_plate_gone_from_its_post_is_proposed_whatever_its_score() -> None:
+    plate = (slice(14, 17), slice(15, 16), slice(8, 11))  # 9 cells, 0.072 m^3, at the axis, 1.85-2.45 m up
+    # 1 m^3: scores never do; a sign's post, 4 cm thick
+    by_volume = {"config": TrackerConfig(threshold=1.0), "scorer": VolumeScorer(), "radius_m": 0.04}
+    judged = judge_pass(GRID, _with(plate), _seen_free(), 8.0, **by_volume)  # type: ignore[arg-type]
+    assert judged.exceeds and judged.rule == "plate" and judged.score < judged.threshold
+    first = judged.evidence.regions[0]
+    assert (
+        first.kind == "removed" and first.cells == 9 and first.distance_m == pytest.approx(0.1414, abs=1e-4)
+    )
+    assert (first.z_from_m, first.z_to_m) == pytest.approx((1.85, 2.45))
+    # the same gone at knee height, a metre off the axis, or too small: no plate, and nothing proposed
+    for cells in (
+        (slice(14, 17), slice(15, 16), slice(1, 4)),
+        (slice(19, 22), slice(15, 16), slice(8, 11)),
+        (slice(14, 16), slice(15, 16), slice(8, 10)),
+    ):
+        other = judge_pass(GRID, _with(cells), _seen_free(), 8.0, **by_volume)  # type: ignore[arg-type]
+        assert len(other.evidence.regions) == 1 and not other.exceeds and other.rule is None
+    # at a tree's trunk, or a pole of unknown thickness: low branches leave such regions
+    for radius in (0.2, None):
+        trunk = {**by_volume, "radius_m": radius}
+        assert not judge_pass(GRID, _with(plate), _seen_free(), 8.0, **trunk).exceeds  # type: ignore[arg-type]
+    # added there (a plate hung on the post) is for the score to judge, as any region
+    added = judge_pass(GRID, _seen_free(), _with(plate), 8.0, **by_volume)  # type: ignore[arg-type]
+    assert not added.exceeds
+    # beyond the threshold, the score is the rule, its best region first
+    scored = judge_pass(
+        GRID, _with(plate), _seen_free(), 8.0, config=TrackerConfig(threshold=0.01), scorer=VolumeScorer()
+    )
+    assert scored.exceeds and scored.rule == "score"
+
+
+def test_a_shaft_read_scattered_gives_no_reference_and_a_scattered_pass_no_tilt() -> None:
+    straight = [_lean(1.0, 30.0), _lean(1.2, 25.0), _lean(0.8, 35.0), None]
+    ref = reference_lean(straight)
+    assert ref is not None and lean_spread_deg(straight) == pytest.approx(0.2, abs=0.05)
+    assert reference_lean(straight[:2]) is None  # two leans are too few
+    # a tree's trunk: leans that scatter by 3 degrees and more
+    trunk = [_lean(3.0, 0.0), _lean(3.0, 120.0), _lean(3.0, 240.0), _lean(0.5, 60.0)]
+    spread = lean_spread_deg(trunk)
+    assert spread is not None and spread > TrackerConfig().max_reference_spread_deg
+    assert reference_lean(trunk) is None
+    assert reference_lean(trunk, TrackerConfig(max_reference_spread_deg=spread + 0.01)) is not None
+    # a pass leaning 7 degrees on the median, its scans every which way: no tilt
+    scattered = [_lean(7.0, 90.0), _lean(11.0, 60.0), _lean(4.5, 120.0), _lean(7.0, 90.0), _lean(9.0, 100.0)]
+    judged = judge_tilt(ref, scattered)
+    assert judged.change_deg is not None and judged.change_deg > judged.threshold_deg
+    assert not judged.exceeds
+    assert judge_tilt(ref, scattered, TrackerConfig(max_pass_spread_deg=10.0)).exceeds
+    assert lean_spread_deg([None]) is None
