@@ -6,9 +6,9 @@ pole's reference where both saw (``evidence.compare``); its best region's score 
 that the region is a real change) is the pass's score, judged against a threshold per range band (the band of
 the pass's nearest view of the pole), calibrated on the passes of unchanged poles for a target false-alarm
 rate and held on the sessions after (``drift.calibrate`` sets both kinds of thresholds). A pass of at least
-``min_pass_scans`` scans beyond its threshold proposes a change; so does one whose evidence holds a sign's
-plate gone from its post (``plate_region``: a removed region at the pole's axis, above head height), which
-scores low as any small region does. Every later pass of another session then
+``min_pass_scans`` scans beyond its threshold proposes a change; with ``plate_rule`` so does one whose
+evidence holds a sign's plate gone from its post (``plate_region``: a removed region at the pole's axis,
+above head height), which scores low as any small region does. Every later pass of another session then
 votes on the proposal's region, cell by cell, as a persistence filter does on a feature: it *supports* it
 (sees it as the proposal says: occupied where it was added, free where it was removed), *contradicts* it (sees
 it as the reference has it), or leaves it *unseen* (occluded, out of view, too few cells seen). A proposal is
@@ -99,6 +99,11 @@ class TrackerConfig(BaseModel):
         description="... and more than this share of its angle off the reference proposes no tilt (a "
         "shaft leant 8 degrees, read from 11-19 m, scatters by 1.5)",
     )
+    plate_rule: bool = Field(
+        False,
+        description="propose a sign's plate gone from its post (``plate_region``) whatever its score; off: "
+        "on the evaluation city it found 1 of 9 plates taken off and raised 3 false proposals",
+    )
     plate_max_radius_m: float = Field(
         0.08,
         ge=0.0,
@@ -182,7 +187,7 @@ def judge_pass(
         return PassJudgement(ev, th, current.scans, nearest_m, False)
     if ev.score > th:
         return PassJudgement(ev, th, current.scans, nearest_m, True, "score")
-    thin = radius_m is not None and radius_m <= cfg.plate_max_radius_m
+    thin = cfg.plate_rule and radius_m is not None and radius_m <= cfg.plate_max_radius_m
     plate = plate_region(ev, cfg) if thin else None
     if plate is None:
         return PassJudgement(ev, th, current.scans, nearest_m, False)

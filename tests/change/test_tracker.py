@@ -200,7 +200,8 @@ def _with(cells: tuple[slice, slice, slice], scans: int = 3) -> Votes:
 def test_a_sign_plate_gone_from_its_post_is_proposed_whatever_its_score() -> None:
     plate = (slice(14, 17), slice(15, 16), slice(8, 11))  # 9 cells, 0.072 m^3, at the axis, 1.85-2.45 m up
     # 1 m^3: scores never do; a sign's post, 4 cm thick
-    by_volume = {"config": TrackerConfig(threshold=1.0), "scorer": VolumeScorer(), "radius_m": 0.04}
+    rule = TrackerConfig(threshold=1.0, plate_rule=True)
+    by_volume = {"config": rule, "scorer": VolumeScorer(), "radius_m": 0.04}
     judged = judge_pass(GRID, _with(plate), _seen_free(), 8.0, **by_volume)  # type: ignore[arg-type]
     assert judged.exceeds and judged.rule == "plate" and judged.score < judged.threshold
     first = judged.evidence.regions[0]
@@ -220,6 +221,9 @@ def test_a_sign_plate_gone_from_its_post_is_proposed_whatever_its_score() -> Non
     for radius in (0.2, None):
         trunk = {**by_volume, "radius_m": radius}
         assert not judge_pass(GRID, _with(plate), _seen_free(), 8.0, **trunk).exceeds  # type: ignore[arg-type]
+    # the rule is off unless asked for
+    off = {**by_volume, "config": TrackerConfig(threshold=1.0)}
+    assert not judge_pass(GRID, _with(plate), _seen_free(), 8.0, **off).exceeds  # type: ignore[arg-type]
     # added there (a plate hung on the post) is for the score to judge, as any region
     added = judge_pass(GRID, _seen_free(), _with(plate), 8.0, **by_volume)  # type: ignore[arg-type]
     assert not added.exceeds
