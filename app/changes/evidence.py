@@ -9,7 +9,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.changes.service import get_change, world_images
-from app.core.blobs import unpack_image, unpack_points
+from app.core.blobs import unpack_image
 from app.core.errors import NotFoundError
 from app.core.models import Change, Observation, PoleState, Scan
 from app.core.render import drift_png, evidence_png, png, pole_image_png, tilt_png
@@ -74,7 +74,7 @@ def picture_png(db: Session, change_id: int, picture: Picture) -> bytes:
             f"{ev['change_deg']:.1f}° off the map's axis; {ch.support} supporting pass(es)"
         )
         return tilt_png(
-            [unpack_points(o.local_points) for o in obs if o.image_frame == "world"],
+            [lean for o in obs if (lean := o.lean) is not None],
             (ev["reference_lean"][0], ev["reference_lean"][1]),
             (ev["pass_lean"][0], ev["pass_lean"][1]),
             float(ev["azimuth_deg"]),

@@ -194,7 +194,7 @@ def evidence_png(
 
 
 def tilt_png(
-    points: Sequence[npt.NDArray[np.float32]],
+    scan_leans: Sequence[tuple[float, float]],
     reference_lean: tuple[float, float],
     pass_lean: tuple[float, float],
     azimuth_deg: float,
@@ -202,14 +202,12 @@ def tilt_png(
     height_m: float = 4.0,
 ) -> bytes:
     """A pole's shaft seen from two sides, across the way it tilted and along it (metres about its base):
-    the returns of the pass (each observation's local points, map-frame axes), the map's axis (grey, dashed)
-    and the pass's (blue)."""
+    the axis each scan of the pass read (thin), the pass's (blue) and the map's (grey, dashed)."""
     import matplotlib
 
     matplotlib.use("Agg")
     from matplotlib.figure import Figure
 
-    p = np.vstack([np.asarray(q, np.float64).reshape(-1, 3) for q in points] or [np.zeros((0, 3))])
     a = np.radians(azimuth_deg)
     along, across = np.array([np.cos(a), np.sin(a)]), np.array([-np.sin(a), np.cos(a)])
     z = np.linspace(0.0, height_m, 2)
@@ -220,13 +218,14 @@ def tilt_png(
         ("from the side: the tilt left to right", "facing the tilt"),
         strict=True,
     ):
-        near = (np.abs(p[:, :2] @ np.array([-axis[1], axis[0]])) <= 1.0) & (p[:, 2] <= height_m + 0.5)
-        ax.scatter(p[near, :2] @ axis, p[near, 2], s=2, c="#333", lw=0, label="returns of the pass")
+        for k, lean in enumerate(scan_leans):
+            label = "each scan of the pass" if k == 0 else None
+            ax.plot(z * float(np.dot(lean, axis)), z, color="#9ec5fe", lw=0.8, label=label)
         for lean, style, colour, label in (
             (reference_lean, "--", "#888", "axis in the map"),
-            (pass_lean, "-", "#1f6feb", "axis of the pass"),
+            (pass_lean, "-", "#1f6feb", "axis of the pass (median)"),
         ):
-            ax.plot(z * float(np.dot(lean, axis)), z, ls=style, color=colour, lw=1.5, label=label)
+            ax.plot(z * float(np.dot(lean, axis)), z, ls=style, color=colour, lw=1.8, label=label)
         ax.set_xlim(-1.0, 1.0)
         ax.set_ylim(0.0, height_m + 0.5)
         ax.set_aspect("equal")
