@@ -22,7 +22,7 @@ import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 
 from poleimage.change.evidence import SIGHT_COLS, CylinderGrid, RangeView, Votes
-from poleimage.change.lean import LeanConfig, shaft_lean
+from poleimage.change.lean import LeanConfig, rotate_lean, shaft_lean
 from poleimage.descriptor.image import PoleImageConfig, image_from_local, local_point_index_sets
 from poleimage.detection import DetectionConfig, Pole, detect_poles, pole_ground
 from poleimage.errors import PoleImageError
@@ -127,6 +127,13 @@ class ScanPoles:
     def lean_of(self, k: int) -> tuple[float, float] | None:
         """Detection k's shaft lean (``lean``), or None where it was not seen well enough or not computed."""
         return self.lean[k] if self.lean else None
+
+    def world_lean_of(self, k: int, pose: npt.ArrayLike | None) -> tuple[float, float] | None:
+        """Detection k's shaft lean in the world frame of ``pose`` (4, 4, sensor to world; None: no pose)."""
+        lean = self.lean_of(k)
+        if lean is None or pose is None:
+            return None
+        return rotate_lean(lean, np.asarray(pose, np.float64).reshape(4, 4)[:3, :3])
 
     def movable(self, k: int) -> bool:
         """Whether detection k is most likely a person or a vehicle (its own returns mostly theirs): never a

@@ -32,7 +32,7 @@ from app.core.state import ServiceState
 from app.maps.service import latest_version, lock_map, map_poles
 from app.scans.schemas import ScanMetadata, ScanPublic
 from poleimage.change import line_of_sight
-from poleimage.change.lean import lean_deg, rotate_lean
+from poleimage.change.lean import lean_deg
 from poleimage.change.tracker import TrackerConfig, pole_grid
 from poleimage.errors import ScanFormatError
 from poleimage.io.formats import read_scan_bytes, sniff_format
@@ -252,8 +252,7 @@ def _store(
             # this scan's votes in the pole's evidence grid: what it saw occupied and seen through there
             votes = result.votes(i, pole_grid(pole.x, pole.y, pole.z, tracker), pose).to_bytes()
         movable_share, foliage_share = result.shares(i)
-        lean = result.lean_of(i)
-        world_lean = None if lean is None or pose is None else rotate_lean(lean, pose[:3, :3])
+        lean, world_lean = result.lean_of(i), result.world_lean_of(i, pose)
         bearing = None
         if world is not None and pose is not None:
             bearing = math.degrees(math.atan2(pose[1, 3] - world[1], pose[0, 3] - world[0])) % 360.0

@@ -23,7 +23,7 @@ import numpy.typing as npt
 
 from poleimage.change.drift import Thresholds
 from poleimage.change.evidence import ChangeRegion, CylinderGrid, Votes
-from poleimage.change.lean import Lean, lean_deg, rotate_lean
+from poleimage.change.lean import Lean, lean_deg
 from poleimage.change.tracker import (
     PassJudgement,
     TiltJudgement,
@@ -235,7 +235,7 @@ def map_drive(
                 j = len(found) - 1
             p = found[j]
             votes = result.votes(k, pole_grid(p.x, p.y, p.z, cfg), pose)
-            p.add(world, votes, _world_lean(result, k, pose), float(det.radius))
+            p.add(world, votes, result.world_lean_of(k, pose), float(det.radius))
         if progress:
             progress(i + 1)
     out = []
@@ -245,11 +245,6 @@ def map_drive(
             lean, radius = reference_lean(p.leans, cfg), float(np.median(p.radii))
             out.append(MappedPole(p.x, p.y, p.z, grid, Votes.total([p.votes], grid), lean, radius))
     return out
-
-
-def _world_lean(result: ScanPoles, k: int, pose: npt.NDArray[np.float64]) -> Lean | None:
-    lean = result.lean_of(k)
-    return None if lean is None else rotate_lean(lean, pose[:3, :3])
 
 
 def observe(
@@ -263,7 +258,7 @@ def observe(
         j = int(ident.match[k])
         if j >= 0:
             yield Sighting(
-                j, result.votes(k, mapped[j].grid, pose), float(det.range_m), _world_lean(result, k, pose)
+                j, result.votes(k, mapped[j].grid, pose), float(det.range_m), result.world_lean_of(k, pose)
             )
 
 
