@@ -674,6 +674,8 @@ def _scorer_table(title: str, measures: Mapping[str, ScorerMeasure]) -> Table:
         "recall @10 % (thr.)",
         "default thr.",
         "recall / false alarms at it",
+        "precision @ recall 0.9",
+        "recall @ precision 0.8",
     ):
         table.add_column(col, justify="left" if col == "scorer" else "right")
     for name, m in measures.items():
@@ -685,6 +687,8 @@ def _scorer_table(title: str, measures: Mapping[str, ScorerMeasure]) -> Table:
             *(f"{m.recall_at[r]:.2f} ({m.threshold_at[r]:.3f})" for r in (0.01, 0.05, 0.1)),
             f"{m.default_threshold:.3f}",
             f"{m.recall_at_default:.2f} / {m.false_alarms_at_default:.3f}",
+            f"{m.precision_at_recall_90:.3f}",
+            f"{m.recall_at_precision_80:.2f}",
         )
     return table
 

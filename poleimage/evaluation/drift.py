@@ -10,6 +10,7 @@ changed pairs beyond the drift that that share of unchanged pairs exceeds.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,6 +42,31 @@ def roc_auc(positive: npt.ArrayLike, negative: npt.ArrayLike) -> float:
     ranks = rankdata(np.concatenate([pos, neg]))
     u = ranks[: len(pos)].sum() - len(pos) * (len(pos) + 1) / 2
     return float(u / (len(pos) * len(neg)))
+
+
+def precision_at_recall(positive: npt.ArrayLike, negative: npt.ArrayLike, recall: float) -> float:
+    """The precision where the threshold first lets ``recall`` of the positives through: the threshold is
+    the highest score that keeps at least that share (ties at the threshold all pass). NaN if either is
+    empty."""
+    pos, neg = np.sort(np.asarray(positive, np.float64))[::-1], np.asarray(negative, np.float64)
+    if len(pos) == 0 or len(neg) == 0:
+        return float("nan")
+    cut = pos[max(math.ceil(recall * len(pos)) - 1, 0)]
+    tp, fp = int(np.sum(pos >= cut)), int(np.sum(neg >= cut))
+    return tp / (tp + fp)
+
+
+def recall_at_precision(positive: npt.ArrayLike, negative: npt.ArrayLike, precision: float) -> float:
+    """The highest recall at a threshold whose precision is ``precision`` or more (every score a threshold,
+    a score passing when at or above it); 0 where none reaches it, NaN if either is empty."""
+    pos, neg = np.asarray(positive, np.float64), np.asarray(negative, np.float64)
+    if len(pos) == 0 or len(neg) == 0:
+        return float("nan")
+    cuts = np.unique(pos)
+    tp = len(pos) - np.searchsorted(np.sort(pos), cuts, side="left")
+    fp = len(neg) - np.searchsorted(np.sort(neg), cuts, side="left")
+    ok = tp / (tp + fp) >= precision
+    return float(tp[ok].max() / len(pos)) if ok.any() else 0.0
 
 
 def drift_pairs(

@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import sqlite3
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -430,7 +431,47 @@ def run_against(
         LocalServer(Path(tmp)) as srv,
     ):
         clients = Keys(*(Client(srv.url, srv.keys[role], timeout_s=120.0) for role in ROLES))
-        return run(clients, ds, every=every, progress=progress)
+        scores = run(clients, ds, every=every, progress=progress)
+        scores["store"] = store_size(Path(tmp) / "poleimage.db")
+        return scores
+
+
+def store_size(db_file: Path) -> dict[str, Any]:
+    """What the map keeps per pole, read off a service's SQLite file after a run (read-only): the mean bytes
+    of a pole state's reference (the summed votes: the static reference with visibility; the reference
+    descriptor; the reference Pole-Image), of an observation's stored parts, and the pages of each table
+    and its indexes (SQLite's ``dbstat``) per mapped pole (the rows of candidates and removed poles
+    included)."""
+    con = sqlite3.connect(f"file:{db_file}?mode=ro", uri=True)
+    try:
+        poles = con.execute("SELECT COUNT(*) FROM poles WHERE status = 'mapped'").fetchone()[0]
+        states, votes, desc, image = con.execute(
+            "SELECT COUNT(*), AVG(LENGTH(votes)), AVG(LENGTH(descriptor)), AVG(LENGTH(image))"
+            " FROM pole_states"
+        ).fetchone()
+        obs_row = con.execute(
+            "SELECT COUNT(*), AVG(LENGTH(votes)), AVG(LENGTH(local_points)), AVG(LENGTH(local_labels)),"
+            " AVG(LENGTH(descriptor)), AVG(LENGTH(image)) FROM observations"
+        ).fetchone()
+        pages = dict(con.execute("SELECT name, SUM(pgsize) FROM dbstat GROUP BY name").fetchall())
+    finally:
+        con.close()
+    per_pole = {
+        table: sum(b for name, b in pages.items() if name == table or name.startswith(f"ix_{table}_"))
+        / max(poles, 1)
+        for table in ("poles", "pole_states", "observations")
+    }
+    return {
+        "poles": poles,
+        "pole_states": states,
+        "state_bytes_mean": {"votes": votes, "descriptor": desc, "image": image},
+        "observations": obs_row[0],
+        "observation_bytes_mean": dict(
+            zip(("votes", "local_points", "local_labels", "descriptor", "image"), obs_row[1:], strict=True)
+        ),
+        "table_bytes_per_pole": per_pole,
+        "file_bytes": db_file.stat().st_size,
+    }
 
 
 def _share(found: int, n: int) -> str:
@@ -480,4 +521,23 @@ def summary(scores: dict[str, Any]) -> dict[str, list[tuple[str, str]]]:
         for name, v in scores.items()
         if name.startswith("session_")
     ]
+    if "store" in scores:
+        st = scores["store"]
+        ref = st["state_bytes_mean"]
+        per = st["table_bytes_per_pole"]
+        tables["the store (SQLite), per mapped pole"] = [
+            (
+                "mapped poles / pole states / observations",
+                f"{st['poles']} / {st['pole_states']} / {st['observations']}",
+            ),
+            (
+                "a state's reference: votes / descriptor / Pole-Image (mean bytes)",
+                f"{ref['votes'] or 0:.0f} / {ref['descriptor'] or 0:.0f} / {ref['image'] or 0:.0f}",
+            ),
+            (
+                "table pages per mapped pole: poles / pole_states / observations (bytes)",
+                f"{per['poles']:.0f} / {per['pole_states']:.0f} / {per['observations']:.0f}",
+            ),
+            ("the file per mapped pole (bytes)", f"{st['file_bytes'] / max(st['poles'], 1):.0f}"),
+        ]
     return tables

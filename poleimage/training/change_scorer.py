@@ -29,7 +29,7 @@ from poleimage.change.evidence import ChangeRegion, CylinderGrid, Evidence, Vote
 from poleimage.change.scorer import FEATURES, TRAINED_FEATURES, RegionScorer, Scorer, VolumeScorer
 from poleimage.change.tracker import TrackerConfig
 from poleimage.errors import PoleImageError
-from poleimage.evaluation.drift import roc_auc
+from poleimage.evaluation.drift import precision_at_recall, recall_at_precision, roc_auc
 from poleimage.pipeline import ScanPipeline
 from poleimage.sim.dataset import Dataset
 from poleimage.sim.sessions import Change
@@ -194,7 +194,8 @@ def fit_scorer(
 class ScorerMeasure:
     """A scorer on replayed passes: changed and unchanged passes, ROC AUC, recall at false-alarm rates
     (at the threshold that rate of unchanged passes exceed, set on these passes: ``threshold_at``), and at
-    its own default threshold the recall and the false-alarm rate."""
+    its own default threshold the recall and the false-alarm rate; the headline operating points, precision at
+    recall 0.9 and recall at precision 0.8, over these passes (so at their share of changed ones)."""
 
     changed: int
     unchanged: int
@@ -204,6 +205,8 @@ class ScorerMeasure:
     default_threshold: float
     recall_at_default: float
     false_alarms_at_default: float
+    precision_at_recall_90: float  # the headline operating points, over these passes
+    recall_at_precision_80: float
     scores: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] = field(
         default_factory=lambda: (np.zeros(0), np.zeros(0)), repr=False
     )  # of the changed passes, of the unchanged ones: for ``evaluation.evidence.roc_png``
@@ -218,6 +221,8 @@ class ScorerMeasure:
             "default_threshold": self.default_threshold,
             "recall_at_default": self.recall_at_default,
             "false_alarms_at_default": self.false_alarms_at_default,
+            "precision_at_recall_0.9": self.precision_at_recall_90,
+            "recall_at_precision_0.8": self.recall_at_precision_80,
         }
 
 
@@ -245,6 +250,8 @@ def measure(
             th,
             float(np.mean(pos > th)),
             float(np.mean(neg > th)),
+            precision_at_recall(pos, neg, 0.9),
+            recall_at_precision(pos, neg, 0.8),
             (pos, neg),
         )
     return out

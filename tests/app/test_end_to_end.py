@@ -13,14 +13,16 @@ from typing import Any
 import pytest
 
 from poleimage.client import Client
-from poleimage.evaluation.service import Keys, run, summary
+from poleimage.evaluation.service import Keys, run, store_size, summary
 from poleimage.sim import Dataset
 from tests.app.conftest import Service, make_service
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
-def test_map_drive_then_two_sessions_identify_poles(service: Service, small_dataset: Dataset) -> None:
+def test_map_drive_then_two_sessions_identify_poles(
+    service: Service, small_dataset: Dataset, tmp_path: Path
+) -> None:
     keys = Keys(*(Client.over(service.client, k) for k in (service.robot, service.operator, service.admin)))
     scores = run(keys, small_dataset)
     assert scores["map_version"] == 1
@@ -37,6 +39,14 @@ def test_map_drive_then_two_sessions_identify_poles(service: Service, small_data
     assert scores["calibration"]["observations"] >= 50  # the least a calibration takes
     versions = keys.robot.get("/v1/map/versions")
     assert [v["number"] for v in versions] == [1]
+    # what the map keeps per pole, read off its SQLite file: every mapped pole's one state with a reference
+    store = store_size(tmp_path / "service.db")
+    assert store["poles"] == store["pole_states"] == scores["map_poles"]
+    # an observation per detection of every scan, the map drive's included
+    assert store["observations"] > sum(scores[f"session_{s}"]["detections"] for s in (1, 2))
+    assert store["state_bytes_mean"]["descriptor"] == 128 * 4  # float32
+    assert 0 < store["state_bytes_mean"]["votes"] < 30 * 30 * 18 * 5  # compressed below a byte per count
+    assert store["file_bytes"] >= sum(store["table_bytes_per_pole"].values()) * store["poles"]
 
 
 PEOPLE = {"pedestrian", "child", "sitting", "cyclist", "motorcyclist", "stroller", "group"}

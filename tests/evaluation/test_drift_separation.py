@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from poleimage.evaluation.drift import drift_pairs, roc_auc
+from poleimage.evaluation.drift import drift_pairs, precision_at_recall, recall_at_precision, roc_auc
 from poleimage.sim.sessions import Change
 from poleimage.training.tracking import Observations
 
@@ -15,6 +15,20 @@ def test_roc_auc_by_hand() -> None:
     assert roc_auc([3.0, 1.0], [2.0, 0.0]) == pytest.approx(0.75)
     assert roc_auc([1.0], [1.0]) == pytest.approx(0.5)  # a tie counts half
     assert np.isnan(roc_auc([], [1.0]))
+
+
+def test_operating_points_by_hand() -> None:
+    pos = [0.9, 0.8, 0.6, 0.4, 0.2]
+    neg = [0.85, 0.5, 0.3, 0.1]
+    # recall 0.9 of 5 positives needs all 5: the threshold is 0.2, passing 5 positives and 3 negatives
+    assert precision_at_recall(pos, neg, 0.9) == pytest.approx(5 / 8)
+    # recall 0.6 needs 3: the threshold 0.6 passes 0.9, 0.8, 0.6 and the negative 0.85
+    assert precision_at_recall(pos, neg, 0.6) == pytest.approx(3 / 4)
+    # precision 0.8 or more: only the threshold 0.9 (1 of 1); 0.8 passes 2 of 3, 0.6 3 of 4
+    assert recall_at_precision(pos, neg, 0.8) == pytest.approx(1 / 5)
+    assert recall_at_precision(pos, neg, 0.75) == pytest.approx(3 / 5)
+    assert recall_at_precision([0.1], [0.5], 0.8) == 0.0
+    assert np.isnan(precision_at_recall([], [1.0], 0.9)) and np.isnan(recall_at_precision([1.0], [], 0.8))
 
 
 def _obs(track_gt: list[int], track_session: list[int], track_count: list[int]) -> Observations:
