@@ -158,7 +158,7 @@ class Journal:
 
 
 def _metadata(frame: Frame, robot: str, session: str, prior: tuple[float, float] | None) -> dict[str, Any]:
-    meta: dict[str, Any] = {"robot": robot, "session": session}
+    meta: dict[str, Any] = {"robot": robot, "session": session, "frame": frame.number}
     if frame.captured_at is not None:
         meta["captured_at"] = frame.captured_at.isoformat()
     if prior is not None and frame.pose is not None:

@@ -8,7 +8,7 @@ version N is every present state with version_from <= N < version_to.
 
 from __future__ import annotations
 
-from datetime import datetime
+from datetime import UTC, datetime
 from typing import Any, Literal, get_args
 
 from sqlalchemy import (
@@ -25,7 +25,9 @@ from sqlalchemy import (
     UniqueConstraint,
     func,
 )
+from sqlalchemy.engine import Dialect
 from sqlalchemy.orm import Mapped, mapped_column
+from sqlalchemy.types import TypeDecorator
 
 from app.core.db import Base
 
@@ -36,8 +38,29 @@ CHANGE_KINDS: tuple[ChangeKind, ...] = get_args(ChangeKind)
 CHANGE_STATUSES = ("pending", "accepted", "rejected", "withdrawn")
 
 
+class UtcDateTime(TypeDecorator[datetime]):
+    """An instant, stored in UTC and read back aware from every database (SQLite keeps no offset: a naive
+    time read from it is UTC), so that every answer gives its times with a zone."""
+
+    impl = DateTime(timezone=True)
+    cache_ok = True
+
+    def process_bind_param(self, value: datetime | None, dialect: Dialect) -> datetime | None:
+        if value is None:
+            return None
+        if value.tzinfo is None:
+            value = value.replace(tzinfo=UTC)  # the service's own naive times are UTC
+        value = value.astimezone(UTC)
+        return value.replace(tzinfo=None) if dialect.name == "sqlite" else value
+
+    def process_result_value(self, value: datetime | None, dialect: Dialect) -> datetime | None:
+        if value is None:
+            return None
+        return value.replace(tzinfo=UTC) if value.tzinfo is None else value.astimezone(UTC)
+
+
 def _now() -> Mapped[datetime]:
-    return mapped_column(DateTime(timezone=True), server_default=func.now(), nullable=False)
+    return mapped_column(UtcDateTime(), server_default=func.now(), nullable=False)
 
 
 class ApiKey(Base):
@@ -50,7 +73,7 @@ class ApiKey(Base):
     prefix: Mapped[str] = mapped_column(String(16), unique=True)
     key_hash: Mapped[str] = mapped_column(String(64))
     created_at: Mapped[datetime] = _now()
-    revoked_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    revoked_at: Mapped[datetime | None] = mapped_column(UtcDateTime())
 
 
 class EncoderVersion(Base):
@@ -84,7 +107,7 @@ class Pole(Base):
     z: Mapped[float] = mapped_column(Float)
     radius: Mapped[float] = mapped_column(Float)
     created_at: Mapped[datetime] = _now()
-    last_seen_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    last_seen_at: Mapped[datetime | None] = mapped_column(UtcDateTime())
     observation_count: Mapped[int] = mapped_column(Integer, default=0)
     miss_count: Mapped[int] = mapped_column(Integer, default=0)
     # observations up to this id were judged by a decision already: they never raise a change again
@@ -133,7 +156,9 @@ class Scan(Base):
     id: Mapped[int] = mapped_column(primary_key=True)
     robot: Mapped[str] = mapped_column(String(64), index=True)
     session: Mapped[str] = mapped_column(String(64), index=True)
-    captured_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    captured_at: Mapped[datetime | None] = mapped_column(UtcDateTime())
+    # the robot's number of the scan in its session (every scan its sensor took counted; None: not said)
+    frame: Mapped[int | None] = mapped_column(Integer)
     received_at: Mapped[datetime] = _now()
     api_key_id: Mapped[int] = mapped_column(ForeignKey("api_keys.id"))
     idempotency_key: Mapped[str | None] = mapped_column(String(200))
@@ -222,7 +247,7 @@ class Change(Base):
     threshold: Mapped[float | None] = mapped_column(Float)
     description: Mapped[str] = mapped_column(Text, default="")
     decided_by: Mapped[str | None] = mapped_column(String(100))
-    decided_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    decided_at: Mapped[datetime | None] = mapped_column(UtcDateTime())
     decision_note: Mapped[str | None] = mapped_column(Text)
     map_version: Mapped[int | None] = mapped_column(ForeignKey("map_versions.number"))
     # a "changed" proposal's evidence: the pass that raised it, its regions, the proposed region's cells (a

@@ -73,6 +73,14 @@ class ScanMetadata(BaseModel):
     robot: str = Name
     session: str = Name
     captured_at: AwareDatetime | None = Field(None, description="when the scan was taken (with a timezone)")
+    frame: int | None = Field(
+        None,
+        ge=0,
+        le=2**31 - 1,
+        description="the scan's number in its session, every scan the sensor took counted (a KITTI file's "
+        "number). Without a pose prior, the robot is tracked from its earlier scans only where this scan "
+        "and they say how far apart they were taken: by captured_at, else by frame",
+    )
     pose_prior: PosePrior | None = None
     format: ScanFormat | None = Field(None, description="the file's format; default: told from its bytes")
     sensor: SensorName | None = Field(
@@ -164,6 +172,7 @@ class ScanPublic(BaseModel):
     robot: str
     session: str
     captured_at: datetime | None
+    frame: int | None = None
     points: int
     format: str
     encoder_version: str

@@ -37,7 +37,7 @@ from poleimage.change.tracker import TrackerConfig, pole_grid
 from poleimage.errors import ScanFormatError
 from poleimage.io.formats import read_scan_bytes, sniff_format
 from poleimage.matching import MapPoles, PairIndex, yaw_of
-from poleimage.matching.localise import TRACK_SCANS, Localised, PosePrior, localise
+from poleimage.matching.localise import TRACK_SCANS, Localised, PosePrior, Stamp, TrackPoint, localise
 from poleimage.pipeline import ScanPoles, roll_to_world
 
 logger = logging.getLogger(__name__)
@@ -147,15 +147,22 @@ class _DbMap:
         return map_poles(self.db, ("mapped",), centre, radius_m, self.dim, self.encoder)[0]
 
 
-def _recent_poses(db: Session, robot: str, session: str) -> list[F64 | None]:
-    """The poses of the robot's last ``TRACK_SCANS`` scans of the session, newest first (None: unposed)."""
+def _stamp(captured_at: datetime | None, frame: int | None) -> Stamp:
+    return Stamp(None if captured_at is None else captured_at.timestamp(), frame)
+
+
+def _recent_scans(db: Session, robot: str, session: str) -> list[TrackPoint]:
+    """The robot's last ``TRACK_SCANS`` scans of the session (newest upload first): poses and stamps."""
     recent = db.execute(
-        select(Scan.pose)
+        select(Scan.pose, Scan.captured_at, Scan.frame)
         .where(Scan.robot == robot, Scan.session == session)
         .order_by(Scan.id.desc())
         .limit(TRACK_SCANS)
-    ).scalars()
-    return [None if p is None else np.array(p, dtype=np.float64).reshape(4, 4) for p in recent]
+    ).all()
+    return [
+        TrackPoint(None if p is None else np.array(p, dtype=np.float64).reshape(4, 4), _stamp(t, f))
+        for p, t, f in recent
+    ]
 
 
 def _identify(db: Session, state: ServiceState, meta: ScanMetadata, result: ScanPoles) -> Localised[Pole]:
@@ -167,7 +174,8 @@ def _identify(db: Session, state: ServiceState, meta: ScanMetadata, result: Scan
         result.descriptors,
         _DbMap(db, state),
         prior=None if prior is None else PosePrior(prior.as_matrix(), prior.sigma_xy_m, prior.sigma_yaw_deg),
-        recent=lambda: _recent_poses(db, meta.robot, meta.session),
+        recent=lambda: _recent_scans(db, meta.robot, meta.session),
+        stamp=_stamp(meta.captured_at, meta.frame),
         max_range_m=state.pipeline.config.max_range_m,
     )
 
@@ -195,6 +203,7 @@ def _store(
         robot=meta.robot,
         session=meta.session,
         captured_at=meta.captured_at,
+        frame=meta.frame,
         api_key_id=who.key_id,
         idempotency_key=idempotency_key,
         request_sha256=digest,
@@ -357,6 +366,7 @@ def _store(
         robot=scan.robot,
         session=scan.session,
         captured_at=meta.captured_at,
+        frame=meta.frame,
         points=n_points,
         format=fmt,
         encoder_version=enc,

@@ -67,7 +67,7 @@ def _upload_session(
     out = []
     idx = list(range(0, len(sess), every))
     for n, i in enumerate(idx):
-        meta: dict[str, Any] = {"robot": "eval-robot", "session": sess.name}
+        meta: dict[str, Any] = {"robot": "eval-robot", "session": sess.name, "frame": i}
         if prior is not None:
             meta["pose_prior"] = prior_json(sess.poses[i], prior[0], prior[1], rng)
         res = keys.robot.upload_file(sess.scan_path(i), meta, idempotency_key=f"{sess.name}-{i:06d}")

@@ -4,10 +4,11 @@ any map that answers ``PoleMap``'s three questions (the service's database, or a
 With a pose prior, the detections are matched among the poles near it (``identify_with_prior``). Without
 one, the constellation of the scan's poles is looked up in the whole mapped map (``identify_without_prior``);
 where no place is unique, the robot is tracked from its last posed scans of the session (the motion between
-the last two carried on), and its detections matched within ``TRACK_RADIUS_M`` of the prediction with two
-poles or more; one pole fixes the pose only right after a posed scan whose motion is known, and where no
-other map pole stands near it. Once a pose is found, every detection is matched again among all the poles
-near it, candidates included. No pose rather than a wrong one: every step that cannot tell answers none.
+the last two carried on for the time, or the frames, since: a scan that says neither is never tracked), and
+its detections matched within ``TRACK_RADIUS_M`` of the prediction with two poles or more; one pole fixes
+the pose only right after a posed scan whose motion is known, and where no other map pole stands near it.
+Once a pose is found, every detection is matched again among all the poles near it, candidates included.
+No pose rather than a wrong one: every step that cannot tell answers none.
 """
 
 from __future__ import annotations
@@ -37,8 +38,12 @@ Row = TypeVar("Row", covariant=True)
 TRACK_SCANS = 12  # a robot is tracked from its posed scans among its last few of the session
 TRACK_RADIUS_M = 10.0  # how far from the predicted pose the robot may be
 TRACK_YAW_DEG = 30.0
+TRACK_MAX_FRAMES = 12  # the most frames since the last posed scan that a robot is tracked over
+TRACK_MAX_GAP_S = 3.0  # ... or seconds
+TRACK_STEP_S = 0.5  # without a known motion, the yaw window widens by a step per this many seconds
 ONE_POLE_NEAR_M = 1.5  # one pole fixes a pose when the prediction puts it this near a map pole
 ONE_POLE_ALONE_M = 4.0  # ... and no other map pole stands this near it
+ONE_POLE_STEPS = 1.25  # ... and it comes about one step after a posed scan
 
 
 class PoleMap(Protocol[Row]):
@@ -77,25 +82,83 @@ class Localised(Generic[Row]):
     poles: MapPoles
 
 
-def predicted_pose(recent: Sequence[F64 | None]) -> tuple[F64, int, bool] | None:
-    """Where the robot is now by its last scans of the session, newest first (their poses, None where a
-    scan was not posed), moving on as it moved between the last two posed ones: (pose, scans since the last
-    posed one, whether a motion was known); None without a posed scan among them."""
-    posed = [(k, p) for k, p in enumerate(recent) if p is not None]
-    if not posed:
+@dataclass(frozen=True)
+class Stamp:
+    """When a scan was taken in its session, as the robot said it: its capture time (seconds on any one
+    clock) and its frame number (every scan the sensor took counted, as a KITTI file is numbered); None
+    where it did not say."""
+
+    time_s: float | None = None
+    frame: int | None = None
+
+
+@dataclass(frozen=True)
+class TrackPoint:
+    """One of the robot's earlier scans of the session: its pose (None: not posed) and its stamp."""
+
+    pose: F64 | None
+    stamp: Stamp
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """Where the robot's earlier scans put it now: the pose, how many of the last motion's steps it was
+    carried on (1.0: one scan after the last posed one, at the pace between the last two), and whether a
+    motion was known (two posed scans before this one)."""
+
+    pose: F64
+    steps: float
+    moving: bool
+
+
+def _on(clock: str, stamp: Stamp) -> float | None:
+    if clock == "time":
+        return stamp.time_s
+    return None if stamp.frame is None else float(stamp.frame)
+
+
+def predicted_pose(recent: Sequence[TrackPoint], now: Stamp) -> Prediction | None:
+    """Where the robot is at ``now`` by its earlier scans of the session (any order): the last posed one
+    before ``now`` moved on as the robot moved between it and the posed one before it, for the time since.
+    The clock: capture times where this scan and earlier posed ones have them (a folder's start time given
+    to all its scans says nothing), else frame numbers. None where it cannot say how far the robot went:
+    no posed scan earlier on the clock ``now`` has, or the last one more than ``TRACK_MAX_GAP_S`` seconds
+    or ``TRACK_MAX_FRAMES`` frames before (a scan that says neither is never tracked: a robot's scans 100
+    frames apart, uploaded one after the other, were posed 58 m off when their order stood for their
+    timing)."""
+    posed = [p for p in recent if p.pose is not None]
+    limits = {"time": (TRACK_MAX_GAP_S, TRACK_STEP_S), "frame": (float(TRACK_MAX_FRAMES), 1.0)}
+    before: list[tuple[float, TrackPoint]] = []
+    for clock in limits:
+        at = _on(clock, now)
+        if at is not None:
+            before = sorted(
+                ((at - t, p) for p in posed if (t := _on(clock, p.stamp)) is not None and t < at),
+                key=lambda b: b[0],
+            )
+        if before:
+            break
+    else:
         return None
-    k_last, last = posed[0]
-    steps = k_last + 1  # scans from the last posed one to this one
-    if len(posed) < 2:
-        return last, steps, False
-    k_prev, prev = posed[1]
-    per_step = (k_prev - k_last) or 1
-    delta = np.linalg.inv(prev) @ last  # the motion over per_step scans, in the robot's frame
-    yaw = math.atan2(delta[1, 0], delta[0, 0]) * steps / per_step
-    move = delta[:2, 3] * steps / per_step
-    step = pose_from_xyyaw(float(move[0]), float(move[1]), 0.0, yaw)
-    out: F64 = last @ step
-    return out, steps, True
+    limit, step = limits[clock]
+    gap, last = before[0]
+    assert last.pose is not None
+    if gap > limit:
+        return None
+    older = [(g, p) for g, p in before[1:] if g > gap]
+    if not older:
+        # no motion known: the yaw window widens with the frames (or the half seconds) since
+        return Prediction(last.pose, max(1.0, gap / step), False)
+    g_prev, prev = older[0]
+    assert prev.pose is not None
+    steps = gap / (g_prev - gap)  # the motion prev -> last took (g_prev - gap); carry it on over gap
+    if steps > TRACK_MAX_FRAMES:
+        return None  # a motion over a short while carried on over a long one
+    delta = np.linalg.inv(prev.pose) @ last.pose  # in the robot's frame
+    yaw = math.atan2(delta[1, 0], delta[0, 0]) * steps
+    move = delta[:2, 3] * steps
+    out: F64 = last.pose @ pose_from_xyyaw(float(move[0]), float(move[1]), 0.0, yaw)
+    return Prediction(out, steps, True)
 
 
 def one_pole_fix(
@@ -126,14 +189,15 @@ def localise(
     desc: F32,
     pole_map: PoleMap[Row],
     prior: PosePrior | None = None,
-    recent: Callable[[], Sequence[F64 | None]] | None = None,
+    recent: Callable[[], Sequence[TrackPoint]] | None = None,
+    stamp: Stamp = Stamp(),
     max_range_m: float = 25.0,
     config: MatchConfig | None = None,
 ) -> Localised[Row]:
     """Identify a scan's detections (sensor-frame ``xy`` (N, 2), ``z`` (N,), descriptors ``desc`` (N, D),
     detected out to ``max_range_m``) against ``pole_map``: with ``prior`` among the poles near it; without,
-    by the whole map, else by ``recent`` (the robot's last ``TRACK_SCANS`` scan poses of the session,
-    newest first, asked for only when needed)."""
+    by the whole map, else by ``recent`` (the robot's last ``TRACK_SCANS`` scans of the session, asked
+    for only when needed) and this scan's ``stamp``."""
     cfg = config or MatchConfig()
     dim = desc.shape[1] if desc.ndim == 2 else 0
     reach = max_range_m + cfg.max_gate_m
@@ -146,10 +210,10 @@ def localise(
     found = identify_without_prior(xy, z, desc, mapped, cfg, pairs)
     if found.pose is None:
         # no unique place in the whole map: where the robot's last scans of this session put it now
-        predicted = None if recent is None else predicted_pose(recent())
+        predicted = None if recent is None else predicted_pose(recent(), stamp)
         if predicted is None:
             return _unposed(found, dim)
-        guess, steps, moving = predicted
+        guess, steps, moving = predicted.pose, predicted.steps, predicted.moving
         local = pole_map.mapped_near((guess[0, 3], guess[1, 3]), reach + TRACK_RADIUS_M)
         found = identify_without_prior(
             xy,
@@ -160,7 +224,7 @@ def localise(
             around=(guess, TRACK_RADIUS_M, min(TRACK_YAW_DEG + 5.0 * (steps - 1), 60.0)),
         )
         if found.pose is None:
-            one = one_pole_fix(xy, z, desc, local, guess, cfg) if steps == 1 and moving else None
+            one = one_pole_fix(xy, z, desc, local, guess, cfg) if steps <= ONE_POLE_STEPS and moving else None
             if one is None:
                 return _unposed(found, dim)
             found = Identification(one.pose, "tracked", one.match, one.residual_m, one.inliers)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import json
 import math
+from datetime import UTC, datetime
 from typing import Any
 
 import numpy as np
@@ -288,3 +289,27 @@ def test_an_answer_stored_before_segmentation_reads_back(service: Service, small
     assert again.status_code == 200, again.text
     assert again.json()["segmentation"] is None
     assert again.json()["detections"][0]["movable_share"] is None
+
+
+def _aware(text: str) -> datetime:
+    t = datetime.fromisoformat(text)
+    assert t.tzinfo is not None, f"{text}: a time without a zone"
+    return t
+
+
+def test_every_time_is_answered_with_its_zone_and_the_frame_as_sent(
+    service: Service, small_dataset: Dataset
+) -> None:
+    taken = "2026-05-04T10:20:30.250000+02:00"
+    meta = meta_for(small_dataset, 0, 0, captured_at=taken, frame=17)
+    body = service.upload(scan_bytes(small_dataset, 0, 0), meta).json()
+    assert body["frame"] == 17 and _aware(body["captured_at"]) == datetime.fromisoformat(taken)
+    listed = service.get("/v1/scans").json()["data"][0]
+    # the same instant in the list as in the answer (the database keeps UTC; SQLite keeps no offset)
+    assert _aware(listed["captured_at"]) == datetime.fromisoformat(taken)
+    assert _aware(listed["received_at"]) <= datetime.now(UTC)
+    pole = body["detections"][0]["pole_id"]
+    detail = service.get(f"/v1/poles/{pole}").json()
+    assert _aware(detail["created_at"]) <= datetime.now(UTC) and _aware(detail["last_seen_at"])
+    keys = service.get("/v1/keys", key=service.admin).json()
+    assert all(_aware(k["created_at"]) for k in keys)

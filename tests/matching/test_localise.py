@@ -9,7 +9,15 @@ import numpy as np
 import pytest
 
 from poleimage.matching import MapPoles, PairIndex, pose_from_xyyaw, yaw_of
-from poleimage.matching.localise import TRACK_RADIUS_M, PosePrior, localise, predicted_pose
+from poleimage.matching.localise import (
+    TRACK_MAX_FRAMES,
+    TRACK_RADIUS_M,
+    PosePrior,
+    Stamp,
+    TrackPoint,
+    localise,
+    predicted_pose,
+)
 
 
 class ArrayMap:
@@ -58,24 +66,69 @@ def _seen(m: ArrayMap, pose: np.ndarray, which: list[int]) -> tuple[np.ndarray, 
     return xy, np.zeros(len(which)), m.mapped_poles.descriptors[which]
 
 
+def _track(*poses: np.ndarray | None, now: int = 10) -> list[TrackPoint]:
+    """Scans before frame ``now``, newest first: frames now - 1, now - 2, ..."""
+    return [TrackPoint(p, Stamp(frame=now - 1 - k)) for k, p in enumerate(poses)]
+
+
 def test_predicted_pose_carries_the_last_motion_on() -> None:
     a = pose_from_xyyaw(0.0, 0.0, 0.0, 0.0)
     b = pose_from_xyyaw(1.0, 0.0, 0.0, math.radians(2.0))
-    # newest first: the last scan unposed, then b, then a scan unposed, then a
-    guess, steps, moving = predicted_pose([None, b, None, a])  # type: ignore[misc]
-    assert (steps, moving) == (2, True)
-    # b -> a took 2 scans (1 m, 2 degrees): two more scans on from b go another 1 m and 2 degrees
-    assert math.degrees(yaw_of(guess)) == pytest.approx(4.0)
-    expect = b @ pose_from_xyyaw(1.0, 0.0, 0.0, math.radians(2.0))
-    np.testing.assert_allclose(guess, expect, atol=1e-12)
-    # three scans on from b, a motion of one scan (1 m, 2 degrees) each: 3 m and 6 degrees more
-    guess, steps, moving = predicted_pose([None, None, b, a])  # type: ignore[misc]
-    assert (steps, moving) == (3, True)
-    assert math.degrees(yaw_of(guess)) == pytest.approx(8.0)
-    np.testing.assert_allclose(guess, b @ pose_from_xyyaw(3.0, 0.0, 0.0, math.radians(6.0)), atol=1e-12)
-    assert predicted_pose([None, None]) is None
-    only, steps, moving = predicted_pose([b])  # type: ignore[misc]
-    assert steps == 1 and not moving and only is b
+    # frames 9 (unposed), 8 (b), 7 (unposed), 6 (a); this is frame 10
+    pred = predicted_pose(_track(None, b, None, a), Stamp(frame=10))
+    assert pred is not None and (pred.steps, pred.moving) == (1.0, True)
+    # a -> b took 2 frames (1 m, 2 degrees): 2 frames on from b go another 1 m and 2 degrees
+    assert math.degrees(yaw_of(pred.pose)) == pytest.approx(4.0)
+    np.testing.assert_allclose(pred.pose, b @ pose_from_xyyaw(1.0, 0.0, 0.0, math.radians(2.0)), atol=1e-12)
+    # b at frame 7, a at 6: a motion of one frame each, 3 frames on: 3 m and 6 degrees more
+    pred = predicted_pose(_track(None, None, b, a), Stamp(frame=10))
+    assert pred is not None and (pred.steps, pred.moving) == (3.0, True)
+    assert math.degrees(yaw_of(pred.pose)) == pytest.approx(8.0)
+    np.testing.assert_allclose(pred.pose, b @ pose_from_xyyaw(3.0, 0.0, 0.0, math.radians(6.0)), atol=1e-12)
+    assert predicted_pose(_track(None, None), Stamp(frame=10)) is None
+    only = predicted_pose(_track(b), Stamp(frame=10))
+    assert only is not None and only.steps == 1.0 and not only.moving and only.pose is b
+
+
+def test_predicted_pose_goes_by_time_where_the_scans_say_it() -> None:
+    a = pose_from_xyyaw(0.0, 0.0, 0.0, 0.0)
+    b = pose_from_xyyaw(2.0, 0.0, 0.0, 0.0)
+    # 2 m in 0.2 s, then 0.3 s more: 3 m on, whatever the frame numbers say
+    recent = [TrackPoint(b, Stamp(100.2, frame=5)), TrackPoint(a, Stamp(100.0, frame=4))]
+    pred = predicted_pose(recent, Stamp(100.5, frame=6))
+    assert pred is not None and pred.steps == pytest.approx(1.5)
+    np.testing.assert_allclose(pred.pose[:2, 3], [5.0, 0.0], atol=1e-9)
+    # a folder's start time on every scan says nothing: the frames tell
+    same = [TrackPoint(b, Stamp(100.0, frame=5)), TrackPoint(a, Stamp(100.0, frame=4))]
+    pred = predicted_pose(same, Stamp(100.0, frame=6))
+    assert pred is not None and pred.steps == pytest.approx(1.0)
+    np.testing.assert_allclose(pred.pose[:2, 3], [4.0, 0.0], atol=1e-9)
+
+
+def test_no_track_without_knowing_how_far_the_robot_went() -> None:
+    a = pose_from_xyyaw(0.0, 0.0, 0.0, 0.0)
+    b = pose_from_xyyaw(1.0, 0.0, 0.0, 0.0)
+    # neither a time nor a frame: the upload order says nothing of the time between
+    assert predicted_pose([TrackPoint(b, Stamp()), TrackPoint(a, Stamp())], Stamp()) is None
+    assert predicted_pose(_track(b, a), Stamp()) is None
+    # the issue's case: frames 95 posed, then 198 uploaded next: 103 frames since the last posed scan
+    assert (
+        predicted_pose([TrackPoint(b, Stamp(frame=95)), TrackPoint(a, Stamp(frame=94))], Stamp(frame=198))
+        is None
+    )
+    ba = [TrackPoint(b, Stamp(frame=10)), TrackPoint(a, Stamp(frame=9))]
+    assert predicted_pose(ba, Stamp(frame=10 + TRACK_MAX_FRAMES)) is not None
+    assert predicted_pose(ba, Stamp(frame=11 + TRACK_MAX_FRAMES)) is None
+    # seconds: 3 s is the most
+    assert predicted_pose([TrackPoint(b, Stamp(10.0))], Stamp(13.0)) is not None
+    assert predicted_pose([TrackPoint(b, Stamp(10.0))], Stamp(13.5)) is None
+    # scans uploaded out of order: only those taken before this one predict it
+    late = [TrackPoint(b, Stamp(frame=20)), TrackPoint(a, Stamp(frame=3))]
+    pred = predicted_pose(late, Stamp(frame=4))
+    assert pred is not None and pred.pose is a and not pred.moving
+    # a motion over 0.01 s carried on over 2 s: not trusted
+    quick = [TrackPoint(b, Stamp(10.01)), TrackPoint(a, Stamp(10.0))]
+    assert predicted_pose(quick, Stamp(12.0)) is None
 
 
 def test_a_prior_matches_among_the_poles_near_it_candidates_included() -> None:
@@ -101,7 +154,7 @@ def test_without_a_prior_nor_a_track_no_place_is_guessed() -> None:
     m = ArrayMap(np.array([[10.0, 0.0], [0.0, 10.0], [-10.0, 3.0], [30.0, 30.0]]))
     pose = pose_from_xyyaw(0.0, 0.0, 0.0, 0.0)
     xy, z, desc = _seen(m, pose, [0, 1])
-    out = localise(xy, z, desc, m, recent=lambda: [None, None])
+    out = localise(xy, z, desc, m, recent=lambda: _track(None, None), stamp=Stamp(frame=10))
     assert out.identification.pose is None and out.identification.matched == 0 and not out.rows
     assert [a for a, _ in m.asked] == ["mapped"]
 
@@ -111,7 +164,9 @@ def test_the_robot_is_tracked_from_its_last_poses_with_two_poles() -> None:
     before, last = pose_from_xyyaw(-2.0, 0.0, 0.0, 0.0), pose_from_xyyaw(-1.0, 0.0, 0.0, 0.0)
     now = pose_from_xyyaw(0.0, 0.0, 0.0, 0.0)
     xy, z, desc = _seen(m, now, [0, 1])
-    out = localise(xy, z, desc, m, recent=lambda: [last, before], max_range_m=20.0)
+    out = localise(
+        xy, z, desc, m, recent=lambda: _track(last, before), stamp=Stamp(frame=10), max_range_m=20.0
+    )
     ident = out.identification
     assert ident.source == "tracked" and ident.matched == 2
     np.testing.assert_allclose(ident.pose[:2, 3], [0.0, 0.0], atol=1e-6)  # type: ignore[index]
@@ -123,12 +178,39 @@ def test_one_pole_fixes_the_pose_only_alone_and_right_after_a_posed_scan() -> No
     before, last = pose_from_xyyaw(-2.0, 0.0, 0.0, 0.0), pose_from_xyyaw(-1.0, 0.0, 0.0, 0.0)
     now = pose_from_xyyaw(0.0, 0.0, 0.0, 0.0)
     xy, z, desc = _seen(lone, now, [0])
-    out = localise(xy, z, desc, lone, recent=lambda: [last, before])
+    out = localise(xy, z, desc, lone, recent=lambda: _track(last, before), stamp=Stamp(frame=10))
     assert out.identification.source == "tracked" and out.identification.matched == 1
     # another map pole 3 m from it: one pole cannot tell which
     crowded = ArrayMap(np.array([[8.0, 1.0], [8.0, 4.0], [40.0, 0.0]]))
     xy, z, desc = _seen(crowded, now, [0])
-    assert localise(xy, z, desc, crowded, recent=lambda: [last, before]).identification.pose is None
+    assert (
+        localise(
+            xy, z, desc, crowded, recent=lambda: _track(last, before), stamp=Stamp(frame=10)
+        ).identification.pose
+        is None
+    )
     # two scans since the last posed one: the prediction is not trusted for one pole
     xy, z, desc = _seen(lone, now, [0])
-    assert localise(xy, z, desc, lone, recent=lambda: [None, last, before]).identification.pose is None
+    assert (
+        localise(
+            xy, z, desc, lone, recent=lambda: _track(None, last, before), stamp=Stamp(frame=10)
+        ).identification.pose
+        is None
+    )
+
+
+def test_scans_far_apart_uploaded_one_after_the_other_are_not_tracked_over() -> None:
+    # the robot drove 1 m a frame along x; frame 95 was its last posed scan, this one is frame 198, 100 m on.
+    # Two map poles stand where carrying the motion on by one scan would put them (the upload order taken
+    # for the timing): they would be matched, and the pose come out 100 m wrong.
+    before, last = pose_from_xyyaw(94.0, 0.0, 0.0, 0.0), pose_from_xyyaw(95.0, 0.0, 0.0, 0.0)
+    truth, wrong = pose_from_xyyaw(198.0, 0.0, 0.0, 0.0), pose_from_xyyaw(96.0, 0.0, 0.0, 0.0)
+    m = ArrayMap(np.array([[104.0, 3.0], [100.0, -4.0], [500.0, 500.0]]))
+    xy, z, desc = _seen(m, wrong, [0, 1])  # what the scan at ``truth`` sees, by a look-alike street
+    assert truth[0, 3] - wrong[0, 3] > 100.0
+    recent = [TrackPoint(last, Stamp(frame=95)), TrackPoint(before, Stamp(frame=94))]
+    out = localise(xy, z, desc, m, recent=lambda: recent, stamp=Stamp(frame=198), max_range_m=20.0)
+    assert out.identification.pose is None and out.identification.matched == 0
+    # the same scan right after frame 95: tracked, matched to both
+    out = localise(xy, z, desc, m, recent=lambda: recent, stamp=Stamp(frame=96), max_range_m=20.0)
+    assert out.identification.source == "tracked" and out.identification.matched == 2
