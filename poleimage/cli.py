@@ -1454,14 +1454,22 @@ def upload(
     session: Annotated[str | None, typer.Option(help="the session's name; default: the folder's")] = None,
     workers: Annotated[int, typer.Option(min=1, max=64, help="uploads in flight")] = 4,
     prior_sigma_m: Annotated[
-        float | None, typer.Option(help="send poses.txt as pose priors with this 1-sigma position error")
+        float | None,
+        typer.Option(
+            help="send poses.txt as pose priors with this 1-sigma position error (without it, poses.txt "
+            "is not sent: its frame may not be the map's)"
+        ),
     ] = None,
     prior_sigma_deg: Annotated[float, typer.Option(help="their 1-sigma heading error")] = 2.0,
     start: Annotated[
         datetime | None, typer.Option(help="when frame 0 was taken (with times.txt: per frame), UTC")
     ] = None,
     journal: Annotated[
-        Path | None, typer.Option(help="where acknowledged scans are recorded; default: in the folder")
+        Path | None,
+        typer.Option(
+            help="where acknowledged scans are recorded; default: $XDG_STATE_HOME/poleimage/uploads "
+            "(~/.local/state), one file per folder, robot and session"
+        ),
     ] = None,
     json_out: Annotated[Path | None, typer.Option("--json", help="write the report as JSON")] = None,
 ) -> None:
@@ -1476,6 +1484,13 @@ def upload(
         _fail("a robot key is needed: --key or POLEIMAGE_KEY")
     _writable_file(json_out, "--json")
     prior = None if prior_sigma_m is None else (prior_sigma_m, prior_sigma_deg)
+    if prior is None and (folder / "poses.txt").exists():
+        console.print(
+            f"{folder}/poses.txt is not sent as pose priors: give --prior-sigma-m to send it (the poses must "
+            "be in the map's frame); the service poses the scans by the map alone",
+            highlight=False,
+            soft_wrap=True,
+        )
     when = None if start is None else (start if start.tzinfo else start.replace(tzinfo=UTC))
     try:
         with _errors(), _progress("uploading") as tick:
@@ -1497,7 +1512,8 @@ def upload(
     out.print(
         f"{report.sent} sent ({report.replayed} already on the server), {report.skipped} done before, "
         f"{len(report.failed)} refused, of {report.frames}; {report.poles_detected} poles detected, "
-        f"{report.poles_identified} identified, {report.changes_proposed} changes proposed"
+        f"{report.poles_identified} identified as mapped poles, {report.poles_candidate} candidates (not "
+        f"mapped yet), {report.changes_proposed} changes proposed"
     )
     _write_json(json_out, {**dataclasses.asdict(report), "complete": report.complete})
     if report.aborted:

@@ -6,7 +6,9 @@ optionally ``poses.txt`` (one 3x4 sensor-to-world pose per frame, sent as pose p
 ``times.txt`` (seconds since ``start`` per frame). Each scan goes with an Idempotency-Key made of the
 robot, the session, the frame and the file's SHA-256: a scan sent again, after a crash of the robot, of the
 network or of the server, gets its first answer back and is never stored twice, even when the journal did
-not record it. The journal (one JSON line per acknowledged scan, fsync'ed) only spares the resend.
+not record it. The journal (one JSON line per acknowledged scan, fsync'ed) only spares the resend; it lives
+in the user's state folder (``$XDG_STATE_HOME/poleimage/uploads``, by default ``~/.local/state``), one file
+per folder, robot and session, never in the data folder (which may be read-only, or shared) unless asked.
 """
 
 from __future__ import annotations
@@ -32,7 +34,6 @@ from poleimage.io.formats import SUFFIXES
 from poleimage.io.kitti import read_poses
 
 logger = logging.getLogger(__name__)
-JOURNAL_NAME = ".poleimage-upload.jsonl"
 # answers after which no other scan would fare better: the key (401, 403), or the server asking to slow
 # down beyond the client's retries (408, 429)
 STOP_STATUS = {401, 403, 408, 429}
@@ -66,7 +67,8 @@ class UploadReport:
     failed: dict[int, str] = field(default_factory=dict)
     aborted: str | None = None
     poles_detected: int = 0
-    poles_identified: int = 0
+    poles_identified: int = 0  # detections the service identified as mapped poles
+    poles_candidate: int = 0  # ... took for poles it does not map yet (seen before or new)
     changes_proposed: int = 0
 
     @property
@@ -114,6 +116,22 @@ def session_frames(folder: Path, start: datetime | None = None) -> list[Frame]:
     ]
 
 
+def state_dir() -> Path:
+    """Where the uploader keeps what it must remember between runs: ``$XDG_STATE_HOME/poleimage``, by
+    default ``~/.local/state/poleimage``."""
+    base = os.environ.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
+    return Path(base) / "poleimage"
+
+
+def default_journal(folder: Path, robot: str, session: str) -> Path:
+    """The journal of one folder's upload as ``robot``'s ``session``, in ``state_dir()/uploads``: named by
+    the robot, the session and a digest of the folder's absolute path, so that two folders never share
+    one."""
+    digest = hashlib.sha256(str(folder.resolve()).encode()).hexdigest()[:16]
+    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in f"{robot}-{session}")[:100]
+    return state_dir() / "uploads" / f"{safe}-{digest}.jsonl"
+
+
 def idempotency_key(robot: str, session: str, frame: int, content: bytes) -> str:
     return f"{robot}:{session}:{frame:06d}:{hashlib.sha256(content).hexdigest()[:32]}"
 
@@ -137,6 +155,7 @@ class Journal:
                 if row.get("robot") == robot and row.get("session") == session:
                     self.done.add(int(row["frame"]))
         try:
+            path.parent.mkdir(parents=True, exist_ok=True)
             self._fh = path.open("a", encoding="utf-8")
             if text and not text.endswith("\n"):
                 self._fh.write("\n")  # end the line a crash cut, so that the next record stands alone
@@ -196,7 +215,7 @@ def upload_session(
     frames = session_frames(root, start)
     if prior is not None and frames[0].pose is None:
         raise UploadError(f"{root}: pose priors asked for but there is no poses.txt")
-    book = Journal(Path(journal) if journal else root / JOURNAL_NAME, robot, session)
+    book = Journal(Path(journal) if journal else default_journal(root, robot, session), robot, session)
     report = UploadReport(frames=len(frames))
     todo = [f for f in frames if f.number not in book.done]
     report.skipped = len(frames) - len(todo)
@@ -256,7 +275,8 @@ def upload_session(
                 report.sent += 1
                 report.replayed += bool(res.get("replayed"))
                 report.poles_detected += len(res["detections"])
-                report.poles_identified += sum(d.get("pole_id") is not None for d in res["detections"])
+                report.poles_identified += sum(d.get("status") == "identified" for d in res["detections"])
+                report.poles_candidate += sum(d.get("status") == "candidate" for d in res["detections"])
                 report.changes_proposed += len(res["changes_proposed"])
                 done += 1
                 if progress:

@@ -17,9 +17,16 @@ from poleimage.client import Client
 from poleimage.evaluation.faults import crash_run
 from poleimage.evaluation.server import LocalServer
 from poleimage.sim import Dataset
-from poleimage.upload import JOURNAL_NAME, upload_session
+from poleimage.upload import default_journal, upload_session
 
 FRAMES = 12
+
+
+@pytest.fixture(autouse=True)
+def state_home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """The uploader's state folder (its journals) in the test's own folder."""
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "state"))
+    return tmp_path / "state"
 
 
 @pytest.fixture
@@ -47,7 +54,9 @@ def _scans(srv: LocalServer) -> list[dict[str, object]]:
 
 
 @pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
-def test_upload_resumes_without_sending_twice(server: LocalServer, session_folder: Path) -> None:
+def test_upload_resumes_without_sending_twice(
+    server: LocalServer, session_folder: Path, state_home: Path
+) -> None:
     robot = Client(server.url, server.keys["robot"])
     seen: list[tuple[int, int]] = []
     first = upload_session(
@@ -55,13 +64,19 @@ def test_upload_resumes_without_sending_twice(server: LocalServer, session_folde
     )
     assert (first.sent, first.skipped, first.replayed, first.complete) == (FRAMES, 0, 0, True)
     assert seen[-1] == (FRAMES, FRAMES)
-    assert first.poles_detected > 0
-    journal = (session_folder / JOURNAL_NAME).read_text().splitlines()
+    # an empty map: every pole seen is a candidate, none identified
+    assert first.poles_detected > 0 and first.poles_identified == 0
+    assert 0 < first.poles_candidate <= first.poles_detected
+    # the journal in the state folder, nothing written into the data folder
+    book = default_journal(session_folder, "r1", "drive")
+    assert book.is_relative_to(state_home)
+    assert sorted(p.name for p in session_folder.iterdir()) == ["poses.txt", "velodyne"]
+    journal = book.read_text().splitlines()
     assert len(journal) == FRAMES
     again = upload_session(robot, session_folder, "r1", prior=(0.5, 2.0))
     assert (again.sent, again.skipped) == (0, FRAMES)
     # the journal lost (the robot's disk replaced, or a crash before it was written): the server remembers
-    (session_folder / JOURNAL_NAME).write_text("\n".join(journal[:5]) + '\n{"robot": "r1", "sess')
+    book.write_text("\n".join(journal[:5]) + '\n{"robot": "r1", "sess')
     resumed = upload_session(robot, session_folder, "r1", prior=(0.5, 2.0))
     assert (resumed.sent, resumed.skipped, resumed.replayed) == (FRAMES - 5, 5, FRAMES - 5)
     # the cut line was ended before the new records: none of them was glued to it and lost
@@ -83,11 +98,15 @@ def test_upload_cli_reports_a_refused_scan_and_sends_the_rest(
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 1, res.output
     assert "frame 3 refused" in res.output
+    # poses.txt there but no --prior-sigma-m: said, not silently dropped
+    assert "poses.txt is not sent as pose priors" in res.output
+    assert " 0 identified as mapped poles" in res.output  # an empty map
     got = json.loads(report.read_text())
     assert (got["sent"], got["complete"]) == (FRAMES - 1, False)
     assert "3" in got["failed"] and "422" in got["failed"]["3"]
     assert len(_scans(server)) == FRAMES - 1
-    assert not (session_folder / JOURNAL_NAME).exists()
+    assert journal.exists() and not default_journal(session_folder, "r2", "s-1").exists()
+    assert sorted(p.name for p in session_folder.iterdir()) == ["poses.txt", "velodyne"]
 
 
 def test_upload_stops_when_the_server_is_gone(session_folder: Path, tmp_path: Path) -> None:
