@@ -16,6 +16,7 @@ from fastapi.responses import JSONResponse, RedirectResponse
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy.exc import DataError, OperationalError
 from sqlalchemy.orm import sessionmaker
+from starlette.routing import Match
 
 import poleimage
 from app.admin.router import router as admin_router
@@ -93,6 +94,17 @@ def _console_page(request: Request) -> bool:
     """A console page (HTML errors); its pictures and the API answer JSON."""
     path = request.url.path
     return path.startswith("/console") and not path.startswith(("/console/img/", "/console/static/"))
+
+
+def _plain_route(request: Request) -> str | None:
+    """The template of the plain route a request will take, looked up before the router runs (the
+    documentation's ``/docs`` and ``/openapi.json`` and the mounted static files put no route into the
+    scope); None for the API's routes (they do) and where none matches."""
+    for candidate in request.app.router.routes:
+        path = getattr(candidate, "path", None)
+        if path is not None and candidate.matches(request.scope)[0] == Match.FULL:
+            return str(path)
+    return None
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -189,9 +201,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 status_code=413,
             )
         t0 = time.perf_counter()
+        plain = _plain_route(request)
         response = await call_next(request)
         route = request.scope.get("route")
-        path = getattr(route, "path", "unmatched")
+        path = getattr(route, "path", None) or plain or "unmatched"
         state: ServiceState | None = getattr(request.app.state, "service", None)
         if state is not None:
             state.metrics.requests.labels(request.method, path, str(response.status_code)).inc()

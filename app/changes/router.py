@@ -5,7 +5,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Query, Response
+from fastapi import APIRouter, Body, Query, Response
 from pydantic import BaseModel, Field
 from sqlalchemy import select
 
@@ -203,11 +203,16 @@ def accept_many(state: StateDep, db: WriteSessionDep, who: OperatorDep, body: Ba
 
 @router.post("/{change_id}/accept", response_model=ChangePublic)
 def accept_one(
-    state: StateDep, db: WriteSessionDep, who: OperatorDep, change_id: IdPath, body: Decision
+    state: StateDep,
+    db: WriteSessionDep,
+    who: OperatorDep,
+    change_id: IdPath,
+    body: Annotated[Decision | None, Body()] = None,
 ) -> dict[str, Any]:
-    """Accept a pending change: a new map version with the pole's new state. 409 if already decided."""
+    """Accept a pending change: a new map version with the pole's new state. 409 if already decided. The
+    body (a note) may be left out."""
     get_change(db, change_id)
-    _, (ch,) = accept(db, [change_id], who, body.note, state.encoder)
+    _, (ch,) = accept(db, [change_id], who, "" if body is None else body.note, state.encoder)
     db.commit()
     return public(ch)
 

@@ -1,9 +1,11 @@
-"""/healthz, /readyz, /metrics."""
+"""/healthz, /readyz, /metrics, /favicon.ico."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from fastapi import APIRouter, Response
-from fastapi.responses import JSONResponse
+from fastapi.responses import FileResponse, JSONResponse
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from sqlalchemy import text
 
@@ -34,3 +36,14 @@ def readyz(state: StateDep) -> JSONResponse:
 def metrics(state: StateDep) -> Response:
     """Prometheus metrics of this worker."""
     return Response(generate_latest(state.metrics.registry), media_type=CONTENT_TYPE_LATEST)
+
+
+FAVICON = Path(__file__).resolve().parents[1] / "console" / "static" / "favicon.ico"
+
+
+@router.get("/favicon.ico", include_in_schema=False)
+def favicon() -> FileResponse:
+    """The service's icon (browsers ask for it on every page)."""
+    return FileResponse(
+        FAVICON, media_type="image/x-icon", headers={"Cache-Control": "public, max-age=86400"}
+    )

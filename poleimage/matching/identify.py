@@ -63,6 +63,12 @@ class MatchConfig(BaseModel):
     min_explained: float = Field(
         0.5, ge=0.0, le=1.0, description="share of the detections a pose found without prior must explain"
     )
+    min_margin: float = Field(
+        0.0,
+        ge=0.0,
+        description="how far, in inliers (unseen map poles counted), a place found without prior must "
+        "score above the best place elsewhere",
+    )
 
 
 @dataclass(frozen=True)
@@ -102,6 +108,9 @@ class Identification:
     match: I64
     residual_m: F64  # (N,) distance of each matched detection to its map pole after the final pose; NaN else
     inliers: int
+    # without a prior: how far the place found scored above the best place elsewhere (in inliers, its unseen
+    # map poles counted; inf where no other place was in the running); None with a prior
+    margin: float | None = None
 
     @property
     def matched(self) -> int:
@@ -392,8 +401,9 @@ def identify_without_prior(
         logger.debug("no pose: %d detections agree with two places", inliers)
         return none
     elsewhere_top = elsewhere[top]
-    if elsewhere_top.any() and final[elsewhere_top].max() >= final[order[0]]:
-        logger.debug("no pose: two places score alike")
+    margin = float(final[order[0]] - final[elsewhere_top].max()) if elsewhere_top.any() else float("inf")
+    if margin <= cfg.min_margin:
+        logger.debug("no pose: another place scores within %.2f (margin %.2f)", cfg.min_margin, margin)
         return none
     z0 = float(np.median(poles.z[[a[best], b[best]]] - det_z[[pi[best], pj[best]]]))
     guess = pose_from_xyyaw(float(tx[best]), float(ty[best]), z0, float(yaw[best]))
@@ -401,7 +411,7 @@ def identify_without_prior(
     if found.matched < cfg.min_inliers:
         return none
     source: PoseSource = "estimated" if around is None else "tracked"
-    return Identification(found.pose, source, found.match, found.residual_m, found.inliers)
+    return Identification(found.pose, source, found.match, found.residual_m, found.inliers, margin)
 
 
 def _check(det_xy: F64, det_z: F64, desc: F32) -> None:

@@ -234,5 +234,7 @@ def localise(
     poles, rows = pole_map.near((pose[0, 3], pose[1, 3]), reach)
     again = identify_with_prior(xy, z, desc, poles, pose, 0.2, 0.5, cfg)
     return Localised(
-        Identification(again.pose, found.source, again.match, again.residual_m, again.inliers), rows, poles
+        Identification(again.pose, found.source, again.match, again.residual_m, again.inliers, found.margin),
+        rows,
+        poles,
     )

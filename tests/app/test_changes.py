@@ -42,16 +42,20 @@ def test_proposals_become_map_versions_and_history(service: Service, small_datas
     v1 = service.get("/v1/map").json()
     assert v1["version"] == 1 and [p["pole_id"] for p in v1["poles"]] == [acc.json()["pole_id"]]
 
-    # the rest at once: version 2; version 1 reads back as it was
+    # accept another without a body (no note): version 2
+    bare = service.client.post(f"/v1/changes/{ids[2]}/accept", headers=service.auth(service.operator))
+    assert bare.status_code == 200 and bare.json()["map_version"] == 2, bare.text
+
+    # the rest at once: version 3; version 1 reads back as it was
     batch = service.post("/v1/changes/accept", {"kind": "new", "note": "the rest of the map drive"})
-    assert batch.status_code == 200 and batch.json()["map_version"] == 2
-    assert sorted(batch.json()["accepted"]) == ids[2:]
+    assert batch.status_code == 200 and batch.json()["map_version"] == 3
+    assert sorted(batch.json()["accepted"]) == ids[3:]
     assert service.get("/v1/map", version=1).json()["count"] == 1
     assert service.get("/v1/map").json()["count"] == len(ids) - 1
-    diff = service.get("/v1/map/diff", **{"from": 1, "to": 2}).json()
-    assert len(diff["added"]) == len(ids) - 2 and diff["removed"] == [] and diff["changed"] == []
+    diff = service.get("/v1/map/diff", **{"from": 2, "to": 3}).json()
+    assert len(diff["added"]) == len(ids) - 3 and diff["removed"] == [] and diff["changed"] == []
     versions = service.get("/v1/map/versions").json()
-    assert [v["number"] for v in versions] == [1, 2] and versions[0]["note"] == "checked on site"
+    assert [v["number"] for v in versions] == [1, 2, 3] and versions[0]["note"] == "checked on site"
     geo = service.get("/v1/map/geojson").json()
     assert geo["type"] == "FeatureCollection" and len(geo["features"]) == len(ids) - 1
 

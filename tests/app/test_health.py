@@ -26,3 +26,21 @@ def test_readyz_reports_unreachable_database(tmp_path: Path) -> None:
     with TestClient(app) as client:
         res = client.get("/readyz")
     assert res.status_code == 503 and res.json()["status"] == "unavailable"
+
+
+def test_the_icon_is_served_and_every_route_is_counted_by_its_name(tmp_path: Path) -> None:
+    app = create_app(Settings(data_dir=tmp_path, pipeline_processes=0))
+    with TestClient(app) as client:
+        icon = client.get("/favicon.ico")
+        assert icon.status_code == 200 and icon.headers["content-type"] == "image/x-icon"
+        assert icon.content[:4] == b"\x00\x00\x01\x00"  # an ICO file's header
+        for path in ("/docs", "/openapi.json", "/redoc", "/console/static/console.css"):
+            assert client.get(path).status_code == 200, path
+        assert client.get("/no/such/page").status_code == 404
+        text = client.get("/metrics").text
+    counted = {
+        line.split('route="')[1].split('"')[0]
+        for line in text.splitlines()
+        if line.startswith("poleimage_http_requests_total{")
+    }
+    assert {"/favicon.ico", "/docs", "/openapi.json", "/redoc", "/console/static", "unmatched"} <= counted
