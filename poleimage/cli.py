@@ -10,7 +10,7 @@ from contextlib import contextmanager
 from datetime import UTC, datetime
 from enum import StrEnum
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Literal, NoReturn, cast
+from typing import TYPE_CHECKING, Annotated, Any, Literal, NoReturn, cast
 
 import typer
 from rich.console import Console
@@ -1335,6 +1335,11 @@ def _service_module(name: str) -> object:
         _fail(f"the service package is not installed ({e})")
 
 
+def _say_database(mod: Any) -> None:
+    """Which database a key command uses (a command run from another folder uses another SQLite file)."""
+    console.print(f"database: {mod.database()}", highlight=False, soft_wrap=True)
+
+
 class RoleChoice(StrEnum):
     robot = "robot"
     operator = "operator"
@@ -1357,6 +1362,7 @@ def keys_create(
     if len(name) != len(role):
         _fail(f"{len(name)} --name and {len(role)} --role: give one --role for each --name")
     mod = _service_module("app.admin.cli")
+    _say_database(mod)
     for who, what in zip(name, role, strict=True):
         with _errors():
             made = mod.create(who, what.value)  # type: ignore[attr-defined]
@@ -1370,10 +1376,9 @@ def keys_create(
 def keys_revoke(key_id: Annotated[int, typer.Argument(help="the key's id (poleimage keys list)")]) -> None:
     """Revoke a key: it stops working at once."""
     mod = _service_module("app.admin.cli")
-    try:
+    _say_database(mod)
+    with _errors():
         done = mod.revoke(key_id)  # type: ignore[attr-defined]
-    except Exception as e:  # the service's NotFoundError
-        _fail(str(e))
     out.print(f"revoked key {done['id']} ({done['name']})")
 
 
@@ -1381,8 +1386,11 @@ def keys_revoke(key_id: Annotated[int, typer.Argument(help="the key's id (poleim
 def keys_list() -> None:
     """Every key: id, name, role, whether revoked (never the keys themselves)."""
     mod = _service_module("app.admin.cli")
+    _say_database(mod)
     table = Table("id", "name", "role", "prefix", "revoked")
-    for k in mod.listing():  # type: ignore[attr-defined]
+    with _errors():
+        keys = mod.listing()  # type: ignore[attr-defined]
+    for k in keys:
         table.add_row(str(k["id"]), k["name"], k["role"], k["prefix"], "yes" if k["revoked"] else "")
     out.print(table)
 

@@ -1,4 +1,6 @@
-"""What ``poleimage keys`` does, against the database of the ``POLEIMAGE_*`` settings (migrated first)."""
+"""What ``poleimage keys`` does, against the database of the ``POLEIMAGE_*`` settings (migrated first). Only
+``create`` makes a database where there is none: listing or revoking keys of a database that does not exist
+is an error that says where it looked (run from another folder, the default SQLite file is another one)."""
 
 from __future__ import annotations
 
@@ -7,19 +9,37 @@ from contextlib import contextmanager
 from typing import Any
 
 from sqlalchemy import select
+from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.admin.service import audit
 from app.core.db import make_engine, upgrade
+from app.core.errors import ServiceError
 from app.core.models import ApiKey
 from app.core.security import create_key, revoke_key
 from app.core.settings import get_settings
+from poleimage.errors import PoleImageError
+
+
+class KeysError(PoleImageError):
+    """A key command cannot be done: no such database, no such key."""
+
+
+def database() -> str:
+    """The database the key commands use, as a URL without its password."""
+    return make_url(get_settings().resolved_database_url).render_as_string(hide_password=True)
 
 
 @contextmanager
-def _session() -> Iterator[Session]:
+def _session(create: bool = False) -> Iterator[Session]:
     cfg = get_settings()
     if cfg.database_url is None:
+        db_file = cfg.data_dir / "poleimage.db"
+        if not create and not db_file.exists():
+            raise KeysError(
+                f"no database at {db_file.resolve()}: set POLEIMAGE_DATA_DIR to the service's data folder "
+                "(or POLEIMAGE_DATABASE_URL), or create a key first"
+            )
         cfg.data_dir.mkdir(parents=True, exist_ok=True)
     engine = make_engine(cfg.resolved_database_url, immediate=True)
     try:
@@ -31,7 +51,7 @@ def _session() -> Iterator[Session]:
 
 
 def create(name: str, role: str) -> dict[str, Any]:
-    with _session() as db:
+    with _session(create=True) as db:
         row, plain = create_key(db, name, role)
         audit(db, "cli", "key-create", f"key:{row.id}", name=row.name, role=row.role)
         db.commit()
@@ -40,7 +60,10 @@ def create(name: str, role: str) -> dict[str, Any]:
 
 def revoke(key_id: int) -> dict[str, Any]:
     with _session() as db:
-        row = revoke_key(db, key_id)
+        try:
+            row = revoke_key(db, key_id)
+        except ServiceError as e:  # no such key
+            raise KeysError(e.detail) from e
         audit(db, "cli", "key-revoke", f"key:{row.id}", name=row.name)
         db.commit()
         return {"id": row.id, "name": row.name, "revoked_at": str(row.revoked_at)}

@@ -105,14 +105,21 @@ def test_keys_cli_creates_a_working_key(tmp_path: Path, monkeypatch: object) -> 
     mp.delenv("POLEIMAGE_DATABASE_URL", raising=False)  # type: ignore[attr-defined]
     get_settings.cache_clear()
     try:
+        # no database yet: listing or revoking says where it looked, and makes none
+        for args in (["keys", "list"], ["keys", "revoke", "1"]):
+            empty = CliRunner().invoke(app, args)
+            assert empty.exit_code == 2 and f"no database at {tmp_path / 'poleimage.db'}" in empty.output
+        assert not (tmp_path / "poleimage.db").exists()
         made = CliRunner().invoke(app, ["keys", "create", "--name", "robot-1", "--role", "robot"])
         assert made.exit_code == 0, made.output
+        assert f"database: sqlite:///{tmp_path / 'poleimage.db'}" in made.output  # which one it used
         key = made.stdout.strip().splitlines()[-1]
         assert key.startswith("pik_")
         listed = CliRunner().invoke(app, ["keys", "list"])
         assert "robot-1" in listed.stdout and key not in listed.stdout
         assert CliRunner().invoke(app, ["keys", "revoke", "1"]).exit_code == 0
-        assert CliRunner().invoke(app, ["keys", "revoke", "7"]).exit_code == 2
+        missing = CliRunner().invoke(app, ["keys", "revoke", "7"])
+        assert missing.exit_code == 2 and "7" in missing.output
         # several at once (LocalServer's three): --name and --role in pairs, a key a line in their order
         pairs = ["--name", "op", "--role", "operator", "--name", "boss", "--role", "admin"]
         made = CliRunner().invoke(app, ["keys", "create", *pairs])
