@@ -12,7 +12,8 @@ from pathlib import Path
 from fastapi import FastAPI, Request, Response
 from fastapi.exception_handlers import request_validation_exception_handler
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse, RedirectResponse
+from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
+from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy.exc import DataError, OperationalError
 from sqlalchemy.orm import sessionmaker
@@ -36,6 +37,7 @@ from app.scans.router import router as scans_router
 from poleimage.pipeline import PipelinePool, PipelineUnavailableError, ScanCrashedError
 
 logger = logging.getLogger(__name__)
+VENDOR = "/console/static/vendor"  # the documentation pages' own scripts and styles (app/console/static/vendor)
 
 
 def _open(cfg: Settings) -> ServiceState:
@@ -131,7 +133,30 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         "proposes map updates where their surroundings changed, and operators decide them. "
         "Authenticate with `Authorization: Bearer <key>` (roles: robot, operator, admin).",
         lifespan=lifespan,
+        docs_url=None,  # served below from the package's own assets: no CDN, so they render offline
+        redoc_url=None,
     )
+
+    @app.get("/docs", include_in_schema=False)
+    def _docs() -> HTMLResponse:
+        return get_swagger_ui_html(
+            openapi_url="/openapi.json",
+            title="poleimage API",
+            swagger_js_url=f"{VENDOR}/swagger-ui-bundle.js",
+            swagger_css_url=f"{VENDOR}/swagger-ui.css",
+            swagger_favicon_url="/favicon.ico",
+            oauth2_redirect_url=None,
+        )
+
+    @app.get("/redoc", include_in_schema=False)
+    def _redoc() -> HTMLResponse:
+        return get_redoc_html(
+            openapi_url="/openapi.json",
+            title="poleimage API",
+            redoc_js_url=f"{VENDOR}/redoc.standalone.js",
+            redoc_favicon_url="/favicon.ico",
+            with_google_fonts=False,
+        )
 
     @app.exception_handler(ServiceError)
     async def _service_error(request: Request, exc: ServiceError) -> Response:

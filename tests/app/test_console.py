@@ -267,3 +267,29 @@ def test_pole_timeline_pages_and_error_pages(
     res = pg.goto(f"{live.url}/console/poles/{pole['id']}?page=-1")  # type: ignore[attr-defined]
     assert res.status == 422 and "page" in pg.inner_text("#error-detail")  # type: ignore[attr-defined]
     pg.screenshot(path=str(ARTIFACTS / "error.png"), full_page=True)  # type: ignore[attr-defined]
+
+
+def test_the_api_documentation_renders_without_internet(page: object, live: Live) -> None:
+    # every request that leaves the service is refused, as on a depot's LAN without internet
+    outside: list[str] = []
+
+    def local_only(route: object) -> None:
+        url = route.request.url  # type: ignore[attr-defined]
+        if url.startswith(live.url):
+            route.continue_()  # type: ignore[attr-defined]
+        else:
+            outside.append(url)
+            route.abort()  # type: ignore[attr-defined]
+
+    page.route("**/*", local_only)  # type: ignore[attr-defined]
+    page.goto(f"{live.url}/docs")  # type: ignore[attr-defined]
+    page.wait_for_selector(".swagger-ui .info .title", timeout=30_000)  # type: ignore[attr-defined]
+    assert "poleimage" in page.inner_text(".swagger-ui .info .title")  # type: ignore[attr-defined]
+    page.wait_for_selector('.opblock-summary-path[data-path="/v1/scans"]', timeout=30_000)  # type: ignore[attr-defined]
+    page.screenshot(path=str(ARTIFACTS / "docs.png"))  # type: ignore[attr-defined]
+    page.goto(f"{live.url}/redoc")  # type: ignore[attr-defined]
+    page.wait_for_selector("h1", timeout=30_000)  # type: ignore[attr-defined]
+    assert "poleimage" in page.inner_text("h1")  # type: ignore[attr-defined]
+    page.screenshot(path=str(ARTIFACTS / "redoc.png"))  # type: ignore[attr-defined]
+    # the one outside request: ReDoc's footer logo, which it hides when it does not load
+    assert set(outside) <= {"https://cdn.redoc.ly/redoc/logo-mini.svg"}, outside
