@@ -37,7 +37,7 @@ from app.scans.router import router as scans_router
 from poleimage.pipeline import PipelinePool, PipelineUnavailableError, ScanCrashedError
 
 logger = logging.getLogger(__name__)
-VENDOR = "/console/static/vendor"  # the documentation pages' own scripts and styles (app/console/static/vendor)
+VENDOR = "/console/static/vendor"  # the documentation pages' own scripts and styles
 
 
 def _open(cfg: Settings) -> ServiceState:
