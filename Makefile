@@ -11,8 +11,11 @@ $(STAMP): pyproject.toml scripts/setup.sh
 
 setup: $(STAMP)
 
+# make run HOST=0.0.0.0 PORT=8080: listen for robots on other machines (the default: this machine only)
+HOST ?= 127.0.0.1
+PORT ?= 8000
 run: $(STAMP)
-	$(VENV)/bin/poleimage serve
+	$(VENV)/bin/poleimage serve --host $(HOST) --port $(PORT)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check poleimage app tests
