@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import secrets
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
@@ -78,8 +77,8 @@ def _open(cfg: Settings) -> ServiceState:
         writes=sessionmaker(write_engine, expire_on_commit=False),
         encoder=encoder,
         pipeline=pipeline,
-        # console sessions are signed with this; without a configured one they last as long as the process
-        console_secret=cfg.console_secret.encode() if cfg.console_secret else secrets.token_bytes(32),
+        # console sessions are signed with this (the setting's, or the one kept in the data dir)
+        console_secret=cfg.resolved_console_secret(),
     )
     try:
         with state.writes() as db:

@@ -1395,6 +1395,13 @@ def keys_list() -> None:
     out.print(table)
 
 
+@app.command("settings")
+def settings_cmd() -> None:
+    """Every setting of the service (POLEIMAGE_* environment variables) with its default, as a Markdown
+    table (README.md holds the same)."""
+    out.print(_service_module("app.core.settings").settings_table(), highlight=False, soft_wrap=True)  # type: ignore[attr-defined]
+
+
 @app.command()
 def calibrate(
     server: Annotated[str, typer.Option(help="the service's base URL")] = "http://127.0.0.1:8000",

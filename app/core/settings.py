@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import secrets
+import time
 from functools import lru_cache
 from pathlib import Path
 
@@ -39,7 +42,9 @@ class Settings(BaseSettings):
     removal_misses: int = Field(4, ge=1, description="missed sightings in view before a removal is proposed")
     removal_range_m: float = Field(15.0, gt=0.0, description="a map pole this close should be detected")
     console_secret: str | None = Field(
-        None, description="signs console sessions (several workers need the same); default: one per process"
+        None,
+        description="signs console sessions (every worker and host must share it); default: a random one "
+        "kept in data_dir/console.secret, made on the first start",
     )
     false_alarm_rate: float = Field(0.01, gt=0.0, lt=0.5, description="default target of a calibration")
     change_threshold: float | None = Field(
@@ -69,6 +74,30 @@ class Settings(BaseSettings):
         cores = usable_cores()
         return cores if cores > 1 else 0
 
+    def resolved_console_secret(self) -> bytes:
+        """The console's signing secret: the setting's, else the one kept in ``data_dir/console.secret``
+        (made on the first start, readable by the owner only; workers starting together agree on the first
+        one written), so that a restart signs nobody out."""
+        if self.console_secret:
+            return self.console_secret.encode()
+        path = self.data_dir / "console.secret"
+        self.data_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        except FileExistsError:
+            pass
+        else:
+            with os.fdopen(fd, "w") as fh:
+                fh.write(secrets.token_hex(32))
+                fh.flush()
+                os.fsync(fh.fileno())
+        for _ in range(50):  # another worker may be writing it this instant
+            text = path.read_text().strip()
+            if text:
+                return text.encode()
+            time.sleep(0.01)
+        raise RuntimeError(f"{path} is empty: remove it, or set POLEIMAGE_CONSOLE_SECRET")
+
     @property
     def resolved_database_url(self) -> str:
         if self.database_url:
@@ -79,3 +108,15 @@ class Settings(BaseSettings):
 @lru_cache
 def get_settings() -> Settings:
     return Settings()
+
+
+def settings_table() -> str:
+    """Every setting as a Markdown table (environment variable, default, what it does): README.md holds it
+    as made by this, and a test keeps the two the same."""
+    rows = ["| variable | default | what |", "|---|---|---|"]
+    for name, field in Settings.model_fields.items():
+        default = field.default
+        shown = "none" if default is None else f"`{default}`"
+        what = (field.description or "").replace("|", "\\|")
+        rows.append(f"| `POLEIMAGE_{name.upper()}` | {shown} | {what} |")
+    return "\n".join(rows)

@@ -2,7 +2,7 @@ from pathlib import Path
 
 from fastapi.testclient import TestClient
 
-from app.core.settings import Settings
+from app.core.settings import Settings, settings_table
 from app.main import create_app
 
 
@@ -44,3 +44,20 @@ def test_the_icon_is_served_and_every_route_is_counted_by_its_name(tmp_path: Pat
         if line.startswith("poleimage_http_requests_total{")
     }
     assert {"/favicon.ico", "/docs", "/openapi.json", "/redoc", "/console/static", "unmatched"} <= counted
+
+
+def test_the_readme_lists_every_setting_as_the_code_has_it() -> None:
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    table = readme.split("<!-- settings: made by `poleimage settings` -->\n")[1].split(
+        "\n<!-- /settings -->"
+    )[0]
+    assert table == settings_table()
+    assert all(f"`POLEIMAGE_{name.upper()}`" in table for name in Settings.model_fields)
+
+
+def test_the_console_secret_outlives_a_restart(tmp_path: Path) -> None:
+    first = Settings(data_dir=tmp_path / "d").resolved_console_secret()
+    assert len(first) == 64 and (tmp_path / "d" / "console.secret").stat().st_mode & 0o777 == 0o600
+    assert Settings(data_dir=tmp_path / "d").resolved_console_secret() == first  # the next start, the same
+    assert Settings(data_dir=tmp_path / "e").resolved_console_secret() != first
+    assert Settings(data_dir=tmp_path / "d", console_secret="shared").resolved_console_secret() == b"shared"
