@@ -64,10 +64,12 @@ class MatchConfig(BaseModel):
         0.5, ge=0.0, le=1.0, description="share of the detections a pose found without prior must explain"
     )
     min_margin: float = Field(
-        0.0,
+        1.25,
         ge=0.0,
         description="how far, in inliers (unseen map poles counted), a place found without prior must "
-        "score above the best place elsewhere",
+        "score above the best place elsewhere: on the city of seed 7 every wrong global pose scored within "
+        "1.05 of another place, and 0.82 of the right ones beyond 1.25 (README, 'No pose rather than a "
+        "wrong one')",
     )
 
 

@@ -5,7 +5,7 @@ With a pose prior, the detections are matched among the poles near it (``identif
 one, the constellation of the scan's poles is looked up in the whole mapped map (``identify_without_prior``);
 where no place is unique, the robot is tracked from its last posed scans of the session (the motion between
 the last two carried on for the time, or the frames, since: a scan that says neither is never tracked), and
-its detections matched within ``TRACK_RADIUS_M`` of the prediction with two poles or more; one pole fixes
+its detections matched within a few metres of the prediction with two poles or more; one pole fixes
 the pose only right after a posed scan whose motion is known, and where no other map pole stands near it.
 Once a pose is found, every detection is matched again among all the poles near it, candidates included.
 No pose rather than a wrong one: every step that cannot tell answers none.
@@ -36,7 +36,11 @@ F32 = npt.NDArray[np.float32]
 Row = TypeVar("Row", covariant=True)
 
 TRACK_SCANS = 12  # a robot is tracked from its posed scans among its last few of the session
-TRACK_RADIUS_M = 10.0  # how far from the predicted pose the robot may be
+# how far from the predicted pose the robot may be. Right tracked poses lay within 1.04 m of the prediction
+# in 99 % of the scans of a simulated city (seed 33), and a radius of 10 m let a street's next stretch match
+# instead (poses 4-9 m off); 4 m was chosen on the city of seed 7, where a radius growing by a metre a step
+# since the last posed scan identified fewer (README, "No pose rather than a wrong one")
+TRACK_RADIUS_M = 4.0
 TRACK_YAW_DEG = 30.0
 TRACK_MAX_FRAMES = 12  # the most frames since the last posed scan that a robot is tracked over
 TRACK_MAX_GAP_S = 3.0  # ... or seconds

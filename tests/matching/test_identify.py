@@ -9,6 +9,7 @@ import pytest
 
 from poleimage.matching import (
     MapPoles,
+    MatchConfig,
     identify_with_prior,
     identify_without_prior,
     pose_from_xyyaw,
@@ -77,13 +78,22 @@ def test_without_a_prior_the_constellation_gives_identities_and_pose() -> None:
 
 
 def test_without_a_prior_the_constellation_suffices_when_descriptors_say_nothing() -> None:
-    poles, rng = _world(3)
+    # six poles in view: their layout alone tells the place, well beyond the margin
+    poles, rng = _world(3, m=800)
     true = pose_from_xyyaw(200.0, 200.0, 0.0, 0.3)
     near, det, z, _ = _observe(poles, true, rng)
+    assert len(near) == 6
     noise = rng.normal(size=(len(det), 16)).astype(np.float32)
     noise /= np.linalg.norm(noise, axis=1, keepdims=True)
     r = identify_without_prior(det, z, noise, poles)
     np.testing.assert_array_equal(r.match, near)
+    # three in view with descriptors that say nothing: another place holds two of them at the same spacing,
+    # one inlier short, within the margin: no pose
+    poles, rng = _world(3)
+    near, det, z, _ = _observe(poles, true, rng)
+    noise = rng.normal(size=(len(det), 16)).astype(np.float32)
+    noise /= np.linalg.norm(noise, axis=1, keepdims=True)
+    assert len(near) == 3 and identify_without_prior(det, z, noise, poles).pose is None
 
 
 def test_without_a_prior_a_repeating_street_is_not_claimed() -> None:
@@ -97,9 +107,22 @@ def test_without_a_prior_a_repeating_street_is_not_claimed() -> None:
     det = xy[near] - [240.0, 0.0]
     r = identify_without_prior(det, np.zeros(len(det)), desc[near], poles)
     assert r.pose is None and r.matched == 0 and r.source == "none"
-    # one pole out of step (a sign post) makes the place unique
-    xy2 = np.concatenate([xy, [[243.0, 8.0]]])
+    # one pole out of step (a sign post): the place scores one inlier (and its descriptor) above the next
+    # stretch, within the margin a missed or a false detection can make up: not claimed
+    sign, hydrant = [[243.0, 8.0]], [[236.5, -8.5]]
+    xy2 = np.concatenate([xy, sign])
     poles2 = MapPoles(np.arange(len(xy2)), xy2, np.zeros(len(xy2)), np.concatenate([desc, desc[:1]]))
     det2 = np.concatenate([det, [[3.0, 8.0]]])
     r2 = identify_without_prior(det2, np.zeros(len(det2)), np.concatenate([desc[near], desc[:1]]), poles2)
-    assert r2.source == "estimated" and np.hypot(*(r2.pose[:2, 3] - true[:2, 3])) < 0.05
+    assert r2.pose is None
+    loose = identify_without_prior(
+        det2, np.zeros(len(det2)), np.concatenate([desc[near], desc[:1]]), poles2, MatchConfig(min_margin=1.0)
+    )
+    assert loose.margin == pytest.approx(1.2)  # one inlier and one perfect descriptor's bonus
+    # two out of step (a sign post and a hydrant) make the place unique
+    xy3 = np.concatenate([xy, sign, hydrant])
+    poles3 = MapPoles(np.arange(len(xy3)), xy3, np.zeros(len(xy3)), np.concatenate([desc, desc[:2]]))
+    det3 = np.concatenate([det, [[3.0, 8.0], [-3.5, -8.5]]])
+    r3 = identify_without_prior(det3, np.zeros(len(det3)), np.concatenate([desc[near], desc[:2]]), poles3)
+    assert r3.source == "estimated" and np.hypot(*(r3.pose[:2, 3] - true[:2, 3])) < 0.05
+    assert r3.margin is not None and r3.margin > 1.25
