@@ -143,5 +143,9 @@ def map_poles(
                 desc[i] = v
     xy = np.array([(p.x, p.y) for p in poles], dtype=np.float64).reshape(-1, 2)
     return MapPoles(
-        np.array([p.id for p in poles], np.int64), xy, np.array([p.z for p in poles]), desc
+        np.array([p.id for p in poles], np.int64),
+        xy,
+        np.array([p.z for p in poles]),
+        desc,
+        np.array([p.status == "mapped" for p in poles], np.bool_),
     ), poles

@@ -76,12 +76,16 @@ class MatchConfig(BaseModel):
 @dataclass(frozen=True)
 class MapPoles:
     """The map poles considered for one scan: ids (M,), xy (M, 2) world metres, z (M,) base heights,
-    descriptors (M, D) float32 unit vectors (NaN rows for poles without a reference descriptor)."""
+    descriptors (M, D) float32 unit vectors (NaN rows for poles without a reference descriptor), and which
+    are surveyed (M,) (mapped, their positions settled; None: all): only those move a pose prior, since a
+    candidate's place is the running mean of a few sightings (two candidates moved a prior of 0.5 m by
+    1.23 m on real kitti00)."""
 
     ids: I64
     xy: F64
     z: F64
     descriptors: F32
+    surveyed: npt.NDArray[np.bool_] | None = None
 
     def __post_init__(self) -> None:
         m = len(self.ids)
@@ -90,8 +94,9 @@ class MapPoles:
             or self.z.shape != (m,)
             or self.descriptors.ndim != 2
             or len(self.descriptors) != m
+            or (self.surveyed is not None and self.surveyed.shape != (m,))
         ):
-            raise MatchingError("map poles: ids, xy, z and descriptors disagree in length")
+            raise MatchingError("map poles: ids, xy, z, descriptors and surveyed disagree in length")
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -194,7 +199,9 @@ def _refine(
     """The pose that best agrees with both the prior and the matched poles: the least-squares fit of the
     detections onto their map poles, fused with the prior by inverse variances (heading first, then the
     position given the heading; z from the poles' bases the same way). An exact prior stays as it is."""
-    m = match >= 0
+    m = _surveyed(poles, match)
+    if not m.any():
+        return pose  # only candidates matched: their places are too unsure to move the prior
     src, dst = det[m], poles.xy[match[m]]
     n = len(src)
     yaw0 = yaw_of(pose)
@@ -220,6 +227,14 @@ def _refine(
     out[:2, 3] = pose[:2, 3] + wt * (t_fit - pose[:2, 3])
     out[2, 3] = pose[2, 3] + wt * (z_fit - pose[2, 3])
     return out
+
+
+def _surveyed(poles: MapPoles, match: I64) -> npt.NDArray[np.bool_]:
+    """Which detections matched a surveyed map pole."""
+    m = match >= 0
+    if poles.surveyed is not None:
+        m &= poles.surveyed[np.where(m, match, 0)]
+    return m
 
 
 def identify_with_prior(
@@ -248,12 +263,13 @@ def identify_with_prior(
     # refine twice: a loose prior first matches by a wide gate, the refined pose then by a tighter one
     sxy, syaw = sigma_xy_m, sigma_yaw_deg
     for _ in range(2):
-        if (match >= 0).sum() < 1:
-            break
+        anchors = int(_surveyed(poles, match).sum())
+        if anchors < 1:
+            break  # nothing matched, or candidates only: the prior stays
         pose = _refine(pose, det_xy, poles, match, det_z, sxy, syaw, cfg.pole_sigma_m)
         source = "refined"
         # what the refined pose is still unsure of: the fused uncertainties, roughly
-        sxy = float(np.sqrt(1.0 / (1.0 / max(sxy, 1e-9) ** 2 + (match >= 0).sum() / cfg.pole_sigma_m**2)))
+        sxy = float(np.sqrt(1.0 / (1.0 / max(sxy, 1e-9) ** 2 + anchors / cfg.pole_sigma_m**2)))
         syaw = min(syaw, 1.0)
         gate = np.minimum(cfg.gate_m + cfg.prior_sigmas * (sxy + rng * np.radians(syaw)), cfg.max_gate_m)
         match, dist = _assign(_to_world(pose, det_xy), desc, poles, gate, cfg)

@@ -77,7 +77,8 @@ class LargeMap:
 
     def subset(self, rows: I64) -> MapPoles:
         p = self.poles
-        return MapPoles(p.ids[rows], p.xy[rows], p.z[rows], p.descriptors[rows])
+        surveyed = None if p.surveyed is None else p.surveyed[rows]
+        return MapPoles(p.ids[rows], p.xy[rows], p.z[rows], p.descriptors[rows], surveyed)
 
     def near(self, xy: F64, radius_m: float) -> I64:
         """Rows of the poles within ``radius_m`` of any of the points ``xy`` (K, 2), sorted."""

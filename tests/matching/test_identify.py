@@ -57,6 +57,28 @@ def test_prior_gating_identifies_every_pole_and_refines_the_pose() -> None:
     assert r.pose[2, 3] == pytest.approx(1.7)
 
 
+def test_candidates_are_identified_but_never_move_a_prior() -> None:
+    # two unsurveyed candidates, their running means 1.2 m off where they stand: matched by the gate of a
+    # 0.5 m prior, but the pose stays the prior's; with a surveyed pole among them, it alone refines it
+    xy = np.array([[10.0, 2.0], [14.0, -3.0], [6.0, 5.0]])
+    seen = xy - [0.0, 1.2]  # what the sensor at the origin sees of where they truly stand
+    desc = np.full((3, 16), np.nan, np.float32)
+    prior = pose_from_xyyaw(0.0, 0.0, 0.0, 0.0)
+    cand = MapPoles(np.arange(2), xy[:2], np.zeros(2), desc[:2], np.array([False, False]))
+    r = identify_with_prior(seen[:2], np.zeros(2), np.zeros((2, 16), np.float32), cand, prior, 0.5, 1.0)
+    assert r.matched == 2 and r.source == "prior"
+    np.testing.assert_array_equal(r.pose, prior)
+    # the same as surveyed poles: the pose follows them (what the prior's 0.5 m allows), as before
+    surveyed = MapPoles(np.arange(2), xy[:2], np.zeros(2), desc[:2])
+    r = identify_with_prior(seen[:2], np.zeros(2), np.zeros((2, 16), np.float32), surveyed, prior, 0.5, 1.0)
+    assert r.source == "refined" and r.pose[1, 3] == pytest.approx(1.2, abs=0.05)
+    # one surveyed pole (at its true place) among the candidates: it alone sets the position
+    truth = np.vstack([xy[:2], xy[2:] - [0.0, 1.2]])
+    mixed = MapPoles(np.arange(3), truth, np.zeros(3), desc, np.array([False, False, True]))
+    r = identify_with_prior(seen, np.zeros(3), np.zeros((3, 16), np.float32), mixed, prior, 0.5, 1.0)
+    assert r.matched == 3 and r.source == "refined" and abs(r.pose[1, 3]) < 0.05
+
+
 def test_a_pole_whose_descriptor_changed_is_still_identified_by_position() -> None:
     poles, rng = _world(1)
     true = pose_from_xyyaw(150.0, 150.0, 0.0, -1.0)
