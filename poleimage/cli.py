@@ -290,30 +290,33 @@ def eval_realism(
 
 @app.command()
 def detect(
-    scans: Annotated[list[Path], typer.Argument(help="scan files (KITTI .bin)")],
+    scans: Annotated[list[Path], typer.Argument(help="scan files (any format the service reads)")],
+    sensor: Annotated[SensorChoice | None, typer.Option(help="the beam pattern; default: told")] = None,
     json_path: Annotated[Path | None, typer.Option("--json", help="write the poles as JSON")] = None,
 ) -> None:
-    """Detect the poles in scans; print them (sensor frame, metres) or write them as JSON."""
-    from poleimage.detection import detect_poles
-    from poleimage.io.kitti import read_kitti_bin
+    """Detect the poles in scans as the service does (its reader, its pipeline and settings, its names);
+    print them (sensor frame, metres) or write them as JSON: {file: [detection, ...]}."""
+    from poleimage.descriptor.encoder import Encoder
+    from poleimage.io.formats import read_scan_bytes
+    from poleimage.pipeline import ScanPipeline
 
     _writable_file(json_path, "--json")
     result = {}
     with _errors():
+        pipeline = ScanPipeline(Encoder.load())
         for path in scans:
-            poles = detect_poles(read_kitti_bin(path))
-            result[str(path)] = [
-                {k: round(v, 3) if isinstance(v, float) else v for k, v in vars(p).items()} for p in poles
-            ]
+            found = pipeline.process(read_scan_bytes(path.read_bytes(), path.name), sensor and sensor.value)
+            dets = [found.describe(i) for i in range(len(found.poles))]
+            result[str(path)] = dets
             if json_path is None:
-                table = Table(title=f"{path}: {len(poles)} poles")
-                for col in ("x", "y", "z", "height", "radius", "score", "points", "range"):
+                table = Table(title=f"{path}: {len(dets)} poles within {pipeline.config.max_range_m:.0f} m")
+                for col in ("x", "y", "z", "range_m", "radius_m", "height_m", "score", "movable"):
                     table.add_column(col, justify="right")
-                for p in poles:
+                for d in dets:
                     table.add_row(
-                        *(f"{v:.2f}" for v in (p.x, p.y, p.z, p.height, p.radius, p.score)),
-                        str(p.points),
-                        f"{p.range_m:.1f}",
+                        *(f"{d[c]:.2f}" for c in ("x", "y", "z", "range_m", "radius_m")),
+                        *(f"{d[c]:.2f}" for c in ("height_m", "score")),
+                        "yes" if d["movable"] else "",
                     )
                 out.print(table)
     if json_path is not None:

@@ -22,7 +22,7 @@ import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 
 from poleimage.change.evidence import SIGHT_COLS, CylinderGrid, RangeView, Votes
-from poleimage.change.lean import LeanConfig, rotate_lean, shaft_lean
+from poleimage.change.lean import LeanConfig, lean_deg, rotate_lean, shaft_lean
 from poleimage.descriptor.image import PoleImageConfig, image_from_local, local_point_index_sets
 from poleimage.detection import DetectionConfig, Pole, detect_poles, pole_ground
 from poleimage.errors import PoleImageError
@@ -123,6 +123,26 @@ class ScanPoles:
         doubted = self.doubted[k] if self.doubted else None
         world = around @ to_world[:3, :3].T + to_world[:3, 3]
         return grid.votes_of(world, lab, self.sight, to_world, doubted)
+
+    def describe(self, k: int) -> dict[str, float | int | bool | None]:
+        """Detection k as the API answers it and ``poleimage detect`` prints it, sensor frame, metres: its
+        axis (x, y) and base (z), range, radius, height, the detector's score, its share of the returns of
+        vehicles and people on the shaft, whether it is taken for one, and its lean in degrees."""
+        p = self.poles[k]
+        lean = self.lean_of(k)
+        return {
+            "index": k,
+            "x": p.x,
+            "y": p.y,
+            "z": p.z,
+            "range_m": p.range_m,
+            "radius_m": p.radius,
+            "height_m": p.height,
+            "score": p.score,
+            "own_movable_share": self.own_movable[k] if self.own_movable else None,
+            "movable": self.movable(k),
+            "lean_deg": None if lean is None else lean_deg(lean),
+        }
 
     def lean_of(self, k: int) -> tuple[float, float] | None:
         """Detection k's shaft lean (``lean``), or None where it was not seen well enough or not computed."""

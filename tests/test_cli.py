@@ -130,7 +130,9 @@ def test_detect_and_eval_detection_on_a_tiny_data_set(tmp_path: Path) -> None:
     res = runner.invoke(app, ["detect", str(scan), "--json", str(tmp_path / "poles.json")])
     assert res.exit_code == 0, res.output
     poles = json.loads((tmp_path / "poles.json").read_text())[str(scan)]
-    assert poles and {"x", "y", "z", "height", "radius", "score", "points"} <= set(poles[0])
+    # the API's names (DetectionPublic), within the service's range
+    assert poles and {"x", "y", "z", "range_m", "height_m", "radius_m", "score", "movable"} <= set(poles[0])
+    assert all(p["range_m"] <= 25.0 for p in poles)
     res = runner.invoke(
         app,
         [

@@ -32,7 +32,6 @@ from app.core.state import ServiceState
 from app.maps.service import latest_version, lock_map, map_poles
 from app.scans.schemas import ScanMetadata, ScanPublic
 from poleimage.change import line_of_sight
-from poleimage.change.lean import lean_deg
 from poleimage.change.tracker import TrackerConfig, pole_grid
 from poleimage.errors import ScanFormatError
 from poleimage.io.formats import read_scan_bytes, sniff_format
@@ -261,7 +260,7 @@ def _store(
             # this scan's votes in the pole's evidence grid: what it saw occupied and seen through there
             votes = result.votes(i, pole_grid(pole.x, pole.y, pole.z, tracker), pose).to_bytes()
         movable_share, foliage_share = result.shares(i)
-        lean, world_lean = result.lean_of(i), result.world_lean_of(i, pose)
+        world_lean = result.world_lean_of(i, pose)
         bearing = None
         if world is not None and pose is not None:
             bearing = math.degrees(math.atan2(pose[1, 3] - world[1], pose[0, 3] - world[0])) % 360.0
@@ -315,16 +314,11 @@ def _store(
                 pole.miss_count = 0
                 withdraw_removal(db, pole, f"detected again in scan {scan.id}")
             touched[pole.id] = pole
+        described = result.describe(i)  # what `poleimage detect` prints of it too
+        del described["movable"]  # said by the status
         detections.append(
             {
-                "index": i,
-                "x": det.x,
-                "y": det.y,
-                "z": det.z,
-                "range_m": det.range_m,
-                "radius_m": det.radius,
-                "height_m": det.height,
-                "score": det.score,
+                **described,
                 "world_xy": None if world is None else [float(world[0]), float(world[1])],
                 "status": _status(pole, ident.match[i] >= 0, movable),
                 "pole_id": None if pole is None else pole.id,
@@ -333,8 +327,6 @@ def _store(
                 "threshold": threshold,
                 "movable_share": movable_share,
                 "foliage_share": foliage_share,
-                "own_movable_share": result.own_movable[i] if result.own_movable else None,
-                "lean_deg": None if lean is None else lean_deg(lean),
             }
         )
     missed, present = (

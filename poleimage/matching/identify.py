@@ -232,7 +232,7 @@ def _refine(
 def _surveyed(poles: MapPoles, match: I64) -> npt.NDArray[np.bool_]:
     """Which detections matched a surveyed map pole."""
     m = match >= 0
-    if poles.surveyed is not None:
+    if poles.surveyed is not None and m.any():
         m &= poles.surveyed[np.where(m, match, 0)]
     return m
 

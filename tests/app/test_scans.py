@@ -6,6 +6,7 @@ import io
 import json
 import math
 from datetime import UTC, datetime
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -313,3 +314,24 @@ def test_every_time_is_answered_with_its_zone_and_the_frame_as_sent(
     assert _aware(detail["created_at"]) <= datetime.now(UTC) and _aware(detail["last_seen_at"])
     keys = service.get("/v1/keys", key=service.admin).json()
     assert all(_aware(k["created_at"]) for k in keys)
+
+
+def test_poleimage_detect_reads_what_the_service_reads_and_answers_the_same(
+    service: Service, small_dataset: Dataset, tmp_path: Path
+) -> None:
+    from typer.testing import CliRunner
+
+    from poleimage.cli import app
+    from poleimage.evaluation.fuzz import write_pcd
+
+    pcd = tmp_path / "scan.pcd"  # a PCD as Open3D writes them, not only KITTI .bin
+    pcd.write_bytes(write_pcd(small_dataset.sessions[0].scan(3).points))
+    res = CliRunner().invoke(app, ["detect", str(pcd), "--json", str(tmp_path / "poles.json")])
+    assert res.exit_code == 0, res.output
+    printed = json.loads((tmp_path / "poles.json").read_text())[str(pcd)]
+    answer = service.upload(pcd.read_bytes(), meta_for(small_dataset, 0, 3), filename="scan.pcd").json()
+    assert len(printed) == len(answer["detections"]) >= 1
+    for mine, theirs in zip(printed, answer["detections"], strict=True):
+        for key in ("index", "x", "y", "z", "range_m", "radius_m", "height_m", "score", "lean_deg"):
+            assert mine[key] == theirs[key], key
+        assert mine["movable"] == (theirs["status"] == "movable")
