@@ -6,10 +6,12 @@ set -euo pipefail
 venv=${1:-.venv}
 
 # System packages: libusb-1.0-0 for Open3D; Debian's chromium for the console's browser tests (Playwright
-# drives it; `playwright install` cannot download a browser here).
+# drives it; `playwright install` cannot download a browser here); gdal-bin, whose ogrinfo reads the map's
+# GeoJSON and GeoPackage back in the tests.
 missing=""
 ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0' || missing="$missing libusb-1.0-0"
 command -v chromium >/dev/null 2>&1 || missing="$missing chromium"
+command -v ogrinfo >/dev/null 2>&1 || missing="$missing gdal-bin"
 if [ -n "$missing" ]; then
     echo "setup: installing$missing"
     if [ "$(id -u)" = 0 ]; then sudo=""; else sudo="sudo"; fi

@@ -11,6 +11,7 @@ from pathlib import Path
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from app.maps.geo import MapOrigin
 from poleimage.change.tracker import TrackerConfig
 from poleimage.pipeline import usable_cores
 
@@ -61,6 +62,25 @@ class Settings(BaseSettings):
         lt=45.0,
         description="a pass's lean this far off its pole's reference proposes a tilt, degrees",
     )
+
+    map_origin: str | None = Field(
+        None,
+        description='where the map frame lies on Earth, for the GeoJSON and GeoPackage exports: "LAT,LON[,'
+        'HEADING_DEG]" (the WGS 84 position of its origin and the bearing of its x axis, degrees '
+        'counter-clockwise from east) or "EPSG:CODE" (a projected CRS the map frame is in); none: no export',
+    )
+
+    @field_validator("map_origin")
+    @classmethod
+    def _origin_parses(cls, v: str | None) -> str | None:
+        if v is not None and v.strip():
+            MapOrigin.parse(v)  # a ValueError says what is wrong, at start-up
+            return v
+        return None
+
+    @property
+    def origin(self) -> MapOrigin | None:
+        return None if self.map_origin is None else MapOrigin.parse(self.map_origin)
 
     @field_validator("database_url", mode="before")
     @classmethod

@@ -1,17 +1,20 @@
-"""/v1/map: the map now or as it was, its versions, diffs between them, GeoJSON."""
+"""/v1/map: the map now or as it was, its versions, diffs between them, GeoJSON and GeoPackage."""
 
 from __future__ import annotations
 
 from datetime import datetime
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Query, Response
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 from sqlalchemy import select
 
-from app.core.deps import RobotDep, SessionDep
+from app.core.deps import RobotDep, SessionDep, StateDep
+from app.core.errors import ConflictError
 from app.core.models import MapVersion, PoleState
+from app.core.state import ServiceState
+from app.maps.geo import NO_ORIGIN, MapOrigin, feature_collection, geopackage
 from app.maps.service import check_version, states_at
 
 router = APIRouter(prefix="/v1/map", tags=["map"])
@@ -103,18 +106,47 @@ def diff_versions(
     }
 
 
-@router.get("/geojson", response_class=JSONResponse)
-def map_geojson(db: SessionDep, _who: RobotDep, version: VersionQuery = None) -> JSONResponse:
-    """The map as a GeoJSON FeatureCollection of points (the map's own metric frame, not WGS 84)."""
+GEO_RESPONSES: dict[int | str, dict[str, Any]] = {
+    409: {"description": "no POLEIMAGE_MAP_ORIGIN is set: the map has no place on Earth"}
+}
+
+
+def _origin(state: ServiceState) -> MapOrigin:
+    origin = state.settings.origin
+    if origin is None:
+        raise ConflictError(NO_ORIGIN)
+    return origin
+
+
+@router.get(
+    "/geojson",
+    response_class=JSONResponse,
+    responses={200: {"content": {"application/geo+json": {}}}, **GEO_RESPONSES},
+)
+def map_geojson(
+    state: StateDep, db: SessionDep, _who: RobotDep, version: VersionQuery = None
+) -> JSONResponse:
+    """The map as an RFC 7946 GeoJSON FeatureCollection: WGS 84 longitude and latitude by the map's origin
+    (``POLEIMAGE_MAP_ORIGIN``), the map frame's x, y, z in each pole's properties. 409 without an origin."""
+    origin = _origin(state)
     v = check_version(db, version)
-    features = [
-        {
-            "type": "Feature",
-            "id": st.pole_id,
-            "geometry": {"type": "Point", "coordinates": [st.x, st.y, st.z]},
-            "properties": {k: val for k, val in map_pole(st).items() if k not in ("x", "y", "z")},
-        }
-        for st in states_at(db, v)
-    ]
-    body = {"type": "FeatureCollection", "name": f"poleimage map v{v}", "features": features}
+    body = feature_collection(origin, [map_pole(st) for st in states_at(db, v)], f"poleimage map v{v}")
     return JSONResponse(body, media_type="application/geo+json")
+
+
+@router.get(
+    "/gpkg",
+    response_class=Response,
+    responses={200: {"content": {"application/geopackage+sqlite3": {}}}, **GEO_RESPONSES},
+)
+def map_geopackage(state: StateDep, db: SessionDep, _who: RobotDep, version: VersionQuery = None) -> Response:
+    """The map as a GeoPackage for GIS (one point layer ``poles`` in WGS 84, the map frame's x, y, z as
+    fields). 409 without an origin."""
+    origin = _origin(state)
+    v = check_version(db, version)
+    data = geopackage(origin, [map_pole(st) for st in states_at(db, v)], "poles")
+    return Response(
+        data,
+        media_type="application/geopackage+sqlite3",
+        headers={"Content-Disposition": f'attachment; filename="poleimage-map-v{v}.gpkg"'},
+    )

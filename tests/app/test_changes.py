@@ -56,8 +56,9 @@ def test_proposals_become_map_versions_and_history(service: Service, small_datas
     assert len(diff["added"]) == len(ids) - 3 and diff["removed"] == [] and diff["changed"] == []
     versions = service.get("/v1/map/versions").json()
     assert [v["number"] for v in versions] == [1, 2, 3] and versions[0]["note"] == "checked on site"
-    geo = service.get("/v1/map/geojson").json()
-    assert geo["type"] == "FeatureCollection" and len(geo["features"]) == len(ids) - 1
+    # no map origin set: no GIS export, and an answer that says how to set one (tests/app/test_geo.py)
+    geo = service.get("/v1/map/geojson")
+    assert geo.status_code == 409 and "POLEIMAGE_MAP_ORIGIN" in geo.json()["detail"]
 
     pole_id = acc.json()["pole_id"]
     hist = service.get(f"/v1/poles/{pole_id}/history").json()
