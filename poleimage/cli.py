@@ -1464,8 +1464,12 @@ def eval_service(
 @app.command()
 def upload(
     folder: Annotated[
-        Path, typer.Argument(help="a session folder: velodyne/NNNNNN.bin (poses.txt, times.txt)")
+        Path,
+        typer.Argument(
+            help="a session folder (velodyne/NNNNNN.bin, poses.txt, times.txt) or a ROS 1 or ROS 2 bag"
+        ),
     ],
+    topic: Annotated[str | None, typer.Option(help="a bag's PointCloud2 topic, where it has several")] = None,
     server: Annotated[str, typer.Option(help="the service's base URL")] = "http://127.0.0.1:8000",
     key: Annotated[str, typer.Option(envvar="POLEIMAGE_KEY", help="a robot key")] = "",
     robot: Annotated[str, typer.Option(help="this robot's name")] = "robot",
@@ -1502,7 +1506,7 @@ def upload(
         _fail("a robot key is needed: --key or POLEIMAGE_KEY")
     _writable_file(json_out, "--json")
     prior = None if prior_sigma_m is None else (prior_sigma_m, prior_sigma_deg)
-    if prior is None and (folder / "poses.txt").exists():
+    if prior is None and folder.is_dir() and (folder / "poses.txt").exists():
         console.print(
             f"{folder}/poses.txt is not sent as pose priors: give --prior-sigma-m to send it (the poses must "
             "be in the map's frame); the service poses the scans by the map alone",
@@ -1522,6 +1526,7 @@ def upload(
                 workers=workers,
                 journal=journal,
                 progress=tick,
+                topic=topic,
             )
     except KeyboardInterrupt:
         _fail("interrupted; run the same command again to send the rest")

@@ -1,8 +1,9 @@
 """Uploading a robot's session folder to the service: several scans in flight, retries, and a journal that
 lets an interrupted upload resume without sending anything twice.
 
-A session folder has the KITTI layout: ``velodyne/NNNNNN.<ext>`` (any scan format the service reads),
-optionally ``poses.txt`` (one 3x4 sensor-to-world pose per frame, sent as pose priors when asked) and
+A session is a ROS bag (``poleimage.io.rosbag``: one PointCloud2 topic, poses from Odometry or /tf, times
+from the headers) or a folder in the KITTI layout: ``velodyne/NNNNNN.<ext>`` (any scan format the service
+reads), optionally ``poses.txt`` (one 3x4 sensor-to-world pose per frame, sent as pose priors when asked) and
 ``times.txt`` (seconds since ``start`` per frame). Each scan goes with an Idempotency-Key made of the
 robot, the session, the frame and the file's SHA-256: a scan sent again, after a crash of the robot, of the
 network or of the server, gets its first answer back and is never stored twice, even when the journal did
@@ -13,6 +14,7 @@ per folder, robot and session, never in the data folder (which may be read-only,
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
@@ -21,7 +23,7 @@ import threading
 from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
-from datetime import datetime, timedelta
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +34,7 @@ from poleimage.client import Client, ServiceError
 from poleimage.errors import PoleImageError
 from poleimage.io.formats import SUFFIXES
 from poleimage.io.kitti import read_poses
+from poleimage.io.rosbag import Bag, is_bag
 
 logger = logging.getLogger(__name__)
 # answers after which no other scan would fare better: the key (401, 403), or the server asking to slow
@@ -46,12 +49,36 @@ class UploadError(PoleImageError):
 
 @dataclass(frozen=True)
 class Frame:
-    """One scan of the session folder."""
+    """One scan of the session folder (its file at ``path``), or of a bag (``path`` the bag, its points
+    in ``data`` as a KITTI .bin once read)."""
 
     number: int
     path: Path
     pose: npt.NDArray[np.float64] | None = None
     captured_at: datetime | None = None
+    data: bytes | None = None
+
+    @property
+    def name(self) -> str:
+        return self.path.name if self.data is None else f"{self.number:06d}.bin"
+
+    def content(self) -> bytes:
+        return self.path.read_bytes() if self.data is None else self.data
+
+
+def bag_frames(bag: Bag) -> list[Frame]:
+    """The scans of a bag, without their points: numbers, poses where the bag has them, header times."""
+    return [
+        Frame(s.number, bag.path, bag.pose(s.stamp_ns), datetime.fromtimestamp(s.stamp_ns / 1e9, UTC))
+        for s in bag.scans
+    ]
+
+
+def _bag_stream(bag: Bag, todo: list[Frame]) -> Iterator[Frame]:
+    """``todo``'s frames with their points, read from the bag one at a time, in order."""
+    want = {f.number: f for f in todo}
+    for k, points in bag.clouds(set(want)):
+        yield dataclasses.replace(want[k], data=np.ascontiguousarray(points, "<f4").tobytes())
 
 
 @dataclass
@@ -201,8 +228,10 @@ def upload_session(
     journal: str | Path | None = None,
     progress: Callable[[int, int], None] | None = None,
     stop: threading.Event | None = None,
+    topic: str | None = None,
 ) -> UploadReport:
-    """Upload every scan of ``folder`` not yet acknowledged, ``workers`` at a time, in frame order.
+    """Upload every scan of ``folder`` (a KITTI-layout session folder, or a ROS bag: ``topic`` names its
+    PointCloud2 topic where it has several) not yet acknowledged, ``workers`` at a time, in frame order.
 
     ``prior`` = (sigma_xy_m, sigma_yaw_deg) sends the folder's poses as pose priors with that uncertainty.
     A scan the service refuses (4xx) is reported and the others go on; when the server stays unreachable
@@ -211,10 +240,14 @@ def upload_session(
     and sends no more; so does a first Ctrl-C (KeyboardInterrupt is raised once they are recorded).
     """
     root = Path(folder)
-    session = session or root.resolve().name
-    frames = session_frames(root, start)
-    if prior is not None and frames[0].pose is None:
-        raise UploadError(f"{root}: pose priors asked for but there is no poses.txt")
+    session = session or (root.resolve().stem if root.is_file() else root.resolve().name)
+    bag = Bag(root, topic) if is_bag(root) else None
+    frames = bag_frames(bag) if bag is not None else session_frames(root, start)
+    if not frames:
+        raise UploadError(f"{root}: no scans in it")
+    if prior is not None and all(f.pose is None for f in frames):
+        where = "no Odometry topic nor /tf to the clouds' frame" if bag is not None else "no poses.txt"
+        raise UploadError(f"{root}: pose priors asked for but there are no poses ({where})")
     book = Journal(Path(journal) if journal else default_journal(root, robot, session), robot, session)
     report = UploadReport(frames=len(frames))
     todo = [f for f in frames if f.number not in book.done]
@@ -224,10 +257,10 @@ def upload_session(
         progress(done, len(frames))
 
     def send(frame: Frame) -> dict[str, Any]:
-        content = frame.path.read_bytes()
+        content = frame.content()
         return client.upload_scan(
             content,
-            frame.path.name,
+            frame.name,
             _metadata(frame, robot, session, prior),
             idempotency_key=idempotency_key(robot, session, frame.number, content),
         )
@@ -236,7 +269,7 @@ def upload_session(
     interrupted = False
     pool = ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="upload")
     pending: dict[Future[dict[str, Any]], Frame] = {}
-    queue: Iterator[Frame] = iter(todo)
+    queue: Iterator[Frame] = _bag_stream(bag, todo) if bag is not None else iter(todo)
     try:
         while True:
             while report.aborted is None and len(pending) < workers and not stop.is_set():

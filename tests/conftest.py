@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pytest
@@ -41,3 +43,122 @@ def real_data() -> Path:
     if not (REAL_DATA / "kitti00" / "poses.txt").exists():
         pytest.skip(f"real KITTI samples not found at {REAL_DATA} (they live beside the project, not in it)")
     return REAL_DATA
+
+
+# ROS bags written by rosbags itself, for the bag reader's and the uploader's tests
+
+
+def _ros_types() -> Any:
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_HUMBLE)
+
+
+ROS_T0 = 1_700_000_000_000_000_000  # ns: the first stamp of a bag ``write_ros_bag`` writes
+
+
+def _cloud(points: np.ndarray, stamp_ns: int, frame: str = "velodyne") -> Any:
+    T = _ros_types().types
+    fields = [
+        T["sensor_msgs/msg/PointField"](name=n, offset=4 * k, datatype=7, count=1)
+        for k, n in enumerate(("x", "y", "z", "intensity"))
+    ]
+    data = np.ascontiguousarray(points, "<f4").view(np.uint8).reshape(-1)
+    return T["sensor_msgs/msg/PointCloud2"](
+        header=_header(stamp_ns, frame),
+        height=1,
+        width=len(points),
+        fields=fields,
+        is_bigendian=False,
+        point_step=16,
+        row_step=16 * len(points),
+        data=data,
+        is_dense=True,
+    )
+
+
+def _header(stamp_ns: int, frame: str) -> Any:
+    T = _ros_types().types
+    stamp = T["builtin_interfaces/msg/Time"](sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+    return T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame)
+
+
+def _odometry(pose: np.ndarray, stamp_ns: int) -> Any:
+    T = _ros_types().types
+    yaw = math.atan2(pose[1, 0], pose[0, 0])
+    p = T["geometry_msgs/msg/Point"](x=float(pose[0, 3]), y=float(pose[1, 3]), z=float(pose[2, 3]))
+    q = T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
+    cov = np.zeros(36)
+    return T["nav_msgs/msg/Odometry"](
+        header=_header(stamp_ns, "odom"),
+        child_frame_id="velodyne",
+        pose=T["geometry_msgs/msg/PoseWithCovariance"](
+            pose=T["geometry_msgs/msg/Pose"](position=p, orientation=q), covariance=cov
+        ),
+        twist=T["geometry_msgs/msg/TwistWithCovariance"](
+            twist=T["geometry_msgs/msg/Twist"](
+                linear=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+                angular=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+            ),
+            covariance=cov,
+        ),
+    )
+
+
+def _tf(pose: np.ndarray, stamp_ns: int) -> Any:
+    T = _ros_types().types
+    odo = _odometry(pose, stamp_ns).pose.pose
+    v = T["geometry_msgs/msg/Vector3"](x=odo.position.x, y=odo.position.y, z=odo.position.z)
+    moved = T["geometry_msgs/msg/TransformStamped"](
+        header=_header(stamp_ns, "map"),
+        child_frame_id="velodyne",
+        transform=T["geometry_msgs/msg/Transform"](translation=v, rotation=odo.orientation),
+    )
+    return T["tf2_msgs/msg/TFMessage"](transforms=[moved])
+
+
+def _write_bag(
+    path: Path,
+    scans: list[tuple[np.ndarray, np.ndarray]],
+    ros1: bool = False,
+    odometry: bool = True,
+    tf: bool = False,
+) -> None:
+    """``scans``: (points (N, 4), pose (4, 4)) at 10 Hz, the odometry 10 ms after each cloud."""
+    if ros1:
+        from rosbags.rosbag1 import Writer as Writer1
+
+        writer: Any = Writer1(path)
+        ser = _ros_types().serialize_ros1
+    else:
+        from rosbags.rosbag2 import Writer as Writer2
+
+        writer = Writer2(path, version=9)
+        ser = _ros_types().serialize_cdr
+    with writer:
+        clouds = writer.add_connection(
+            "/velodyne_points", "sensor_msgs/msg/PointCloud2", typestore=_ros_types()
+        )
+        odo = (
+            writer.add_connection("/odom", "nav_msgs/msg/Odometry", typestore=_ros_types())
+            if odometry
+            else None
+        )
+        tfc = writer.add_connection("/tf", "tf2_msgs/msg/TFMessage", typestore=_ros_types()) if tf else None
+        for k, (points, pose) in enumerate(scans):
+            t = ROS_T0 + k * 100_000_000
+            writer.write(clouds, t, ser(_cloud(points, t), "sensor_msgs/msg/PointCloud2"))
+            if odo is not None:
+                writer.write(
+                    odo, t + 10_000_000, ser(_odometry(pose, t + 10_000_000), "nav_msgs/msg/Odometry")
+                )
+            if tfc is not None:  # the transform 5 ms before the cloud
+                writer.write(tfc, t - 5_000_000, ser(_tf(pose, t - 5_000_000), "tf2_msgs/msg/TFMessage"))
+
+
+@pytest.fixture(scope="session")
+def write_ros_bag() -> Callable[..., None]:
+    """``write_ros_bag(path, [(points (N, 4), pose (4, 4)), ...], ros1=False, odometry=True, tf=False)``:
+    a bag of one PointCloud2 topic at 10 Hz from ``ROS_T0``, odometry 10 ms after each cloud and /tf 5 ms
+    before it (the pose of frame ``velodyne``)."""
+    return _write_bag

@@ -6,9 +6,11 @@ from __future__ import annotations
 
 import json
 import shutil
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from datetime import UTC, datetime
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -18,6 +20,7 @@ from poleimage.evaluation.faults import crash_run
 from poleimage.evaluation.server import LocalServer
 from poleimage.sim import Dataset
 from poleimage.upload import default_journal, upload_session
+from tests.conftest import ROS_T0
 
 FRAMES = 12
 
@@ -142,3 +145,32 @@ def test_sigkill_during_uploads_loses_nothing(server: LocalServer, session_folde
     assert (report.acknowledged_missing, report.duplicates, report.half_stored) == (0, 0, 0)
     if server.env["POLEIMAGE_DATABASE_URL"].startswith("sqlite"):
         assert report.integrity == "ok"
+
+
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+def test_a_ros2_bag_is_uploaded_with_its_poses_times_and_frame_numbers(
+    server: LocalServer,
+    small_dataset: Dataset,
+    tmp_path: Path,
+    write_ros_bag: Callable[..., None],
+) -> None:
+    drive = small_dataset.sessions[0]
+    bag = tmp_path / "drive-2026-12-18"
+    write_ros_bag(bag, [(drive.scan(i).points, drive.poses[i]) for i in range(5)])
+    robot = Client(server.url, server.keys["robot"])
+    report = upload_session(robot, bag, "r9", prior=(0.5, 2.0), workers=2)
+    assert (report.frames, report.sent, report.complete) == (5, 5, True)
+    scans = sorted(_scans(server), key=lambda s: int(str(s["id"])))
+    assert [s["session"] for s in scans] == ["drive-2026-12-18"] * 5
+    answers = [Client(server.url, server.keys["robot"]).get(f"/v1/scans/{s['id']}") for s in scans]
+    assert [a["frame"] for a in answers] == [0, 1, 2, 3, 4]
+    stamps = [datetime.fromisoformat(a["captured_at"]) for a in answers]
+    assert [round((t - stamps[0]).total_seconds(), 6) for t in stamps] == [0.0, 0.1, 0.2, 0.3, 0.4]
+    assert stamps[0] == datetime.fromtimestamp(ROS_T0 / 1e9, UTC)
+    # the odometry sent as priors: every scan posed near where it was taken
+    for a, i in zip(answers, range(5), strict=True):
+        assert a["pose"]["source"] in ("prior", "refined")
+        est = np.array(a["pose"]["matrix"]).reshape(4, 4)
+        assert np.hypot(*(est[:2, 3] - drive.poses[i][:2, 3])) < 0.5
+    # and again: the journal (by the bag's path) sends nothing twice
+    assert upload_session(robot, bag, "r9", prior=(0.5, 2.0)).skipped == 5
