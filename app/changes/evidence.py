@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any, Literal
 
 import numpy as np
@@ -60,7 +61,41 @@ def evidence(db: Session, ch: Change) -> dict[str, Any]:
         }
         for o, s in rows
     ]
-    return {"regions": regions, "drift_series": series}
+    out: dict[str, Any] = {"regions": regions, "drift_series": series}
+    if ch.kind == "new":
+        out["candidate"] = candidate_evidence([o for o, _ in rows], [sc for _, sc in rows])
+    return out
+
+
+def candidate_evidence(obs: list[Observation], scans: list[Scan]) -> dict[str, Any] | None:
+    """What tells a real new pole from a false one, over its sightings (the latest 200): how many, in how
+    many passes (robot/session) and sessions; how far the sightings scatter about their mean (a pole stands
+    still: a few centimetres; a person or a reflection wanders); its height and thickness, how upright its
+    shaft reads (the lean's angle from the vertical), the detector's score, and the share of the returns
+    around it on vehicles and people."""
+    if not obs:
+        return None
+    world = np.array([(o.wx, o.wy) for o in obs if o.wx is not None and o.wy is not None]).reshape(-1, 2)
+    leans = [math.degrees(math.atan(math.hypot(*o.lean))) for o in obs if o.lean is not None]
+    scatter = np.linalg.norm(world - world.mean(axis=0), axis=1) if len(world) else np.zeros(0)
+
+    def median(values: list[float]) -> float | None:
+        return float(np.median(values)) if values else None
+
+    return {
+        "sightings": len(obs),
+        "passes": len({f"{sc.robot}/{sc.session}" for sc in scans}),
+        "sessions": len({sc.session for sc in scans}),
+        "scatter_m": None if not len(scatter) else float(np.median(scatter)),
+        "height_m": median([o.height for o in obs]),
+        "height_max_m": float(max(o.height for o in obs)),
+        "radius_m": median([o.radius for o in obs]),
+        "lean_deg": median(leans),
+        "leans_measured": len(leans),
+        "score": median([o.score for o in obs]),
+        "nearest_m": float(min(o.range_m for o in obs)),
+        "movable_share": median([o.movable_share for o in obs if o.movable_share is not None]),
+    }
 
 
 def picture_png(db: Session, change_id: int, picture: Picture) -> bytes:

@@ -110,9 +110,31 @@ class ChangePublic(BaseModel):
     )
 
 
+class CandidateEvidence(BaseModel):
+    """What tells a real new pole from a false one, over the candidate's sightings (the latest 200)."""
+
+    sightings: int
+    passes: int = Field(description="robot/session passes that saw it")
+    sessions: int
+    scatter_m: float | None = Field(description="median distance of the sightings from their mean")
+    height_m: float | None = Field(description="median height seen above its base")
+    height_max_m: float
+    radius_m: float | None
+    lean_deg: float | None = Field(description="median angle of its shaft from the vertical")
+    leans_measured: int = Field(description="sightings that saw enough of the shaft to measure it")
+    score: float | None = Field(description="the detector's median score")
+    nearest_m: float = Field(description="the nearest a sighting came")
+    movable_share: float | None = Field(
+        description="median share of the returns around it on vehicles/people"
+    )
+
+
 class ChangeDetail(ChangePublic):
     regions: list[RegionPublic]
     drift_series: list[DriftPoint]
+    candidate: CandidateEvidence | None = Field(
+        None, description="a new pole's sightings: what tells a real pole from a false one"
+    )
     images: dict[str, str] = Field(description="URLs of the reference, observed and difference PNGs")
 
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from poleimage.sim import Dataset
 from tests.app.conftest import Service
 from tests.app.test_scans import meta_for, scan_bytes
@@ -279,3 +281,18 @@ def test_a_pending_removal_is_withdrawn_when_the_pole_is_seen_again(
     assert "again" in ch["decision_note"] or "returns at its place" in ch["decision_note"]
     assert service.post(f"/v1/changes/{rid}/accept", {"note": "too late"}).status_code == 409
     assert service.get("/v1/changes", status="withdrawn").json()["count"] == 1
+
+
+def test_a_new_pole_s_proposal_says_what_tells_a_real_pole(service: Service, small_dataset: Dataset) -> None:
+    _map_drive(service, small_dataset, 8)
+    change = service.get("/v1/changes", status="pending", kind="new").json()["data"][0]
+    detail = service.get(f"/v1/changes/{change['id']}").json()
+    c = detail["candidate"]
+    obs = [service.get(f"/v1/observations/{i}").json() for i in change["observation_ids"]]
+    assert c["sightings"] >= len(obs) >= 5 and (c["passes"], c["sessions"]) == (1, 1)
+    assert c["height_max_m"] >= c["height_m"] > 0.5
+    assert c["nearest_m"] == pytest.approx(min(o["range_m"] for o in obs))
+    # a pole of the simulated town stands still: its sightings within a few centimetres of their mean
+    assert c["scatter_m"] is not None and c["scatter_m"] < 0.1
+    assert c["radius_m"] is not None and 0.0 < c["radius_m"] < 0.5
+    assert c["lean_deg"] is None or c["lean_deg"] < 5.0

@@ -4,6 +4,7 @@ by uvicorn on a real SQLite file. Screenshots of each page go to var/test-artifa
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import socket
 import threading
@@ -116,6 +117,10 @@ def test_operator_reviews_accepts_and_rejects(page: object, live: Live) -> None:
     assert len(widths) >= 3 and all(w > 0 for w in widths), widths
     # a new pole has no reference: no drift plot, a line that says why
     assert "no reference in the map yet" in pg.inner_text("#no-drift")  # type: ignore[attr-defined]
+    # what tells a real pole from a false one: its sightings, their scatter, height, how upright
+    said = pg.inner_text("#candidate")  # type: ignore[attr-defined]
+    assert re.search(r"Seen \d+ times in 1 pass \(1 session\)", said) and "from their mean" in said, said
+    assert "Height" in said and ("from the vertical" in said or "never seen well enough" in said), said
     pg.screenshot(path=str(ARTIFACTS / "review.png"), full_page=True)  # type: ignore[attr-defined]
 
     pg.fill("#note", "checked on the street view")  # type: ignore[attr-defined]
