@@ -9,13 +9,13 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 
 from fastapi import FastAPI, Request, Response
-from fastapi.exception_handlers import request_validation_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
 from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy.exc import DataError, OperationalError
 from sqlalchemy.orm import sessionmaker
+from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
 import poleimage
@@ -25,7 +25,15 @@ from app.console.auth import SignInRequiredError
 from app.console.router import error_page as console_error_page
 from app.console.router import router as console_router
 from app.core.db import make_engine, upgrade
-from app.core.errors import BadInputError, ServiceError, service_error_handler
+from app.core.errors import (
+    ERROR_RESPONSES,
+    HTTP_CODES,
+    BadInputError,
+    ServiceError,
+    error_response,
+    field_errors,
+    service_error_handler,
+)
 from app.core.models import EncoderVersion
 from app.core.settings import Settings, get_settings
 from app.core.state import ServiceState
@@ -178,25 +186,21 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @app.exception_handler(OperationalError)
     async def _db_busy(_request: Request, exc: OperationalError) -> JSONResponse:
         logger.warning("database error: %s", exc.orig)
-        return JSONResponse(
-            {"detail": "the database is busy or unreachable; retry"},
-            status_code=503,
-            headers={"Retry-After": "1"},
+        return error_response(
+            503, "the database is busy or unreachable; retry", "unavailable", headers={"Retry-After": "1"}
         )
 
     @app.exception_handler(PipelineUnavailableError)
     async def _pipeline_down(_request: Request, exc: PipelineUnavailableError) -> JSONResponse:
         logger.error("%s", exc)
-        return JSONResponse(
-            {"detail": "the scan pipeline is restarting; retry"},
-            status_code=503,
-            headers={"Retry-After": "2"},
+        return error_response(
+            503, "the scan pipeline is restarting; retry", "unavailable", headers={"Retry-After": "2"}
         )
 
     @app.exception_handler(ScanCrashedError)
     async def _scan_crashed(_request: Request, exc: ScanCrashedError) -> JSONResponse:
         logger.error("%s", exc)
-        return JSONResponse({"detail": str(exc)}, status_code=422)
+        return error_response(422, str(exc), "scan_crashed")
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(request: Request, exc: RequestValidationError) -> Response:
@@ -204,15 +208,30 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             first = exc.errors()[0] if exc.errors() else {}
             where = ".".join(str(p) for p in first.get("loc", ()))
             return console_error_page(request, BadInputError(f"{where}: {first.get('msg', 'invalid')}"))
-        return await request_validation_exception_handler(request, exc)
+        errors = field_errors(exc.errors())
+        detail = (
+            "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in errors) or "invalid input"
+        )
+        return error_response(422, detail, "invalid", errors)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(request: Request, exc: StarletteHTTPException) -> Response:
+        if _console_page(request):
+            err = ServiceError(str(exc.detail))
+            err.status_code = exc.status_code
+            return console_error_page(request, err)
+        headers = None if exc.headers is None else dict(exc.headers)
+        return error_response(
+            exc.status_code, str(exc.detail), HTTP_CODES.get(exc.status_code, "error"), headers=headers
+        )
 
     @app.exception_handler(OverflowError)
     async def _overflow(_request: Request, exc: OverflowError) -> JSONResponse:
-        return JSONResponse({"detail": f"a number is out of range: {exc}"}, status_code=422)
+        return error_response(422, f"a number is out of range: {exc}", "invalid")
 
     @app.exception_handler(DataError)
     async def _data_error(_request: Request, exc: DataError) -> JSONResponse:
-        return JSONResponse({"detail": f"a value does not fit the database: {exc.orig}"}, status_code=422)
+        return error_response(422, f"a value does not fit the database: {exc.orig}", "invalid")
 
     @app.middleware("http")
     async def _limits_and_metrics(
@@ -220,9 +239,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     ) -> Response:
         length = request.headers.get("content-length")
         if length is not None and length.isdigit() and int(length) > cfg.max_upload_bytes + 1_048_576:
-            return JSONResponse(
-                {"detail": f"request body of {length} bytes is over the limit of {cfg.max_upload_bytes}"},
-                status_code=413,
+            return error_response(
+                413,
+                f"request body of {length} bytes is over the limit of {cfg.max_upload_bytes}",
+                "too_large",
             )
         t0 = time.perf_counter()
         plain = _plain_route(request)
@@ -235,14 +255,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             state.metrics.latency.labels(path).observe(time.perf_counter() - t0)
         return response
 
-    for r in (
-        ops_router,
-        scans_router,
-        poles_router,
-        changes_router,
-        maps_router,
-        admin_router,
-        console_router,
-    ):
-        app.include_router(r)
+    app.include_router(ops_router)
+    for r in (scans_router, poles_router, changes_router, maps_router, admin_router):
+        app.include_router(r, responses=ERROR_RESPONSES)  # every API route's error answers, one shape
+    app.include_router(console_router)
     return app

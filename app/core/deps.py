@@ -5,7 +5,8 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 from typing import Annotated
 
-from fastapi import Depends, Header, Path, Request
+from fastapi import Depends, Header, Path, Request, Security
+from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 
 from app.core.security import Principal, authenticate, require_role
@@ -39,16 +40,23 @@ def get_write_db(state: StateDep) -> Iterator[Session]:
 WriteSessionDep = Annotated[Session, Depends(get_write_db)]
 
 
+# the two ways to send a key, as the OpenAPI document's security schemes (its Authorize button)
+BEARER = HTTPBearer(auto_error=False, scheme_name="bearer", description="Authorization: Bearer <key>")
+API_KEY = APIKeyHeader(
+    name="X-API-Key", auto_error=False, scheme_name="apiKey", description="X-API-Key: <key>"
+)
+
+
 def _principal(role: str) -> Callable[..., Principal]:
     def dep(
         db: SessionDep,
-        authorization: Annotated[str | None, Header()] = None,
-        x_api_key: Annotated[str | None, Header()] = None,
+        bearer: Annotated[HTTPAuthorizationCredentials | None, Security(BEARER)],
+        x_api_key: Annotated[str | None, Security(API_KEY)],
+        authorization: Annotated[str | None, Header(include_in_schema=False)] = None,
     ) -> Principal:
         key = x_api_key
-        if authorization:
-            scheme, _, value = authorization.partition(" ")
-            key = value.strip() if scheme.lower() == "bearer" else None
+        if authorization:  # another scheme than Bearer is no key, whatever X-API-Key says
+            key = bearer.credentials.strip() if bearer is not None else None
         return require_role(authenticate(db, key), role)
 
     return dep

@@ -9,7 +9,7 @@ from pydantic import BaseModel, ValidationError
 from sqlalchemy import select
 
 from app.core.deps import MAX_ID, IdPath, RobotDep, SessionDep, StateDep
-from app.core.errors import BadInputError, NotFoundError, TooLargeError
+from app.core.errors import BadInputError, NotFoundError, TooLargeError, field_errors
 from app.core.models import Scan
 from app.core.paging import page
 from app.scans.schemas import ScanMetadata, ScanPublic
@@ -19,11 +19,10 @@ router = APIRouter(prefix="/v1/scans", tags=["scans"])
 
 
 def validation_message(e: ValidationError) -> str:
-    parts = []
-    for err in e.errors():
-        loc = ".".join(str(p) for p in err["loc"]) or "metadata"
-        parts.append(f"{loc}: {err['msg']}")
-    return "; ".join(parts)
+    """The metadata's faults, each with where it is: ``metadata.pose_prior.sigma_xy_m: ...``."""
+    return "; ".join(
+        ".".join(["metadata", *(str(p) for p in err["loc"])]) + f": {err['msg']}" for err in e.errors()
+    )
 
 
 class ScanSummary(BaseModel):
@@ -55,7 +54,8 @@ def upload_scan(
     try:
         meta = ScanMetadata.model_validate_json(metadata)
     except ValidationError as e:
-        raise BadInputError(f"metadata: {validation_message(e)}") from e
+        errors = [{**f, "loc": ["body", "metadata", *f["loc"]]} for f in field_errors(e.errors())]
+        raise BadInputError(validation_message(e), errors) from e
     limit = state.settings.max_upload_bytes
     raw = file.file.read(limit + 1)
     if len(raw) > limit:

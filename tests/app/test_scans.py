@@ -216,7 +216,11 @@ def test_bad_metadata_is_refused_and_nothing_is_stored(
 ) -> None:
     res = service.upload(scan_bytes(small_dataset, 0, 0), metadata)
     assert res.status_code == 422, res.text
-    assert says in res.json()["detail"]
+    body = res.json()
+    assert says in body["detail"] and "metadata: metadata" not in body["detail"]
+    # one shape for every error: the text, a machine code, the fields at fault
+    assert body["code"] == "invalid" and body["errors"]
+    assert all(e["loc"][:2] == ["body", "metadata"] and e["msg"] and e["type"] for e in body["errors"])
     assert service.count("/v1/scans") == 0
 
 

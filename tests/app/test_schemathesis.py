@@ -1,6 +1,8 @@
 """schemathesis against /openapi.json of a running server: inputs generated from every operation's schema
 (valid ones and ones it forbids), with an admin key (every role's routes are reachable); none may answer
-5xx. Driven through its Python API (its pytest plugin does not work with pytest 9)."""
+5xx, and every answer must be what the document says (its status declared, its body valid by the declared
+schema, its content type declared). Driven through its Python API (its pytest plugin does not work with
+pytest 9). The document itself must be valid OpenAPI 3.1 (openapi-spec-validator)."""
 
 from __future__ import annotations
 
@@ -12,11 +14,18 @@ import pytest
 import schemathesis
 from hypothesis import HealthCheck, given, settings
 from hypothesis.errors import Unsatisfiable
+from openapi_spec_validator import validate
 from schemathesis import GenerationMode
+from schemathesis.specs.openapi.checks import (
+    content_type_conformance,
+    response_schema_conformance,
+    status_code_conformance,
+)
 
 from poleimage.evaluation.server import LocalServer
 
 EXAMPLES = 25
+CONFORMANCE = (response_schema_conformance, status_code_conformance, content_type_conformance)
 # revoking keys at random would revoke the one the test runs with: the keys routes are tested by hand
 SKIP = re.compile(r"^DELETE /v1/keys/")
 
@@ -28,7 +37,19 @@ def api(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LocalServer]:
         yield srv
 
 
-def test_no_generated_input_answers_5xx(api: LocalServer) -> None:
+def test_the_document_is_valid_openapi_with_its_security_schemes(api: LocalServer) -> None:
+    import httpx
+
+    spec = httpx.get(f"{api.url}/openapi.json", timeout=30).json()
+    validate(spec)  # raises where the document is not valid OpenAPI 3.1
+    assert set(spec["components"]["securitySchemes"]) == {"bearer", "apiKey"}
+    upload = spec["paths"]["/v1/scans"]["post"]
+    assert upload["security"] == [{"bearer": []}, {"apiKey": []}]
+    assert {"400", "401", "403", "413", "422", "503"} <= set(upload["responses"])
+    assert upload["responses"]["401"]["content"]["application/json"]["schema"]["$ref"].endswith("/ErrorBody")
+
+
+def test_no_generated_input_answers_5xx_or_beside_the_document(api: LocalServer) -> None:
     schema = schemathesis.openapi.from_url(f"{api.url}/openapi.json")
     headers = {"Authorization": f"Bearer {api.keys['admin']}"}
     tried: dict[str, int] = {}
@@ -68,6 +89,7 @@ def _fuzz(
         assert res.status_code < 500, (
             f"{mode.value} {label} {case.formatted_path}: {res.status_code} {res.text[:500]}"
         )
+        case.validate_response(res, checks=CONFORMANCE)
 
     try:
         call()
