@@ -17,6 +17,7 @@ from app.core.errors import BadInputError, NotFoundError
 from app.core.models import Change, MapVersion, Observation, Pole, PoleState, Scan
 from app.core.paging import page
 from app.core.render import pole_image_png, stored_points_png
+from app.core.schemas import XY
 from app.maps.service import check_version, current_state, valid_at
 from poleimage.change.lean import lean_deg
 
@@ -34,7 +35,7 @@ class StatePublic(BaseModel):
     radius: float
     encoder_version: str | None
     change_id: int | None
-    lean: tuple[float, float] | None = Field(
+    lean: XY | None = Field(
         None, description="the shaft's lean in the map (dx/dz, dy/dz, map frame; None: not measured)"
     )
 
@@ -42,7 +43,7 @@ class StatePublic(BaseModel):
     @property
     def lean_deg(self) -> float | None:
         """The shaft's lean from the vertical, degrees."""
-        return None if self.lean is None else lean_deg(self.lean)
+        return None if self.lean is None else lean_deg((self.lean[0], self.lean[1]))
 
 
 class PolePublic(BaseModel):
@@ -71,7 +72,7 @@ class ObservationPublic(BaseModel):
     at: datetime
     pole_id: int | None
     range_m: float
-    world_xy: tuple[float, float] | None
+    world_xy: XY | None
     drift: float | None
     threshold: float | None
     exceeds: bool | None

@@ -10,6 +10,7 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import AwareDatetime, BaseModel, ConfigDict, Field, model_validator
 
+from app.core.schemas import XY
 from poleimage.errors import ScanFormatError
 from poleimage.io.formats import ScanFormat
 from poleimage.matching import pose_from_xyyaw
@@ -109,7 +110,7 @@ class DetectionPublic(BaseModel):
     radius_m: float
     height_m: float
     score: float
-    world_xy: tuple[float, float] | None
+    world_xy: XY | None
     status: Literal["identified", "candidate", "rejected", "unidentified", "movable"] = Field(
         description="identified: a mapped pole; candidate: an unmapped pole seen before or new; rejected: "
         "where an operator rejected one; movable: its own returns are mostly a person's or a vehicle's (by "

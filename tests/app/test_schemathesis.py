@@ -10,6 +10,7 @@ import re
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 import schemathesis
 from hypothesis import HealthCheck, given, settings
@@ -22,7 +23,10 @@ from schemathesis.specs.openapi.checks import (
     status_code_conformance,
 )
 
+from poleimage.client import Client
+from poleimage.evaluation.priors import prior_json
 from poleimage.evaluation.server import LocalServer
+from poleimage.sim import Dataset
 
 EXAMPLES = 25
 CONFORMANCE = (response_schema_conformance, status_code_conformance, content_type_conformance)
@@ -31,9 +35,27 @@ SKIP = re.compile(r"^DELETE /v1/keys/")
 
 
 @pytest.fixture(scope="module")
-def api(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LocalServer]:
+def api(tmp_path_factory: pytest.TempPathFactory, small_dataset: Dataset) -> Iterator[LocalServer]:
+    """A server with a small map (the small town's first 12 scans with priors, the new poles accepted) and a
+    pending proposal or two, so that the answers hold real poles, observations, changes and times."""
     env = {"POLEIMAGE_PIPELINE_PROCESSES": "0"}
     with LocalServer(Path(tmp_path_factory.mktemp("schemathesis")), env=env) as srv:
+        robot = Client(srv.url, srv.keys["robot"])
+        drive = small_dataset.sessions[0]
+        for i in range(12):
+            meta = {
+                "robot": "r1",
+                "session": drive.name,
+                "frame": i,
+                "captured_at": "2026-12-18T10:00:00+01:00",
+            }
+            meta["pose_prior"] = prior_json(drive.poses[i], 0.3, 1.0, np.random.default_rng(i))
+            robot.upload_file(drive.scan_path(i), meta, idempotency_key=f"s-{i}")
+        Client(srv.url, srv.keys["operator"]).accept_all("new", note="a small map")
+        for i in range(12, 16):  # new candidates and observations of mapped poles after the first version
+            meta = {"robot": "r1", "session": "again", "frame": i}
+            meta["pose_prior"] = prior_json(drive.poses[i], 0.3, 1.0, np.random.default_rng(i))
+            robot.upload_file(drive.scan_path(i), meta, idempotency_key=f"t-{i}")
         yield srv
 
 
