@@ -107,6 +107,8 @@ def test_operator_reviews_accepts_and_rejects(page: object, live: Live) -> None:
     pending = int(pg.inner_text("#pending-total"))  # type: ignore[attr-defined]
     assert pending >= 2
     pg.screenshot(path=str(ARTIFACTS / "overview.png"), full_page=True)  # type: ignore[attr-defined]
+    # times with their zone
+    assert re.search(r"\d{4}-\d\d-\d\d \d\d:\d\d:\d\d UTC", pg.inner_text("body"))  # type: ignore[attr-defined]
 
     pg.goto(f"{live.url}/console/changes")  # type: ignore[attr-defined]
     pg.screenshot(path=str(ARTIFACTS / "queue.png"), full_page=True)  # type: ignore[attr-defined]
