@@ -18,6 +18,29 @@ from app.scans.service import process_scan
 router = APIRouter(prefix="/v1/scans", tags=["scans"])
 
 
+def _inlined(schema: dict[str, Any]) -> dict[str, Any]:
+    """A JSON schema with its ``$defs`` put in place of their references (the metadata's models refer to
+    none of themselves), so that it stands alone inside the OpenAPI document."""
+    defs = schema.pop("$defs", {})
+
+    def walk(node: Any) -> Any:
+        if isinstance(node, dict):
+            ref = node.get("$ref", "")
+            if ref.startswith("#/$defs/"):
+                return walk(defs[ref.removeprefix("#/$defs/")])
+            return {k: walk(v) for k, v in node.items()}
+        if isinstance(node, list):
+            return [walk(v) for v in node]
+        return node
+
+    out: dict[str, Any] = walk(schema)
+    return out
+
+
+# the metadata form field's own schema, for the OpenAPI document (the field is a JSON string)
+METADATA_SCHEMA = _inlined(ScanMetadata.model_json_schema())
+
+
 def validation_message(e: ValidationError) -> str:
     """The metadata's faults, each with where it is: ``metadata.pose_prior.sigma_xy_m: ...``."""
     return "; ".join(
@@ -47,7 +70,14 @@ def upload_scan(
     state: StateDep,
     who: RobotDep,
     file: Annotated[UploadFile, File(description="the scan: KITTI .bin, .pcd, .ply, .npy, .las or .laz")],
-    metadata: Annotated[str, Form(description="JSON: robot, session, captured_at, pose_prior, format")],
+    metadata: Annotated[
+        str,
+        Form(
+            description="the scan's metadata as JSON (its schema: contentSchema): robot, session, frame, "
+            "captured_at, pose_prior, format, sensor",
+            json_schema_extra={"contentMediaType": "application/json", "contentSchema": METADATA_SCHEMA},
+        ),
+    ],
     idempotency_key: Annotated[str | None, Header(max_length=200)] = None,
 ) -> dict[str, Any]:
     """Upload one scan: detect its poles, identify them, estimate the pose, store it, propose changes."""

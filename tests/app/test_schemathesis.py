@@ -69,6 +69,13 @@ def test_the_document_is_valid_openapi_with_its_security_schemes(api: LocalServe
     assert upload["security"] == [{"bearer": []}, {"apiKey": []}]
     assert {"400", "401", "403", "413", "422", "503"} <= set(upload["responses"])
     assert upload["responses"]["401"]["content"]["application/json"]["schema"]["$ref"].endswith("/ErrorBody")
+    # the metadata form field says its own schema (a JSON string: contentSchema)
+    body = upload["requestBody"]["content"]["multipart/form-data"]["schema"]["$ref"].rsplit("/", 1)[1]
+    metadata = spec["components"]["schemas"][body]["properties"]["metadata"]
+    assert metadata["contentMediaType"] == "application/json"
+    assert {"robot", "session", "frame", "captured_at", "pose_prior"} <= set(
+        metadata["contentSchema"]["properties"]
+    )
 
 
 def test_no_generated_input_answers_5xx_or_beside_the_document(api: LocalServer) -> None:
