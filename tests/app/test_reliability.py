@@ -163,6 +163,7 @@ def test_a_ros2_bag_is_uploaded_with_its_poses_times_and_frame_numbers(
     scans = sorted(_scans(server), key=lambda s: int(str(s["id"])))
     assert [s["session"] for s in scans] == ["drive-2026-12-18"] * 5
     answers = [Client(server.url, server.keys["robot"]).get(f"/v1/scans/{s['id']}") for s in scans]
+    answers.sort(key=lambda a: int(a["frame"]))  # two in flight: stored in either order
     assert [a["frame"] for a in answers] == [0, 1, 2, 3, 4]
     stamps = [datetime.fromisoformat(a["captured_at"]) for a in answers]
     assert [round((t - stamps[0]).total_seconds(), 6) for t in stamps] == [0.0, 0.1, 0.2, 0.3, 0.4]
