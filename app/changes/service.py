@@ -261,7 +261,7 @@ def propose_new(db: Session, pole: Pole, settings: Settings) -> Change | None:
         kind="new",
         status="pending",
         observation_ids=obs_ids,
-        description=f"an unmapped pole seen in {len(obs_ids)} scans at ({pole.x:.2f}, {pole.y:.2f})",
+        description=f"an unmapped pole at ({pole.x:.2f}, {pole.y:.2f}), proposed after {len(obs_ids)} sightings",
     )
     db.add(change)
     db.flush()

@@ -12,6 +12,7 @@ from PIL import Image
 from app.core.blobs import unpack_labels, unpack_points
 from poleimage.change.evidence import CylinderGrid, Votes, cell_states, compare
 from poleimage.change.scorer import VolumeScorer
+from poleimage.descriptor.image import PoleImageConfig
 from poleimage.segmentation.classes import FOLIAGE, PERSON, VEHICLE
 
 SCALE = 2
@@ -26,9 +27,36 @@ def png(rgb_or_gray: npt.NDArray[np.uint8], scale: int = SCALE) -> bytes:
     return buf.getvalue()
 
 
-def pole_image_png(image: npt.NDArray[np.uint8]) -> bytes:
-    """A Pole-Image as black returns on white, the highest band on top."""
-    return png(np.where(image[::-1] > 0, 0, 255).astype(np.uint8))
+def pole_image_png(image: npt.NDArray[np.uint8], config: PoleImageConfig | None = None) -> bytes:
+    """A Pole-Image as black returns on white, the highest band on top, with its axes: the bearing about
+    the pole along the bottom (degrees counter-clockwise from the frame's +x: the map's for observations
+    with a pose) and the height above the pole's base up the left (metres)."""
+    from PIL import ImageDraw
+
+    cfg = config or PoleImageConfig()
+    rows, cols = image.shape[:2]
+    body = Image.fromarray(np.where(image[::-1] > 0, 0, 255).astype(np.uint8)).resize(
+        (cols * SCALE, rows * SCALE), Image.Resampling.NEAREST
+    )
+    left, bottom = 34, 30
+    out = Image.new("L", (body.width + left + 8, body.height + bottom + 4), 255)
+    out.paste(body, (left, 4))
+    draw = ImageDraw.Draw(out)
+    draw.rectangle((left - 1, 3, left + body.width, 4 + body.height), outline=150)
+    for deg in range(0, 361, 45):
+        x = left + round(deg / 360 * body.width)
+        draw.line((x, 4 + body.height, x, 8 + body.height), fill=0)
+        draw.text((x - 8, 9 + body.height), f"{deg}", fill=0)
+    draw.text((left + body.width // 2 - 40, 19 + body.height), "bearing, degrees", fill=90)
+    span = cfg.max_height_m - cfg.min_height_m
+    for h in (0.5, 1.0, 2.0, 3.0, 4.0):
+        if cfg.min_height_m <= h <= cfg.max_height_m:
+            y = 4 + round((cfg.max_height_m - h) / span * body.height)
+            draw.line((left - 5, y, left - 1, y), fill=0)
+            draw.text((2, y - 5), f"{h:g} m", fill=0)
+    buf = io.BytesIO()
+    out.save(buf, format="PNG", optimize=True)
+    return buf.getvalue()
 
 
 def drift_png(
@@ -88,7 +116,17 @@ def top_view_png(
                 rgb[labels == k] = colour
         img[py, px] = rgb
     img[int(c) - 2 : int(c) + 3, int(c) - 2 : int(c) + 3] = (0, 0, 0)
-    return png(img, scale=1)
+    # a scale: one metre, bottom left
+    metre = round((c - 2) / radius_m)
+    img[size - 8 : size - 6, 6 : 6 + metre] = (0, 0, 0)
+    img[size - 11 : size - 3, 6] = img[size - 11 : size - 3, 6 + metre - 1] = (0, 0, 0)
+    from PIL import ImageDraw
+
+    pic = Image.fromarray(img)
+    ImageDraw.Draw(pic).text((10 + metre, size - 16), "1 m", fill=(0, 0, 0))
+    buf = io.BytesIO()
+    pic.save(buf, format="PNG", optimize=True)
+    return buf.getvalue()
 
 
 def stored_points_png(points_raw: bytes, labels_raw: bytes | None) -> bytes:

@@ -3,9 +3,11 @@ conflicting decisions."""
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import pytest
+from PIL import Image
 
 from poleimage.sim import Dataset
 from tests.app.conftest import Service
@@ -71,6 +73,8 @@ def test_proposals_become_map_versions_and_history(service: Service, small_datas
     ]
     assert len(hist["observations"]) >= 3 and set(hist["versions"]) == {"1"}
     img = service.get(f"/v1/poles/{pole_id}/image.png")
+    # the 80 x 360 image drawn twice its size, with a bearing axis below and a height axis left of it
+    assert Image.open(io.BytesIO(img.content)).size == (2 * 360 + 42, 2 * 80 + 34)
     assert img.status_code == 200 and img.content.startswith(b"\x89PNG")
     assert service.get(f"/v1/poles/{pole_id}/image.png", version=0).status_code == 404
     rejected = service.get(f"/v1/poles/{rej.json()['pole_id']}").json()
