@@ -261,7 +261,8 @@ def propose_new(db: Session, pole: Pole, settings: Settings) -> Change | None:
         kind="new",
         status="pending",
         observation_ids=obs_ids,
-        description=f"an unmapped pole at ({pole.x:.2f}, {pole.y:.2f}), proposed after {len(obs_ids)} sightings",
+        description=f"an unmapped pole at ({pole.x:.2f}, {pole.y:.2f}), "
+        f"proposed after {len(obs_ids)} sightings",
     )
     db.add(change)
     db.flush()
