@@ -31,6 +31,7 @@ from app.core.errors import (
     BadInputError,
     ServiceError,
     error_response,
+    errors_text,
     field_errors,
     service_error_handler,
 )
@@ -105,14 +106,15 @@ def _console_page(request: Request) -> bool:
     return path.startswith("/console") and not path.startswith(("/console/img/", "/console/static/"))
 
 
-def _plain_route(request: Request) -> str | None:
-    """The template of the plain route a request will take, looked up before the router runs (the
-    documentation's ``/docs`` and ``/openapi.json`` and the mounted static files put no route into the
-    scope); None for the API's routes (they do) and where none matches."""
+def _plain_route(request: Request, path: str, root_path: str) -> str | None:
+    """The template of the plain route a request took where the scope names none (the mounted static files
+    put none there), matched on its path as it came in (``path``, ``root_path``: a mount rewrites them);
+    None where none matches."""
+    scope = {**request.scope, "path": path, "root_path": root_path}
     for candidate in request.app.router.routes:
-        path = getattr(candidate, "path", None)
-        if path is not None and candidate.matches(request.scope)[0] == Match.FULL:
-            return str(path)
+        template = getattr(candidate, "path", None)
+        if template is not None and candidate.matches(scope)[0] == Match.FULL:
+            return str(template)
     return None
 
 
@@ -205,14 +207,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @app.exception_handler(RequestValidationError)
     async def _invalid(request: Request, exc: RequestValidationError) -> Response:
         if _console_page(request):  # a console page: a page that says what was wrong
-            first = exc.errors()[0] if exc.errors() else {}
-            where = ".".join(str(p) for p in first.get("loc", ()))
-            return console_error_page(request, BadInputError(f"{where}: {first.get('msg', 'invalid')}"))
+            first = field_errors(exc.errors()[:1])
+            return console_error_page(request, BadInputError(errors_text(first) or "invalid input"))
         errors = field_errors(exc.errors())
-        detail = (
-            "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in errors) or "invalid input"
-        )
-        return error_response(422, detail, "invalid", errors)
+        return error_response(422, errors_text(errors) or "invalid input", "invalid", errors)
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(request: Request, exc: StarletteHTTPException) -> Response:
@@ -245,10 +243,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 "too_large",
             )
         t0 = time.perf_counter()
-        plain = _plain_route(request)
+        came = request.scope["path"], request.scope.get("root_path", "")
         response = await call_next(request)
         route = request.scope.get("route")
-        path = getattr(route, "path", None) or plain or "unmatched"
+        path = getattr(route, "path", None) or _plain_route(request, *came) or "unmatched"
         state: ServiceState | None = getattr(request.app.state, "service", None)
         if state is not None:
             state.metrics.requests.labels(request.method, path, str(response.status_code)).inc()

@@ -313,11 +313,10 @@ def detect(
                 for col in ("x", "y", "z", "range_m", "radius_m", "height_m", "score", "movable"):
                     table.add_column(col, justify="right")
                 for d in dets:
-                    table.add_row(
-                        *(f"{d[c]:.2f}" for c in ("x", "y", "z", "range_m", "radius_m")),
-                        *(f"{d[c]:.2f}" for c in ("height_m", "score")),
-                        "yes" if d["movable"] else "",
+                    numbers = (
+                        f"{d[c]:.2f}" for c in ("x", "y", "z", "range_m", "radius_m", "height_m", "score")
                     )
+                    table.add_row(*numbers, "yes" if d["movable"] else "")
                 out.print(table)
     if json_path is not None:
         _write_json(json_path, result)

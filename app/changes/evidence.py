@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from typing import Any, Literal
 
 import numpy as np
@@ -16,6 +15,7 @@ from app.core.models import Change, Observation, PoleState, Scan
 from app.core.render import drift_png, evidence_png, png, pole_image_png, tilt_png
 from poleimage.change import difference_rgb, explain
 from poleimage.change.evidence import Votes
+from poleimage.change.lean import lean_deg
 from poleimage.change.tracker import pole_grid
 
 Picture = Literal["evidence", "reference", "observed", "difference", "drift"]
@@ -76,7 +76,7 @@ def candidate_evidence(obs: list[Observation], scans: list[Scan]) -> dict[str, A
     if not obs:
         return None
     world = np.array([(o.wx, o.wy) for o in obs if o.wx is not None and o.wy is not None]).reshape(-1, 2)
-    leans = [math.degrees(math.atan(math.hypot(*o.lean))) for o in obs if o.lean is not None]
+    leans = [lean_deg(o.lean) for o in obs if o.lean is not None]
     scatter = np.linalg.norm(world - world.mean(axis=0), axis=1) if len(world) else np.zeros(0)
 
     def median(values: list[float]) -> float | None:

@@ -133,16 +133,17 @@ def judge_pass_of(
     if not judged.exceeds:
         return None
     region = judged.evidence.regions[0]
-    change = Change(
-        pole_id=pole.id,
-        kind="changed",
-        status="pending",
-        reference_state_id=state.id,
-        observation_ids=[o.id for o in obs],
-        drift=judged.score,
-        threshold=judged.threshold,
-        description=(PLATE_TEXT if judged.rule == "plate" else "") + judged.evidence.text,
-        evidence={
+    return _propose_pass(
+        db,
+        pole,
+        "changed",
+        state,
+        obs,
+        key,
+        judged.score,
+        judged.threshold,
+        (PLATE_TEXT if judged.rule == "plate" else "") + judged.evidence.text,
+        {
             "proposed_by": key,
             "rule": judged.rule,
             "scans": judged.scans,
@@ -155,6 +156,33 @@ def judge_pass_of(
             "region_cells": list(region.flat_cells),
             "grid_origin": list(grid.origin),
         },
+    )
+
+
+def _propose_pass(
+    db: Session,
+    pole: Pole,
+    kind: str,
+    state: PoleState,
+    obs: list[Observation],
+    key: str,
+    score: float,
+    threshold: float,
+    description: str,
+    evidence: dict[str, Any],
+) -> Change:
+    """A change one pass (``key``: robot/session) proposes against the pole's reference state: pending, the
+    pass its first support; ``score`` and ``threshold`` what it went beyond."""
+    change = Change(
+        pole_id=pole.id,
+        kind=kind,
+        status="pending",
+        reference_state_id=state.id,
+        observation_ids=[o.id for o in obs],
+        drift=score,
+        threshold=threshold,
+        description=description,
+        evidence=evidence,
         passes={key: "supports"},
         support=1,
     )
@@ -184,18 +212,19 @@ def judge_tilt_of(db: Session, pole: Pole, robot: str, session: str, cfg: Tracke
     if not judged.exceeds or judged.current is None or judged.change_deg is None:
         return None
     now_deg, was_deg = lean_deg(judged.current), lean_deg(state.lean)
-    change = Change(
-        pole_id=pole.id,
-        kind="tilted",
-        status="pending",
-        reference_state_id=state.id,
-        observation_ids=[o.id for o in obs],
-        drift=judged.change_deg,
-        threshold=judged.threshold_deg,
-        description=f"the pole leans {judged.change_deg:.1f}° off its reference, toward bearing "
+    return _propose_pass(
+        db,
+        pole,
+        "tilted",
+        state,
+        obs,
+        key,
+        judged.change_deg,
+        judged.threshold_deg,
+        f"the pole leans {judged.change_deg:.1f}° off its reference, toward bearing "
         f"{judged.azimuth_deg:.0f}°: {now_deg:.1f}° from the vertical in {judged.leans} scans of {key}, "
         f"{was_deg:.1f}° in the map",
-        evidence={
+        {
             "proposed_by": key,
             "scans": judged.leans,
             "nearest_m": min(o.range_m for o in obs),
@@ -206,12 +235,7 @@ def judge_tilt_of(db: Session, pole: Pole, robot: str, session: str, cfg: Tracke
             "change_deg": judged.change_deg,
             "azimuth_deg": judged.azimuth_deg,
         },
-        passes={key: "supports"},
-        support=1,
     )
-    db.add(change)
-    db.flush()
-    return change
 
 
 def region_json(r: ChangeRegion) -> dict[str, Any]:

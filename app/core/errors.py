@@ -102,6 +102,11 @@ def field_errors(errors: Any) -> list[dict[str, Any]]:
     ]
 
 
+def errors_text(errors: list[dict[str, Any]]) -> str:
+    """``FieldError`` dicts for a person: ``where.it.is: what is wrong; ...``."""
+    return "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in errors)
+
+
 def error_response(
     status: int,
     detail: str,
@@ -115,7 +120,9 @@ def error_response(
     return JSONResponse(body, status_code=status, headers=headers)
 
 
-HTTP_CODES = {400: "bad_request", 401: "unauthorized", 403: "forbidden", 404: "not_found", 405: "method"}
+# the machine code of each status, as the errors above name them (for the framework's own HTTP errors)
+_ERRORS: list[type[ServiceError]] = [ServiceError, *ServiceError.__subclasses__()]
+HTTP_CODES = {c.status_code: c.code for c in _ERRORS} | {405: "method"}
 
 
 async def service_error_handler(_request: Request, exc: Exception) -> JSONResponse:

@@ -9,7 +9,7 @@ from pydantic import BaseModel, ValidationError
 from sqlalchemy import select
 
 from app.core.deps import MAX_ID, IdPath, RobotDep, SessionDep, StateDep
-from app.core.errors import BadInputError, NotFoundError, TooLargeError, field_errors
+from app.core.errors import BadInputError, NotFoundError, TooLargeError, errors_text, field_errors
 from app.core.models import Scan
 from app.core.paging import page
 from app.scans.schemas import ScanMetadata, ScanPublic
@@ -39,13 +39,6 @@ def _inlined(schema: dict[str, Any]) -> dict[str, Any]:
 
 # the metadata form field's own schema, for the OpenAPI document (the field is a JSON string)
 METADATA_SCHEMA = _inlined(ScanMetadata.model_json_schema())
-
-
-def validation_message(e: ValidationError) -> str:
-    """The metadata's faults, each with where it is: ``metadata.pose_prior.sigma_xy_m: ...``."""
-    return "; ".join(
-        ".".join(["metadata", *(str(p) for p in err["loc"])]) + f": {err['msg']}" for err in e.errors()
-    )
 
 
 class ScanSummary(BaseModel):
@@ -84,8 +77,9 @@ def upload_scan(
     try:
         meta = ScanMetadata.model_validate_json(metadata)
     except ValidationError as e:
-        errors = [{**f, "loc": ["body", "metadata", *f["loc"]]} for f in field_errors(e.errors())]
-        raise BadInputError(validation_message(e), errors) from e
+        # where in the metadata for a person (metadata.pose_prior.x: ...), where in the request for a program
+        faults = [{**f, "loc": ["metadata", *f["loc"]]} for f in field_errors(e.errors())]
+        raise BadInputError(errors_text(faults), [{**f, "loc": ["body", *f["loc"]]} for f in faults]) from e
     limit = state.settings.max_upload_bytes
     raw = file.file.read(limit + 1)
     if len(raw) > limit:

@@ -147,6 +147,7 @@ class Bag:
                 )
             ]
             self._poses = self._read_poses(reader, pose_topic)
+        self._stamps = [stamp for stamp, _ in self._poses]
 
     def _read_poses(self, reader: Any, pose_topic: str | None) -> list[tuple[int, F64]]:
         frames = {s.frame_id for s in self.scans}
@@ -177,7 +178,7 @@ class Bag:
         """The pose nearest ``stamp_ns`` within ``POSE_TOLERANCE_NS``, or None."""
         if not self._poses:
             return None
-        stamps = [s for s, _ in self._poses]
+        stamps = self._stamps
         k = bisect.bisect_left(stamps, stamp_ns)
         near = [j for j in (k - 1, k) if 0 <= j < len(stamps)]
         j = min(near, key=lambda j: abs(stamps[j] - stamp_ns))
