@@ -78,8 +78,8 @@ class MapPoles:
     """The map poles considered for one scan: ids (M,), xy (M, 2) world metres, z (M,) base heights,
     descriptors (M, D) float32 unit vectors (NaN rows for poles without a reference descriptor), and which
     are surveyed (M,) (mapped, their positions settled; None: all): only those move a pose prior, since a
-    candidate's place is the running mean of a few sightings (two candidates moved a prior of 0.5 m by
-    1.23 m on real kitti00)."""
+    candidate's place is the running mean of a few sightings (issue 15 reported two candidates moving a
+    prior of 0.5 m by 1.23 m on real kitti00)."""
 
     ids: I64
     xy: F64
