@@ -25,7 +25,9 @@ from poleimage.change.evidence import SIGHT_COLS, CylinderGrid, RangeView, Votes
 from poleimage.change.lean import LeanConfig, lean_deg, rotate_lean, shaft_lean
 from poleimage.descriptor.image import PoleImageConfig, image_from_local, local_point_index_sets
 from poleimage.detection import DetectionConfig, Pole, detect_poles, pole_ground
+from poleimage.detection.poles import ground_range_m
 from poleimage.errors import PoleImageError
+from poleimage.plan import PlanPoints, scan_plan
 from poleimage.segmentation import FOLIAGE, SegmentationConfig, image_mask
 from poleimage.segmentation.classes import STATIC, is_movable
 from poleimage.segmentation.segmenter import Segmenter, load_segmenter
@@ -89,7 +91,8 @@ class ScanPoles:
     evidence's free space (None without poles); seconds: time per stage; doubted: P arrays (M_k,) bool, the
     static returns around each pole the segmenter doubted (``Segmentation.doubted``); lean: P leans (dx/dz,
     dy/dz) of each pole's shaft, sensor-frame axes, or None where too little of it was seen
-    (``poleimage.change.lean``)."""
+    (``poleimage.change.lean``); plan: the scan's static returns from above, for the map's plan view
+    (``poleimage.plan``)."""
 
     poles: list[Pole]
     images: npt.NDArray[np.uint8]
@@ -102,6 +105,7 @@ class ScanPoles:
     seconds: dict[str, float] = field(default_factory=dict)
     doubted: list[npt.NDArray[np.bool_]] = field(default_factory=list)
     lean: list[tuple[float, float] | None] = field(default_factory=list)
+    plan: PlanPoints | None = None
 
     @property
     def xy(self) -> npt.NDArray[np.float64]:
@@ -224,6 +228,9 @@ class ScanPipeline:
         elif poles:
             sight = RangeView.of_points(points, seg.sensor, cfg.max_range_m)
         t4 = time.perf_counter()
+        # as far as the ground was told: beyond it every return would read as a wall
+        plan = scan_plan(points, ground[1], seg.labels, ground_range_m(cfg.detection))
+        t5 = time.perf_counter()
         return ScanPoles(
             poles,
             images,
@@ -240,9 +247,11 @@ class ScanPipeline:
                 "image": t2 - t1,
                 "encode": t3 - t2,
                 "sight": t4 - t3,
+                "plan": t5 - t4,
             },
             doubted,
             leans,
+            plan,
         )
 
 

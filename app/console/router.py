@@ -27,13 +27,15 @@ from app.console.auth import (
     session_of,
 )
 from app.core.blobs import unpack_image
-from app.core.deps import IdPath, SessionDep, StateDep, WriteSessionDep
+from app.core.deps import IdPath, LevelPath, SessionDep, StateDep, TilePath, WriteSessionDep
 from app.core.errors import ForbiddenError, ServiceError, UnauthorizedError
 from app.core.models import Change, MapVersion, Observation, Pole, PoleState, Scan
 from app.core.render import pole_image_png, stored_points_png
 from app.core.security import authenticate
 from app.core.state import ServiceState
+from app.maps.plan import plan_level, plan_tile, tile_png, tiles_in
 from app.maps.service import current_state, latest_version
+from poleimage.plan import tile_m
 
 router = APIRouter(prefix="/console", include_in_schema=False)
 templates = Jinja2Templates(directory=str(Path(__file__).parent / "templates"))
@@ -148,7 +150,7 @@ def map_page(request: Request, state: StateDep, db: SessionDep) -> Response:
         elif p.status == "mapped":
             status = "stable"
         else:
-            continue  # a candidate seen too few times is not worth a mark yet
+            status = "candidate"  # seen too few times to propose yet
         marks.append({"id": p.id, "x": p.x, "y": p.y, "status": status})
     tracks: dict[tuple[str, str], list[tuple[float, float]]] = {}
     for robot, session, pose in db.execute(
@@ -167,10 +169,15 @@ def map_page(request: Request, state: StateDep, db: SessionDep) -> Response:
         max(xs, default=100) + 10,
         max(ys, default=100) + 10,
     )
+    level = plan_level(box)
+    origin = state.settings.origin
+    centre = ((box[0] + box[2]) / 2, (box[1] + box[3]) / 2)
     return _page(
         request,
         "map.html",
         sess,
+        plan=[plan_tile(t, "/console/img/plan") | {"size": tile_m(level)} for t in tiles_in(db, level, box)],
+        north_deg=None if origin is None else origin.north_deg(*centre),
         marks=marks,
         tracks=[{"robot": r, "session": s, "points": pts[::-1]} for (r, s), pts in list(tracks.items())[:12]],
         box=box,
@@ -459,6 +466,14 @@ def observation_picture(
         else stored_points_png(o.local_points, o.local_labels)
     )
     return Response(body, media_type="image/png", headers=PNG_HEADERS)
+
+
+@router.get("/img/plan/{level}/{tx}/{ty}.png")
+def plan_picture(
+    request: Request, state: StateDep, db: SessionDep, level: LevelPath, tx: TilePath, ty: TilePath
+) -> Response:
+    _session(request, state, db)
+    return Response(tile_png(db, level, tx, ty), media_type="image/png", headers=PNG_HEADERS)
 
 
 @router.get("/img/poles/{pole_id}/reference.png")

@@ -11,9 +11,13 @@ from sqlalchemy.orm import Session
 
 from app.core.security import Principal, authenticate, require_role
 from app.core.state import ServiceState
+from poleimage.plan import LEVELS
 
 MAX_ID = 2**53  # ids and offsets beyond this are no row's: refused as input, before any query
 IdPath = Annotated[int, Path(ge=0, le=MAX_ID)]
+# a tile of the plan view (``poleimage.plan``): its level and its index along x or y
+LevelPath = Annotated[int, Path(ge=0, le=LEVELS - 1, description="the plan level: 0 has 0.5 m pixels")]
+TilePath = Annotated[int, Path(ge=-(2**28), le=2**28, description="the tile's index along the axis")]
 
 
 def get_state(request: Request) -> ServiceState:

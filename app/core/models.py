@@ -281,3 +281,21 @@ class AuditEntry(Base):
     action: Mapped[str] = mapped_column(String(32), index=True)
     target: Mapped[str] = mapped_column(String(64))
     detail: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+
+
+class PlanTile(Base):
+    """One tile of the plan view (``poleimage.plan``): how many posed scans saw the ground, structure and
+    trees in each of its pixels. A tile is kept per map version: the row of version N counts every scan
+    received before version N was published (the scans since the latest version count in the row of
+    latest + 1), so the plan as of version N is the newest row of each tile with ``version`` <= N."""
+
+    __tablename__ = "plan_tiles"
+    __table_args__ = (UniqueConstraint("level", "tx", "ty", "version", name="uq_plan_tile"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    level: Mapped[int] = mapped_column(Integer)
+    tx: Mapped[int] = mapped_column(Integer)
+    ty: Mapped[int] = mapped_column(Integer)
+    version: Mapped[int] = mapped_column(Integer)
+    counts: Mapped[bytes] = mapped_column(LargeBinary)  # poleimage.plan.pack_tile
+    scans: Mapped[int] = mapped_column(Integer, default=0)
+    updated_at: Mapped[datetime] = mapped_column(UtcDateTime(), nullable=False)

@@ -80,6 +80,14 @@ class MapOrigin:
         lon, lat = self._transformer().transform(xs, ys)
         return np.asarray(lon, np.float64), np.asarray(lat, np.float64)
 
+    def north_deg(self, x: float = 0.0, y: float = 0.0) -> float:
+        """Which way true north lies at map point (x, y): degrees counter-clockwise from the map frame's +x
+        (90 where +y is north; an EPSG grid's convergence included)."""
+        lon, lat = self.to_lonlat([x, x + 1.0, x], [y, y, y + 1.0])
+        jac = np.array([[lon[1] - lon[0], lon[2] - lon[0]], [lat[1] - lat[0], lat[2] - lat[0]]])
+        d = np.linalg.solve(jac, [0.0, 1.0])  # the map step that moves along the meridian, north
+        return math.degrees(math.atan2(d[1], d[0])) % 360.0
+
 
 def feature_collection(origin: MapOrigin, poles: list[dict[str, Any]], name: str) -> dict[str, Any]:
     """The map's poles (each with ``x``, ``y``, ``z`` map-frame metres and its other properties) as an RFC

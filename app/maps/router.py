@@ -10,12 +10,14 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 from sqlalchemy import select
 
-from app.core.deps import RobotDep, SessionDep, StateDep
+from app.core.deps import LevelPath, RobotDep, SessionDep, StateDep, TilePath
 from app.core.errors import ConflictError
 from app.core.models import MapVersion, PoleState
 from app.core.state import ServiceState
 from app.maps.geo import NO_ORIGIN, MapOrigin, feature_collection, geopackage
-from app.maps.service import check_version, states_at
+from app.maps.plan import plan_tile, tile_png, tiles_in
+from app.maps.service import check_version, latest_version, states_at
+from poleimage.plan import LEVELS, TILE_PX, cell_m, tile_m
 
 router = APIRouter(prefix="/v1/map", tags=["map"])
 VersionQuery = Annotated[int | None, Query(ge=0, le=2**31, description="a map version; default: the latest")]
@@ -149,4 +151,68 @@ def map_geopackage(state: StateDep, db: SessionDep, _who: RobotDep, version: Ver
         data,
         media_type="application/geopackage+sqlite3",
         headers={"Content-Disposition": f'attachment; filename="poleimage-map-v{v}.gpkg"'},
+    )
+
+
+class PlanTilePublic(BaseModel):
+    tx: int
+    ty: int
+    bounds: tuple[float, float, float, float]  # x0, y0, x1, y1, map frame, metres
+    version: int
+    scans: int
+    updated_at: datetime
+    href: str
+
+
+class PlanPublic(BaseModel):
+    level: int
+    cell_m: float
+    tile_m: float
+    tile_px: int
+    version: int
+    tiles: list[PlanTilePublic]
+    count: int
+
+
+@router.get("/plan", response_model=PlanPublic)
+def get_plan(
+    db: SessionDep,
+    _who: RobotDep,
+    level: Annotated[
+        int, Query(ge=0, le=LEVELS - 1, description="0 has 0.5 m pixels, each level 8 times coarser")
+    ] = 0,
+    x0: Annotated[float, Query(ge=-1e9, le=1e9)] = -1e9,
+    y0: Annotated[float, Query(ge=-1e9, le=1e9)] = -1e9,
+    x1: Annotated[float, Query(ge=-1e9, le=1e9)] = 1e9,
+    y1: Annotated[float, Query(ge=-1e9, le=1e9)] = 1e9,
+    version: VersionQuery = None,
+) -> dict[str, Any]:
+    """The plan view's tiles at ``level`` that meet the box (map frame, metres): the static returns of every
+    posed scan from above, as of map ``version`` (default: now, with the scans since the latest version)."""
+    v = None if version is None else check_version(db, version)
+    tiles = tiles_in(db, level, (min(x0, x1), min(y0, y1), max(x0, x1), max(y0, y1)), v)
+    return {
+        "level": level,
+        "cell_m": cell_m(level),
+        "tile_m": tile_m(level),
+        "tile_px": TILE_PX,
+        "version": latest_version(db) if v is None else v,
+        "tiles": [plan_tile(t) for t in tiles],
+        "count": len(tiles),
+    }
+
+
+@router.get(
+    "/plan/{level}/{tx}/{ty}.png", response_class=Response, responses={200: {"content": {"image/png": {}}}}
+)
+def get_plan_tile(
+    db: SessionDep, _who: RobotDep, level: LevelPath, tx: TilePath, ty: TilePath, version: VersionQuery = None
+) -> Response:
+    """One tile of the plan view as a PNG, north (+y) up: the ground pale, structure dark, trees green,
+    transparent where no scan saw; as of map ``version`` (default: now)."""
+    v = None if version is None else check_version(db, version)
+    return Response(
+        tile_png(db, level, tx, ty, v),
+        media_type="image/png",
+        headers={"Cache-Control": "private, max-age=60"},
     )

@@ -29,6 +29,7 @@ from app.core.errors import BadInputError, ConflictError, TooLargeError
 from app.core.models import Change, Observation, Pole, Scan
 from app.core.security import Principal
 from app.core.state import ServiceState
+from app.maps.plan import add_scan
 from app.maps.service import latest_version, lock_map, map_poles
 from app.scans.schemas import ScanMetadata, ScanPublic
 from poleimage.change import line_of_sight
@@ -223,6 +224,8 @@ def _store(
     thresholds = latest_thresholds(db, enc)
     tracker = TrackerConfig(threshold=s.change_threshold, tilt_deg=s.tilt_deg)
     now = datetime.now(UTC)
+    if pose is not None and result.plan is not None:
+        add_scan(db, result.plan.to_world(pose), result.plan.kind, now)
     touched: dict[int, Pole] = {}
     voted: dict[int, Observation] = {}  # pole id -> its observation with votes in this scan
     leaning: set[int] = set()  # the mapped poles whose lean this scan measured

@@ -142,15 +142,18 @@ def _isolated_slices(
     return block, np.asarray(block & ~taken, dtype=np.uint16)
 
 
+def ground_range_m(config: DetectionConfig) -> float:
+    """How far ``pole_ground`` tells the ground: the pole search's range plus the margin of the free ring."""
+    return min(config.ground.max_range_m, config.max_range_m + 4.0)
+
+
 def pole_ground(
     points: npt.NDArray[np.float32], config: DetectionConfig | None = None
 ) -> tuple[GroundModel, npt.NDArray[np.bool_]]:
     """The ground as far as ``detect_poles`` needs it (its search range plus the margin of the free ring):
     the model and the ground mask of the points."""
     cfg = config or DetectionConfig()
-    ground_cfg = cfg.ground.model_copy(
-        update={"max_range_m": min(cfg.ground.max_range_m, cfg.max_range_m + 4.0)}
-    )
+    ground_cfg = cfg.ground.model_copy(update={"max_range_m": ground_range_m(cfg)})
     return estimate_ground(points, ground_cfg)
 
 

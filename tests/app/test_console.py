@@ -153,10 +153,31 @@ def test_map_and_pole_pages(page: object, live: Live) -> None:
     pg.goto(f"{live.url}/console/map")  # type: ignore[attr-defined]
     assert pg.locator("circle.pole").count() >= 2  # type: ignore[attr-defined]
     assert pg.locator("polyline.track").count() >= 1  # type: ignore[attr-defined]
+    # the candidates are drawn too, as many as the legend says
+    legend = pg.locator(".legend").inner_text()  # type: ignore[attr-defined]
+    shown = int(re.search(r"candidate, seen too few times to propose \((\d+)\)", legend)[1])  # type: ignore[index]
+    assert shown == pg.locator("circle.pole.candidate").count()  # type: ignore[attr-defined]
+    # under the poles the plan view, tiles the service drew from the scans
+    tiles = pg.locator("image.plan")  # type: ignore[attr-defined]
+    assert tiles.count() >= 1
+    tile = pg.request.get(live.url + tiles.first.get_attribute("href"))  # type: ignore[attr-defined]
+    assert tile.status == 200 and tile.headers["content-type"] == "image/png"
+    # no map origin in this service: the arrow names the frame's +y, not north
+    assert pg.locator("#north").inner_text().replace("\n", "") == "▲+y"  # type: ignore[attr-defined]
+
+    def scale() -> tuple[str, float]:
+        text = pg.locator("#scale-text").inner_text()  # type: ignore[attr-defined]
+        bar = pg.locator("#scale-bar").bounding_box()["width"]  # type: ignore[attr-defined]
+        assert re.fullmatch(r"[125]0* k?m", text), text
+        assert 40 <= bar <= 124, bar  # a round length, as long as fits 120 pixels (and its border)
+        return text, bar
+
+    before = scale()
     box = pg.locator("#map").get_attribute("viewBox")  # type: ignore[attr-defined]
     pg.mouse.move(600, 400)  # type: ignore[attr-defined]
     pg.mouse.wheel(0, -300)  # type: ignore[attr-defined]
     assert pg.locator("#map").get_attribute("viewBox") != box  # type: ignore[attr-defined]
+    assert scale() != before  # zoomed in: the bar says fewer metres or takes more pixels
     pg.screenshot(path=str(ARTIFACTS / "map.png"), full_page=True)  # type: ignore[attr-defined]
     href = pg.locator("a:has(circle.pole)").first.get_attribute("href")  # type: ignore[attr-defined]
     pg.locator("circle.pole").first.dispatch_event("click")  # type: ignore[attr-defined]

@@ -5,10 +5,22 @@
   if (svg) {
     let [x, y, w, h] = svg.dataset.box.split(" ").map(Number);
     // marks keep their size on screen whatever the zoom
+    // the scale bar: a round length (1, 2 or 5 times a power of ten metres) of at most 120 pixels
+    const scale = () => {
+      const r = svg.getBoundingClientRect();
+      if (!r.width || !r.height) return;
+      const mpp = Math.max(w / r.width, h / r.height); // metres per pixel (the view is fitted, "meet")
+      const p = 10 ** Math.floor(Math.log10(120 * mpp));
+      const len = [5, 2, 1].map((k) => k * p).find((m) => m / mpp <= 120) || p;
+      document.getElementById("scale-bar").style.width = `${Math.round(len / mpp)}px`;
+      document.getElementById("scale-text").textContent = len >= 1000 ? `${len / 1000} km` : `${len} m`;
+    };
     const set = () => {
       svg.setAttribute("viewBox", `${x} ${y} ${w} ${h}`);
-      svg.querySelectorAll("circle.pole").forEach((c) => c.setAttribute("r", (c.classList.contains("stable") ? 0.004 : 0.007) * Math.max(w, h)));
+      svg.querySelectorAll("circle.pole").forEach((c) => c.setAttribute("r", (c.classList.contains("stable") || c.classList.contains("candidate") ? 0.004 : 0.007) * Math.max(w, h)));
+      scale();
     };
+    window.addEventListener("resize", scale);
     set();
     svg.addEventListener("wheel", (e) => {
       e.preventDefault();

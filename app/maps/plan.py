@@ -1,0 +1,139 @@
+"""The map's plan view: every posed scan's static returns counted into tiles (``poleimage.plan``), a row
+per tile and map version, read back as of a version and drawn as PNG. Helpers flush; the caller commits."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from datetime import datetime
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from app.core.errors import NotFoundError
+from app.core.models import PlanTile
+from app.core.render import png
+from app.maps.service import latest_version
+from poleimage.plan import (
+    LEVELS,
+    accumulate,
+    pack_tile,
+    render,
+    tile_bounds,
+    tile_m,
+    tiles_of,
+    unpack_tile,
+)
+
+logger = logging.getLogger(__name__)
+
+
+def _newest(
+    db: Session, level: int, keys: set[tuple[int, int]], version: int
+) -> dict[tuple[int, int], PlanTile]:
+    """The newest row of each tile in ``keys`` with version <= ``version``."""
+    if not keys:
+        return {}
+    xs, ys = {k[0] for k in keys}, {k[1] for k in keys}
+    rows = db.scalars(
+        select(PlanTile)
+        .where(PlanTile.level == level, PlanTile.tx.in_(xs), PlanTile.ty.in_(ys), PlanTile.version <= version)
+        .order_by(PlanTile.version)
+    )
+    return {(r.tx, r.ty): r for r in rows if (r.tx, r.ty) in keys}  # ascending: the newest wins
+
+
+def add_scan(
+    db: Session, world_xy: npt.NDArray[np.float64], kind: npt.NDArray[np.uint8], now: datetime
+) -> int:
+    """Count one posed scan's plan cells (``PlanPoints.to_world`` and its kinds) into the tiles of every
+    level,
+    in the rows of the map version to come (copied from the newest earlier row the first time). The caller
+    holds the map lock (``lock_map``): tiles are read, added to and written back. Returns the rows written."""
+    draft = latest_version(db) + 1
+    written = 0
+    for level in range(LEVELS):
+        keys = tiles_of(world_xy, level)
+        rows = _newest(db, level, keys, draft)
+        counts = {k: unpack_tile(r.counts) for k, r in rows.items()}
+        for key in accumulate(counts, world_xy, kind, level):
+            row = rows.get(key)
+            if row is None or row.version != draft:
+                row = PlanTile(
+                    level=level,
+                    tx=key[0],
+                    ty=key[1],
+                    version=draft,
+                    scans=0 if row is None else row.scans,
+                    counts=b"",
+                )
+                db.add(row)
+            row.counts = pack_tile(counts[key])
+            row.scans += 1
+            row.updated_at = now
+            written += 1
+    db.flush()
+    return written
+
+
+def plan_level(box: tuple[float, float, float, float], max_tiles: int = 64) -> int:
+    """The finest level at which the box (x0, y0, x1, y1, metres) takes at most ``max_tiles`` tiles."""
+    for level in range(LEVELS):
+        s = tile_m(level)
+        n = (int(np.floor(box[2] / s)) - int(np.floor(box[0] / s)) + 1) * (
+            int(np.floor(box[3] / s)) - int(np.floor(box[1] / s)) + 1
+        )
+        if n <= max_tiles:
+            return level
+    return LEVELS - 1
+
+
+def tiles_in(
+    db: Session, level: int, box: tuple[float, float, float, float], version: int | None = None
+) -> Sequence[PlanTile]:
+    """The tiles of ``level`` that meet the box (x0, y0, x1, y1, metres), as of map ``version`` (None: now,
+    with the scans since the latest version), newest row of each."""
+    s = tile_m(level)
+    upto = latest_version(db) + 1 if version is None else version
+    sub = (
+        select(PlanTile.tx, PlanTile.ty, func.max(PlanTile.version).label("v"))
+        .where(
+            PlanTile.level == level,
+            PlanTile.version <= upto,
+            PlanTile.tx.between(int(np.floor(box[0] / s)), int(np.floor(box[2] / s))),
+            PlanTile.ty.between(int(np.floor(box[1] / s)), int(np.floor(box[3] / s))),
+        )
+        .group_by(PlanTile.tx, PlanTile.ty)
+        .subquery()
+    )
+    return db.scalars(
+        select(PlanTile)
+        .join(sub, (PlanTile.tx == sub.c.tx) & (PlanTile.ty == sub.c.ty) & (PlanTile.version == sub.c.v))
+        .where(PlanTile.level == level)
+        .order_by(PlanTile.ty, PlanTile.tx)
+    ).all()
+
+
+def tile_png(db: Session, level: int, tx: int, ty: int, version: int | None = None) -> bytes:
+    """Tile (tx, ty) of ``level`` as a PNG (``poleimage.plan.render``), as of map ``version`` (None: now)."""
+    upto = latest_version(db) + 1 if version is None else version
+    row = _newest(db, level, {(tx, ty)}, upto).get((tx, ty))
+    if row is None:
+        raise NotFoundError(f"no scan has drawn plan tile {tx},{ty} of level {level} (as of version {upto})")
+    return png(render(unpack_tile(row.counts)), scale=1)
+
+
+def plan_tile(t: PlanTile, prefix: str = "/v1/map/plan") -> dict[str, Any]:
+    """A tile as ``/v1/map/plan`` lists it: its index, bounds (metres), rows' version, scans and its PNG."""
+    return {
+        "tx": t.tx,
+        "ty": t.ty,
+        "bounds": tile_bounds(t.level, t.tx, t.ty),
+        "version": t.version,
+        "scans": t.scans,
+        "updated_at": t.updated_at,
+        "href": f"{prefix}/{t.level}/{t.tx}/{t.ty}.png",
+    }
