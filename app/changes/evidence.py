@@ -12,7 +12,7 @@ from app.changes.service import get_change, world_images
 from app.core.blobs import unpack_image
 from app.core.errors import NotFoundError
 from app.core.models import Change, Observation, PoleState, Scan
-from app.core.render import drift_png, evidence_png, png, pole_image_png, tilt_png
+from app.core.render import drift_png, evidence_png, pole_image_png, tilt_png, with_image_axes
 from poleimage.change import difference_rgb, explain
 from poleimage.change.evidence import Votes
 from poleimage.change.lean import lean_deg
@@ -150,4 +150,4 @@ def picture_png(db: Session, change_id: int, picture: Picture) -> bytes:
     if picture == "observed":
         return pole_image_png(observed)
     ex = explain(ref_img, imgs if len(imgs) else observed[None], bearings if len(imgs) else [0.0])
-    return png(difference_rgb(ref_img, observed, ex))
+    return with_image_axes(difference_rgb(ref_img, observed, ex))

@@ -30,11 +30,12 @@ from app.core.blobs import unpack_image
 from app.core.deps import IdPath, LevelPath, SessionDep, StateDep, TilePath, WriteSessionDep
 from app.core.errors import ForbiddenError, ServiceError, UnauthorizedError
 from app.core.models import Change, MapVersion, Observation, Pole, PoleState, Scan
-from app.core.render import pole_image_png, stored_points_png
+from app.core.render import pole_image_png
 from app.core.security import authenticate
 from app.core.state import ServiceState
 from app.maps.plan import plan_level, plan_tile, tile_png, tiles_in
 from app.maps.service import current_state, latest_version
+from app.poles.pictures import ObservationPicture, observation_png
 from poleimage.plan import tile_m
 
 router = APIRouter(prefix="/console", include_in_schema=False)
@@ -226,11 +227,21 @@ def review_page(
         if ch.observation_ids
         else (ev["drift_series"][-1]["observation_id"] if ev["drift_series"] else None)
     )
+    # the side view answers "is it upright?" best from the latest sighting that measured the lean
+    side_obs = (
+        db.scalar(
+            select(Observation.id)
+            .where(Observation.pole_id == ch.pole_id, Observation.lean_x.is_not(None))
+            .order_by(Observation.id.desc())
+            .limit(1)
+        )
+        or last_obs
+    )
     has_drift = any(p.get("drift") is not None for p in ev["drift_series"])
     pictures = [
         p
         for p in PICTURES
-        if (p != "reference" or ch.reference_state_id is not None)
+        if (p not in ("reference", "difference") or ch.reference_state_id is not None)
         and (p != "drift" or has_drift)
         and (p != "evidence" or ch.evidence is not None)
     ]
@@ -248,6 +259,7 @@ def review_page(
         queue_len=len(queue),
         seen_by=sorted(seen_by.items()),
         last_obs=last_obs,
+        side_obs=side_obs,
         msg=msg,
     )
 
@@ -454,18 +466,10 @@ def change_picture(
 
 @router.get("/img/observations/{observation_id}/{picture}.png")
 def observation_picture(
-    request: Request, state: StateDep, db: SessionDep, observation_id: IdPath, picture: str
+    request: Request, state: StateDep, db: SessionDep, observation_id: IdPath, picture: ObservationPicture
 ) -> Response:
     _session(request, state, db)
-    o = db.get(Observation, observation_id)
-    if o is None or picture not in ("image", "points"):
-        return Response(status_code=404)
-    body = (
-        pole_image_png(unpack_image(o.image))
-        if picture == "image"
-        else stored_points_png(o.local_points, o.local_labels)
-    )
-    return Response(body, media_type="image/png", headers=PNG_HEADERS)
+    return Response(observation_png(db, observation_id, picture), media_type="image/png", headers=PNG_HEADERS)
 
 
 @router.get("/img/plan/{level}/{tx}/{ty}.png")

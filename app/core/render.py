@@ -9,7 +9,6 @@ import numpy as np
 import numpy.typing as npt
 from PIL import Image
 
-from app.core.blobs import unpack_labels, unpack_points
 from poleimage.change.evidence import CylinderGrid, Votes, cell_states, compare
 from poleimage.change.scorer import VolumeScorer
 from poleimage.descriptor.image import PoleImageConfig
@@ -31,29 +30,34 @@ def pole_image_png(image: npt.NDArray[np.uint8], config: PoleImageConfig | None 
     """A Pole-Image as black returns on white, the highest band on top, with its axes: the bearing about
     the pole along the bottom (degrees counter-clockwise from the frame's +x: the map's for observations
     with a pose) and the height above the pole's base up the left (metres)."""
+    return with_image_axes(np.where(image[::-1] > 0, 0, 255).astype(np.uint8), config)
+
+
+def with_image_axes(picture: npt.NDArray[np.uint8], config: PoleImageConfig | None = None) -> bytes:
+    """A picture of a Pole-Image's cells ((rows, cols) grey or (rows, cols, 3) colour, the highest band in
+    row 0) as a PNG with the Pole-Image's axes: bearing along the bottom, height up the left."""
     from PIL import ImageDraw
 
     cfg = config or PoleImageConfig()
-    rows, cols = image.shape[:2]
-    body = Image.fromarray(np.where(image[::-1] > 0, 0, 255).astype(np.uint8)).resize(
-        (cols * SCALE, rows * SCALE), Image.Resampling.NEAREST
-    )
+    rows, cols = picture.shape[:2]
+    body = Image.fromarray(picture).resize((cols * SCALE, rows * SCALE), Image.Resampling.NEAREST)
     left, bottom = 34, 30
-    out = Image.new("L", (body.width + left + 8, body.height + bottom + 4), 255)
+    out = Image.new(body.mode, (body.width + left + 8, body.height + bottom + 4), "white")
     out.paste(body, (left, 4))
     draw = ImageDraw.Draw(out)
-    draw.rectangle((left - 1, 3, left + body.width, 4 + body.height), outline=150)
+    ink, rule, label = ("black", "grey", "dimgrey")
+    draw.rectangle((left - 1, 3, left + body.width, 4 + body.height), outline=rule)
     for deg in range(0, 361, 45):
         x = left + round(deg / 360 * body.width)
-        draw.line((x, 4 + body.height, x, 8 + body.height), fill=0)
-        draw.text((x - 8, 9 + body.height), f"{deg}", fill=0)
-    draw.text((left + body.width // 2 - 40, 19 + body.height), "bearing, degrees", fill=90)
+        draw.line((x, 4 + body.height, x, 8 + body.height), fill=ink)
+        draw.text((x - 8, 9 + body.height), f"{deg}", fill=ink)
+    draw.text((left + body.width // 2 - 40, 19 + body.height), "bearing, degrees", fill=label)
     span = cfg.max_height_m - cfg.min_height_m
     for h in (0.5, 1.0, 2.0, 3.0, 4.0):
         if cfg.min_height_m <= h <= cfg.max_height_m:
             y = 4 + round((cfg.max_height_m - h) / span * body.height)
-            draw.line((left - 5, y, left - 1, y), fill=0)
-            draw.text((2, y - 5), f"{h:g} m", fill=0)
+            draw.line((left - 5, y, left - 1, y), fill=ink)
+            draw.text((2, y - 5), f"{h:g} m", fill=ink)
     buf = io.BytesIO()
     out.save(buf, format="PNG", optimize=True)
     return buf.getvalue()
@@ -129,10 +133,67 @@ def top_view_png(
     return buf.getvalue()
 
 
-def stored_points_png(points_raw: bytes, labels_raw: bytes | None) -> bytes:
-    """``top_view_png`` of an observation's stored local points and their classes (blobs as stored)."""
-    pts = unpack_points(points_raw)
-    return top_view_png(pts, labels=unpack_labels(labels_raw, len(pts)))
+def side_view_png(
+    points: npt.NDArray[np.float32],
+    labels: npt.NDArray[np.uint8] | None,
+    shaft: tuple[float, float, tuple[float, float] | None],
+    title: str,
+    axes: tuple[str, str] = ("x", "y"),
+    slab_m: float = 0.75,
+    radius_m: float = 3.0,
+) -> bytes:
+    """Is it upright? A pole seen from the side twice, across the first axis and across the second: its
+    local points (M, 3) metres about its base (those within ``slab_m`` of the axis along the other axis;
+    static returns dark, vehicles, people and foliage in their colours), the vertical through the base
+    dashed, and the shaft as detected, ``shaft`` = (radius, height, lean), in blue along its fitted lean
+    (dx/dz, dy/dz in the same axes), or in grey upright where its lean was not measured."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Polygon
+
+    radius, height, lean = shaft
+    fig = Figure(figsize=(6.4, 3.8), dpi=100)
+    panels = fig.subplots(1, 2, sharey=True)
+    colour = np.tile(np.array([[60, 60, 70]], np.float64), (len(points), 1))
+    if labels is not None and len(labels) == len(points):
+        for k, rgb in CLASS_RGB.items():
+            colour[labels == k] = rgb
+    top = max(4.5, height + 0.3)
+    for i, ax in enumerate(panels):
+        across, along = points[:, i], points[:, 1 - i]
+        near = np.abs(along) <= slab_m
+        ax.scatter(across[near], points[near, 2], s=2, c=colour[near] / 255.0, linewidths=0)
+        ax.axvline(0.0, color="#999", ls="--", lw=1)
+        ax.axhline(0.0, color="#bbb", lw=1)
+        slope = 0.0 if lean is None else float(lean[i])
+        ax.add_patch(
+            Polygon(
+                [
+                    (-radius, 0.0),
+                    (radius, 0.0),
+                    (radius + slope * height, height),
+                    (-radius + slope * height, height),
+                ],
+                closed=True,
+                color="#9aa" if lean is None else "#1f6fd1",
+                zorder=3,
+                label="the shaft, lean not measured" if lean is None else "the shaft as fitted",
+            )
+        )
+        ax.set_xlim(-radius_m, radius_m)
+        ax.set_ylim(-0.5, top)
+        ax.set_aspect("equal")
+        ax.set_xlabel(f"{axes[i]} (m)")
+        ax.tick_params(labelsize=7)
+    panels[1].legend(fontsize=7, loc="upper right")
+    panels[0].set_ylabel("height above the base (m)")
+    fig.suptitle(f"{title}\nreturns within {slab_m:g} m of the axis across each view", fontsize=8)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    return buf.getvalue()
 
 
 def evidence_png(

@@ -16,9 +16,10 @@ from app.core.deps import MAX_ID, IdPath, RobotDep, SessionDep
 from app.core.errors import BadInputError, NotFoundError
 from app.core.models import Change, MapVersion, Observation, Pole, PoleState, Scan
 from app.core.paging import page
-from app.core.render import pole_image_png, stored_points_png
+from app.core.render import pole_image_png
 from app.core.schemas import XY
 from app.maps.service import check_version, current_state, valid_at
+from app.poles.pictures import ObservationPicture, get_observation, observation_png
 from poleimage.change.lean import lean_deg
 
 router = APIRouter(tags=["poles"])
@@ -211,17 +212,6 @@ def pole_reference_image(
     return Response(pole_image_png(unpack_image(st.image)), media_type="image/png")
 
 
-def get_observation(db: Session, observation_id: int) -> tuple[Observation, Scan]:
-    row = db.execute(
-        select(Observation, Scan)
-        .join(Scan, Scan.id == Observation.scan_id)
-        .where(Observation.id == observation_id)
-    ).first()
-    if row is None:
-        raise NotFoundError(f"observation {observation_id} does not exist")
-    return row[0], row[1]
-
-
 @router.get("/v1/observations/{observation_id}", response_model=ObservationPublic)
 def get_observation_detail(db: SessionDep, _who: RobotDep, observation_id: IdPath) -> dict[str, Any]:
     """One observation of a pole."""
@@ -230,10 +220,7 @@ def get_observation_detail(db: SessionDep, _who: RobotDep, observation_id: IdPat
 
 @router.get("/v1/observations/{observation_id}/{picture}.png", responses={200: PNG}, response_class=Response)
 def observation_picture(
-    db: SessionDep, _who: RobotDep, observation_id: IdPath, picture: Literal["image", "points"]
+    db: SessionDep, _who: RobotDep, observation_id: IdPath, picture: ObservationPicture
 ) -> Response:
-    """The observation's Pole-Image, or its local points seen from above."""
-    o, _ = get_observation(db, observation_id)
-    if picture == "image":
-        return Response(pole_image_png(unpack_image(o.image)), media_type="image/png")
-    return Response(stored_points_png(o.local_points, o.local_labels), media_type="image/png")
+    """The observation's Pole-Image, its local points seen from above, or from the side (is it upright?)."""
+    return Response(observation_png(db, observation_id, picture), media_type="image/png")

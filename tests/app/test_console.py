@@ -4,24 +4,29 @@ by uvicorn on a real SQLite file. Screenshots of each page go to var/test-artifa
 from __future__ import annotations
 
 import json
+import math
 import re
 import shutil
 import socket
 import threading
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
 import httpx
+import numpy as np
 import pytest
 import uvicorn
+from fastapi import FastAPI
 
 from app.core.security import create_key
 from app.core.settings import Settings
 from app.main import create_app
 from poleimage.sim import Dataset
 from tests.app.test_scans import meta_for, scan_bytes
+from tests.app.test_tilt import MAP_SCANS, PASS, TILT_DEG, sheared_scan
 
 ARTIFACTS = Path(__file__).resolve().parents[2] / "var" / "test-artifacts" / "console"
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -34,9 +39,30 @@ class Live:
     operator: str
 
 
-@pytest.fixture(scope="module")
-def live(tmp_path_factory: pytest.TempPathFactory, small_dataset: Dataset) -> Iterator[Live]:
-    app = create_app(Settings(data_dir=tmp_path_factory.mktemp("console"), pipeline_processes=0))
+# a false pole the map drive sees: the returns of a real pole's shaft, pasted into each scan at GHOST_XY
+# (world, in the street, 9 m from any pole) and a quarter of a metre off at random each time, as a reflection
+# in a shop window wanders from scan to scan
+GHOST_XY = (50.0, 76.0)
+GHOST_OF = (63.43, 71.02)  # the real pole it copies
+GHOST_JITTER_M = 0.25
+
+
+def _ghosted(ds: Dataset, i: int, rng: np.random.Generator) -> bytes:
+    pts = np.fromfile(ds.sessions[0].scan_path(i), np.float32).reshape(-1, 4)
+    pose = ds.sessions[0].poses[i]
+    src = min(ds.sessions[0].poles, key=lambda g: math.hypot(g.x - GHOST_OF[0], g.y - GHOST_OF[1]))
+    world = pts[:, :3].astype(np.float64) @ pose[:3, :3].T + pose[:3, 3]
+    rel = world - np.array([src.x, src.y, src.z])
+    shaft = (np.hypot(rel[:, 0], rel[:, 1]) <= src.radius + 0.15) & (rel[:, 2] > 0.05)
+    shift = np.array([GHOST_XY[0] - src.x, GHOST_XY[1] - src.y]) + rng.normal(0.0, GHOST_JITTER_M, 2)
+    ghost = pts[shaft].copy()
+    ghost[:, :3] = ((world[shaft] + np.r_[shift, 0.0] - pose[:3, 3]) @ pose[:3, :3]).astype(np.float32)
+    return np.vstack([pts, ghost]).tobytes()
+
+
+@contextmanager
+def _serve(app: FastAPI) -> Iterator[str]:
+    """The app on a real uvicorn server on a free port; yields its URL."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
@@ -47,22 +73,40 @@ def live(tmp_path_factory: pytest.TempPathFactory, small_dataset: Dataset) -> It
     while not server.started:
         assert time.monotonic() < deadline, "the server did not start"
         time.sleep(0.05)
+    try:
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        server.should_exit = True
+        thread.join(timeout=10)
+
+
+def _keys(app: FastAPI) -> tuple[str, str]:
     with app.state.service.writes() as db:
         robot, operator = (create_key(db, r, r)[1] for r in ("robot", "operator"))
         db.commit()
-    url = f"http://127.0.0.1:{port}"
-    with httpx.Client(base_url=url, timeout=60) as http:
-        for i in range(16):  # a stretch of map drive: a handful of proposed new poles
-            res = http.post(
-                "/v1/scans",
-                files={"file": ("s.bin", scan_bytes(small_dataset, 0, i))},
-                data={"metadata": json.dumps(meta_for(small_dataset, 0, i))},
-                headers={"Authorization": f"Bearer {robot}"},
-            )
-            assert res.status_code == 201, res.text
-    yield Live(url, robot, operator)
-    server.should_exit = True
-    thread.join(timeout=10)
+    return robot, operator
+
+
+def _upload(http: httpx.Client, robot: str, content: bytes, meta: dict[str, object]) -> None:
+    res = http.post(
+        "/v1/scans",
+        files={"file": ("s.bin", content)},
+        data={"metadata": json.dumps(meta)},
+        headers={"Authorization": f"Bearer {robot}"},
+    )
+    assert res.status_code == 201, res.text
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory: pytest.TempPathFactory, small_dataset: Dataset) -> Iterator[Live]:
+    app = create_app(Settings(data_dir=tmp_path_factory.mktemp("console"), pipeline_processes=0))
+    with _serve(app) as url:
+        robot, operator = _keys(app)
+        rng = np.random.default_rng(3)
+        with httpx.Client(base_url=url, timeout=60) as http:
+            for i in range(16):  # a stretch of map drive: a handful of proposed new poles, and a false one
+                _upload(http, robot, _ghosted(small_dataset, i, rng), meta_for(small_dataset, 0, i))
+        yield Live(url, robot, operator)
 
 
 @pytest.fixture
@@ -97,6 +141,82 @@ def test_a_robot_key_cannot_sign_in(page: object, live: Live) -> None:
     assert "the console is for operators" in page.inner_text(".msg")  # type: ignore[attr-defined]
     page.goto(f"{live.url}/console")  # type: ignore[attr-defined]
     assert page.url.endswith("/console/signin")  # type: ignore[attr-defined]
+
+
+def test_the_review_page_tells_a_false_pole_from_a_real_one(page: object, live: Live) -> None:
+    pg = page
+    _sign_in(pg, live, live.operator)
+    pending = _api(live, "/v1/changes", status="pending", kind="new")["data"]
+
+    def off_ghost(change: dict[str, object]) -> float:
+        pole = _api(live, f"/v1/poles/{change['pole_id']}")
+        return math.hypot(float(pole["x"]) - GHOST_XY[0], float(pole["y"]) - GHOST_XY[1])  # type: ignore[arg-type]
+
+    ghost = min(pending, key=off_ghost)  # type: ignore[arg-type]
+    assert off_ghost(ghost) < 0.5
+    real = [c for c in pending if c["id"] != ghost["id"]]  # type: ignore[union-attr,index]
+    assert len(real) >= 4
+
+    def review(change_id: int) -> float:
+        """The review page of a proposed new pole: every picture drawn, the side view among them, no
+        difference image (nothing to compare with), and how far its sightings scatter."""
+        pg.goto(f"{live.url}/console/changes/{change_id}")  # type: ignore[attr-defined]
+        pg.wait_for_load_state("networkidle")  # type: ignore[attr-defined]
+        assert all(w > 0 for w in _images_loaded(pg))
+        alts = pg.eval_on_selector_all("img.evidence", "els => els.map(e => e.alt)")  # type: ignore[attr-defined]
+        assert alts == ["observed", "top view", "side view"], alts
+        assert "no reference in the map to compare with" in pg.inner_text("#no-difference")  # type: ignore[attr-defined]
+        said = pg.inner_text("#candidate")  # type: ignore[attr-defined]
+        return float(re.search(r"its sightings lie (\d+\.\d\d) m from their mean", said)[1])  # type: ignore[index]
+
+    scatter = review(int(ghost["id"]))  # type: ignore[index]
+    pg.screenshot(path=str(ARTIFACTS / "review_false_pole.png"), full_page=True)  # type: ignore[attr-defined]
+    steady = [review(int(c["id"])) for c in real]  # type: ignore[index]
+    pg.screenshot(path=str(ARTIFACTS / "review_real_pole.png"), full_page=True)  # type: ignore[attr-defined]
+    # a pole stands still; the reflection wandered a quarter of a metre each way
+    assert scatter >= 0.15 and max(steady) <= 0.05, (scatter, steady)
+
+
+@pytest.fixture(scope="module")
+def tilted(tmp_path_factory: pytest.TempPathFactory, small_dataset: Dataset) -> Iterator[Live]:
+    """A real change to review: the map drive mapped, then a pass by one of its poles tilted."""
+    app = create_app(Settings(data_dir=tmp_path_factory.mktemp("tilted"), pipeline_processes=0))
+    ds = small_dataset
+    with _serve(app) as url:
+        robot, operator = _keys(app)
+        with httpx.Client(base_url=url, timeout=60) as http:
+            for i in range(MAP_SCANS):
+                _upload(http, robot, scan_bytes(ds, 0, i), meta_for(ds, 0, i))
+            res = http.post("/v1/changes/accept", json={"kind": "new"}, headers={"X-API-Key": operator})
+            assert res.status_code == 200, res.text
+            sensor = ds.sessions[0].poses[0][:2, 3]
+            mapped = http.get("/v1/map", headers={"X-API-Key": robot}).json()["poles"]
+            pole = min(mapped, key=lambda p: math.hypot(p["x"] - sensor[0], p["y"] - sensor[1]))
+            for i in PASS:
+                content = sheared_scan(ds, i, (pole["x"], pole["y"], pole["z"]), TILT_DEG)
+                _upload(http, robot, content, {**meta_for(ds, 0, i), "session": "tilted-1"})
+        yield Live(url, robot, operator)
+
+
+def test_the_review_page_of_a_real_change_shows_what_changed(page: object, tilted: Live) -> None:
+    pg = page
+    _sign_in(pg, tilted, tilted.operator)
+    (tilt,) = _api(tilted, "/v1/changes", status="pending", kind="tilted")["data"]  # type: ignore[misc]
+    pg.goto(f"{tilted.url}/console/changes/{tilt['id']}")  # type: ignore[attr-defined]
+    pg.wait_for_load_state("networkidle")  # type: ignore[attr-defined]
+    assert all(w > 0 for w in _images_loaded(pg))
+    alts = pg.eval_on_selector_all("img.evidence", "els => els.map(e => e.alt)")  # type: ignore[attr-defined]
+    # the pass's axes against the map's, the Pole-Images and their difference, the drift, the points
+    assert alts == ["evidence", "reference", "observed", "difference", "drift", "top view", "side view"], alts
+    said = pg.inner_text("#tilt")  # type: ignore[attr-defined]
+    change = float(re.search(r"leans (\d+\.\d)° off its axis in the map", said)[1])  # type: ignore[index]
+    assert abs(change - tilt["evidence"]["change_deg"]) < 0.05 and change > 5.0, said
+    # the side view is of the latest sighting that measured the lean: one of the tilted pass's
+    side = pg.locator("img[alt='side view']").get_attribute("src")  # type: ignore[attr-defined]
+    obs = int(side.split("/")[-2])
+    scan = _api(tilted, f"/v1/observations/{obs}")["scan_id"]
+    assert _api(tilted, f"/v1/scans/{scan}")["session"] == "tilted-1"
+    pg.screenshot(path=str(ARTIFACTS / "review_tilted.png"), full_page=True)  # type: ignore[attr-defined]
 
 
 def test_operator_reviews_accepts_and_rejects(page: object, live: Live) -> None:

@@ -22,7 +22,7 @@ TILT_DEG = 8.0
 SHAFT_M = 0.35  # returns this near the axis are the shaft's
 
 
-def _sheared(ds: Dataset, i: int, base: tuple[float, float, float], deg: float) -> bytes:
+def sheared_scan(ds: Dataset, i: int, base: tuple[float, float, float], deg: float) -> bytes:
     """Scan i of the map drive with the shaft at ``base`` (world) leaning ``deg`` toward the world's +x."""
     pts = np.fromfile(ds.sessions[0].scan_path(i), np.float32).reshape(-1, 4).copy()
     pose = ds.sessions[0].poses[i]
@@ -36,7 +36,7 @@ def _sheared(ds: Dataset, i: int, base: tuple[float, float, float], deg: float) 
 
 def _pass(service: Service, ds: Dataset, session: str, base: tuple[float, float, float] | None) -> None:
     for i in PASS:
-        content = scan_bytes(ds, 0, i) if base is None else _sheared(ds, i, base, TILT_DEG)
+        content = scan_bytes(ds, 0, i) if base is None else sheared_scan(ds, i, base, TILT_DEG)
         res = service.upload(content, {**meta_for(ds, 0, i), "session": session})
         assert res.status_code == 201, res.text
 
