@@ -50,7 +50,7 @@ LEAN = LeanConfig()  # how the pipeline reads each shaft's lean
 MOVABLE_OWN_SHARE = 0.5
 
 # the stages of ``ScanPipeline.process``, in order: the keys of ``ScanPoles.seconds``
-PIPELINE_STAGES = ("segment", "ground", "detect", "image", "encode", "sight")
+PIPELINE_STAGES = ("segment", "ground", "detect", "image", "encode", "sight", "plan")
 
 
 class PipelineConfig(BaseModel):

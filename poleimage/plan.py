@@ -23,7 +23,7 @@ TILE_PX = 256  # pixels on a side of every tile
 LEVEL_FACTOR = 8  # each level's pixel is this many of the level below
 LEVELS = 3  # 0.5 m, 4 m and 32 m pixels: tiles of 128 m, 1 km and 8 km
 SCAN_CELL_M = 0.25  # a scan's returns are kept once per cell of this size and kind
-MAX_COUNT = np.iinfo(np.uint16).max
+MAX_COUNT = np.iinfo(np.uint8).max  # a pixel counts its scans up to this (drawn full from 7)
 
 # the kinds of return the plan counts, its channels
 GROUND, STRUCTURE, TREE = 0, 1, 2
@@ -61,19 +61,19 @@ def scan_plan(
     (they move), so are returns beyond ``max_range_m`` (the ground is told only that far)."""
     if not (len(points) == len(ground) == len(labels)):
         raise PlanError(f"{len(points)} points, {len(ground)} ground flags and {len(labels)} labels")
-    xy = points[:, :2]
-    keep = np.flatnonzero(
-        ((labels == STATIC) | (labels == FOLIAGE) | ground)
-        & (np.einsum("ij,ij->i", xy, xy) <= max_range_m**2)
-    )
-    g, lab = ground[keep], labels[keep]
-    kind = np.where(g, GROUND, np.where(lab == FOLIAGE, TREE, STRUCTURE)).astype(np.int64)
-    # a dense grid over the range: a bincount, ten times faster than a unique of the points
+    # a dense grid over the range and one bincount: ten times faster than a unique of the points
     half = int(np.ceil(max_range_m / SCAN_CELL_M))
     side = 2 * half + 1
-    cells = np.floor(xy[keep] / SCAN_CELL_M).astype(np.int64) + half
-    cells = np.clip(cells, 0, side - 1)
-    hits = np.bincount((kind * side + cells[:, 0]) * side + cells[:, 1], minlength=KINDS * side * side)
+    x, y = points[:, 0], points[:, 1]
+    near = x * x + y * y <= max_range_m**2
+    # the far ones' cells are never counted; clipped so that none overflows
+    ix = np.clip(np.floor(x * (1.0 / SCAN_CELL_M)), -half, half).astype(np.int32)
+    iy = np.clip(np.floor(y * (1.0 / SCAN_CELL_M)), -half, half).astype(np.int32)
+    kind = np.where(ground, GROUND, np.where(labels == FOLIAGE, TREE, STRUCTURE)).astype(np.int32)
+    keep = near & (ground | (labels == STATIC) | (labels == FOLIAGE))
+    key = (kind * side + (ix + half)) * side + (iy + half)
+    key[~keep] = KINDS * side * side  # one bin more for what is left out
+    hits = np.bincount(key, minlength=KINDS * side * side + 1)[:-1]
     k, cx, cy = np.unravel_index(np.flatnonzero(hits), (KINDS, side, side))
     xy_out = (np.column_stack([cx, cy]) - half + 0.5) * SCAN_CELL_M
     return PlanPoints(xy_out.astype(np.float32), k.astype(np.uint8))
@@ -114,23 +114,24 @@ def tile_bounds(level: int, tx: int, ty: int) -> tuple[float, float, float, floa
 def tiles_of(world_xy: npt.NDArray[np.float64], level: int) -> set[tuple[int, int]]:
     """The (tx, ty) of the tiles of ``level`` that hold the points world_xy (K, 2), metres."""
     t = np.floor(np.asarray(world_xy, np.float64).reshape(-1, 2) / tile_m(level)).astype(np.int64)
-    return {(int(a), int(b)) for a, b in np.unique(t, axis=0)} if len(t) else set()
+    x, y, _ = _unique_cells(t, np.zeros(len(t), np.uint8))
+    return set(zip(x.tolist(), y.tolist(), strict=True))
 
 
-def empty_tile() -> npt.NDArray[np.uint16]:
-    """(KINDS, TILE_PX, TILE_PX) uint16 counts, row 0 at the tile's top (its largest y)."""
-    return np.zeros((KINDS, TILE_PX, TILE_PX), np.uint16)
+def empty_tile() -> npt.NDArray[np.uint8]:
+    """(KINDS, TILE_PX, TILE_PX) uint8 counts, row 0 at the tile's top (its largest y)."""
+    return np.zeros((KINDS, TILE_PX, TILE_PX), np.uint8)
 
 
 def accumulate(
-    tiles: dict[tuple[int, int], npt.NDArray[np.uint16]],
+    tiles: dict[tuple[int, int], npt.NDArray[np.uint8]],
     world_xy: npt.NDArray[np.float64],
     kind: npt.NDArray[np.uint8],
     level: int,
 ) -> set[tuple[int, int]]:
     """Count returns into the tiles of ``level``: world_xy (K, 2) metres, kind (K,) uint8. ``tiles`` maps
     (tx, ty) to counts (``empty_tile``); a missing tile is made. Each pixel counts a scan's cells in it once
-    per kind (a pixel seen by many scans is dark, one glimpse is faint), saturating at 65535. Returns the
+    per kind (a pixel seen by many scans is dark, one glimpse is faint), saturating at 255. Returns the
     tiles touched."""
     px = np.floor(np.asarray(world_xy, np.float64).reshape(-1, 2) / cell_m(level)).astype(np.int64)
     if not len(px):
@@ -140,38 +141,39 @@ def accumulate(
     tx, ty = np.floor_divide(x, TILE_PX), np.floor_divide(y, TILE_PX)
     col, row = x - tx * TILE_PX, TILE_PX - 1 - (y - ty * TILE_PX)
     flat = np.ravel_multi_index((k, row, col), (KINDS, TILE_PX, TILE_PX))
-    order = np.lexsort((ty, tx))
-    tile = np.column_stack([tx, ty])[order]
-    starts = np.flatnonzero(np.r_[True, np.any(tile[1:] != tile[:-1], axis=1)])
+    # the cells by tile: one sort of a linear key (distinct pixels and kinds: each counted once)
+    tkey = ((tx + (1 << 30)) << 31) | (ty + (1 << 30))
+    order = np.argsort(tkey, kind="stable")
+    tkey, flat, tx, ty = tkey[order], flat[order], tx[order], ty[order]
+    starts = np.flatnonzero(np.r_[True, tkey[1:] != tkey[:-1]])
     touched: set[tuple[int, int]] = set()
-    for a, b in zip(starts, np.r_[starts[1:], len(order)], strict=True):
-        key = (int(tile[a, 0]), int(tile[a, 1]))
-        counts = tiles.setdefault(key, empty_tile())
-        view = counts.reshape(-1)
-        idx = flat[order[a:b]]  # distinct within a tile: each pixel and kind once
-        view[idx] = np.minimum(view[idx].astype(np.int64) + 1, MAX_COUNT).astype(np.uint16)
+    for a, b in zip(starts, np.r_[starts[1:], len(tkey)], strict=True):
+        key = (int(tx[a]), int(ty[a]))
+        view = tiles.setdefault(key, empty_tile()).reshape(-1)
+        idx = flat[a:b]
+        view[idx] = np.minimum(view[idx].astype(np.int64) + 1, MAX_COUNT).astype(np.uint8)
         touched.add(key)
     return touched
 
 
-def pack_tile(counts: npt.NDArray[np.uint16]) -> bytes:
+def pack_tile(counts: npt.NDArray[np.uint8]) -> bytes:
     """A tile's counts as a compressed blob (most of a tile is empty: a few kB)."""
-    return zlib.compress(np.ascontiguousarray(counts, "<u2").tobytes(), 1)
+    return zlib.compress(np.ascontiguousarray(counts, "u1").tobytes(), 1)
 
 
-def unpack_tile(blob: bytes) -> npt.NDArray[np.uint16]:
+def unpack_tile(blob: bytes) -> npt.NDArray[np.uint8]:
     """The counts ``pack_tile`` packed."""
     raw = zlib.decompress(blob)
-    if len(raw) != KINDS * TILE_PX * TILE_PX * 2:
-        raise PlanError(f"a plan tile of {len(raw)} bytes, not {KINDS * TILE_PX * TILE_PX * 2}")
-    return np.frombuffer(raw, "<u2").reshape(KINDS, TILE_PX, TILE_PX).astype(np.uint16)
+    if len(raw) != KINDS * TILE_PX * TILE_PX:
+        raise PlanError(f"a plan tile of {len(raw)} bytes, not {KINDS * TILE_PX * TILE_PX}")
+    return np.frombuffer(raw, "u1").reshape(KINDS, TILE_PX, TILE_PX).astype(np.uint8)
 
 
 # what each kind looks like: the ground a pale grey, walls and other structure dark, trees green
 _INK = np.array([[222, 222, 218], [70, 74, 82], [96, 160, 96]], np.float64)
 
 
-def render(counts: npt.NDArray[np.uint16]) -> npt.NDArray[np.uint8]:
+def render(counts: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
     """A tile as (TILE_PX, TILE_PX, 4) uint8 RGBA: transparent where no scan saw anything, pale where the
     ground was seen, trees green and structure dark over it, stronger the more scans saw them (log scale,
     full at 7 scans)."""

@@ -54,7 +54,9 @@ def test_pool_gives_the_same_poles_images_and_descriptors(
         assert all(np.array_equal(x, y) for x, y in zip(a.labels, b.labels, strict=True))
         assert a.segmentation == b.segmentation
         assert (
-            tuple(b.seconds) == PIPELINE_STAGES == ("segment", "ground", "detect", "image", "encode", "sight")
+            tuple(b.seconds)
+            == PIPELINE_STAGES
+            == ("segment", "ground", "detect", "image", "encode", "sight", "plan")
         )
 
 

@@ -38,11 +38,12 @@ def test_scan_plan_keeps_one_cell_per_kind_and_drops_movers_and_the_far() -> Non
             [3.00, 0.00, 0.5, 0],  # on a car: left out
             [0.00, 3.00, 0.5, 0],  # on a person: left out
             [9.00, 0.00, 0.5, 0],  # beyond the range
+            [1e6, -1e6, 0.5, 0],  # far beyond: no cell, no overflow
         ],
         np.float32,
     )
-    ground = np.array([1, 1, 0, 0, 0, 0, 0], bool)
-    labels = np.array([STATIC, STATIC, STATIC, FOLIAGE, VEHICLE, PERSON, STATIC], np.uint8)
+    ground = np.array([1, 1, 0, 0, 0, 0, 0, 0], bool)
+    labels = np.array([STATIC, STATIC, STATIC, FOLIAGE, VEHICLE, PERSON, STATIC, STATIC], np.uint8)
     plan = scan_plan(pts, ground, labels, max_range_m=5.0)
     got = sorted(zip(plan.kind.tolist(), plan.xy.tolist(), strict=True))
     assert got == [(GROUND, [0.125, 0.125]), (STRUCTURE, [0.125, 0.125]), (TREE, [-0.375, 1.125])]
@@ -98,9 +99,9 @@ def test_accumulate_saturates_instead_of_wrapping() -> None:
 def test_pack_and_unpack_give_the_counts_back() -> None:
     counts = empty_tile()
     counts[TREE, 3, 4] = 7
-    counts[GROUND, 255, 0] = 65535
+    counts[GROUND, 255, 0] = 255
     back = unpack_tile(pack_tile(counts))
-    assert back.dtype == np.uint16 and np.array_equal(back, counts)
+    assert back.dtype == np.uint8 and np.array_equal(back, counts)
     assert len(pack_tile(counts)) < 2000  # an almost empty tile is small
     with pytest.raises(PlanError, match="a plan tile of 6 bytes"):
         import zlib
@@ -121,4 +122,4 @@ def test_render_draws_ground_pale_structure_dark_and_the_unseen_clear() -> None:
     assert img[0, 2].tolist() == [222 - 42, round(222 - 62 / 3), round(218 - 122 / 3), 255]
     assert img[5, 5].tolist()[3] == 0
     with pytest.raises(PlanError, match="plan counts of shape"):
-        render(np.zeros((KINDS, 4, 4), np.uint16))
+        render(np.zeros((KINDS, 4, 4), np.uint8))

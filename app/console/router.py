@@ -228,15 +228,13 @@ def review_page(
         else (ev["drift_series"][-1]["observation_id"] if ev["drift_series"] else None)
     )
     # the side view answers "is it upright?" best from the latest sighting that measured the lean
-    side_obs = (
-        db.scalar(
-            select(Observation.id)
-            .where(Observation.pole_id == ch.pole_id, Observation.lean_x.is_not(None))
-            .order_by(Observation.id.desc())
-            .limit(1)
-        )
-        or last_obs
+    measured = db.scalar(
+        select(Observation.id)
+        .where(Observation.pole_id == ch.pole_id, Observation.lean_x.is_not(None))
+        .order_by(Observation.id.desc())
+        .limit(1)
     )
+    side_obs = measured or last_obs
     has_drift = any(p.get("drift") is not None for p in ev["drift_series"])
     pictures = [
         p
@@ -260,6 +258,7 @@ def review_page(
         seen_by=sorted(seen_by.items()),
         last_obs=last_obs,
         side_obs=side_obs,
+        side_measured=measured is not None,
         msg=msg,
     )
 

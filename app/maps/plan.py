@@ -4,6 +4,7 @@ per tile and map version, read back as of a version and drawn as PNG. Helpers fl
 from __future__ import annotations
 
 import logging
+import zlib
 from collections.abc import Sequence
 from datetime import datetime
 from typing import Any
@@ -19,7 +20,9 @@ from app.core.render import png
 from app.maps.service import latest_version
 from poleimage.plan import (
     LEVELS,
+    PlanError,
     accumulate,
+    empty_tile,
     pack_tile,
     render,
     tile_bounds,
@@ -46,6 +49,23 @@ def _newest(
     return {(r.tx, r.ty): r for r in rows if (r.tx, r.ty) in keys}  # ascending: the newest wins
 
 
+def _readable(row: PlanTile) -> npt.NDArray[np.uint8]:
+    """A stored tile's counts; a tile that cannot be read is started again (logged): the plan view is drawn
+    from the scans, and a scan is never refused for it."""
+    try:
+        return unpack_tile(row.counts)
+    except (PlanError, zlib.error) as e:
+        logger.error(
+            "plan tile %d,%d of level %d (version %d) unreadable, started again: %s",
+            row.tx,
+            row.ty,
+            row.level,
+            row.version,
+            e,
+        )
+        return empty_tile()
+
+
 def add_scan(
     db: Session, world_xy: npt.NDArray[np.float64], kind: npt.NDArray[np.uint8], now: datetime
 ) -> int:
@@ -58,7 +78,7 @@ def add_scan(
     for level in range(LEVELS):
         keys = tiles_of(world_xy, level)
         rows = _newest(db, level, keys, draft)
-        counts = {k: unpack_tile(r.counts) for k, r in rows.items()}
+        counts = {k: _readable(r) for k, r in rows.items()}
         for key in accumulate(counts, world_xy, kind, level):
             row = rows.get(key)
             if row is None or row.version != draft:
@@ -123,7 +143,7 @@ def tile_png(db: Session, level: int, tx: int, ty: int, version: int | None = No
     row = _newest(db, level, {(tx, ty)}, upto).get((tx, ty))
     if row is None:
         raise NotFoundError(f"no scan has drawn plan tile {tx},{ty} of level {level} (as of version {upto})")
-    return png(render(unpack_tile(row.counts)), scale=1)
+    return png(render(_readable(row)), scale=1)
 
 
 def plan_tile(t: PlanTile, prefix: str = "/v1/map/plan") -> dict[str, Any]:

@@ -71,3 +71,24 @@ def test_posed_scans_draw_the_plan_view_kept_per_map_version(
     assert service.get("/v1/map/plan", version=9).status_code == 404
     box = listed(x0=x0 + 1, y0=y0 + 1, x1=x0 + 2, y1=y0 + 2)
     assert list(box) == [home]
+
+
+def test_an_unreadable_plan_tile_is_drawn_again_and_refuses_no_scan(
+    service: Service, small_dataset: Dataset
+) -> None:
+    from sqlalchemy import update
+
+    from app.core.models import PlanTile
+
+    assert service.upload(scan_bytes(small_dataset, 0, 0), meta_for(small_dataset, 0, 0)).status_code == 201
+    with service.client.app.state.service.writes() as db:  # type: ignore[attr-defined]
+        db.execute(update(PlanTile).values(counts=b"not a tile"))
+        db.commit()
+    res = service.upload(scan_bytes(small_dataset, 0, 1), meta_for(small_dataset, 0, 1))
+    assert res.status_code == 201, res.text
+    pose = small_dataset.sessions[0].poses[1]
+    tx, ty = _tile_of(float(pose[0, 3]), float(pose[1, 3]), 0)
+    png = service.get(f"/v1/map/plan/0/{tx}/{ty}.png")
+    assert (
+        png.status_code == 200 and Image.open(io.BytesIO(png.content)).getchannel("A").getextrema()[1] == 255
+    )
