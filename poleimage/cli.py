@@ -1315,8 +1315,8 @@ def show_images(
     seed: Annotated[int, typer.Option()] = 0,
 ) -> None:
     """Draw Pole-Images of a few poles seen in two sessions: one scan and the pass image of each."""
-    from poleimage.descriptor.figures import draw_pole_images, track_gallery
-    from poleimage.training.tracking import Observations
+    from poleimage.descriptor.figures import draw_pole_images
+    from poleimage.training.tracking import Observations, track_gallery
 
     _writable_file(png, "--out")
     with _errors():

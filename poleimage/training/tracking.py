@@ -313,3 +313,29 @@ def _associate(
         track_gt=track_gt,
         source=str(ds.root),
     )
+
+
+def track_gallery(
+    obs: Observations, n_poles: int = 4, seed: int = 0
+) -> list[tuple[str, list[tuple[str, npt.NDArray[np.uint8]]]]]:
+    """For ``n_poles`` ground-truth poles seen in two sessions: one single-scan image and the pass image of
+    each session (the rows of ``poleimage.descriptor.figures.draw_pole_images``)."""
+    rng = np.random.default_rng(seed)
+    by_pole: dict[int, dict[int, int]] = {}
+    for t in range(obs.n_tracks):
+        g, s = int(obs.track_gt[t]), int(obs.track_session[t])
+        if g >= 0 and obs.track_count[t] >= 3:
+            by_pole.setdefault(g, {}).setdefault(s, t)
+    poles = [g for g, ss in by_pole.items() if len(ss) >= 2]
+    rows = []
+    for g in rng.permutation(poles)[:n_poles]:
+        (s_a, t_a), (s_b, t_b) = sorted(by_pole[int(g)].items())[:2]
+        panels = []
+        for s, t in ((s_a, t_a), (s_b, t_b)):
+            o = obs.by_track[t]
+            k = int(o[np.argmin(np.abs(obs.obs_range[o] - 8.0))])
+            name = obs.sessions[s]
+            panels.append((f"{name}, one scan at {obs.obs_range[k]:.0f} m", obs.obs_images[k]))
+            panels.append((f"{name}, pass ({obs.track_count[t]} scans)", obs.track_images[t]))
+        rows.append((f"pole {int(g)}", panels))
+    return rows

@@ -16,23 +16,14 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import create_engine, text
 
+from app.core.db import Base
 from app.core.security import create_key
 from app.core.settings import Settings
 from app.main import create_app
 
 PG_ADMIN_URL = os.environ.get("POLEIMAGE_TEST_PG", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
-TABLES = (
-    "audit_log",
-    "calibrations",
-    "pole_states",
-    "changes",
-    "observations",
-    "scans",
-    "poles",
-    "map_versions",
-    "encoder_versions",
-    "api_keys",
-)
+# every table of the models: each PostgreSQL test starts from empty ones (a hand-kept list missed a new table)
+TABLES = tuple(Base.metadata.tables)
 
 
 @pytest.fixture(scope="session")

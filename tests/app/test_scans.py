@@ -326,7 +326,7 @@ def test_poleimage_detect_reads_what_the_service_reads_and_answers_the_same(
     from typer.testing import CliRunner
 
     from poleimage.cli import app
-    from poleimage.evaluation.fuzz import write_pcd
+    from poleimage.io.writers import write_pcd
 
     pcd = tmp_path / "scan.pcd"  # a PCD as Open3D writes them, not only KITTI .bin
     pcd.write_bytes(write_pcd(small_dataset.sessions[0].scan(3).points))

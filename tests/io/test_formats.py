@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from poleimage.errors import ScanFormatError
-from poleimage.evaluation.fuzz import write_las, write_npy, write_ply
 from poleimage.io.formats import read_scan_bytes, sniff_format
+from poleimage.io.writers import write_las, write_npy, write_ply
 
 PTS = np.array([[1.5, -2.25, 0.5, 0.25], [10.0, 3.0, -1.75, 1.0], [-4.5, 0.125, 2.0, 0.5]], np.float32)
 
