@@ -1,7 +1,9 @@
 import json
+import re
 from pathlib import Path
 
 import pytest
+import typer
 from PIL import Image
 from typer.testing import CliRunner
 
@@ -15,8 +17,10 @@ runner = CliRunner()
 def test_help_lists_every_command() -> None:
     res = runner.invoke(app, ["--help"])
     assert res.exit_code == 0
-    for cmd in ("sim", "preview", "eval", "bench", "serve"):
-        assert cmd in res.output
+    listed = set(re.findall(r"^│ ([a-z][a-z-]+) ", res.output, re.MULTILINE))
+    registered = set(typer.main.get_command(app).commands)  # type: ignore[attr-defined]
+    assert {"sim", "preview", "detect", "eval", "bench", "serve", "upload", "keys", "train"} <= registered
+    assert listed == registered
 
 
 def test_sim_tiny_writes_data_set_and_preview(tmp_path: Path) -> None:
@@ -88,11 +92,27 @@ def test_sim_checks_output_paths_before_simulating(tmp_path: Path) -> None:
     assert not (tmp_path / "d").exists()  # refused before any scan was cast
 
 
-def test_option_ranges_are_checked() -> None:
-    assert runner.invoke(app, ["bench", "sim", "--scans", "0"]).exit_code == 2
-    assert runner.invoke(app, ["bench", "sim", "--sensor", "FOO"]).exit_code == 2
-    res = runner.invoke(app, ["eval", "realism", "--sim", "x", "--real", "y", "--every", "0"])
-    assert res.exit_code == 2
+@pytest.mark.parametrize(
+    ("args", "says"),
+    [
+        (
+            ["bench", "sim", "--scans", "0"],
+            "Invalid value for '--scans': Input should be greater than or equal to 1",
+        ),
+        (
+            ["bench", "sim", "--sensor", "FOO"],
+            "Invalid value for '--sensor': Value error, 'FOO' is not one of",
+        ),
+        (
+            ["eval", "realism", "--sim", "x", "--real", "y", "--every", "0"],
+            "Invalid value for '--every': Input should be greater than or equal to 1",
+        ),
+    ],
+)
+def test_option_ranges_are_checked(args: list[str], says: str) -> None:
+    res = runner.invoke(app, args)
+    said = " ".join(res.output.replace("│", " ").split())  # the message as one line, out of its box
+    assert res.exit_code == 2 and says in said, said
 
 
 def test_train_segmenter_channels_default_is_the_models() -> None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import logging
 import secrets
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -23,6 +24,7 @@ from app.core.errors import (
 )
 from app.core.models import ROLES, ApiKey
 
+logger = logging.getLogger(__name__)
 RANK = {role: i for i, role in enumerate(ROLES)}
 
 
@@ -78,6 +80,9 @@ def authenticate(db: Session, key: str | None) -> Principal:
     prefix = _parse(key)
     row = db.scalar(select(ApiKey).where(ApiKey.prefix == prefix)) if prefix else None
     if row is None or row.revoked_at is not None or not hmac.compare_digest(row.key_hash, hash_key(key)):
+        # who tried, for an operator reading the log: the key's public prefix, never its secret
+        why = "no such key" if row is None else ("revoked" if row.revoked_at is not None else "wrong secret")
+        logger.warning("refused an API key (prefix %s): %s", prefix or "malformed", why)
         raise UnauthorizedError(INVALID_KEY)
     return Principal(row.id, row.name, row.role)
 

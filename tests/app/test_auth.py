@@ -3,6 +3,7 @@ never stored in clear nor logged."""
 
 from __future__ import annotations
 
+import hashlib
 import logging
 
 import pytest
@@ -62,8 +63,11 @@ def test_keys_are_stored_only_as_hashes(service: Service) -> None:
     with state.sessions() as db:
         rows = db.scalars(select(ApiKey)).all()
     stored = {r.key_hash for r in rows} | {r.prefix for r in rows} | {r.name for r in rows}
+    by_prefix = {r.prefix: r.key_hash for r in rows}
     for key in (service.robot, service.operator, service.admin):
         assert key not in stored
+        # found by its public prefix, kept as the SHA-256 of the whole key
+        assert by_prefix[key.split("_")[1]] == hashlib.sha256(key.encode()).hexdigest()
 
 
 def test_keys_are_never_logged(service: Service, caplog: pytest.LogCaptureFixture) -> None:
@@ -79,6 +83,10 @@ def test_keys_are_never_logged(service: Service, caplog: pytest.LogCaptureFixtur
         service.client.get("/v1/poles", headers={"X-API-Key": key})
     service.post("/v1/changes/accept", {"kind": "new", "note": "x"}, key=service.robot)  # 403
     logged = "\n".join(r.getMessage() for r in caplog.records)
+    # the refusals are logged, by the keys' public prefixes and why
+    robot_prefix = service.robot.split("_")[1]
+    assert f"refused an API key (prefix {robot_prefix}): wrong secret" in logged
+    assert "refused an API key (prefix deadbeef): no such key" in logged
     for key in (made, service.robot, service.operator, service.admin):
         secret = key.rsplit("_", 1)[1]
         assert secret not in logged

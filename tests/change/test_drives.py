@@ -13,7 +13,7 @@ from poleimage.change.lean import lean_deg
 from poleimage.descriptor.encoder import Encoder
 from poleimage.pipeline import ScanPipeline
 from poleimage.sim import Dataset
-from tests.app.test_tilt import MAP_SCANS, PASS, TILT_DEG, _sheared
+from tests.app.test_tilt import MAP_SCANS, PASS, TILT_DEG, sheared_scan
 
 
 @pytest.mark.slow
@@ -34,9 +34,9 @@ def test_a_pole_tilted_between_two_drives_is_proposed_and_an_upright_one_is_not(
 
     sheared = [
         (
-            np.frombuffer(_sheared(small_dataset, i, (pole.x, pole.y, pole.z), TILT_DEG), np.float32).reshape(
-                -1, 4
-            ),
+            np.frombuffer(
+                sheared_scan(small_dataset, i, (pole.x, pole.y, pole.z), TILT_DEG), np.float32
+            ).reshape(-1, 4),
             s.poses[i],
         )
         for i in PASS
