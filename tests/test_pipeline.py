@@ -192,7 +192,7 @@ def test_each_detection_carries_its_shaft_s_lean_and_a_tilted_shaft_reads_tilted
     leans = [res.lean_of(k) for k in range(len(res.poles))]
     seen = [k for k, v in enumerate(leans) if v is not None]
     assert seen, "no shaft seen well enough to read its lean"
-    upright = [math.degrees(math.atan(math.hypot(*leans[k]))) for k in seen]  # type: ignore[arg-type]
+    upright = [math.degrees(math.atan(math.hypot(*lean))) for lean in leans if lean is not None]
     assert np.median(upright) < 2.0  # the simulated poles stand upright
     # lean the best-seen pole by 8 degrees toward +x about its base: its shaft's returns turned
     k = seen[int(np.argmin(upright))]

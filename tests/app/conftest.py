@@ -86,15 +86,18 @@ class Service:
         if idempotency_key:
             headers["Idempotency-Key"] = idempotency_key
         meta = metadata if isinstance(metadata, str) else json.dumps(metadata)
-        return self.client.post(
+        res: httpx.Response = self.client.post(
             "/v1/scans", files={"file": (filename, content)}, data={"metadata": meta}, headers=headers
         )
+        return res
 
     def get(self, path: str, key: str | None = None, **params: Any) -> httpx.Response:
-        return self.client.get(path, params=params, headers=self.auth(key or self.robot))
+        res: httpx.Response = self.client.get(path, params=params, headers=self.auth(key or self.robot))
+        return res
 
     def post(self, path: str, body: dict[str, Any], key: str | None = None) -> httpx.Response:
-        return self.client.post(path, json=body, headers=self.auth(key or self.operator))
+        res: httpx.Response = self.client.post(path, json=body, headers=self.auth(key or self.operator))
+        return res
 
     def count(self, path: str) -> int:
         return int(self.get(path, key=self.admin).json()["count"])

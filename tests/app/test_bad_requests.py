@@ -31,7 +31,14 @@ def test_out_of_range_or_malformed_reads_answer_4xx(service: Service, path: str)
 
 
 def test_malformed_writes_answer_4xx_and_change_nothing(service: Service) -> None:
-    for body in ({"ids": [int(HUGE)]}, {"ids": []}, {"kind": "new"}, {"kind": "other"}, {}):
+    bodies: list[dict[str, object]] = [
+        {"ids": [int(HUGE)]},
+        {"ids": []},
+        {"kind": "new"},
+        {"kind": "other"},
+        {},
+    ]
+    for body in bodies:
         res = service.post("/v1/changes/accept", body)
         assert res.status_code == 422, (body, res.text)
     bad = service.client.post(

@@ -56,7 +56,9 @@ def test_proposals_become_map_versions_and_history(service: Service, small_datas
     assert sorted(batch.json()["accepted"]) == ids[3:]
     assert service.get("/v1/map", version=1).json()["count"] == 1
     assert service.get("/v1/map").json()["count"] == len(ids) - 1
-    diff = service.get("/v1/map/diff", **{"from": 2, "to": 3}).json()
+    diff = service.client.get(
+        "/v1/map/diff", params={"from": 2, "to": 3}, headers=service.auth(service.robot)
+    ).json()
     assert len(diff["added"]) == len(ids) - 3 and diff["removed"] == [] and diff["changed"] == []
     versions = service.get("/v1/map/versions").json()
     assert [v["number"] for v in versions] == [1, 2, 3] and versions[0]["note"] == "checked on site"
@@ -101,15 +103,15 @@ def test_change_evidence_is_served_as_pictures(service: Service, small_dataset: 
     assert service.get(detail["images"]["evidence"]).status_code == 404  # nor a pass compared with one
 
 
-def test_keys_cli_creates_a_working_key(tmp_path: Path, monkeypatch: object) -> None:
+def test_keys_cli_creates_a_working_key(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from typer.testing import CliRunner
 
     from app.core.settings import get_settings
     from poleimage.cli import app
 
-    mp = monkeypatch  # type: ignore[assignment]
-    mp.setenv("POLEIMAGE_DATA_DIR", str(tmp_path))  # type: ignore[attr-defined]
-    mp.delenv("POLEIMAGE_DATABASE_URL", raising=False)  # type: ignore[attr-defined]
+    mp = monkeypatch
+    mp.setenv("POLEIMAGE_DATA_DIR", str(tmp_path))
+    mp.delenv("POLEIMAGE_DATABASE_URL", raising=False)
     get_settings.cache_clear()
     try:
         # no database yet: listing or revoking says where it looked, and makes none
@@ -183,7 +185,9 @@ def test_accepting_a_change_or_a_removal_versions_the_pole(service: Service, sma
     at1 = {p["pole_id"]: p["state_id"] for p in service.get("/v1/map", version=1).json()["poles"]}
     at2 = {p["pole_id"]: p["state_id"] for p in service.get("/v1/map", version=2).json()["poles"]}
     assert at1[changed] == old_state and at2[changed] != old_state
-    diff = service.get("/v1/map/diff", **{"from": 1, "to": 2}).json()
+    diff = service.client.get(
+        "/v1/map/diff", params={"from": 1, "to": 2}, headers=service.auth(service.robot)
+    ).json()
     assert [d["to"]["pole_id"] for d in diff["changed"]] == [changed]
 
     rid = _propose(service, removed, "removed")
@@ -191,9 +195,12 @@ def test_accepting_a_change_or_a_removal_versions_the_pole(service: Service, sma
     assert removed not in {p["pole_id"] for p in service.get("/v1/map").json()["poles"]}
     assert removed in {p["pole_id"] for p in service.get("/v1/map", version=2).json()["poles"]}
     assert service.get(f"/v1/poles/{removed}").json()["status"] == "removed"
-    assert [d["pole_id"] for d in service.get("/v1/map/diff", **{"from": 2, "to": 3}).json()["removed"]] == [
-        removed
-    ]
+    assert [
+        d["pole_id"]
+        for d in service.client.get(
+            "/v1/map/diff", params={"from": 2, "to": 3}, headers=service.auth(service.robot)
+        ).json()["removed"]
+    ] == [removed]
 
 
 def test_two_operators_deciding_at_once_one_wins(service: Service, small_dataset: Dataset) -> None:

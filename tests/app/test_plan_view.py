@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import math
+from typing import Any
 
 from PIL import Image
 
@@ -27,7 +28,7 @@ def test_posed_scans_draw_the_plan_view_kept_per_map_version(
         )
     home = _tile_of(float(poses[0][0, 3]), float(poses[0][1, 3]), 0)
 
-    def listed(**params: object) -> dict[tuple[int, int], dict[str, object]]:
+    def listed(**params: Any) -> dict[tuple[int, int], dict[str, Any]]:
         res = service.get("/v1/map/plan", **params)
         assert res.status_code == 200, res.text
         body = res.json()

@@ -9,6 +9,7 @@ from __future__ import annotations
 import re
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -17,6 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis.errors import Unsatisfiable
 from openapi_spec_validator import validate
 from schemathesis import GenerationMode
+from schemathesis.core.result import Ok
 from schemathesis.specs.openapi.checks import (
     content_type_conformance,
     response_schema_conformance,
@@ -83,6 +85,7 @@ def test_no_generated_input_answers_5xx_or_beside_the_document(api: LocalServer)
     headers = {"Authorization": f"Bearer {api.keys['admin']}"}
     tried: dict[str, int] = {}
     for result in schema.get_all_operations():
+        assert isinstance(result, Ok), result
         op = result.ok()
         if SKIP.match(op.label):
             continue
@@ -94,7 +97,7 @@ def test_no_generated_input_answers_5xx_or_beside_the_document(api: LocalServer)
 
 
 def _fuzz(
-    op: schemathesis.APIOperation,
+    op: schemathesis.APIOperation[Any, Any, Any, Any],
     mode: GenerationMode,
     url: str,
     headers: dict[str, str],
@@ -112,13 +115,13 @@ def _fuzz(
         database=None,
     )
     @given(case=op.as_strategy(mode))
-    def call(case: schemathesis.Case) -> None:
+    def call(case: schemathesis.Case[Any]) -> None:
         res = case.call(base_url=url, headers=headers, timeout=60)
         tried[label] += 1
         assert res.status_code < 500, (
             f"{mode.value} {label} {case.formatted_path}: {res.status_code} {res.text[:500]}"
         )
-        case.validate_response(res, checks=CONFORMANCE)
+        case.validate_response(res, checks=list(CONFORMANCE))
 
     try:
         call()

@@ -38,7 +38,9 @@ def test_thresholds_are_quantiles_overall_per_band_and_per_pole() -> None:
     sel = d[:100]
     assert per.per_pole[0] == pytest.approx(sel.mean() + z * sel.std(ddof=1))
     # a pole's own threshold raises its band's, never lowers it
-    assert per.threshold(0, 2.0) == pytest.approx(max(per.by_range[0], per.per_pole[0]))
+    band, own = per.by_range[0], per.per_pole[0]
+    assert band is not None and own is not None
+    assert per.threshold(0, 2.0) == pytest.approx(max(band, own))
     assert per.threshold(0, 7.0) == pytest.approx(1.901)  # its own (0.88) is under the 5-10 m band's
     assert per.threshold(1, 2.0) == per.per_pole[1]  # its own (1.88) is over the 0-5 m band's (0.90)
     assert Thresholds.from_json(per.to_json()) == per

@@ -319,5 +319,5 @@ def test_the_sight_takes_the_nearest_of_each_pixel_and_those_above_and_below() -
     # a NaN pixel (from a NaN return) leaves its neighbours as they are; itself takes theirs
     column = np.full((4, 8), np.inf, np.float32)
     column[:, 0] = [3.0, np.nan, 5.0, np.inf]
-    got = RangeView.of_nearest(grid, column, 25.0).nearest[:, 0]
-    np.testing.assert_array_equal(got, np.array([3.0, 3.0, 5.0, 5.0], np.float32))
+    first = RangeView.of_nearest(grid, column, 25.0).nearest[:, 0]
+    np.testing.assert_array_equal(first, np.array([3.0, 3.0, 5.0, 5.0], np.float32))

@@ -27,7 +27,8 @@ def _shaft(lean_deg_: float, toward_deg: float, radius: float = 0.1, seed: int =
     t = math.tan(math.radians(lean_deg_))
     axis = np.c_[z * t * math.cos(math.radians(toward_deg)), z * t * math.sin(math.radians(toward_deg))]
     surface = axis + radius * np.c_[np.cos(a), np.sin(a)]
-    return np.c_[surface + rng.normal(0, 0.01, (400, 2)), z]
+    out: np.ndarray = np.c_[surface + rng.normal(0, 0.01, (400, 2)), z]
+    return out
 
 
 @pytest.mark.parametrize(("tilt", "toward"), [(0.0, 0.0), (5.0, 30.0), (10.0, 200.0)])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -107,7 +108,7 @@ def test_the_fit_learns_which_features_tell() -> None:
         RegionScorer.fit(x[:, :3], y)
 
 
-def test_a_scorer_file_round_trips_and_a_foreign_one_is_refused(tmp_path) -> None:
+def test_a_scorer_file_round_trips_and_a_foreign_one_is_refused(tmp_path: Path) -> None:
     x, y = _separable()
     s = RegionScorer.fit(x, y).with_threshold(0.7)
     path = tmp_path / "scorer.json"

@@ -53,7 +53,8 @@ def test_turning_the_sensor_rolls_the_image() -> None:
     rot = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
     turned = pts.copy()
     turned[:, :2] = pts[:, :2] @ rot.T
-    pole_turned = Pole(*(rot @ [POLE.x, POLE.y]), POLE.z, POLE.height, POLE.radius, POLE.score, POLE.points)
+    x, y = rot @ [POLE.x, POLE.y]
+    pole_turned = Pole(float(x), float(y), POLE.z, POLE.height, POLE.radius, POLE.score, POLE.points)
     a, b = pole_image(pts, POLE), pole_image(turned, pole_turned)
     # bearings near a column edge may round either way: compare after the 30-column roll
     assert np.mean(np.roll(a, 30, axis=1) == b) > 0.998

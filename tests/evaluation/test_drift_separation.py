@@ -51,7 +51,7 @@ def _obs(track_gt: list[int], track_session: list[int], track_count: list[int]) 
 
 
 def _change(session: int, poles: tuple[int, ...]) -> Change:
-    return Change(1, "added", session, poles[0], 900, "bin", (0.0, 0.0, 0.0), None, 0.1, 1.0, poles)
+    return Change(1, "object_added", session, poles[0], 900, "bin", (0.0, 0.0, 0.0), None, 0.1, 1.0, poles)
 
 
 def test_drift_pairs_take_the_longest_tracks_and_the_changes_up_to_their_session() -> None:

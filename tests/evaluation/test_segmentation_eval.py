@@ -34,9 +34,9 @@ def test_evaluate_segmentation_by_hand() -> None:
     # movable (vehicle and person as one): tp 4, truth 5, predicted 5 -> 4 / 6
     assert rep.iou["movable"] == pytest.approx(4 / 6)
     # car: 2 of 2 right, against 2 false vehicles (the road and the person) -> 2 / 4; truck 1 / 4
-    assert rep.per_kitti["car"] == (2, 1.0, pytest.approx(0.5))
-    assert rep.per_kitti["truck"] == (2, 0.5, pytest.approx(0.25))
+    assert rep.per_kitti["car"] == pytest.approx((2, 1.0, 0.5))
+    assert rep.per_kitti["truck"] == pytest.approx((2, 0.5, 0.25))
     # road: 3 of 4 right, against 2 false statics (the truck, the leaf) -> 3 / 6
-    assert rep.per_kitti["road"] == (4, 0.75, pytest.approx(0.5))
+    assert rep.per_kitti["road"] == pytest.approx((4, 0.75, 0.5))
     assert "unlabeled" not in rep.per_kitti and len(rep.per_kitti) == 5
     assert rep.confusion.sum() == 11 and rep.sensors == {"HDL-64E": 1}

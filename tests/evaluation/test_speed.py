@@ -41,5 +41,8 @@ def test_evidence_bench_times_the_view_and_each_pole(small_dataset: Dataset) -> 
     ticks: list[tuple[int, int]] = []
     res = bench_evidence_scans(small_dataset, n_scans=4, progress=lambda d, t: ticks.append((d, t)))
     assert res["scans"] == 4 and ticks[-1] == (4, 4)
-    assert res["median_poles"] >= 1
-    assert 0 < res["view_median_ms"] < res["median_ms"] and res["per_pole_median_ms"] > 0
+    poles, view, whole, per_pole = (
+        float(res[k]) for k in ("median_poles", "view_median_ms", "median_ms", "per_pole_median_ms")
+    )
+    assert poles >= 1
+    assert 0 < view < whole and per_pole > 0

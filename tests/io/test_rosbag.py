@@ -65,4 +65,6 @@ def test_poses_from_tf_where_the_bag_has_no_odometry(tmp_path: Path, write_ros_b
     write_ros_bag(tmp_path / "tf", scans, odometry=False, tf=True)
     bag = Bag(tmp_path / "tf")
     for s, (_, pose) in zip(bag.scans, scans, strict=True):
-        np.testing.assert_allclose(bag.pose(s.stamp_ns), pose, atol=1e-9)
+        got = bag.pose(s.stamp_ns)
+        assert got is not None
+        np.testing.assert_allclose(got, pose, atol=1e-9)

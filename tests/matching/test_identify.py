@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from poleimage.matching import (
+    Identification,
     MapPoles,
     MatchConfig,
     identify_with_prior,
@@ -27,6 +28,12 @@ def test_rigid_2d_recovers_a_known_transform() -> None:
     np.testing.assert_allclose(t, [3.0, -1.0], atol=1e-12)
 
 
+def _pose(found: Identification) -> np.ndarray:
+    """The pose an identification found (failing the test where it found none)."""
+    assert found.pose is not None
+    return found.pose
+
+
 def _world(seed: int = 0, m: int = 400) -> tuple[MapPoles, np.random.Generator]:
     rng = np.random.default_rng(seed)
     xy = rng.uniform(0, 400, (m, 2))
@@ -35,7 +42,9 @@ def _world(seed: int = 0, m: int = 400) -> tuple[MapPoles, np.random.Generator]:
     return MapPoles(np.arange(100, 100 + m), xy, np.zeros(m), desc), rng
 
 
-def _observe(poles: MapPoles, pose: np.ndarray, rng: np.random.Generator, noise: float = 0.05):
+def _observe(
+    poles: MapPoles, pose: np.ndarray, rng: np.random.Generator, noise: float = 0.05
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     near = np.flatnonzero(np.linalg.norm(poles.xy - pose[:2, 3], axis=1) < 20)
     det = (poles.xy[near] - pose[:2, 3]) @ pose[:2, :2] + rng.normal(0, noise, (len(near), 2))
     desc = poles.descriptors[near] + rng.normal(0, 0.05, (len(near), 16)).astype(np.float32)
@@ -52,9 +61,9 @@ def test_prior_gating_identifies_every_pole_and_refines_the_pose() -> None:
     r = identify_with_prior(det, z, desc, poles, prior, sigma_xy_m=1.0, sigma_yaw_deg=3.0)
     np.testing.assert_array_equal(r.match, near)
     assert r.source == "refined"
-    assert np.hypot(*(r.pose[:2, 3] - true[:2, 3])) < 0.1
-    assert abs(yaw_of(r.pose) - 0.8) < math.radians(0.5)
-    assert r.pose[2, 3] == pytest.approx(1.7)
+    assert np.hypot(*(_pose(r)[:2, 3] - true[:2, 3])) < 0.1
+    assert abs(yaw_of(_pose(r)) - 0.8) < math.radians(0.5)
+    assert _pose(r)[2, 3] == pytest.approx(1.7)
 
 
 def test_candidates_are_identified_but_never_move_a_prior() -> None:
@@ -71,12 +80,12 @@ def test_candidates_are_identified_but_never_move_a_prior() -> None:
     # the same as surveyed poles: the pose follows them (what the prior's 0.5 m allows), as before
     surveyed = MapPoles(np.arange(2), xy[:2], np.zeros(2), desc[:2])
     r = identify_with_prior(seen[:2], np.zeros(2), np.zeros((2, 16), np.float32), surveyed, prior, 0.5, 1.0)
-    assert r.source == "refined" and r.pose[1, 3] == pytest.approx(1.2, abs=0.05)
+    assert r.source == "refined" and _pose(r)[1, 3] == pytest.approx(1.2, abs=0.05)
     # one surveyed pole (at its true place) among the candidates: it alone sets the position
     truth = np.vstack([xy[:2], xy[2:] - [0.0, 1.2]])
     mixed = MapPoles(np.arange(3), truth, np.zeros(3), desc, np.array([False, False, True]))
     r = identify_with_prior(seen, np.zeros(3), np.zeros((3, 16), np.float32), mixed, prior, 0.5, 1.0)
-    assert r.matched == 3 and r.source == "refined" and abs(r.pose[1, 3]) < 0.05
+    assert r.matched == 3 and r.source == "refined" and abs(_pose(r)[1, 3]) < 0.05
 
 
 def test_a_pole_whose_descriptor_changed_is_still_identified_by_position() -> None:
@@ -96,7 +105,7 @@ def test_without_a_prior_the_constellation_gives_identities_and_pose() -> None:
     r = identify_without_prior(det, z, desc, poles)
     assert r.source == "estimated"
     np.testing.assert_array_equal(r.match, near)
-    assert np.hypot(*(r.pose[:2, 3] - true[:2, 3])) < 0.1
+    assert np.hypot(*(_pose(r)[:2, 3] - true[:2, 3])) < 0.1
 
 
 def test_without_a_prior_the_constellation_suffices_when_descriptors_say_nothing() -> None:
@@ -146,5 +155,5 @@ def test_without_a_prior_a_repeating_street_is_not_claimed() -> None:
     poles3 = MapPoles(np.arange(len(xy3)), xy3, np.zeros(len(xy3)), np.concatenate([desc, desc[:2]]))
     det3 = np.concatenate([det, [[3.0, 8.0], [-3.5, -8.5]]])
     r3 = identify_without_prior(det3, np.zeros(len(det3)), np.concatenate([desc[near], desc[:2]]), poles3)
-    assert r3.source == "estimated" and np.hypot(*(r3.pose[:2, 3] - true[:2, 3])) < 0.05
+    assert r3.source == "estimated" and np.hypot(*(_pose(r3)[:2, 3] - true[:2, 3])) < 0.05
     assert r3.margin is not None and r3.margin > 1.25

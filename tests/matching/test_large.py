@@ -41,6 +41,7 @@ def test_with_a_prior_the_region_around_it_is_searched(big: LargeMap) -> None:
     prior[:2, 3] += (0.8, -0.5)
     found = big.identify_with_prior(xy, z, desc, prior, 1.0, 2.0)
     assert np.array_equal(found.match, rows)  # rows of the whole map
+    assert found.pose is not None
     assert np.hypot(*(found.pose[:2, 3] - pose[:2, 3])) < 0.1
 
 
@@ -52,6 +53,7 @@ def test_without_a_prior_descriptor_neighbours_find_the_place(big: LargeMap) -> 
         found = big.identify_without_prior(xy, z, desc)
         assert found.source == "estimated"
         assert np.array_equal(found.match, rows)
+        assert found.pose is not None
         assert np.hypot(*(found.pose[:2, 3] - pose[:2, 3])) < 0.1
 
 

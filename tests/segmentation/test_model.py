@@ -72,6 +72,7 @@ def test_each_return_reads_its_own_cell_and_slot() -> None:
     net.classify = torch.nn.Conv2d(1, k * s, 1)  # channel j (class-major: j = class * S + slot) adds 1000 j
     with torch.no_grad():
         net.classify.weight.fill_(1.0)
+        assert net.classify.bias is not None
         net.classify.bias.copy_(torch.arange(k * s, dtype=torch.float32) * 1000)
     # (batch, row, col, behind) -> cell (b * 2 + row // 2) * 4 + col // 4,
     #                              slot ((row % 2) * 4 + col % 4) * 2 + behind

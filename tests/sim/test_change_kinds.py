@@ -56,7 +56,8 @@ def test_each_new_kind_changes_the_world_as_it_says(worlds: tuple[list[SessionWo
 
             def plates(o: ob.SimObject) -> np.ndarray:
                 m = o.mesh
-                return m.vertices[np.unique(m.triangles[ob.semantic(m.labels) == ob.TRAFFIC_SIGN])]
+                out: np.ndarray = m.vertices[np.unique(m.triangles[ob.semantic(m.labels) == ob.TRAFFIC_SIGN])]
+                return out
 
             old, new = plates(before), plates(after)
             assert len(new) == 8  # one plate, a box
@@ -110,7 +111,8 @@ def test_a_replaced_sign_gets_a_plate_of_another_shape_hung_as_high(model: str) 
     def top_plate(o: ob.SimObject) -> np.ndarray:
         m = o.mesh
         v = m.vertices[np.unique(m.triangles[ob.semantic(m.labels) == ob.TRAFFIC_SIGN])]
-        return v[v[:, 2] >= v[:, 2].max() - 0.9]
+        out: np.ndarray = v[v[:, 2] >= v[:, 2].max() - 0.9]
+        return out
 
     old = top_plate(sign)
     for seed in range(6):

@@ -14,7 +14,7 @@ import pytest
 from poleimage.errors import DatasetError, SimulationError
 from poleimage.sim import Dataset, SessionData, SimConfig, load_dataset, simulate
 from poleimage.sim.city import NUISANCE_UID0, City, build_city
-from poleimage.sim.sessions import CHANGE_KINDS
+from poleimage.sim.config import CHANGE_KINDS
 
 SITE_RADIUS_M = 20.0  # scans this close to a change's site are the ones that could see it
 

@@ -41,7 +41,10 @@ def test_siamese_bce_on_one_positive_and_one_negative() -> None:
     torch.manual_seed(0)
     value = loss(z, labels).item()
     # one positive pair (cos 1): -log sigmoid(2 - 1); one of two negatives (cos 0): -log(1 - sigmoid(-1))
-    sig = lambda x: 1 / (1 + math.exp(-x))  # noqa: E731
+
+    def sig(x: float) -> float:
+        return 1 / (1 + math.exp(-x))
+
     expected = (-math.log(sig(1.0)) - math.log(1 - sig(-1.0))) / 2
     assert value == pytest.approx(expected, rel=1e-6)
 

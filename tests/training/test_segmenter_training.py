@@ -117,7 +117,8 @@ def test_augment_laser_offsets_move_elevations_not_ranges() -> None:
     grid = ProjectionConfig(elevations_deg=sensor_elevations()["HDL-64E"])
 
     def elev(p: np.ndarray) -> np.ndarray:
-        return np.arcsin(p[:, 2] / np.linalg.norm(p, axis=1))
+        out: np.ndarray = np.arcsin(p[:, 2] / np.linalg.norm(p, axis=1))
+        return out
 
     laser = np.searchsorted(grid.band_edges(), elev(xyz.astype(np.float64)))
     turn = elev(out.astype(np.float64)) - elev(xyz.astype(np.float64))
