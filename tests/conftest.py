@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -22,6 +23,56 @@ REAL_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "re
 def small_dataset(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
     """The 'small' preset (2x2 blocks, 3 sessions of 65 scans, 12 changes), seed 1."""
     return simulate(SimConfig.preset("small", seed=1), tmp_path_factory.mktemp("small"))
+
+
+@dataclass(frozen=True)
+class Drive:
+    """A simulated data set's scans as a robot uploads them: each scan's file and its metadata (with its
+    pose as a prior), and the map drive's scans with one pole's shaft tilted. ``map_scans``, ``tilt_pass``
+    and ``tilt_deg`` are the tilt tests' map drive, their passes and the tilt."""
+
+    ds: Dataset
+    map_scans: int = 15
+    tilt_pass: range = range(6)
+    tilt_deg: float = 8.0
+    shaft_m: float = 0.35  # returns this near the axis are the shaft's
+
+    def scan(self, session: int, i: int) -> bytes:
+        """Scan i of a session, as its file holds it (KITTI .bin)."""
+        return self.ds.sessions[session].scan_path(i).read_bytes()
+
+    def meta(self, session: int, i: int, **extra: Any) -> dict[str, Any]:
+        """Scan i's metadata: robot r1, the session's name, its pose as a prior (0.3 m, 1 degree)."""
+        from poleimage.matching import yaw_of
+
+        pose = self.ds.sessions[session].poses[i]
+        prior = {
+            "x": float(pose[0, 3]),
+            "y": float(pose[1, 3]),
+            "z": float(pose[2, 3]),
+            "yaw_deg": math.degrees(yaw_of(pose)),
+            "sigma_xy_m": 0.3,
+            "sigma_yaw_deg": 1.0,
+        }
+        return {"robot": "r1", "session": self.ds.sessions[session].name, "pose_prior": prior, **extra}
+
+    def sheared(self, i: int, base: tuple[float, float, float], deg: float) -> bytes:
+        """Scan i of the map drive with the shaft at ``base`` (world) leaning ``deg`` toward the world's +x
+        (sheared about its base: what a tilted pole's returns look like, up to what it hides)."""
+        pts = np.fromfile(self.ds.sessions[0].scan_path(i), np.float32).reshape(-1, 4).copy()
+        pose = self.ds.sessions[0].poses[i]
+        world = pts[:, :3].astype(np.float64) @ pose[:3, :3].T + pose[:3, 3]
+        rel = world - np.asarray(base)
+        shaft = (np.hypot(rel[:, 0], rel[:, 1]) <= self.shaft_m) & (rel[:, 2] > 0.05)
+        world[shaft, 0] += rel[shaft, 2] * math.tan(math.radians(deg))
+        pts[shaft, :3] = ((world[shaft] - pose[:3, 3]) @ pose[:3, :3]).astype(np.float32)
+        return pts.tobytes()
+
+
+@pytest.fixture(scope="session")
+def small_drive(small_dataset: Dataset) -> Drive:
+    """The small town's scans as a robot uploads them (``Drive``)."""
+    return Drive(small_dataset)
 
 
 @pytest.fixture(scope="session")

@@ -9,19 +9,18 @@ from pathlib import Path
 import pytest
 from PIL import Image
 
-from poleimage.sim import Dataset
 from tests.app.conftest import Service
-from tests.app.test_scans import meta_for, scan_bytes
+from tests.conftest import Drive
 
 
-def _map_drive(service: Service, ds: Dataset, scans: int) -> None:
+def _map_drive(service: Service, drive: Drive, scans: int) -> None:
     for i in range(scans):
-        res = service.upload(scan_bytes(ds, 0, i), meta_for(ds, 0, i), idempotency_key=f"s0-{i}")
+        res = service.upload(drive.scan(0, i), drive.meta(0, i), idempotency_key=f"s0-{i}")
         assert res.status_code == 201, res.text
 
 
-def test_proposals_become_map_versions_and_history(service: Service, small_dataset: Dataset) -> None:
-    _map_drive(service, small_dataset, 15)
+def test_proposals_become_map_versions_and_history(service: Service, small_drive: Drive) -> None:
+    _map_drive(service, small_drive, 15)
     pending = service.get("/v1/changes", status="pending", kind="new").json()
     assert pending["count"] >= 4
     ids = [c["id"] for c in pending["data"]]
@@ -85,14 +84,14 @@ def test_proposals_become_map_versions_and_history(service: Service, small_datas
     assert {a["action"] for a in audit} == {"accept", "reject"}
 
     # uploading the same stretch again: mapped poles are identified, nothing is proposed anew
-    res = service.upload(scan_bytes(small_dataset, 0, 5), meta_for(small_dataset, 0, 5))
+    res = service.upload(small_drive.scan(0, 5), small_drive.meta(0, 5))
     statuses = {d["status"] for d in res.json()["detections"]}
     assert "identified" in statuses
     assert service.get("/v1/changes", status="pending", kind="new").json()["count"] == 0
 
 
-def test_change_evidence_is_served_as_pictures(service: Service, small_dataset: Dataset) -> None:
-    _map_drive(service, small_dataset, 8)
+def test_change_evidence_is_served_as_pictures(service: Service, small_drive: Drive) -> None:
+    _map_drive(service, small_drive, 8)
     change = service.get("/v1/changes", status="pending").json()["data"][0]
     detail = service.get(f"/v1/changes/{change['id']}").json()
     assert detail["kind"] == "new" and len(detail["drift_series"]) >= 3
@@ -169,8 +168,8 @@ def _propose(service: Service, pole_id: int, kind: str) -> int:
         return ch.id
 
 
-def test_accepting_a_change_or_a_removal_versions_the_pole(service: Service, small_dataset: Dataset) -> None:
-    _map_drive(service, small_dataset, 12)
+def test_accepting_a_change_or_a_removal_versions_the_pole(service: Service, small_drive: Drive) -> None:
+    _map_drive(service, small_drive, 12)
     assert service.post("/v1/changes/accept", {"kind": "new", "note": "first map"}).json()["map_version"] == 1
     poles = service.get("/v1/map").json()["poles"]
     changed, removed = poles[0]["pole_id"], poles[1]["pole_id"]
@@ -203,10 +202,10 @@ def test_accepting_a_change_or_a_removal_versions_the_pole(service: Service, sma
     ] == [removed]
 
 
-def test_two_operators_deciding_at_once_one_wins(service: Service, small_dataset: Dataset) -> None:
+def test_two_operators_deciding_at_once_one_wins(service: Service, small_drive: Drive) -> None:
     import threading
 
-    _map_drive(service, small_dataset, 8)
+    _map_drive(service, small_drive, 8)
     cid = service.get("/v1/changes", status="pending").json()["data"][0]["id"]
     barrier = threading.Barrier(4)
     codes: list[int] = []
@@ -231,7 +230,7 @@ def test_two_operators_deciding_at_once_one_wins(service: Service, small_dataset
 
 
 def test_a_new_encoder_re_embeds_the_map_from_its_stored_images(
-    database_url: str, tmp_path: Path, small_dataset: Dataset
+    database_url: str, tmp_path: Path, small_drive: Drive
 ) -> None:
     import torch
 
@@ -240,7 +239,7 @@ def test_a_new_encoder_re_embeds_the_map_from_its_stored_images(
     from tests.app.conftest import make_service
 
     for old in make_service(database_url, tmp_path):
-        _map_drive(old, small_dataset, 8)
+        _map_drive(old, small_drive, 8)
         assert old.post("/v1/changes/accept", {"kind": "new", "note": "first map"}).status_code == 200
         before = old.get("/v1/map").json()
         observations = len(
@@ -278,15 +277,15 @@ def test_a_new_encoder_re_embeds_the_map_from_its_stored_images(
 
 
 def test_a_pending_removal_is_withdrawn_when_the_pole_is_seen_again(
-    service: Service, small_dataset: Dataset
+    service: Service, small_drive: Drive
 ) -> None:
-    _map_drive(service, small_dataset, 12)
+    _map_drive(service, small_drive, 12)
     assert service.post("/v1/changes/accept", {"kind": "new", "note": "first map"}).status_code == 200
-    again = service.upload(scan_bytes(small_dataset, 0, 6), meta_for(small_dataset, 0, 6)).json()
+    again = service.upload(small_drive.scan(0, 6), small_drive.meta(0, 6)).json()
     seen = [d["pole_id"] for d in again["detections"] if d["status"] == "identified"]
     assert seen
     rid = _propose(service, seen[0], "removed")
-    service.upload(scan_bytes(small_dataset, 0, 6), {**meta_for(small_dataset, 0, 6), "session": "later"})
+    service.upload(small_drive.scan(0, 6), {**small_drive.meta(0, 6), "session": "later"})
     ch = service.get(f"/v1/changes/{rid}").json()
     assert ch["status"] == "withdrawn" and ch["decided_by"] == "service"
     assert "again" in ch["decision_note"] or "returns at its place" in ch["decision_note"]
@@ -294,8 +293,8 @@ def test_a_pending_removal_is_withdrawn_when_the_pole_is_seen_again(
     assert service.get("/v1/changes", status="withdrawn").json()["count"] == 1
 
 
-def test_a_new_pole_s_proposal_says_what_tells_a_real_pole(service: Service, small_dataset: Dataset) -> None:
-    _map_drive(service, small_dataset, 8)
+def test_a_new_pole_s_proposal_says_what_tells_a_real_pole(service: Service, small_drive: Drive) -> None:
+    _map_drive(service, small_drive, 8)
     change = service.get("/v1/changes", status="pending", kind="new").json()["data"][0]
     detail = service.get(f"/v1/changes/{change['id']}").json()
     c = detail["candidate"]

@@ -27,8 +27,7 @@ from app.core.security import create_key
 from app.core.settings import Settings
 from app.main import create_app
 from poleimage.sim import Dataset
-from tests.app.test_scans import meta_for, scan_bytes
-from tests.app.test_tilt import MAP_SCANS, PASS, TILT_DEG, sheared_scan
+from tests.conftest import Drive
 
 ARTIFACTS = Path(__file__).resolve().parents[2] / "var" / "test-artifacts" / "console"
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -100,14 +99,16 @@ def _upload(http: httpx.Client, robot: str, content: bytes, meta: dict[str, obje
 
 
 @pytest.fixture(scope="module")
-def live(tmp_path_factory: pytest.TempPathFactory, small_dataset: Dataset) -> Iterator[Live]:
+def live(
+    tmp_path_factory: pytest.TempPathFactory, small_dataset: Dataset, small_drive: Drive
+) -> Iterator[Live]:
     app = create_app(Settings(data_dir=tmp_path_factory.mktemp("console"), pipeline_processes=0))
     with _serve(app) as url:
         robot, operator = _keys(app)
         rng = np.random.default_rng(3)
         with httpx.Client(base_url=url, timeout=60) as http:
             for i in range(16):  # a stretch of map drive: a handful of proposed new poles, and a false one
-                _upload(http, robot, _ghosted(small_dataset, i, rng), meta_for(small_dataset, 0, i))
+                _upload(http, robot, _ghosted(small_dataset, i, rng), small_drive.meta(0, i))
         yield Live(url, robot, operator)
 
 
@@ -190,23 +191,23 @@ def test_the_review_page_tells_a_false_pole_from_a_real_one(page: Page, live: Li
 
 
 @pytest.fixture(scope="module")
-def tilted(tmp_path_factory: pytest.TempPathFactory, small_dataset: Dataset) -> Iterator[Live]:
+def tilted(tmp_path_factory: pytest.TempPathFactory, small_drive: Drive) -> Iterator[Live]:
     """A real change to review: the map drive mapped, then a pass by one of its poles tilted."""
     app = create_app(Settings(data_dir=tmp_path_factory.mktemp("tilted"), pipeline_processes=0))
-    ds = small_dataset
+    drive, ds = small_drive, small_drive.ds
     with _serve(app) as url:
         robot, operator = _keys(app)
         with httpx.Client(base_url=url, timeout=60) as http:
-            for i in range(MAP_SCANS):
-                _upload(http, robot, scan_bytes(ds, 0, i), meta_for(ds, 0, i))
+            for i in range(drive.map_scans):
+                _upload(http, robot, drive.scan(0, i), drive.meta(0, i))
             res = http.post("/v1/changes/accept", json={"kind": "new"}, headers={"X-API-Key": operator})
             assert res.status_code == 200, res.text
             sensor = ds.sessions[0].poses[0][:2, 3]
             mapped = http.get("/v1/map", headers={"X-API-Key": robot}).json()["poles"]
             pole = min(mapped, key=lambda p: math.hypot(p["x"] - sensor[0], p["y"] - sensor[1]))
-            for i in PASS:
-                content = sheared_scan(ds, i, (pole["x"], pole["y"], pole["z"]), TILT_DEG)
-                _upload(http, robot, content, {**meta_for(ds, 0, i), "session": "tilted-1"})
+            for i in drive.tilt_pass:
+                content = drive.sheared(i, (pole["x"], pole["y"], pole["z"]), drive.tilt_deg)
+                _upload(http, robot, content, {**drive.meta(0, i), "session": "tilted-1"})
         yield Live(url, robot, operator)
 
 

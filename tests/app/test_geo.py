@@ -15,9 +15,8 @@ import pytest
 from pyproj import Geod
 
 from app.maps.geo import MapOrigin
-from poleimage.sim import Dataset
 from tests.app.conftest import Service, make_service
-from tests.app.test_scans import meta_for, scan_bytes
+from tests.conftest import Drive
 
 ORIGIN = "48.137154,11.576124,30"  # Munich, the map's x axis 30 degrees north of east
 OGRINFO = shutil.which("ogrinfo")
@@ -54,11 +53,11 @@ def test_map_metres_land_where_the_origin_says() -> None:
 
 
 @pytest.fixture
-def placed(database_url: str, tmp_path: Path, small_dataset: Dataset) -> Iterator[Service]:
+def placed(database_url: str, tmp_path: Path, small_drive: Drive) -> Iterator[Service]:
     """The small town's first poles mapped, with the map frame anchored in Munich."""
     for service in make_service(database_url, tmp_path, map_origin=ORIGIN):
         for i in range(10):
-            res = service.upload(scan_bytes(small_dataset, 0, i), meta_for(small_dataset, 0, i))
+            res = service.upload(small_drive.scan(0, i), small_drive.meta(0, i))
             assert res.status_code == 201, res.text
         assert service.post("/v1/changes/accept", {"kind": "new"}).status_code == 200
         yield service

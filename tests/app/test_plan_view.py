@@ -11,7 +11,7 @@ from PIL import Image
 from poleimage.plan import tile_m
 from poleimage.sim import Dataset
 from tests.app.conftest import Service
-from tests.app.test_scans import meta_for, scan_bytes
+from tests.conftest import Drive
 
 
 def _tile_of(x: float, y: float, level: int) -> tuple[int, int]:
@@ -19,13 +19,11 @@ def _tile_of(x: float, y: float, level: int) -> tuple[int, int]:
 
 
 def test_posed_scans_draw_the_plan_view_kept_per_map_version(
-    service: Service, small_dataset: Dataset
+    service: Service, small_dataset: Dataset, small_drive: Drive
 ) -> None:
     poses = small_dataset.sessions[0].poses
     for i in range(6):
-        assert (
-            service.upload(scan_bytes(small_dataset, 0, i), meta_for(small_dataset, 0, i)).status_code == 201
-        )
+        assert service.upload(small_drive.scan(0, i), small_drive.meta(0, i)).status_code == 201
     home = _tile_of(float(poses[0][0, 3]), float(poses[0][1, 3]), 0)
 
     def listed(**params: Any) -> dict[tuple[int, int], dict[str, Any]]:
@@ -46,9 +44,7 @@ def test_posed_scans_draw_the_plan_view_kept_per_map_version(
     new = service.get("/v1/changes", status="pending", kind="new").json()["data"]
     assert service.post(f"/v1/changes/{new[0]['id']}/accept", {}).status_code == 200
     for i in (6, 7):
-        assert (
-            service.upload(scan_bytes(small_dataset, 0, i), meta_for(small_dataset, 0, i)).status_code == 201
-        )
+        assert service.upload(small_drive.scan(0, i), small_drive.meta(0, i)).status_code == 201
     now, then = listed(), listed(version=1)
     assert now[home]["scans"] == 8 and now[home]["version"] == 2
     assert then[home]["scans"] == 6 and then[home]["version"] == 1
@@ -75,17 +71,17 @@ def test_posed_scans_draw_the_plan_view_kept_per_map_version(
 
 
 def test_an_unreadable_plan_tile_is_drawn_again_and_refuses_no_scan(
-    service: Service, small_dataset: Dataset
+    service: Service, small_dataset: Dataset, small_drive: Drive
 ) -> None:
     from sqlalchemy import update
 
     from app.core.models import PlanTile
 
-    assert service.upload(scan_bytes(small_dataset, 0, 0), meta_for(small_dataset, 0, 0)).status_code == 201
+    assert service.upload(small_drive.scan(0, 0), small_drive.meta(0, 0)).status_code == 201
     with service.client.app.state.service.writes() as db:  # type: ignore[attr-defined]
         db.execute(update(PlanTile).values(counts=b"not a tile"))
         db.commit()
-    res = service.upload(scan_bytes(small_dataset, 0, 1), meta_for(small_dataset, 0, 1))
+    res = service.upload(small_drive.scan(0, 1), small_drive.meta(0, 1))
     assert res.status_code == 201, res.text
     pose = small_dataset.sessions[0].poses[1]
     tx, ty = _tile_of(float(pose[0, 3]), float(pose[1, 3]), 0)

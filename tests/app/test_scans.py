@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import io
 import json
-import math
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -13,31 +12,16 @@ import numpy as np
 import pytest
 
 from app.scans.service import IDEMPOTENCY_REUSED
-from poleimage.matching import yaw_of
 from poleimage.segmentation import PERSON, Segmentation, Segmenter
 from poleimage.sim import Dataset
 from tests.app.conftest import Service
+from tests.conftest import Drive
 
 
-def meta_for(ds: Dataset, session: int, i: int, **extra: Any) -> dict[str, Any]:
-    pose = ds.sessions[session].poses[i]
-    prior = {
-        "x": float(pose[0, 3]),
-        "y": float(pose[1, 3]),
-        "z": float(pose[2, 3]),
-        "yaw_deg": math.degrees(yaw_of(pose)),
-        "sigma_xy_m": 0.3,
-        "sigma_yaw_deg": 1.0,
-    }
-    return {"robot": "r1", "session": ds.sessions[session].name, "pose_prior": prior, **extra}
-
-
-def scan_bytes(ds: Dataset, session: int, i: int) -> bytes:
-    return ds.sessions[session].scan_path(i).read_bytes()
-
-
-def test_upload_detects_poles_and_stores_the_scan(service: Service, small_dataset: Dataset) -> None:
-    res = service.upload(scan_bytes(small_dataset, 0, 0), meta_for(small_dataset, 0, 0))
+def test_upload_detects_poles_and_stores_the_scan(
+    service: Service, small_dataset: Dataset, small_drive: Drive
+) -> None:
+    res = service.upload(small_drive.scan(0, 0), small_drive.meta(0, 0))
     assert res.status_code == 201, res.text
     body = res.json()
     assert body["format"] == "kitti" and body["points"] == len(small_dataset.sessions[0].scan(0))
@@ -64,11 +48,11 @@ class _AllPeople(Segmenter):
         return Segmentation(np.full(len(points), PERSON, np.uint8), sensor or "HDL-64E", True)
 
 
-def _upload_seen_as_people(service: Service, ds: Dataset, i: int) -> dict[str, Any]:
+def _upload_seen_as_people(service: Service, drive: Drive, i: int) -> dict[str, Any]:
     pipeline = service.client.app.state.service.pipeline  # type: ignore[attr-defined]
     segmenter, pipeline.segmenter = pipeline.segmenter, _AllPeople()
     try:
-        res = service.upload(scan_bytes(ds, 0, i), meta_for(ds, 0, i))
+        res = service.upload(drive.scan(0, i), drive.meta(0, i))
     finally:
         pipeline.segmenter = segmenter
     assert res.status_code == 201, res.text
@@ -77,34 +61,34 @@ def _upload_seen_as_people(service: Service, ds: Dataset, i: int) -> dict[str, A
 
 
 def test_people_where_the_map_has_nothing_are_no_candidate_and_no_sighting_of_one(
-    service: Service, small_dataset: Dataset
+    service: Service, small_drive: Drive
 ) -> None:
-    people = _upload_seen_as_people(service, small_dataset, 0)
+    people = _upload_seen_as_people(service, small_drive, 0)
     assert people["detections"]
     for d in people["detections"]:
         assert d["status"] == "movable" and d["pole_id"] is None and d["own_movable_share"] == 1.0
     assert service.count("/v1/poles") == 0
-    seen = service.upload(scan_bytes(small_dataset, 0, 1), meta_for(small_dataset, 0, 1)).json()
+    seen = service.upload(small_drive.scan(0, 1), small_drive.meta(0, 1)).json()
     ids = {d["pole_id"] for d in seen["detections"] if d["status"] == "candidate"}
     assert ids and service.count("/v1/poles") == len(ids)
     counts = {i: service.get(f"/v1/poles/{i}").json()["observation_count"] for i in ids}
     # the same poles again, each of its own returns a person's: no sighting of the candidates
-    again = _upload_seen_as_people(service, small_dataset, 2)
+    again = _upload_seen_as_people(service, small_drive, 2)
     assert again["detections"] and all(d["status"] == "movable" for d in again["detections"])
     assert {i: service.get(f"/v1/poles/{i}").json()["observation_count"] for i in ids} == counts
     assert service.count("/v1/poles") == len(ids)
 
 
 def test_retried_idempotency_key_returns_the_first_answer_and_stores_once(
-    service: Service, small_dataset: Dataset
+    service: Service, small_drive: Drive
 ) -> None:
-    raw, meta = scan_bytes(small_dataset, 0, 1), meta_for(small_dataset, 0, 1)
+    raw, meta = small_drive.scan(0, 1), small_drive.meta(0, 1)
     first = service.upload(raw, meta, idempotency_key="scan-0001")
     again = service.upload(raw, meta, idempotency_key="scan-0001")
     assert first.status_code == 201 and again.status_code == 201
     assert again.json() == {**first.json(), "replayed": True}
     assert service.count("/v1/scans") == 1
-    other = service.upload(scan_bytes(small_dataset, 0, 2), meta, idempotency_key="scan-0001")
+    other = service.upload(small_drive.scan(0, 2), meta, idempotency_key="scan-0001")
     assert other.status_code == 409
     assert other.json()["detail"] == IDEMPOTENCY_REUSED.format(key="scan-0001")
     assert service.count("/v1/scans") == 1
@@ -212,9 +196,9 @@ BAD_METADATA: list[tuple[str, str, str]] = [
     ("metadata", "says"), [b[1:] for b in BAD_METADATA], ids=[b[0] for b in BAD_METADATA]
 )
 def test_bad_metadata_is_refused_and_nothing_is_stored(
-    service: Service, small_dataset: Dataset, metadata: str, says: str
+    service: Service, small_drive: Drive, metadata: str, says: str
 ) -> None:
-    res = service.upload(scan_bytes(small_dataset, 0, 0), metadata)
+    res = service.upload(small_drive.scan(0, 0), metadata)
     assert res.status_code == 422, res.text
     body = res.json()
     assert says in body["detail"] and "metadata: metadata" not in body["detail"]
@@ -224,13 +208,11 @@ def test_bad_metadata_is_refused_and_nothing_is_stored(
     assert service.count("/v1/scans") == 0
 
 
-def test_scan_over_the_size_limit_answers_413(
-    database_url: str, tmp_path: Any, small_dataset: Dataset
-) -> None:
+def test_scan_over_the_size_limit_answers_413(database_url: str, tmp_path: Any, small_drive: Drive) -> None:
     from tests.app.conftest import make_service
 
     for svc in make_service(database_url, tmp_path, max_upload_bytes=100_000):
-        res = svc.upload(scan_bytes(small_dataset, 0, 0), meta_for(small_dataset, 0, 0))
+        res = svc.upload(small_drive.scan(0, 0), small_drive.meta(0, 0))
         assert res.status_code == 413 and "limit" in res.json()["detail"]
         assert svc.count("/v1/scans") == 0
 
@@ -249,13 +231,11 @@ def test_unknown_ids_answer_404(service: Service) -> None:
     assert service.post("/v1/changes/99/accept", {"note": ""}).status_code == 404
 
 
-def test_upload_answers_the_segmentation_and_stores_the_labels(
-    service: Service, small_dataset: Dataset
-) -> None:
+def test_upload_answers_the_segmentation_and_stores_the_labels(service: Service, small_drive: Drive) -> None:
     from app.core.blobs import unpack_labels, unpack_points
     from app.core.models import Observation
 
-    res = service.upload(scan_bytes(small_dataset, 0, 2), meta_for(small_dataset, 0, 2, sensor="HDL-64E"))
+    res = service.upload(small_drive.scan(0, 2), small_drive.meta(0, 2, sensor="HDL-64E"))
     assert res.status_code == 201, res.text
     body = res.json()
     seg = body["segmentation"]
@@ -272,16 +252,16 @@ def test_upload_answers_the_segmentation_and_stores_the_labels(
         assert o.foliage_share == pytest.approx(float((labels == 3).mean()))
 
 
-def test_upload_refuses_an_unknown_sensor_name(service: Service, small_dataset: Dataset) -> None:
-    res = service.upload(scan_bytes(small_dataset, 0, 2), meta_for(small_dataset, 0, 2, sensor="OS1-64"))
+def test_upload_refuses_an_unknown_sensor_name(service: Service, small_drive: Drive) -> None:
+    res = service.upload(small_drive.scan(0, 2), small_drive.meta(0, 2, sensor="OS1-64"))
     assert res.status_code == 422 and "sensor" in res.text
     assert service.count("/v1/scans") == 0
 
 
-def test_an_answer_stored_before_segmentation_reads_back(service: Service, small_dataset: Dataset) -> None:
+def test_an_answer_stored_before_segmentation_reads_back(service: Service, small_drive: Drive) -> None:
     from app.core.models import Scan
 
-    body = service.upload(scan_bytes(small_dataset, 0, 3), meta_for(small_dataset, 0, 3)).json()
+    body = service.upload(small_drive.scan(0, 3), small_drive.meta(0, 3)).json()
     old = {k: v for k, v in body.items() if k != "segmentation"}
     old["detections"] = [
         {k: v for k, v in d.items() if k not in ("movable_share", "foliage_share")}
@@ -303,11 +283,11 @@ def _aware(text: str) -> datetime:
 
 
 def test_every_time_is_answered_with_its_zone_and_the_frame_as_sent(
-    service: Service, small_dataset: Dataset
+    service: Service, small_drive: Drive
 ) -> None:
     taken = "2026-05-04T10:20:30.250000+02:00"
-    meta = meta_for(small_dataset, 0, 0, captured_at=taken, frame=17)
-    body = service.upload(scan_bytes(small_dataset, 0, 0), meta).json()
+    meta = small_drive.meta(0, 0, captured_at=taken, frame=17)
+    body = service.upload(small_drive.scan(0, 0), meta).json()
     assert body["frame"] == 17 and _aware(body["captured_at"]) == datetime.fromisoformat(taken)
     listed = service.get("/v1/scans").json()["data"][0]
     # the same instant in the list as in the answer (the database keeps UTC; SQLite keeps no offset)
@@ -321,7 +301,7 @@ def test_every_time_is_answered_with_its_zone_and_the_frame_as_sent(
 
 
 def test_poleimage_detect_reads_what_the_service_reads_and_answers_the_same(
-    service: Service, small_dataset: Dataset, tmp_path: Path
+    service: Service, small_dataset: Dataset, small_drive: Drive, tmp_path: Path
 ) -> None:
     from typer.testing import CliRunner
 
@@ -333,7 +313,7 @@ def test_poleimage_detect_reads_what_the_service_reads_and_answers_the_same(
     res = CliRunner().invoke(app, ["detect", str(pcd), "--json", str(tmp_path / "poles.json")])
     assert res.exit_code == 0, res.output
     printed = json.loads((tmp_path / "poles.json").read_text())[str(pcd)]
-    answer = service.upload(pcd.read_bytes(), meta_for(small_dataset, 0, 3), filename="scan.pcd").json()
+    answer = service.upload(pcd.read_bytes(), small_drive.meta(0, 3), filename="scan.pcd").json()
     assert len(printed) == len(answer["detections"]) >= 1
     for mine, theirs in zip(printed, answer["detections"], strict=True):
         for key in ("index", "x", "y", "z", "range_m", "radius_m", "height_m", "score", "lean_deg"):

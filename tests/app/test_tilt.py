@@ -10,34 +10,15 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import numpy as np
-
 from poleimage.sim import Dataset
 from tests.app.conftest import Service
-from tests.app.test_scans import meta_for, scan_bytes
-
-MAP_SCANS = 15
-PASS = range(6)  # the scans of each later pass
-TILT_DEG = 8.0
-SHAFT_M = 0.35  # returns this near the axis are the shaft's
+from tests.conftest import Drive
 
 
-def sheared_scan(ds: Dataset, i: int, base: tuple[float, float, float], deg: float) -> bytes:
-    """Scan i of the map drive with the shaft at ``base`` (world) leaning ``deg`` toward the world's +x."""
-    pts = np.fromfile(ds.sessions[0].scan_path(i), np.float32).reshape(-1, 4).copy()
-    pose = ds.sessions[0].poses[i]
-    world = pts[:, :3].astype(np.float64) @ pose[:3, :3].T + pose[:3, 3]
-    rel = world - np.asarray(base)
-    shaft = (np.hypot(rel[:, 0], rel[:, 1]) <= SHAFT_M) & (rel[:, 2] > 0.05)
-    world[shaft, 0] += rel[shaft, 2] * math.tan(math.radians(deg))
-    pts[shaft, :3] = ((world[shaft] - pose[:3, 3]) @ pose[:3, :3]).astype(np.float32)
-    return pts.tobytes()
-
-
-def _pass(service: Service, ds: Dataset, session: str, base: tuple[float, float, float] | None) -> None:
-    for i in PASS:
-        content = scan_bytes(ds, 0, i) if base is None else sheared_scan(ds, i, base, TILT_DEG)
-        res = service.upload(content, {**meta_for(ds, 0, i), "session": session})
+def _pass(service: Service, drive: Drive, session: str, base: tuple[float, float, float] | None) -> None:
+    for i in drive.tilt_pass:
+        content = drive.scan(0, i) if base is None else drive.sheared(i, base, drive.tilt_deg)
+        res = service.upload(content, {**drive.meta(0, i), "session": session})
         assert res.status_code == 201, res.text
 
 
@@ -45,10 +26,12 @@ def _tilts(service: Service, status: str = "pending") -> list[dict[str, Any]]:
     return list(service.get("/v1/changes", status=status, kind="tilted").json()["data"])
 
 
-def test_a_tilted_pole_is_proposed_confirmed_and_accepted(service: Service, small_dataset: Dataset) -> None:
-    ds = small_dataset
-    for i in range(MAP_SCANS):
-        assert service.upload(scan_bytes(ds, 0, i), meta_for(ds, 0, i)).status_code == 201
+def test_a_tilted_pole_is_proposed_confirmed_and_accepted(
+    service: Service, small_dataset: Dataset, small_drive: Drive
+) -> None:
+    ds, drive = small_dataset, small_drive
+    for i in range(drive.map_scans):
+        assert service.upload(drive.scan(0, i), drive.meta(0, i)).status_code == 201
     assert service.post("/v1/changes/accept", {"kind": "new"}).status_code == 200
     # the mapped pole nearest the pass's first scan, its lean measured by the map drive
     sensor = ds.sessions[0].poses[0][:2, 3]
@@ -60,18 +43,18 @@ def test_a_tilted_pole_is_proposed_confirmed_and_accepted(service: Service, smal
     base = (pole["x"], pole["y"], pole["z"])
 
     # an upright revisit proposes no tilt
-    _pass(service, ds, "upright", None)
+    _pass(service, drive, "upright", None)
     assert _tilts(service) == []
 
     # a pass by the tilted pole proposes it: that pole alone, the angle and the way it leans
-    _pass(service, ds, "tilted-1", base)
+    _pass(service, drive, "tilted-1", base)
     (tilt,) = _tilts(service)
     ev = tilt["evidence"]
     assert tilt["pole_id"] == pole["id"] and tilt["support"] == 1
     assert tilt["passes"] == {"r1/tilted-1": "supports"}
     # read from the first 5 scans with a lean (11-19 m away: 3.6, 8.2, 5.3, 7.3 and 7.7 degrees)
     assert ev["proposed_by"] == "r1/tilted-1" and ev["scans"] == 5
-    assert 5.0 < ev["change_deg"] < TILT_DEG + 1.5 and tilt["drift"] == ev["change_deg"]
+    assert 5.0 < ev["change_deg"] < drive.tilt_deg + 1.5 and tilt["drift"] == ev["change_deg"]
     assert tilt["threshold"] == 4.0
     assert min(ev["azimuth_deg"], 360.0 - ev["azimuth_deg"]) < 15.0  # toward +x
     assert "leans" in tilt["description"] and "r1/tilted-1" in tilt["description"]
@@ -79,7 +62,7 @@ def test_a_tilted_pole_is_proposed_confirmed_and_accepted(service: Service, smal
     assert picture.status_code == 200 and picture.content.startswith(b"\x89PNG")
 
     # a second pass that sees it so confirms it
-    _pass(service, ds, "tilted-2", base)
+    _pass(service, drive, "tilted-2", base)
     (tilt,) = _tilts(service)
     assert tilt["passes"] == {"r1/tilted-1": "supports", "r1/tilted-2": "supports"}
     assert tilt["support"] == 2
@@ -94,10 +77,10 @@ def test_a_tilted_pole_is_proposed_confirmed_and_accepted(service: Service, smal
     acc = service.post(f"/v1/changes/{tilt['id']}/accept", {"note": "leaning after a car hit it"})
     assert acc.status_code == 200, acc.text
     state = service.get(f"/v1/poles/{pole['id']}").json()["state"]
-    assert state["change_id"] == tilt["id"] and abs(state["lean_deg"] - TILT_DEG) < 1.5
+    assert state["change_id"] == tilt["id"] and abs(state["lean_deg"] - drive.tilt_deg) < 1.5
 
     # the pole straightened again is a tilt of its own, back to upright
-    _pass(service, ds, "straightened", None)
+    _pass(service, drive, "straightened", None)
     (back,) = _tilts(service)
     assert back["pole_id"] == pole["id"] and back["evidence"]["reference_deg"] > 6.5
-    assert abs(back["evidence"]["change_deg"] - TILT_DEG) < 1.5 and back["evidence"]["pass_deg"] < 2.0
+    assert abs(back["evidence"]["change_deg"] - drive.tilt_deg) < 1.5 and back["evidence"]["pass_deg"] < 2.0
