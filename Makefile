@@ -18,16 +18,16 @@ run: $(STAMP)
 	$(VENV)/bin/poleimage serve --host $(HOST) --port $(PORT)
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check poleimage app tests
-	$(VENV)/bin/ruff format --check poleimage app tests
+	$(VENV)/bin/ruff check poleimage app harness tests
+	$(VENV)/bin/ruff format --check poleimage app harness tests
 	$(VENV)/bin/mypy
 
 test: lint
 	$(PY) -m pytest
 
 format: $(STAMP)
-	$(VENV)/bin/ruff format poleimage app tests
-	$(VENV)/bin/ruff check --fix poleimage app tests
+	$(VENV)/bin/ruff format poleimage app harness tests
+	$(VENV)/bin/ruff check --fix poleimage app harness tests
 
 # Reproduces the bundled models: the segmenter (poleimage/models/segmenter.pt), the encoder
 # (poleimage/models/default.pt) and the change scorer (poleimage/models/change_scorer.json). A training city

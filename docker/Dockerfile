@@ -16,6 +16,7 @@ RUN pip install --no-cache-dir torch==2.13.0 --index-url https://download.pytorc
 COPY pyproject.toml README.md alembic.ini ./
 COPY poleimage ./poleimage
 COPY app ./app
+COPY harness ./harness
 COPY migrations ./migrations
 RUN pip install --no-cache-dir .
 

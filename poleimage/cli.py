@@ -1179,62 +1179,6 @@ def bench_pipeline(
     _write_json(json_path, res)
 
 
-@bench_app.command("service")
-def bench_service(
-    data: Annotated[
-        Path, typer.Option("--data", help="a simulated data set (the map from its first session)")
-    ],
-    robots: Annotated[int, typer.Option(min=1, max=64, help="robots uploading at once")] = 8,
-    seconds: Annotated[float, typer.Option(min=1.0, help="how long they upload")] = 30.0,
-    operator: Annotated[bool, typer.Option(help="an operator decides pending proposals meanwhile")] = False,
-    server: Annotated[str | None, typer.Option(help="a running service; default: start one")] = None,
-    robot_key: Annotated[str, typer.Option(help="with --server: a robot key")] = "",
-    operator_key: Annotated[str, typer.Option(help="with --server: an operator key")] = "",
-    admin_key: Annotated[str, typer.Option(help="with --server: an admin key")] = "",
-    workers: Annotated[int, typer.Option(min=1, max=16, help="without --server: web worker processes")] = 1,
-    database_url: Annotated[
-        str,
-        typer.Option(help="without --server: a PostgreSQL database; default: SQLite, temporary"),
-    ] = "",
-    map_every: Annotated[
-        int, typer.Option(min=1, help="build the map from every k-th scan of session 0")
-    ] = 1,
-    json_out: Annotated[Path | None, typer.Option("--json", help="write the figures as JSON")] = None,
-) -> None:
-    """Robots uploading at once against a service: scans per second, latency, errors, and that nothing
-    acknowledged is lost. The map is built first from the data set's first session (not timed)."""
-    import tempfile
-
-    from poleimage.evaluation.load import bench_service as run
-    from poleimage.evaluation.server import LocalServer
-    from poleimage.sim import load_dataset
-
-    _writable_file(json_out, "--json")
-    with _errors():
-        ds = load_dataset(data)
-        if server is not None:
-            if not (robot_key and operator_key and admin_key):
-                _fail("with --server, give --robot-key, --operator-key and --admin-key")
-            keys = {"robot": robot_key, "operator": operator_key, "admin": admin_key}
-            with _progress("seconds") as tick:
-                res = run(server, keys, ds, robots, seconds, operator, map_every=map_every, progress=tick)
-        else:
-            with (
-                tempfile.TemporaryDirectory(prefix="poleimage-load-") as tmp,
-                LocalServer(tmp, database_url, workers=workers) as srv,
-                _progress("seconds") as tick,
-            ):
-                res = run(
-                    srv.url, srv.keys, ds, robots, seconds, operator, map_every=map_every, progress=tick
-                )
-                res["workers"] = workers
-        res["database"] = "postgresql" if database_url else ("sqlite" if server is None else "server's")
-    out.print_json(data=res)
-    _write_json(json_out, res)
-    if res["server_errors"] or res["lost"]:
-        raise typer.Exit(1)
-
-
 @bench_app.command("map")
 def bench_map(
     data: Annotated[Path, typer.Option("--data", help="a simulated data set with three sessions")],
@@ -1429,37 +1373,6 @@ def calibrate(
     _write_json(json_out, cal)
 
 
-@eval_app.command("service")
-def eval_service(
-    data: Annotated[Path, typer.Option(help="a simulated data set with three sessions")],
-    server: Annotated[str | None, typer.Option(help="an empty running service; default: start one")] = None,
-    robot_key: Annotated[str, typer.Option(help="with --server: a robot key")] = "",
-    operator_key: Annotated[str, typer.Option(help="with --server: an operator key")] = "",
-    admin_key: Annotated[str, typer.Option(help="with --server: an admin key")] = "",
-    every: Annotated[int, typer.Option(min=1, help="upload every k-th scan")] = 1,
-    json_out: Annotated[Path | None, typer.Option("--json", help="write the scores as JSON")] = None,
-) -> None:
-    """The service end to end over HTTP: map drive, first map, calibration, two sessions; scored against the
-    simulator's ground truth (identification, pose, change proposals, nuisance)."""
-    from poleimage.evaluation.service import run_against, summary
-
-    _writable_file(json_out, "--json")
-    with _errors(), _progress("uploading") as tick:
-        scores = run_against(
-            data, server, (robot_key, operator_key, admin_key), every, lambda _s, d, t: tick(d, t)
-        )
-    for title, rows in summary(scores).items():
-        table = Table(title=title)
-        table.add_column("")
-        table.add_column("figure", justify="right")
-        for row in rows:
-            table.add_row(*row)
-        out.print(table)
-    if json_out is None:
-        out.print("every figure, the false proposals and the misses: --json OUT")
-    _write_json(json_out, scores)
-
-
 @app.command()
 def upload(
     folder: Annotated[
@@ -1541,40 +1454,6 @@ def upload(
     if report.aborted:
         _fail(f"stopped: {report.aborted}; run the same command again to resume")
     if report.failed:
-        raise typer.Exit(1)
-
-
-@eval_app.command("crash")
-def eval_crash(
-    folder: Annotated[Path, typer.Argument(help="a session folder (velodyne/, poses.txt) to upload")],
-    kills: Annotated[int, typer.Option(min=1, help="how many times the server is SIGKILLed")] = 20,
-    robots: Annotated[int, typer.Option(min=1, max=32, help="robots uploading at once")] = 4,
-    database_url: Annotated[
-        str, typer.Option(help="a PostgreSQL database to run on; default: SQLite in a temporary folder")
-    ] = "",
-    seed: Annotated[int, typer.Option(help="random seed of the kill times")] = 0,
-    json_out: Annotated[Path | None, typer.Option("--json", help="write the report as JSON")] = None,
-) -> None:
-    """SIGKILL a local server again and again during concurrent uploads; then check that every acknowledged
-    scan is stored whole and once, and that the database is sound. Exit code 1 when anything is lost."""
-    import dataclasses
-    import tempfile
-
-    from poleimage.evaluation.faults import crash_run
-    from poleimage.evaluation.server import LocalServer
-
-    _writable_file(json_out, "--json")
-    with (
-        _errors(),
-        tempfile.TemporaryDirectory(prefix="poleimage-crash-") as tmp,
-        LocalServer(tmp, database_url) as srv,
-        _progress("kills") as tick,
-    ):
-        report = crash_run(srv, folder, kills=kills, robots=robots, seed=seed, progress=tick)
-    payload = {**dataclasses.asdict(report), "ok": report.ok}
-    out.print_json(data=payload)
-    _write_json(json_out, payload)
-    if not report.ok:
         raise typer.Exit(1)
 
 

@@ -39,7 +39,7 @@ def test_the_image_installs_as_the_readme_says() -> None:
     pin = re.search(r"torch==[0-9.]+", setup)
     assert pin is not None and pin.group(0) in runs[torch]
     assert "libusb-1.0-0" in text  # Open3D's system library, as setup.sh installs it
-    for needed in ("poleimage", "app", "migrations", "alembic.ini", "pyproject.toml"):
+    for needed in ("poleimage", "app", "harness", "migrations", "alembic.ini", "pyproject.toml"):
         assert re.search(rf"COPY .*\b{re.escape(needed)}\b", text), needed
     assert '"poleimage", "serve", "--host", "0.0.0.0"' in text
     assert re.search(r"^USER \d+", text, re.M)  # not root

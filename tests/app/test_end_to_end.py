@@ -12,8 +12,8 @@ from typing import Any
 
 import pytest
 
+from harness.service import Keys, run, store_size, summary
 from poleimage.client import Client
-from poleimage.evaluation.service import Keys, run, store_size, summary
 from poleimage.sim import Dataset
 from tests.app.conftest import Service, make_service
 

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from harness.server import LocalServer
 from poleimage.cli import app
 from poleimage.client import Client
-from poleimage.evaluation.server import LocalServer
 
 
 @pytest.fixture

@@ -1,4 +1,4 @@
-"""Broken scan files of every kind and format (``poleimage.evaluation.fuzz``): each answers a 4xx with a
+"""Broken scan files of every kind and format (``harness.fuzz``): each answers a 4xx with a
 message and stores nothing, or is stored as a scan; nothing answers 5xx."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ from collections import Counter
 
 import pytest
 
-from poleimage.evaluation.fuzz import fuzz_cases
+from harness.fuzz import fuzz_cases
 from poleimage.sim import Dataset
 from tests.app.conftest import Service
 

@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from harness.faults import crash_run
+from harness.server import LocalServer
 from poleimage.cli import app
 from poleimage.client import Client
-from poleimage.evaluation.faults import crash_run
-from poleimage.evaluation.server import LocalServer
 from poleimage.sim import Dataset
 from poleimage.upload import default_journal, upload_session
 from tests.conftest import ROS_T0

@@ -25,9 +25,9 @@ from schemathesis.specs.openapi.checks import (
     status_code_conformance,
 )
 
+from harness.server import LocalServer
 from poleimage.client import Client
 from poleimage.evaluation.priors import prior_json
-from poleimage.evaluation.server import LocalServer
 from poleimage.sim import Dataset
 
 EXAMPLES = 25

@@ -27,10 +27,10 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial import cKDTree
 
+from harness.server import ROLES, LocalServer
 from poleimage.client import Client
 from poleimage.errors import PoleImageError
 from poleimage.evaluation.priors import prior_json
-from poleimage.evaluation.server import ROLES, LocalServer
 from poleimage.matching import yaw_of
 from poleimage.sim.dataset import Dataset
 

@@ -23,9 +23,9 @@ from typing import Any
 
 from sqlalchemy import create_engine, text
 
+from harness.server import LocalServer
 from poleimage.client import Client, ServiceError
 from poleimage.evaluation.priors import EXACT
-from poleimage.evaluation.server import LocalServer
 from poleimage.upload import idempotency_key, session_frames
 
 logger = logging.getLogger(__name__)
