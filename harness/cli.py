@@ -1,7 +1,7 @@
-"""The ``poleimage`` command: the science's commands (``poleimage.cli``) and those that drive a running
-service: ``bench service`` (robots under load), ``eval service`` (a simulated city end to end) and ``eval
-crash`` (SIGKILLs during uploads). Built by copying the science's groups, so that importing this changes
-nothing of ``poleimage.cli``."""
+"""The ``poleimage`` command: the science's commands (``poleimage.cli``), the service's own (``app.cli``:
+``serve``, ``keys``, ``settings``) and those that drive a running service: ``bench service`` (robots under
+load), ``eval service`` (a simulated city end to end) and ``eval crash`` (SIGKILLs during uploads). Built
+by copying the science's groups, so that importing this changes nothing of ``poleimage.cli``."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
+from app import cli as service
 from poleimage import cli as science
 from poleimage.cli import _errors, _fail, _progress, _writable_file, _write_json, out
 
@@ -27,7 +28,11 @@ def _group(name: str) -> typer.Typer:
 
 eval_app, bench_app = _group("eval"), _group("bench")
 app = copy.copy(science.app)
-app.registered_groups = [copy.copy(g) for g in science.app.registered_groups]
+# the science's commands and the service's (serve, settings, keys), the groups that drive a service copied
+app.registered_commands = [*science.app.registered_commands, *service.app.registered_commands]
+app.registered_groups = [copy.copy(g) for g in science.app.registered_groups] + list(
+    service.app.registered_groups
+)
 for g in app.registered_groups:
     g.typer_instance = {"eval": eval_app, "bench": bench_app}.get(g.name or "", g.typer_instance)
 

@@ -46,7 +46,7 @@ class LocalServer:
         self.url = ""
         self.port = 0
         self._log = self.data_dir / "server.log"
-        self._exe = [sys.executable, "-m", "poleimage.cli"]
+        self._exe = [sys.executable, "-m", "app.cli"]
 
     def _cli(self, *args: str) -> str:
         res = subprocess.run(
@@ -81,9 +81,7 @@ class LocalServer:
         log = self._log.open("ab")
         self.proc = subprocess.Popen(
             [
-                sys.executable,
-                "-m",
-                "poleimage.cli",
+                *self._exe,
                 "serve",
                 "--port",
                 str(port),

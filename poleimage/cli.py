@@ -10,7 +10,7 @@ from contextlib import contextmanager
 from datetime import UTC, datetime
 from enum import StrEnum
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any, Literal, NoReturn, cast
+from typing import TYPE_CHECKING, Annotated, Literal, NoReturn, cast
 
 import typer
 from rich.console import Console
@@ -38,12 +38,8 @@ eval_app = typer.Typer(
     help="Measure: realism, detection, retrieval, the service end to end.", no_args_is_help=True
 )
 bench_app = typer.Typer(help="Speed benchmarks; the figures go into README.md.", no_args_is_help=True)
-keys_app = typer.Typer(
-    help="API keys of the service (database from POLEIMAGE_* settings).", no_args_is_help=True
-)
 app.add_typer(eval_app, name="eval")
 app.add_typer(bench_app, name="bench")
-app.add_typer(keys_app, name="keys")
 console = Console(stderr=True)
 out = Console()
 
@@ -1271,83 +1267,6 @@ def show_images(
     out.print(f"wrote {png}")
 
 
-def _service_module(name: str) -> object:
-    """A module of the service package, named by string: this library never imports the service itself."""
-    import importlib
-
-    try:
-        return importlib.import_module(name)
-    except ImportError as e:
-        _fail(f"the service package is not installed ({e})")
-
-
-def _say_database(mod: Any) -> None:
-    """Which database a key command uses (a command run from another folder uses another SQLite file)."""
-    console.print(f"database: {mod.database()}", highlight=False, soft_wrap=True)
-
-
-class RoleChoice(StrEnum):
-    robot = "robot"
-    operator = "operator"
-    admin = "admin"
-
-
-@keys_app.command("create")
-def keys_create(
-    name: Annotated[
-        list[str], typer.Option(help="who holds it: a robot's or a person's name (repeat with --role)")
-    ],
-    role: Annotated[
-        list[RoleChoice],
-        typer.Option(help="robot: upload and read; operator: decide; admin: all (one per --name)"),
-    ],
-) -> None:
-    """Create an API key; it is printed once and stored only as a hash. Several keys at once: repeat
-    --name and --role in pairs (--name a --role robot --name b --role admin); each key is printed on a
-    line of its own, in the order given."""
-    if len(name) != len(role):
-        _fail(f"{len(name)} --name and {len(role)} --role: give one --role for each --name")
-    mod = _service_module("app.admin.cli")
-    _say_database(mod)
-    for who, what in zip(name, role, strict=True):
-        with _errors():
-            made = mod.create(who, what.value)  # type: ignore[attr-defined]
-        console.print(
-            f"key {made['id']} ({made['role']}, {made['name']}); store it now, it is not shown again:"
-        )
-        out.print(made["key"], highlight=False)
-
-
-@keys_app.command("revoke")
-def keys_revoke(key_id: Annotated[int, typer.Argument(help="the key's id (poleimage keys list)")]) -> None:
-    """Revoke a key: it stops working at once."""
-    mod = _service_module("app.admin.cli")
-    _say_database(mod)
-    with _errors():
-        done = mod.revoke(key_id)  # type: ignore[attr-defined]
-    out.print(f"revoked key {done['id']} ({done['name']})")
-
-
-@keys_app.command("list")
-def keys_list() -> None:
-    """Every key: id, name, role, whether revoked (never the keys themselves)."""
-    mod = _service_module("app.admin.cli")
-    _say_database(mod)
-    table = Table("id", "name", "role", "prefix", "revoked")
-    with _errors():
-        keys = mod.listing()  # type: ignore[attr-defined]
-    for k in keys:
-        table.add_row(str(k["id"]), k["name"], k["role"], k["prefix"], "yes" if k["revoked"] else "")
-    out.print(table)
-
-
-@app.command("settings")
-def settings_cmd() -> None:
-    """Every setting of the service (POLEIMAGE_* environment variables) with its default, as a Markdown
-    table (README.md holds the same)."""
-    out.print(_service_module("app.core.settings").settings_table(), highlight=False, soft_wrap=True)  # type: ignore[attr-defined]
-
-
 @app.command()
 def calibrate(
     server: Annotated[str, typer.Option(help="the service's base URL")] = "http://127.0.0.1:8000",
@@ -1455,26 +1374,6 @@ def upload(
         _fail(f"stopped: {report.aborted}; run the same command again to resume")
     if report.failed:
         raise typer.Exit(1)
-
-
-@app.command()
-def serve(
-    host: Annotated[str, typer.Option(help="interface to listen on")] = "127.0.0.1",
-    port: Annotated[int, typer.Option(help="TCP port")] = 8000,
-    workers: Annotated[int, typer.Option(help="worker processes")] = 1,
-) -> None:
-    """Run the map-maintenance web service (settings from POLEIMAGE_* environment variables)."""
-    import os
-
-    import uvicorn
-
-    if workers > 1 and "POLEIMAGE_PIPELINE_PROCESSES" not in os.environ:
-        # each web worker runs its own pipeline processes: share the cores out rather than multiply them
-        from poleimage.pipeline import usable_cores
-
-        os.environ["POLEIMAGE_PIPELINE_PROCESSES"] = str(max(1, usable_cores() // workers))
-    # The service is a separate package; it is named by string so that this library never imports it.
-    uvicorn.run("app.main:create_app", factory=True, host=host, port=port, workers=workers)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -19,7 +19,8 @@ def test_help_lists_every_command() -> None:
     assert res.exit_code == 0
     listed = set(re.findall(r"^│ ([a-z][a-z-]+) ", res.output, re.MULTILINE))
     registered = set(typer.main.get_command(app).commands)  # type: ignore[attr-defined]
-    assert {"sim", "preview", "detect", "eval", "bench", "serve", "upload", "keys", "train"} <= registered
+    assert {"sim", "preview", "detect", "eval", "bench", "upload", "train"} <= registered
+    assert not {"serve", "keys", "settings"} & registered  # the service's own: app/cli.py
     assert listed == registered
 
 

@@ -105,8 +105,8 @@ def test_change_evidence_is_served_as_pictures(service: Service, small_drive: Dr
 def test_keys_cli_creates_a_working_key(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from typer.testing import CliRunner
 
+    from app.cli import app
     from app.core.settings import get_settings
-    from poleimage.cli import app
 
     mp = monkeypatch
     mp.setenv("POLEIMAGE_DATA_DIR", str(tmp_path))

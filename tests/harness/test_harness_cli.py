@@ -1,5 +1,5 @@
-"""The ``poleimage`` command is the science's commands and the harness's, and building it changes nothing of
-the science's own command (``poleimage.cli``), which never imports the harness."""
+"""The ``poleimage`` command is the science's commands, the service's and the harness's, and building it
+changes nothing of the science's own command (``poleimage.cli``), which never imports the harness."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from pathlib import Path
 import typer
 from typer.testing import CliRunner
 
+import app.cli as service
 import poleimage.cli as science
 from harness.cli import app
 
@@ -24,11 +25,12 @@ def _commands(t: typer.Typer) -> dict[str, set[str]]:
     }
 
 
-def test_the_command_has_the_science_s_commands_and_the_harness_s() -> None:
-    whole, own = _commands(app), _commands(science.app)
-    assert set(whole) == set(own)
+def test_the_command_has_the_science_s_commands_the_service_s_and_the_harness_s() -> None:
+    whole, own, theirs = _commands(app), _commands(science.app), _commands(service.app)
+    assert set(whole) == set(own) | set(theirs) and not set(own) & set(theirs)
+    assert {"serve", "keys", "settings"} <= set(theirs)
     for group, names in whole.items():
-        assert names == own[group] | HARNESS.get(group, set()), group
+        assert names == (own | theirs)[group] | HARNESS.get(group, set()), group
     assert not (own["eval"] & HARNESS["eval"]) and not (own["bench"] & HARNESS["bench"])
     res = CliRunner().invoke(app, ["bench", "service", "--help"])
     assert res.exit_code == 0 and "Robots uploading at once" in res.output
