@@ -12,11 +12,10 @@ from sqlalchemy import select
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
-from app.admin.service import audit
+from app.admin.service import issue_key, withdraw_key
 from app.core.db import make_engine, upgrade
 from app.core.errors import ServiceError
 from app.core.models import ApiKey
-from app.core.security import create_key, revoke_key
 from app.core.settings import get_settings
 from poleimage.errors import PoleImageError
 
@@ -52,20 +51,16 @@ def _session(create: bool = False) -> Iterator[Session]:
 
 def create(name: str, role: str) -> dict[str, Any]:
     with _session(create=True) as db:
-        row, plain = create_key(db, name, role)
-        audit(db, "cli", "key-create", f"key:{row.id}", name=row.name, role=row.role)
-        db.commit()
+        row, plain = issue_key(db, "cli", name, role)
         return {"id": row.id, "name": row.name, "role": row.role, "key": plain}
 
 
 def revoke(key_id: int) -> dict[str, Any]:
     with _session() as db:
         try:
-            row = revoke_key(db, key_id)
+            row = withdraw_key(db, "cli", key_id)
         except ServiceError as e:  # no such key
             raise KeysError(e.detail) from e
-        audit(db, "cli", "key-revoke", f"key:{row.id}", name=row.name)
-        db.commit()
         return {"id": row.id, "name": row.name, "revoked_at": str(row.revoked_at)}
 
 

@@ -9,12 +9,10 @@ from fastapi import APIRouter, Query
 from pydantic import BaseModel, Field
 from sqlalchemy import select
 
-from app.admin.service import audit, judge_pending, latest_calibration, reembed, run_calibration
+from app.admin.service import calibrate_thresholds, issue_key, latest_calibration, reembed_map, withdraw_key
 from app.core.deps import MAX_ID, AdminDep, IdPath, RobotDep, SessionDep, StateDep, WriteSessionDep
 from app.core.errors import NotFoundError
 from app.core.models import ApiKey, AuditEntry, EncoderVersion
-from app.core.security import create_key, revoke_key
-from poleimage.change import Thresholds
 
 router = APIRouter(tags=["admin"])
 
@@ -63,9 +61,7 @@ class AuditPublic(BaseModel):
 @router.post("/v1/keys", response_model=KeyCreated, status_code=201, tags=["admin"])
 def make_key(db: WriteSessionDep, who: AdminDep, body: KeyCreate) -> dict[str, Any]:
     """Create an API key for a robot, an operator or an admin; the key is in this answer only."""
-    row, plain = create_key(db, body.name, body.role)
-    audit(db, who.name, "key-create", f"key:{row.id}", name=row.name, role=row.role)
-    db.commit()
+    row, plain = issue_key(db, who.name, body.name, body.role)
     return {**KeyPublic.model_validate(row, from_attributes=True).model_dump(), "key": plain}
 
 
@@ -78,10 +74,7 @@ def list_keys(db: SessionDep, _who: AdminDep) -> list[Any]:
 @router.delete("/v1/keys/{key_id}", response_model=KeyPublic)
 def delete_key(db: WriteSessionDep, who: AdminDep, key_id: IdPath) -> Any:
     """Revoke a key: it stops working at once."""
-    row = revoke_key(db, key_id)
-    audit(db, who.name, "key-revoke", f"key:{row.id}", name=row.name)
-    db.commit()
-    return row
+    return withdraw_key(db, who.name, key_id)
 
 
 @router.post("/v1/calibrations", response_model=CalibrationPublic, status_code=201)
@@ -90,12 +83,7 @@ def calibrate_now(state: StateDep, db: WriteSessionDep, who: AdminDep, body: Cal
     observation, and the change evidence per pass (held until the next calibration)."""
     far = body.false_alarm_rate or state.settings.false_alarm_rate
     with state.write_lock:
-        cal = run_calibration(db, state.encoder.version, who.name, far)
-        # observations uploaded before any calibration get their drift thresholds now (change proposals
-        # come from the passes' evidence as they are uploaded: the new thresholds hold from the next scan)
-        judge_pending(db, Thresholds.from_json(cal.thresholds), state.encoder.version)
-        db.commit()
-    return cal
+        return calibrate_thresholds(db, state.encoder.version, who.name, far)
 
 
 @router.get("/v1/calibrations/latest", response_model=CalibrationPublic)
@@ -136,8 +124,7 @@ def reembed_now(state: StateDep, db: WriteSessionDep, who: AdminDep) -> dict[str
     """Re-encode the map and all observations with the running encoder from the stored Pole-Images (after
     a model upgrade); calibrate again afterwards."""
     with state.write_lock:
-        done = reembed(db, state.encoder, who.name)
-        db.commit()
+        done = reembed_map(db, state.encoder, who.name)
     return {"encoder_version": state.encoder.version, **done}
 
 

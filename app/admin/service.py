@@ -1,4 +1,4 @@
-"""API keys, calibration and the audit log."""
+"""API keys and calibration: the administration's units of work (each commits once; its helpers flush)."""
 
 from __future__ import annotations
 
@@ -9,9 +9,11 @@ import numpy as np
 from sqlalchemy import Select, case, func, select
 from sqlalchemy.orm import Session
 
+from app.core.audit import audit
 from app.core.blobs import pack_vector, unpack_image, unpack_vector
 from app.core.errors import BadInputError
-from app.core.models import AuditEntry, Calibration, Change, Observation, Pole, PoleState, Scan
+from app.core.models import ApiKey, Calibration, Change, Observation, Pole, PoleState, Scan
+from app.core.security import create_key, revoke_key
 from app.maps.service import is_current
 from poleimage.change import CalibrationConfig, CalibrationError, Thresholds, calibrate
 from poleimage.change.scorer import RegionScorer
@@ -19,10 +21,6 @@ from poleimage.change.tracker import TrackerConfig
 from poleimage.descriptor.encoder import Encoder
 
 logger = logging.getLogger(__name__)
-
-
-def audit(db: Session, actor: str, action: str, target: str, **detail: Any) -> None:
-    db.add(AuditEntry(actor=actor, action=action, target=target, detail=detail))
 
 
 def latest_calibration(db: Session, encoder_version: str) -> Calibration | None:
@@ -244,3 +242,38 @@ def reembed(db: Session, encoder: Encoder, actor: str, batch: int = 512) -> dict
     audit(db, actor, "reembed", f"encoder:{enc}", map_version=number, states=len(states), observations=done)
     db.flush()
     return {"map_version": number, "states": len(states), "observations": done}
+
+
+def issue_key(db: Session, actor: str, name: str, role: str) -> tuple[ApiKey, str]:
+    """A new API key and its audit entry, committed: the row and the plain key (shown once, never stored)."""
+    row, plain = create_key(db, name, role)
+    audit(db, actor, "key-create", f"key:{row.id}", name=row.name, role=row.role)
+    db.commit()
+    return row, plain
+
+
+def withdraw_key(db: Session, actor: str, key_id: int) -> ApiKey:
+    """Revoke a key (it stops working at once) and audit it, committed; NotFoundError for no such key."""
+    row = revoke_key(db, key_id)
+    audit(db, actor, "key-revoke", f"key:{row.id}", name=row.name)
+    db.commit()
+    return row
+
+
+def calibrate_thresholds(
+    db: Session, encoder_version: str, actor: str, false_alarm_rate: float
+) -> Calibration:
+    """Calibrate the thresholds (``run_calibration``) and judge the observations uploaded before any
+    calibration by them, committed. Proposals come from the passes' evidence as scans are uploaded: the new
+    thresholds hold from the next scan."""
+    cal = run_calibration(db, encoder_version, actor, false_alarm_rate)
+    judge_pending(db, Thresholds.from_json(cal.thresholds), encoder_version)
+    db.commit()
+    return cal
+
+
+def reembed_map(db: Session, encoder: Encoder, actor: str) -> dict[str, int]:
+    """``reembed``, committed."""
+    done = reembed(db, encoder, actor)
+    db.commit()
+    return done

@@ -15,16 +15,16 @@ import logging
 from collections.abc import Sequence
 from dataclasses import asdict
 from datetime import UTC, datetime
-from typing import Any, cast
+from typing import Any, Literal, cast
 
 import numpy as np
 import numpy.typing as npt
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
-from app.admin.service import audit
+from app.core.audit import audit
 from app.core.blobs import pack_image, pack_vector, unpack_image
-from app.core.errors import BadInputError, ConflictError, NotFoundError
+from app.core.errors import BadInputError, ConflictError, NotFoundError, ServiceError
 from app.core.models import Change, Observation, Pole, PoleState, Scan
 from app.core.security import Principal
 from app.core.settings import Settings
@@ -412,6 +412,46 @@ def reject(db: Session, change_id: int, who: Principal, reason: str) -> Change:
     audit(db, who.name, "reject", f"change:{ch.id}", kind=ch.kind, pole=ch.pole_id, reason=reason)
     db.flush()
     return ch
+
+
+def decide(
+    db: Session,
+    change_ids: Sequence[int],
+    action: Literal["accept", "reject"],
+    who: Principal,
+    note: str,
+    encoder: Encoder,
+) -> tuple[int | None, list[Change]]:
+    """Accept ``change_ids`` as one new map version, or reject each of them with ``note`` as the reason: one
+    unit of work, committed. All or none: when one cannot be decided (decided meanwhile: 409), nothing is
+    (rolled back) and the error is raised. Returns the new map version (None for rejections) and the
+    changes."""
+    try:
+        if action == "accept":
+            number, changes = accept(db, change_ids, who, note, encoder)
+        else:
+            number, changes = None, [reject(db, cid, who, note) for cid in change_ids]
+        db.commit()
+    except ServiceError:
+        db.rollback()
+        raise
+    return number, changes
+
+
+def pending_ids(db: Session, ids: Sequence[int] | None, kind: str | None) -> list[int]:
+    """The changes a batch decision names: ``ids`` (each must exist; NotFoundError naming the missing), or
+    every pending change of ``kind``, or those of the ids that are of that kind; ascending."""
+    if ids is None and kind is None:
+        raise BadInputError("give 'ids' or 'kind'")
+    q = select(Change.id).where(Change.status == "pending")
+    if ids is not None:
+        missing = set(ids) - set(db.scalars(select(Change.id).where(Change.id.in_(ids))))
+        if missing:
+            raise NotFoundError(f"changes {sorted(missing)} do not exist")
+        q = select(Change.id).where(Change.id.in_(ids))
+    if kind is not None:
+        q = q.where(Change.kind == kind)
+    return list(db.scalars(q.order_by(Change.id)))
 
 
 def _last_observation(db: Session, pole_id: int) -> int:

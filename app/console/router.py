@@ -16,7 +16,8 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from app.changes.evidence import PICTURES, Picture, evidence, picture_png
-from app.changes.service import accept, get_change, reject
+from app.changes.service import decide as decide_changes
+from app.changes.service import get_change
 from app.console.auth import (
     COOKIE,
     LIFETIME_S,
@@ -287,17 +288,13 @@ def _decide(
 ) -> str | None:
     """Accept (one map version) or reject ``ids`` in one transaction; None, or what went wrong (nothing
     decided then)."""
+    if action not in ("accept", "reject"):
+        return f"unknown action {action!r}"
     try:
-        if action == "accept":
-            accept(db, ids, sess.principal, note, state.encoder)
-        elif action == "reject":
-            for cid in ids:
-                reject(db, cid, sess.principal, note)
-        else:
-            raise ServiceError(f"unknown action {action!r}")
-        db.commit()
+        decide_changes(
+            db, ids, "accept" if action == "accept" else "reject", sess.principal, note, state.encoder
+        )
     except ServiceError as e:
-        db.rollback()
         return e.detail
     return None
 

@@ -10,7 +10,7 @@ from pydantic import BaseModel, Field, computed_field
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from app.changes.router import PNG, ChangePublic, public
+from app.changes.schemas import PNG, ChangePublic, public
 from app.core.blobs import unpack_image
 from app.core.deps import MAX_ID, IdPath, RobotDep, SessionDep
 from app.core.errors import BadInputError, NotFoundError
