@@ -3,16 +3,17 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Annotated, Any, Literal
+from typing import Any, Literal
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter
 from pydantic import BaseModel, Field
 from sqlalchemy import select
 
 from app.admin.service import calibrate_thresholds, issue_key, latest_calibration, reembed_map, withdraw_key
-from app.core.deps import MAX_ID, AdminDep, IdPath, RobotDep, SessionDep, StateDep, WriteSessionDep
+from app.core.deps import AdminDep, IdPath, RobotDep, SessionDep, StateDep, WriteSessionDep
 from app.core.errors import NotFoundError
 from app.core.models import ApiKey, AuditEntry, EncoderVersion
+from app.core.paging import LimitQuery, OffsetQuery, page
 
 router = APIRouter(tags=["admin"])
 
@@ -65,10 +66,23 @@ def make_key(db: WriteSessionDep, who: AdminDep, body: KeyCreate) -> dict[str, A
     return {**KeyPublic.model_validate(row, from_attributes=True).model_dump(), "key": plain}
 
 
-@router.get("/v1/keys", response_model=list[KeyPublic])
-def list_keys(db: SessionDep, _who: AdminDep) -> list[Any]:
-    """Every key (never the keys themselves)."""
-    return list(db.scalars(select(ApiKey).order_by(ApiKey.id)))
+class KeysPublic(BaseModel):
+    data: list[KeyPublic]
+    count: int
+
+
+class AuditsPublic(BaseModel):
+    data: list[AuditPublic]
+    count: int
+
+
+@router.get("/v1/keys", response_model=KeysPublic)
+def list_keys(
+    db: SessionDep, _who: AdminDep, limit: LimitQuery = 100, offset: OffsetQuery = 0
+) -> dict[str, Any]:
+    """The keys, oldest first (never the keys themselves)."""
+    rows, count = page(db, select(ApiKey), ApiKey.id, limit, offset)
+    return {"data": rows, "count": count}
 
 
 @router.delete("/v1/keys/{key_id}", response_model=KeyPublic)
@@ -109,14 +123,22 @@ class EncoderPublic(BaseModel):
     running: bool
 
 
-@router.get("/v1/encoders", response_model=list[EncoderPublic])
-def list_encoders(state: StateDep, db: SessionDep, _who: RobotDep) -> list[dict[str, Any]]:
-    """Every encoder that made descriptors here; ``running`` marks the one this service uses."""
-    rows = db.scalars(select(EncoderVersion).order_by(EncoderVersion.created_at)).all()
-    return [
+class EncodersPublic(BaseModel):
+    data: list[EncoderPublic]
+    count: int
+
+
+@router.get("/v1/encoders", response_model=EncodersPublic)
+def list_encoders(
+    state: StateDep, db: SessionDep, _who: RobotDep, limit: LimitQuery = 100, offset: OffsetQuery = 0
+) -> dict[str, Any]:
+    """The encoders that made descriptors here, oldest first; ``running`` marks the one this service uses."""
+    rows, count = page(db, select(EncoderVersion), EncoderVersion.created_at, limit, offset)
+    data = [
         {"id": e.id, "created_at": e.created_at, "meta": e.meta, "running": e.id == state.encoder.version}
         for e in rows
     ]
+    return {"data": data, "count": count}
 
 
 @router.post("/v1/encoders/reembed", response_model=ReembedPublic)
@@ -128,12 +150,10 @@ def reembed_now(state: StateDep, db: WriteSessionDep, who: AdminDep) -> dict[str
     return {"encoder_version": state.encoder.version, **done}
 
 
-@router.get("/v1/audit", response_model=list[AuditPublic])
+@router.get("/v1/audit", response_model=AuditsPublic)
 def list_audit(
-    db: SessionDep,
-    _who: AdminDep,
-    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-    offset: Annotated[int, Query(ge=0, le=MAX_ID)] = 0,
-) -> list[Any]:
+    db: SessionDep, _who: AdminDep, limit: LimitQuery = 100, offset: OffsetQuery = 0
+) -> dict[str, Any]:
     """The audit log, newest first: decisions, calibrations, keys."""
-    return list(db.scalars(select(AuditEntry).order_by(AuditEntry.id.desc()).limit(limit).offset(offset)))
+    rows, count = page(db, select(AuditEntry), AuditEntry.id.desc(), limit, offset)
+    return {"data": rows, "count": count}

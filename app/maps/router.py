@@ -13,6 +13,7 @@ from sqlalchemy import select
 from app.core.deps import LevelPath, RobotDep, SessionDep, StateDep, TilePath
 from app.core.errors import ConflictError
 from app.core.models import MapVersion, PoleState
+from app.core.paging import LimitQuery, OffsetQuery, page
 from app.core.state import ServiceState
 from app.maps.geo import NO_ORIGIN, MapOrigin, feature_collection, geopackage
 from app.maps.plan import plan_tile, tile_png, tiles_in
@@ -77,10 +78,18 @@ def get_map(db: SessionDep, _who: RobotDep, version: VersionQuery = None) -> dic
     return {"version": v, "poles": poles, "count": len(poles)}
 
 
-@router.get("/versions", response_model=list[VersionPublic])
-def list_versions(db: SessionDep, _who: RobotDep) -> list[Any]:
-    """Every published map version, oldest first."""
-    return list(db.scalars(select(MapVersion).order_by(MapVersion.number)))
+class VersionsPublic(BaseModel):
+    data: list[VersionPublic]
+    count: int
+
+
+@router.get("/versions", response_model=VersionsPublic)
+def list_versions(
+    db: SessionDep, _who: RobotDep, limit: LimitQuery = 100, offset: OffsetQuery = 0
+) -> dict[str, Any]:
+    """The published map versions, oldest first."""
+    rows, count = page(db, select(MapVersion), MapVersion.number, limit, offset)
+    return {"data": rows, "count": count}
 
 
 @router.get("/diff", response_model=DiffPublic)

@@ -54,7 +54,7 @@ def test_created_key_works_once_revoked_it_does_not(service: Service) -> None:
         == 200
     )
     assert service.get("/v1/poles", key=key).status_code == 401
-    listed = service.get("/v1/keys", key=service.admin).json()
+    listed = service.get("/v1/keys", key=service.admin).json()["data"]
     assert all("key" not in k and "key_hash" not in k for k in listed)
 
 
@@ -90,3 +90,17 @@ def test_keys_are_never_logged(service: Service, caplog: pytest.LogCaptureFixtur
     for key in (made, service.robot, service.operator, service.admin):
         secret = key.rsplit("_", 1)[1]
         assert secret not in logged
+
+
+def test_keys_and_the_audit_log_page_like_every_list(service: Service) -> None:
+    for n in range(3):
+        assert (
+            service.post("/v1/keys", {"name": f"robot-{n}", "role": "robot"}, key=service.admin).status_code
+            == 201
+        )
+    first = service.get("/v1/keys", key=service.admin, limit=2).json()
+    rest = service.get("/v1/keys", key=service.admin, limit=2, offset=2).json()
+    assert first["count"] == rest["count"] == 6  # the fixture's three and these
+    assert [k["name"] for k in first["data"] + rest["data"]] == ["robot", "operator", "admin", "robot-0"]
+    audit = service.get("/v1/audit", key=service.admin, limit=1).json()
+    assert audit["count"] == 3 and [a["target"] for a in audit["data"]] == ["key:6"]  # newest first

@@ -48,4 +48,4 @@ def test_malformed_writes_answer_4xx_and_change_nothing(service: Service) -> Non
     )
     assert bad.status_code == 422
     assert service.client.delete(f"/v1/keys/{HUGE}", headers=service.auth(service.admin)).status_code == 422
-    assert service.get("/v1/map/versions").json() == []
+    assert service.get("/v1/map/versions").json() == {"data": [], "count": 0}

@@ -59,7 +59,7 @@ def test_proposals_become_map_versions_and_history(service: Service, small_drive
         "/v1/map/diff", params={"from": 2, "to": 3}, headers=service.auth(service.robot)
     ).json()
     assert len(diff["added"]) == len(ids) - 3 and diff["removed"] == [] and diff["changed"] == []
-    versions = service.get("/v1/map/versions").json()
+    versions = service.get("/v1/map/versions").json()["data"]
     assert [v["number"] for v in versions] == [1, 2, 3] and versions[0]["note"] == "checked on site"
     # no map origin set: no GIS export, and an answer that says how to set one (tests/app/test_geo.py)
     geo = service.get("/v1/map/geojson")
@@ -80,7 +80,7 @@ def test_proposals_become_map_versions_and_history(service: Service, small_drive
     assert service.get(f"/v1/poles/{pole_id}/image.png", version=0).status_code == 404
     rejected = service.get(f"/v1/poles/{rej.json()['pole_id']}").json()
     assert rejected["status"] == "rejected"
-    audit = service.get("/v1/audit", key=service.admin).json()
+    audit = service.get("/v1/audit", key=service.admin).json()["data"]
     assert {a["action"] for a in audit} == {"accept", "reject"}
 
     # uploading the same stretch again: mapped poles are identified, nothing is proposed anew
@@ -225,7 +225,7 @@ def test_two_operators_deciding_at_once_one_wins(service: Service, small_drive: 
         t.join()
     assert sorted(codes) == [200, 409, 409, 409]
     status = service.get(f"/v1/changes/{cid}").json()["status"]
-    versions = service.get("/v1/map/versions").json()
+    versions = service.get("/v1/map/versions").json()["data"]
     assert len(versions) == (1 if status == "accepted" else 0)
 
 
@@ -249,7 +249,7 @@ def test_a_new_encoder_re_embeds_the_map_from_its_stored_images(
     other = tmp_path / "other.pt"
     torch.save(make_checkpoint(IrisEncoder(EncoderConfig())), other)
     for new in make_service(database_url, tmp_path, model_path=other):
-        encoders = new.get("/v1/encoders").json()
+        encoders = new.get("/v1/encoders").json()["data"]
         running = [e["id"] for e in encoders if e["running"]]
         assert len(encoders) == 2 and running == [e["id"] for e in encoders][1:]
         # the map's descriptors are the old encoder's: without a prior nothing can be matched by them

@@ -374,7 +374,7 @@ def _api(live: Live, path: str, **params: Any) -> Any:
 def test_batch_review_rejects_and_accepts_the_ticked_ones(page: Page, live: Live) -> None:
     pg = page
     _sign_in(pg, live, live.operator)
-    version = len(_api(live, "/v1/map/versions"))
+    version = _api(live, "/v1/map/versions")["count"]
     pending = [c["id"] for c in _api(live, "/v1/changes", status="pending")["data"]]
     assert len(pending) >= 4, pending
     pg.goto(f"{live.url}/console/changes")
@@ -400,7 +400,7 @@ def test_batch_review_rejects_and_accepts_the_ticked_ones(page: Page, live: Live
     assert pg.inner_text(".msg") == f"{ticked} proposals accepted"
     assert pg.locator("#queue-empty").count() == 1
     versions = _api(live, "/v1/map/versions")
-    assert len(versions) == version + 1  # the batch is one map version
+    assert versions["count"] == version + 1  # the batch is one map version
 
 
 def test_pole_timeline_pages_and_error_pages(page: Page, live: Live, monkeypatch: pytest.MonkeyPatch) -> None:

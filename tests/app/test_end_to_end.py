@@ -37,7 +37,7 @@ def test_map_drive_then_two_sessions_identify_poles(
     assert without["identification_rate"] >= 0.76 and without["identification_precision"] >= 0.97
     assert without["pose_error_median_m"] <= 0.3 and without["yaw_error_median_deg"] <= 2.0
     assert scores["calibration"]["observations"] >= 50  # the least a calibration takes
-    versions = keys.robot.get("/v1/map/versions")
+    versions = keys.robot.get("/v1/map/versions")["data"]
     assert [v["number"] for v in versions] == [1]
     # what the map keeps per pole, read off its SQLite file: every mapped pole's one state with a reference
     store = store_size(tmp_path / "service.db")

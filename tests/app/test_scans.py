@@ -296,7 +296,7 @@ def test_every_time_is_answered_with_its_zone_and_the_frame_as_sent(
     pole = body["detections"][0]["pole_id"]
     detail = service.get(f"/v1/poles/{pole}").json()
     assert _aware(detail["created_at"]) <= datetime.now(UTC) and _aware(detail["last_seen_at"])
-    keys = service.get("/v1/keys", key=service.admin).json()
+    keys = service.get("/v1/keys", key=service.admin).json()["data"]
     assert all(_aware(k["created_at"]) for k in keys)
 
 
