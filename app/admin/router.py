@@ -2,13 +2,22 @@
 
 from __future__ import annotations
 
-from datetime import datetime
-from typing import Any, Literal
+from typing import Any
 
 from fastapi import APIRouter
-from pydantic import BaseModel, Field
 from sqlalchemy import select
 
+from app.admin.schemas import (
+    AuditsPublic,
+    CalibrationCreate,
+    CalibrationPublic,
+    EncodersPublic,
+    KeyCreate,
+    KeyCreated,
+    KeyPublic,
+    KeysPublic,
+    ReembedPublic,
+)
 from app.admin.service import calibrate_thresholds, issue_key, latest_calibration, reembed_map, withdraw_key
 from app.core.deps import AdminDep, IdPath, RobotDep, SessionDep, StateDep, WriteSessionDep
 from app.core.errors import NotFoundError
@@ -18,62 +27,11 @@ from app.core.paging import LimitQuery, OffsetQuery, page
 router = APIRouter(tags=["admin"])
 
 
-class KeyCreate(BaseModel):
-    name: str = Field(min_length=1, max_length=100)
-    role: Literal["robot", "operator", "admin"]
-
-
-class KeyPublic(BaseModel):
-    id: int
-    name: str
-    role: str
-    prefix: str
-    created_at: datetime
-    revoked_at: datetime | None
-
-
-class KeyCreated(KeyPublic):
-    key: str = Field(description="the key itself: shown this once, never stored")
-
-
-class CalibrationCreate(BaseModel):
-    false_alarm_rate: float | None = Field(None, gt=0.0, lt=0.5, description="default: the service's setting")
-
-
-class CalibrationPublic(BaseModel):
-    id: int
-    encoder_version: str
-    created_at: datetime
-    created_by: str
-    false_alarm_rate: float
-    observations: int
-    thresholds: dict[str, Any]
-
-
-class AuditPublic(BaseModel):
-    id: int
-    at: datetime
-    actor: str
-    action: str
-    target: str
-    detail: dict[str, Any]
-
-
 @router.post("/v1/keys", response_model=KeyCreated, status_code=201, tags=["admin"])
 def make_key(db: WriteSessionDep, who: AdminDep, body: KeyCreate) -> dict[str, Any]:
     """Create an API key for a robot, an operator or an admin; the key is in this answer only."""
     row, plain = issue_key(db, who.name, body.name, body.role)
     return {**KeyPublic.model_validate(row, from_attributes=True).model_dump(), "key": plain}
-
-
-class KeysPublic(BaseModel):
-    data: list[KeyPublic]
-    count: int
-
-
-class AuditsPublic(BaseModel):
-    data: list[AuditPublic]
-    count: int
 
 
 @router.get("/v1/keys", response_model=KeysPublic)
@@ -107,25 +65,6 @@ def get_calibration(state: StateDep, db: SessionDep, _who: RobotDep) -> Any:
     if cal is None:
         raise NotFoundError(f"no calibration for encoder {state.encoder.version} yet: POST /v1/calibrations")
     return cal
-
-
-class ReembedPublic(BaseModel):
-    encoder_version: str
-    map_version: int = Field(description="the version with the re-embedded states; 0 when none needed it")
-    states: int
-    observations: int
-
-
-class EncoderPublic(BaseModel):
-    id: str
-    created_at: datetime
-    meta: dict[str, Any]
-    running: bool
-
-
-class EncodersPublic(BaseModel):
-    data: list[EncoderPublic]
-    count: int
 
 
 @router.get("/v1/encoders", response_model=EncodersPublic)

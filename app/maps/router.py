@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-from datetime import datetime
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Response
 from fastapi.responses import JSONResponse
-from pydantic import BaseModel
 from sqlalchemy import select
 
 from app.core.deps import LevelPath, RobotDep, SessionDep, StateDep, TilePath
@@ -17,44 +15,17 @@ from app.core.paging import LimitQuery, OffsetQuery, page
 from app.core.state import ServiceState
 from app.maps.geo import NO_ORIGIN, MapOrigin, feature_collection, geopackage
 from app.maps.plan import plan_tile, tile_png, tiles_in
+from app.maps.schemas import (
+    DiffPublic,
+    MapPublic,
+    PlanPublic,
+    VersionsPublic,
+)
 from app.maps.service import check_version, latest_version, states_at
 from poleimage.plan import LEVELS, TILE_PX, cell_m, tile_m
 
 router = APIRouter(prefix="/v1/map", tags=["map"])
 VersionQuery = Annotated[int | None, Query(ge=0, le=2**31, description="a map version; default: the latest")]
-
-
-class MapPole(BaseModel):
-    pole_id: int
-    state_id: int
-    x: float
-    y: float
-    z: float
-    radius: float
-    encoder_version: str | None
-    since_version: int
-
-
-class MapPublic(BaseModel):
-    version: int
-    poles: list[MapPole]
-    count: int
-
-
-class VersionPublic(BaseModel):
-    number: int
-    created_at: datetime
-    author: str
-    note: str
-    changes: int
-
-
-class DiffPublic(BaseModel):
-    from_version: int
-    to_version: int
-    added: list[MapPole]
-    removed: list[MapPole]
-    changed: list[dict[str, MapPole]]
 
 
 def map_pole(st: PoleState) -> dict[str, Any]:
@@ -76,11 +47,6 @@ def get_map(db: SessionDep, _who: RobotDep, version: VersionQuery = None) -> dic
     v = check_version(db, version)
     poles = [map_pole(st) for st in states_at(db, v)]
     return {"version": v, "poles": poles, "count": len(poles)}
-
-
-class VersionsPublic(BaseModel):
-    data: list[VersionPublic]
-    count: int
 
 
 @router.get("/versions", response_model=VersionsPublic)
@@ -161,26 +127,6 @@ def map_geopackage(state: StateDep, db: SessionDep, _who: RobotDep, version: Ver
         media_type="application/geopackage+sqlite3",
         headers={"Content-Disposition": f'attachment; filename="poleimage-map-v{v}.gpkg"'},
     )
-
-
-class PlanTilePublic(BaseModel):
-    tx: int
-    ty: int
-    bounds: tuple[float, float, float, float]  # x0, y0, x1, y1, map frame, metres
-    version: int
-    scans: int
-    updated_at: datetime
-    href: str
-
-
-class PlanPublic(BaseModel):
-    level: int
-    cell_m: float
-    tile_m: float
-    tile_px: int
-    version: int
-    tiles: list[PlanTilePublic]
-    count: int
 
 
 @router.get("/plan", response_model=PlanPublic)

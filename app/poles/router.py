@@ -2,91 +2,30 @@
 
 from __future__ import annotations
 
-from datetime import datetime
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query, Response
-from pydantic import BaseModel, Field, computed_field
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from app.changes.schemas import PNG, ChangePublic, public
+from app.changes.schemas import PNG, public
 from app.core.blobs import unpack_image
 from app.core.deps import MAX_ID, IdPath, RobotDep, SessionDep
 from app.core.errors import BadInputError, NotFoundError
 from app.core.models import Change, MapVersion, Observation, Pole, PoleState, Scan
 from app.core.paging import page
 from app.core.render import pole_image_png
-from app.core.schemas import XY
 from app.maps.service import check_version, current_state, valid_at
 from app.poles.pictures import ObservationPicture, get_observation, observation_png
-from poleimage.change.lean import lean_deg
+from app.poles.schemas import (
+    HistoryPublic,
+    ObservationPublic,
+    PolePublic,
+    PolesPublic,
+    StatePublic,
+)
 
 router = APIRouter(tags=["poles"])
-
-
-class StatePublic(BaseModel):
-    id: int
-    version_from: int
-    version_to: int | None
-    present: bool
-    x: float
-    y: float
-    z: float
-    radius: float
-    encoder_version: str | None
-    change_id: int | None
-    lean: XY | None = Field(
-        None, description="the shaft's lean in the map (dx/dz, dy/dz, map frame; None: not measured)"
-    )
-
-    @computed_field  # type: ignore[prop-decorator]
-    @property
-    def lean_deg(self) -> float | None:
-        """The shaft's lean from the vertical, degrees."""
-        return None if self.lean is None else lean_deg((self.lean[0], self.lean[1]))
-
-
-class PolePublic(BaseModel):
-    id: int
-    status: str
-    x: float
-    y: float
-    z: float
-    radius: float
-    created_at: datetime
-    last_seen_at: datetime | None
-    observation_count: int
-    state: StatePublic | None
-
-
-class PolesPublic(BaseModel):
-    data: list[PolePublic]
-    count: int
-
-
-class ObservationPublic(BaseModel):
-    id: int
-    scan_id: int
-    robot: str
-    session: str
-    at: datetime
-    pole_id: int | None
-    range_m: float
-    world_xy: XY | None
-    drift: float | None
-    threshold: float | None
-    exceeds: bool | None
-    residual_m: float | None
-    encoder_version: str
-
-
-class HistoryPublic(BaseModel):
-    pole: PolePublic
-    states: list[StatePublic]
-    observations: list[ObservationPublic]
-    changes: list[ChangePublic]
-    versions: dict[int, datetime]
 
 
 def get_pole(db: Session, pole_id: int) -> Pole:
