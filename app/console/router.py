@@ -29,14 +29,15 @@ from app.console.auth import (
 )
 from app.core.blobs import unpack_image
 from app.core.deps import IdPath, LevelPath, SessionDep, StateDep, TilePath, WriteSessionDep
-from app.core.errors import ForbiddenError, ServiceError, UnauthorizedError
-from app.core.models import Change, MapVersion, Observation, Pole, PoleState, Scan
+from app.core.errors import ForbiddenError, NotFoundError, ServiceError, UnauthorizedError
+from app.core.models import Change, MapVersion, Observation, Pole, Scan
 from app.core.render import pole_image_png
 from app.core.security import authenticate
 from app.core.state import ServiceState
 from app.maps.plan import plan_level, plan_tile, tile_png, tiles_in
 from app.maps.service import current_state, latest_version
 from app.poles.pictures import ObservationPicture, observation_png
+from app.poles.service import pole_history
 from poleimage.plan import tile_m
 
 router = APIRouter(prefix="/console", include_in_schema=False)
@@ -335,19 +336,11 @@ def pole_page(
     """A pole's timeline, newest first: ``TIMELINE_PAGE`` observations a page, with the map versions,
     proposals and decisions of the same span of time."""
     sess = _session(request, state, db)
-    pole = db.get(Pole, pole_id)
-    if pole is None:
+    try:
+        h = pole_history(db, pole_id, TIMELINE_PAGE, page * TIMELINE_PAGE)
+    except NotFoundError:
         return _page(request, "missing.html", sess, what=f"pole {pole_id}")
-    obs = db.execute(
-        select(Observation, Scan)
-        .join(Scan, Scan.id == Observation.scan_id)
-        .where(Observation.pole_id == pole_id)
-        .order_by(Observation.id.desc())
-        .offset(page * TIMELINE_PAGE)
-        .limit(TIMELINE_PAGE + 1)
-    ).all()
-    older = len(obs) > TIMELINE_PAGE
-    obs = obs[:TIMELINE_PAGE]
+    pole, obs, older = h.pole, h.observations, h.more
     newer_than = None  # the span this page covers: from its oldest observation (none: the beginning)
     if older and obs:
         newer_than = obs[-1][1].captured_at or obs[-1][1].received_at
@@ -363,17 +356,16 @@ def pole_page(
         ).scalar()
         until = None if prev is None else (prev.captured_at or prev.received_at)
     events: list[dict[str, Any]] = []
-    for st in db.scalars(select(PoleState).where(PoleState.pole_id == pole_id)):
-        v = db.get(MapVersion, st.version_from)
+    for st in h.states:
         events.append(
             {
-                "at": v.created_at if v else None,
+                "at": h.published.get(st.version_from),
                 "kind": "version",
                 "text": f"map version {st.version_from}: {'state' if st.present else 'removed'} at "
                 f"({st.x:.2f}, {st.y:.2f}), encoder {st.encoder_version}",
             }
         )
-    for ch in db.scalars(select(Change).where(Change.pole_id == pole_id)):
+    for ch in h.changes:
         events.append(
             {
                 "at": ch.created_at,

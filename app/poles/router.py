@@ -12,7 +12,7 @@ from app.changes.schemas import PNG, public
 from app.core.blobs import unpack_image
 from app.core.deps import MAX_ID, IdPath, RobotDep, SessionDep
 from app.core.errors import BadInputError, NotFoundError
-from app.core.models import Change, MapVersion, Observation, Pole, PoleState, Scan
+from app.core.models import Observation, Pole, PoleState, Scan
 from app.core.paging import page
 from app.core.render import pole_image_png
 from app.maps.service import check_version, current_state, valid_at
@@ -24,15 +24,10 @@ from app.poles.schemas import (
     PolesPublic,
     StatePublic,
 )
+from app.poles.service import get_pole
+from app.poles.service import pole_history as history_of
 
 router = APIRouter(tags=["poles"])
-
-
-def get_pole(db: Session, pole_id: int) -> Pole:
-    pole = db.get(Pole, pole_id)
-    if pole is None:
-        raise NotFoundError(f"pole {pole_id} does not exist")
-    return pole
 
 
 def state_public(st: PoleState) -> dict[str, Any]:
@@ -110,26 +105,13 @@ def pole_history(
     limit: Annotated[int, Query(ge=1, le=5000, description="latest observations")] = 500,
 ) -> dict[str, Any]:
     """A pole's states by map version, its observations with their drift, and its changes with decisions."""
-    pole = get_pole(db, pole_id)
-    states = db.scalars(select(PoleState).where(PoleState.pole_id == pole_id).order_by(PoleState.id)).all()
-    obs = db.execute(
-        select(Observation, Scan)
-        .join(Scan, Scan.id == Observation.scan_id)
-        .where(Observation.pole_id == pole_id)
-        .order_by(Observation.id.desc())
-        .limit(limit)
-    ).all()[::-1]
-    changes = db.scalars(select(Change).where(Change.pole_id == pole_id).order_by(Change.id)).all()
-    numbers = {st.version_from for st in states} | {st.version_to for st in states if st.version_to}
-    versions = {
-        v.number: v.created_at for v in db.scalars(select(MapVersion).where(MapVersion.number.in_(numbers)))
-    }
+    h = history_of(db, pole_id, limit)
     return {
-        "pole": pole_public(db, pole),
-        "states": [state_public(s) for s in states],
-        "observations": [observation_public(o, s) for o, s in obs],
-        "changes": [public(c) for c in changes],
-        "versions": versions,
+        "pole": pole_public(db, h.pole),
+        "states": [state_public(s) for s in h.states],
+        "observations": [observation_public(o, s) for o, s in h.observations[::-1]],
+        "changes": [public(c) for c in h.changes],
+        "versions": h.published,
     }
 
 
