@@ -10,7 +10,7 @@ import typer
 from rich.table import Table
 
 from app.admin import cli as keys
-from poleimage.cli import _errors, _fail, console, out
+from poleimage.cli.common import console, errors, fail, out
 
 app = typer.Typer(help="The map-maintenance service.", no_args_is_help=True)
 keys_app = typer.Typer(
@@ -75,10 +75,10 @@ def keys_create(
     --name and --role in pairs (--name a --role robot --name b --role admin); each key is printed on a
     line of its own, in the order given."""
     if len(name) != len(role):
-        _fail(f"{len(name)} --name and {len(role)} --role: give one --role for each --name")
+        fail(f"{len(name)} --name and {len(role)} --role: give one --role for each --name")
     _say_database()
     for who, what in zip(name, role, strict=True):
-        with _errors():
+        with errors():
             made = keys.create(who, what.value)
         console.print(
             f"key {made['id']} ({made['role']}, {made['name']}); store it now, it is not shown again:"
@@ -90,7 +90,7 @@ def keys_create(
 def keys_revoke(key_id: Annotated[int, typer.Argument(help="the key's id (poleimage keys list)")]) -> None:
     """Revoke a key: it stops working at once."""
     _say_database()
-    with _errors():
+    with errors():
         done = keys.revoke(key_id)
     out.print(f"revoked key {done['id']} ({done['name']})")
 
@@ -100,7 +100,7 @@ def keys_list() -> None:
     """Every key: id, name, role, whether revoked (never the keys themselves)."""
     _say_database()
     table = Table("id", "name", "role", "prefix", "revoked")
-    with _errors():
+    with errors():
         listed = keys.listing()
     for k in listed:
         table.add_row(str(k["id"]), k["name"], k["role"], k["prefix"], "yes" if k["revoked"] else "")

@@ -14,7 +14,7 @@ from rich.table import Table
 
 from app import cli as service
 from poleimage import cli as science
-from poleimage.cli import _errors, _fail, _progress, _writable_file, _write_json, out
+from poleimage.cli.common import errors, fail, out, progress, writable_file, write_json
 
 
 def _group(name: str) -> typer.Typer:
@@ -67,20 +67,20 @@ def bench_service(
     from harness.server import LocalServer
     from poleimage.sim import load_dataset
 
-    _writable_file(json_out, "--json")
-    with _errors():
+    writable_file(json_out, "--json")
+    with errors():
         ds = load_dataset(data)
         if server is not None:
             if not (robot_key and operator_key and admin_key):
-                _fail("with --server, give --robot-key, --operator-key and --admin-key")
+                fail("with --server, give --robot-key, --operator-key and --admin-key")
             keys = {"robot": robot_key, "operator": operator_key, "admin": admin_key}
-            with _progress("seconds") as tick:
+            with progress("seconds") as tick:
                 res = run(server, keys, ds, robots, seconds, operator, map_every=map_every, progress=tick)
         else:
             with (
                 tempfile.TemporaryDirectory(prefix="poleimage-load-") as tmp,
                 LocalServer(tmp, database_url, workers=workers) as srv,
-                _progress("seconds") as tick,
+                progress("seconds") as tick,
             ):
                 res = run(
                     srv.url, srv.keys, ds, robots, seconds, operator, map_every=map_every, progress=tick
@@ -88,7 +88,7 @@ def bench_service(
                 res["workers"] = workers
         res["database"] = "postgresql" if database_url else ("sqlite" if server is None else "server's")
     out.print_json(data=res)
-    _write_json(json_out, res)
+    write_json(json_out, res)
     if res["server_errors"] or res["lost"]:
         raise typer.Exit(1)
 
@@ -107,8 +107,8 @@ def eval_service(
     simulator's ground truth (identification, pose, change proposals, nuisance)."""
     from harness.service import run_against, summary
 
-    _writable_file(json_out, "--json")
-    with _errors(), _progress("uploading") as tick:
+    writable_file(json_out, "--json")
+    with errors(), progress("uploading") as tick:
         scores = run_against(
             data, server, (robot_key, operator_key, admin_key), every, lambda _s, d, t: tick(d, t)
         )
@@ -121,7 +121,7 @@ def eval_service(
         out.print(table)
     if json_out is None:
         out.print("every figure, the false proposals and the misses: --json OUT")
-    _write_json(json_out, scores)
+    write_json(json_out, scores)
 
 
 @eval_app.command("crash")
@@ -143,17 +143,17 @@ def eval_crash(
     from harness.faults import crash_run
     from harness.server import LocalServer
 
-    _writable_file(json_out, "--json")
+    writable_file(json_out, "--json")
     with (
-        _errors(),
+        errors(),
         tempfile.TemporaryDirectory(prefix="poleimage-crash-") as tmp,
         LocalServer(tmp, database_url) as srv,
-        _progress("kills") as tick,
+        progress("kills") as tick,
     ):
         report = crash_run(srv, folder, kills=kills, robots=robots, seed=seed, progress=tick)
     payload = {**dataclasses.asdict(report), "ok": report.ok}
     out.print_json(data=payload)
-    _write_json(json_out, payload)
+    write_json(json_out, payload)
     if not report.ok:
         raise typer.Exit(1)
 

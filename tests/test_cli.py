@@ -117,7 +117,7 @@ def test_option_ranges_are_checked(args: list[str], says: str) -> None:
 
 
 def test_train_segmenter_channels_default_is_the_models() -> None:
-    from poleimage.cli import _SEGMENTER_CHANNELS
+    from poleimage.cli.train import _SEGMENTER_CHANNELS
     from poleimage.segmentation.model import SegmenterConfig
 
     assert SegmenterConfig().channels == _SEGMENTER_CHANNELS

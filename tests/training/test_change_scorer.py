@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from poleimage import cli
 from poleimage.change.scorer import FEATURES, TRAINED_FEATURES, RegionScorer, VolumeScorer
 from poleimage.change.tracker import TrackerConfig
 from poleimage.cli import app
+from poleimage.cli import evaluate as eval_cli
 from poleimage.descriptor.encoder import Encoder
 from poleimage.pipeline import ScanPipeline
 from poleimage.sim import Dataset
@@ -117,7 +117,7 @@ def test_train_and_eval_commands(small_dataset: Dataset, passes: list[ReplayedPa
     assert json.loads(figures.read_text())["scorer"]["version"] == scorer.version
     x, y = region_table(passes)  # the command replays the town as the fixture did
     assert f"{len(x)} regions ({int(y.sum())} real changes)" in res.output
-    # the eval command on the scorer just trained, on the same town: its replay (cli._replayed, the one
+    # the eval command on the scorer just trained, on the same town: its replay (``replayed``, the one
     # the train command has just run for real) is the fixture's passes, not a third replay of the town
     asked: list[Path] = []
 
@@ -127,7 +127,7 @@ def test_train_and_eval_commands(small_dataset: Dataset, passes: list[ReplayedPa
 
     roc = tmp_path / "roc.png"
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(cli, "_replayed", replayed)
+        mp.setattr(eval_cli, "replayed", replayed)
         res = runner.invoke(
             app,
             [
@@ -150,7 +150,7 @@ def test_train_and_eval_commands(small_dataset: Dataset, passes: list[ReplayedPa
     assert scorer.features == TRAINED_FEATURES
     every = tmp_path / "every.json"
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(cli, "_replayed", replayed)
+        mp.setattr(eval_cli, "replayed", replayed)
         train = ["train", "change-scorer", "--data", str(small_dataset.root), "--out", str(every)]
         res = runner.invoke(app, [*train, "--all-features"])
     assert res.exit_code == 0, res.output
