@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 from poleimage.change.scorer import FEATURES, TRAINED_FEATURES, RegionScorer, VolumeScorer
 from poleimage.change.tracker import TrackerConfig
 from poleimage.cli import app
-from poleimage.cli import evaluate as eval_cli
+from poleimage.cli import evaluate_change as eval_cli
 from poleimage.descriptor.encoder import Encoder
 from poleimage.pipeline import ScanPipeline
 from poleimage.sim import Dataset
