@@ -111,13 +111,6 @@ def tile_bounds(level: int, tx: int, ty: int) -> tuple[float, float, float, floa
     return tx * s, ty * s, (tx + 1) * s, (ty + 1) * s
 
 
-def tiles_of(world_xy: npt.NDArray[np.float64], level: int) -> set[tuple[int, int]]:
-    """The (tx, ty) of the tiles of ``level`` that hold the points world_xy (K, 2), metres."""
-    t = np.floor(np.asarray(world_xy, np.float64).reshape(-1, 2) / tile_m(level)).astype(np.int64)
-    x, y, _ = _unique_cells(t, np.zeros(len(t), np.uint8))
-    return set(zip(x.tolist(), y.tolist(), strict=True))
-
-
 def empty_tile() -> npt.NDArray[np.uint8]:
     """(KINDS, TILE_PX, TILE_PX) uint8 counts, row 0 at the tile's top (its largest y)."""
     return np.zeros((KINDS, TILE_PX, TILE_PX), np.uint8)

@@ -22,7 +22,6 @@ from poleimage.plan import (
     scan_plan,
     tile_bounds,
     tile_m,
-    tiles_of,
     unpack_tile,
 )
 from poleimage.segmentation import FOLIAGE, PERSON, STATIC, VEHICLE
@@ -66,7 +65,6 @@ def test_levels_and_tiles() -> None:
     assert [cell_m(k) for k in range(3)] == [0.5, 4.0, 32.0]
     assert [tile_m(k) for k in range(3)] == [128.0, 1024.0, 8192.0]
     assert tile_bounds(1, -1, 2) == (-1024.0, 2048.0, 0.0, 3072.0)
-    assert tiles_of(np.array([[0.0, 0.0], [127.9, -0.1], [-300.0, 5.0]]), 0) == {(0, 0), (0, -1), (-3, 0)}
     with pytest.raises(PlanError, match="plan level 3 does not exist"):
         cell_m(3)
 

@@ -38,7 +38,6 @@ from app.maps.plan import plan_level, plan_tile, tile_png, tiles_in
 from app.maps.service import current_state, latest_version
 from app.poles.pictures import ObservationPicture, observation_png
 from app.poles.service import pole_history
-from poleimage.plan import tile_m
 
 router = APIRouter(prefix="/console", include_in_schema=False)
 templates = Jinja2Templates(directory=str(Path(__file__).parent / "templates"))
@@ -179,7 +178,7 @@ def map_page(request: Request, state: StateDep, db: SessionDep) -> Response:
         request,
         "map.html",
         sess,
-        plan=[plan_tile(t, "/console/img/plan") | {"size": tile_m(level)} for t in tiles_in(db, level, box)],
+        plan=[plan_tile(t, "/console/img/plan") for t in tiles_in(db, level, box)],
         north_deg=None if origin is None else origin.north_deg(*centre),
         marks=marks,
         tracks=[{"robot": r, "session": s, "points": pts[::-1]} for (r, s), pts in list(tracks.items())[:12]],

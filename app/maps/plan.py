@@ -27,26 +27,56 @@ from poleimage.plan import (
     render,
     tile_bounds,
     tile_m,
-    tiles_of,
     unpack_tile,
 )
 
 logger = logging.getLogger(__name__)
 
 
+def _upto(db: Session, version: int | None) -> int:
+    """The newest row version a reading as of map ``version`` takes: that version, or (None: now) the rows
+    of the version to come, which count the scans since the latest."""
+    return latest_version(db) + 1 if version is None else version
+
+
+def _span(box: tuple[float, float, float, float], level: int) -> tuple[int, int, int, int]:
+    """(tx0, ty0, tx1, ty1): the tiles of ``level`` that the box (x0, y0, x1, y1, metres) meets."""
+    s = tile_m(level)
+    return (
+        int(np.floor(box[0] / s)),
+        int(np.floor(box[1] / s)),
+        int(np.floor(box[2] / s)),
+        int(np.floor(box[3] / s)),
+    )
+
+
 def _newest(
-    db: Session, level: int, keys: set[tuple[int, int]], version: int
+    db: Session, level: int, span: tuple[int, int, int, int], upto: int
 ) -> dict[tuple[int, int], PlanTile]:
-    """The newest row of each tile in ``keys`` with version <= ``version``."""
-    if not keys:
-        return {}
-    xs, ys = {k[0] for k in keys}, {k[1] for k in keys}
+    """The newest row with version <= ``upto`` of each tile of ``level`` within ``span`` (tx0, ty0, tx1, ty1),
+    by (tx, ty), in the order of their rows."""
+    tx0, ty0, tx1, ty1 = span
+    newest = (
+        select(PlanTile.tx, PlanTile.ty, func.max(PlanTile.version).label("v"))
+        .where(
+            PlanTile.level == level,
+            PlanTile.version <= upto,
+            PlanTile.tx.between(tx0, tx1),
+            PlanTile.ty.between(ty0, ty1),
+        )
+        .group_by(PlanTile.tx, PlanTile.ty)
+        .subquery()
+    )
     rows = db.scalars(
         select(PlanTile)
-        .where(PlanTile.level == level, PlanTile.tx.in_(xs), PlanTile.ty.in_(ys), PlanTile.version <= version)
-        .order_by(PlanTile.version)
+        .join(
+            newest,
+            (PlanTile.tx == newest.c.tx) & (PlanTile.ty == newest.c.ty) & (PlanTile.version == newest.c.v),
+        )
+        .where(PlanTile.level == level)
+        .order_by(PlanTile.ty, PlanTile.tx)
     )
-    return {(r.tx, r.ty): r for r in rows if (r.tx, r.ty) in keys}  # ascending: the newest wins
+    return {(r.tx, r.ty): r for r in rows}
 
 
 def _readable(row: PlanTile) -> npt.NDArray[np.uint8]:
@@ -70,14 +100,16 @@ def add_scan(
     db: Session, world_xy: npt.NDArray[np.float64], kind: npt.NDArray[np.uint8], now: datetime
 ) -> int:
     """Count one posed scan's plan cells (``PlanPoints.to_world`` and its kinds) into the tiles of every
-    level,
-    in the rows of the map version to come (copied from the newest earlier row the first time). The caller
-    holds the map lock (``lock_map``): tiles are read, added to and written back. Returns the rows written."""
-    draft = latest_version(db) + 1
+    level, in the rows of the map version to come (copied from the newest earlier row the first time). The
+    caller holds the map lock (``lock_map``): tiles are read, added to and written back. Returns the rows
+    written."""
+    draft = _upto(db, None)
+    if not len(world_xy):
+        return 0
+    box = (*world_xy.min(axis=0), *world_xy.max(axis=0))
     written = 0
     for level in range(LEVELS):
-        keys = tiles_of(world_xy, level)
-        rows = _newest(db, level, keys, draft)
+        rows = _newest(db, level, _span(box, level), draft)
         counts = {k: _readable(r) for k, r in rows.items()}
         for key in accumulate(counts, world_xy, kind, level):
             row = rows.get(key)
@@ -102,11 +134,8 @@ def add_scan(
 def plan_level(box: tuple[float, float, float, float], max_tiles: int = 64) -> int:
     """The finest level at which the box (x0, y0, x1, y1, metres) takes at most ``max_tiles`` tiles."""
     for level in range(LEVELS):
-        s = tile_m(level)
-        n = (int(np.floor(box[2] / s)) - int(np.floor(box[0] / s)) + 1) * (
-            int(np.floor(box[3] / s)) - int(np.floor(box[1] / s)) + 1
-        )
-        if n <= max_tiles:
+        tx0, ty0, tx1, ty1 = _span(box, level)
+        if (tx1 - tx0 + 1) * (ty1 - ty0 + 1) <= max_tiles:
             return level
     return LEVELS - 1
 
@@ -116,31 +145,13 @@ def tiles_in(
 ) -> Sequence[PlanTile]:
     """The tiles of ``level`` that meet the box (x0, y0, x1, y1, metres), as of map ``version`` (None: now,
     with the scans since the latest version), newest row of each."""
-    s = tile_m(level)
-    upto = latest_version(db) + 1 if version is None else version
-    sub = (
-        select(PlanTile.tx, PlanTile.ty, func.max(PlanTile.version).label("v"))
-        .where(
-            PlanTile.level == level,
-            PlanTile.version <= upto,
-            PlanTile.tx.between(int(np.floor(box[0] / s)), int(np.floor(box[2] / s))),
-            PlanTile.ty.between(int(np.floor(box[1] / s)), int(np.floor(box[3] / s))),
-        )
-        .group_by(PlanTile.tx, PlanTile.ty)
-        .subquery()
-    )
-    return db.scalars(
-        select(PlanTile)
-        .join(sub, (PlanTile.tx == sub.c.tx) & (PlanTile.ty == sub.c.ty) & (PlanTile.version == sub.c.v))
-        .where(PlanTile.level == level)
-        .order_by(PlanTile.ty, PlanTile.tx)
-    ).all()
+    return list(_newest(db, level, _span(box, level), _upto(db, version)).values())
 
 
 def tile_png(db: Session, level: int, tx: int, ty: int, version: int | None = None) -> bytes:
     """Tile (tx, ty) of ``level`` as a PNG (``poleimage.plan.render``), as of map ``version`` (None: now)."""
-    upto = latest_version(db) + 1 if version is None else version
-    row = _newest(db, level, {(tx, ty)}, upto).get((tx, ty))
+    upto = _upto(db, version)
+    row = _newest(db, level, (tx, ty, tx, ty), upto).get((tx, ty))
     if row is None:
         raise NotFoundError(f"no scan has drawn plan tile {tx},{ty} of level {level} (as of version {upto})")
     return png(render(_readable(row)), scale=1)
