@@ -12,7 +12,7 @@ from sqlalchemy import select
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
-from app.admin.service import issue_key, withdraw_key
+from app.admin.keys import issue_key, withdraw_key
 from app.core.db import make_engine, upgrade
 from app.core.errors import ServiceError
 from app.core.models import ApiKey

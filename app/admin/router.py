@@ -5,8 +5,8 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi import APIRouter
-from sqlalchemy import select
 
+from app.admin.keys import issue_key, withdraw_key
 from app.admin.schemas import (
     AuditsPublic,
     CalibrationCreate,
@@ -18,11 +18,17 @@ from app.admin.schemas import (
     KeysPublic,
     ReembedPublic,
 )
-from app.admin.service import calibrate_thresholds, issue_key, latest_calibration, reembed_map, withdraw_key
+from app.admin.service import (
+    audit_page,
+    calibrate_thresholds,
+    encoders_page,
+    keys_page,
+    latest_calibration,
+    reembed_map,
+)
 from app.core.deps import AdminDep, IdPath, RobotDep, SessionDep, StateDep, WriteSessionDep
 from app.core.errors import NotFoundError
-from app.core.models import ApiKey, AuditEntry, EncoderVersion
-from app.core.paging import LimitQuery, OffsetQuery, page
+from app.core.paging import LimitQuery, OffsetQuery
 
 router = APIRouter(tags=["admin"])
 
@@ -39,7 +45,7 @@ def list_keys(
     db: SessionDep, _who: AdminDep, limit: LimitQuery = 100, offset: OffsetQuery = 0
 ) -> dict[str, Any]:
     """The keys, oldest first (never the keys themselves)."""
-    rows, count = page(db, select(ApiKey), ApiKey.id, limit, offset)
+    rows, count = keys_page(db, limit, offset)
     return {"data": rows, "count": count}
 
 
@@ -50,12 +56,10 @@ def delete_key(db: WriteSessionDep, who: AdminDep, key_id: IdPath) -> Any:
 
 
 @router.post("/v1/calibrations", response_model=CalibrationPublic, status_code=201)
-def calibrate_now(state: StateDep, db: WriteSessionDep, who: AdminDep, body: CalibrationCreate) -> Any:
+def calibrate_now(state: StateDep, who: AdminDep, body: CalibrationCreate) -> Any:
     """Calibrate thresholds from the unchanged mapped poles, for the running encoder: descriptor drift per
     observation, and the change evidence per pass (held until the next calibration)."""
-    far = body.false_alarm_rate or state.settings.false_alarm_rate
-    with state.write_lock:
-        return calibrate_thresholds(db, state.encoder.version, who.name, far)
+    return calibrate_thresholds(state, who.name, body.false_alarm_rate)
 
 
 @router.get("/v1/calibrations/latest", response_model=CalibrationPublic)
@@ -72,7 +76,7 @@ def list_encoders(
     state: StateDep, db: SessionDep, _who: RobotDep, limit: LimitQuery = 100, offset: OffsetQuery = 0
 ) -> dict[str, Any]:
     """The encoders that made descriptors here, oldest first; ``running`` marks the one this service uses."""
-    rows, count = page(db, select(EncoderVersion), EncoderVersion.created_at, limit, offset)
+    rows, count = encoders_page(db, limit, offset)
     data = [
         {"id": e.id, "created_at": e.created_at, "meta": e.meta, "running": e.id == state.encoder.version}
         for e in rows
@@ -81,12 +85,10 @@ def list_encoders(
 
 
 @router.post("/v1/encoders/reembed", response_model=ReembedPublic)
-def reembed_now(state: StateDep, db: WriteSessionDep, who: AdminDep) -> dict[str, Any]:
+def reembed_now(state: StateDep, who: AdminDep) -> dict[str, Any]:
     """Re-encode the map and all observations with the running encoder from the stored Pole-Images (after
     a model upgrade); calibrate again afterwards."""
-    with state.write_lock:
-        done = reembed_map(db, state.encoder, who.name)
-    return {"encoder_version": state.encoder.version, **done}
+    return {"encoder_version": state.encoder.version, **reembed_map(state, who.name)}
 
 
 @router.get("/v1/audit", response_model=AuditsPublic)
@@ -94,5 +96,5 @@ def list_audit(
     db: SessionDep, _who: AdminDep, limit: LimitQuery = 100, offset: OffsetQuery = 0
 ) -> dict[str, Any]:
     """The audit log, newest first: decisions, calibrations, keys."""
-    rows, count = page(db, select(AuditEntry), AuditEntry.id.desc(), limit, offset)
+    rows, count = audit_page(db, limit, offset)
     return {"data": rows, "count": count}

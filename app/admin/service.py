@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -12,8 +13,19 @@ from sqlalchemy.orm import Session
 from app.core.audit import audit
 from app.core.blobs import pack_vector, unpack_image, unpack_vector
 from app.core.errors import BadInputError
-from app.core.models import ApiKey, Calibration, Change, Observation, Pole, PoleState, Scan
-from app.core.security import create_key, revoke_key
+from app.core.models import (
+    ApiKey,
+    AuditEntry,
+    Calibration,
+    Change,
+    EncoderVersion,
+    Observation,
+    Pole,
+    PoleState,
+    Scan,
+)
+from app.core.paging import page
+from app.core.state import ServiceState
 from app.maps.service import is_current
 from poleimage.change import CalibrationConfig, CalibrationError, Thresholds, calibrate
 from poleimage.change.scorer import RegionScorer
@@ -244,36 +256,38 @@ def reembed(db: Session, encoder: Encoder, actor: str, batch: int = 512) -> dict
     return {"map_version": number, "states": len(states), "observations": done}
 
 
-def issue_key(db: Session, actor: str, name: str, role: str) -> tuple[ApiKey, str]:
-    """A new API key and its audit entry, committed: the row and the plain key (shown once, never stored)."""
-    row, plain = create_key(db, name, role)
-    audit(db, actor, "key-create", f"key:{row.id}", name=row.name, role=row.role)
-    db.commit()
-    return row, plain
-
-
-def withdraw_key(db: Session, actor: str, key_id: int) -> ApiKey:
-    """Revoke a key (it stops working at once) and audit it, committed; NotFoundError for no such key."""
-    row = revoke_key(db, key_id)
-    audit(db, actor, "key-revoke", f"key:{row.id}", name=row.name)
-    db.commit()
-    return row
-
-
-def calibrate_thresholds(
-    db: Session, encoder_version: str, actor: str, false_alarm_rate: float
-) -> Calibration:
-    """Calibrate the thresholds (``run_calibration``) and judge the observations uploaded before any
-    calibration by them, committed. Proposals come from the passes' evidence as scans are uploaded: the new
-    thresholds hold from the next scan."""
-    cal = run_calibration(db, encoder_version, actor, false_alarm_rate)
-    judge_pending(db, Thresholds.from_json(cal.thresholds), encoder_version)
-    db.commit()
+def calibrate_thresholds(state: ServiceState, actor: str, false_alarm_rate: float | None) -> Calibration:
+    """Calibrate the thresholds of the running encoder (``run_calibration``, at the settings' false-alarm
+    rate where none is given) and judge the observations uploaded before any calibration by them, in one
+    transaction under the process's write lock. Proposals come from the passes' evidence as scans are
+    uploaded: the new thresholds hold from the next scan."""
+    far = false_alarm_rate or state.settings.false_alarm_rate
+    version = state.encoder.version
+    with state.write_lock, state.writes() as db:
+        cal = run_calibration(db, version, actor, far)
+        judge_pending(db, Thresholds.from_json(cal.thresholds), version)
+        db.commit()
     return cal
 
 
-def reembed_map(db: Session, encoder: Encoder, actor: str) -> dict[str, int]:
-    """``reembed``, committed."""
-    done = reembed(db, encoder, actor)
-    db.commit()
+def reembed_map(state: ServiceState, actor: str) -> dict[str, int]:
+    """``reembed`` with the running encoder, in one transaction under the process's write lock."""
+    with state.write_lock, state.writes() as db:
+        done = reembed(db, state.encoder, actor)
+        db.commit()
     return done
+
+
+def keys_page(db: Session, limit: int, offset: int) -> tuple[Sequence[ApiKey], int]:
+    """One page of the keys, oldest first, and how many there are."""
+    return page(db, select(ApiKey), ApiKey.id, limit, offset)
+
+
+def encoders_page(db: Session, limit: int, offset: int) -> tuple[Sequence[EncoderVersion], int]:
+    """One page of the encoders that made descriptors here, oldest first, and how many there are."""
+    return page(db, select(EncoderVersion), EncoderVersion.created_at, limit, offset)
+
+
+def audit_page(db: Session, limit: int, offset: int) -> tuple[Sequence[AuditEntry], int]:
+    """One page of the audit log, newest first, and how many entries there are."""
+    return page(db, select(AuditEntry), AuditEntry.id.desc(), limit, offset)

@@ -5,7 +5,6 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Body, Query, Response
-from sqlalchemy import select
 
 from app.changes.evidence import PICTURES, Picture, evidence, picture_png
 from app.changes.schemas import (
@@ -19,10 +18,9 @@ from app.changes.schemas import (
     Rejection,
     public,
 )
-from app.changes.service import decide, get_change, pending_ids
+from app.changes.service import decide, find_changes, get_change, pending_ids
 from app.core.deps import MAX_ID, IdPath, OperatorDep, RobotDep, SessionDep, StateDep, WriteSessionDep
-from app.core.models import Change, ChangeKind
-from app.core.paging import page
+from app.core.models import ChangeKind
 
 router = APIRouter(prefix="/v1/changes", tags=["changes"])
 
@@ -38,14 +36,7 @@ def list_changes(
     offset: Annotated[int, Query(ge=0, le=MAX_ID)] = 0,
 ) -> dict[str, Any]:
     """Proposed map updates, oldest first, by status and kind."""
-    q = select(Change)
-    if status:
-        q = q.where(Change.status == status)
-    if kind:
-        q = q.where(Change.kind == kind)
-    if pole_id is not None:
-        q = q.where(Change.pole_id == pole_id)
-    rows, count = page(db, q, Change.id, limit, offset)
+    rows, count = find_changes(db, status, kind, pole_id, limit, offset)
     return {"data": [public(c) for c in rows], "count": count}
 
 

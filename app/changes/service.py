@@ -26,6 +26,7 @@ from app.core.audit import audit
 from app.core.blobs import pack_image, pack_vector, unpack_image
 from app.core.errors import BadInputError, ConflictError, NotFoundError, ServiceError
 from app.core.models import Change, Observation, Pole, PoleState, Scan
+from app.core.paging import page
 from app.core.security import Principal
 from app.core.settings import Settings
 from app.maps.service import current_state, lock_map, open_state, publish
@@ -512,3 +513,18 @@ def reference_votes(pole: Pole, obs: Sequence[Observation], cfg: TrackerConfig |
         return None
     grid = pole_grid(pole.x, pole.y, pole.z, cfg or TrackerConfig())
     return Votes.total(with_votes, grid).to_bytes()
+
+
+def find_changes(
+    db: Session, status: str | None, kind: str | None, pole_id: int | None, limit: int, offset: int
+) -> tuple[Sequence[Change], int]:
+    """One page of the proposals of a status, a kind and a pole (None: any), oldest first, and how many
+    there are."""
+    q = select(Change)
+    if status:
+        q = q.where(Change.status == status)
+    if kind:
+        q = q.where(Change.kind == kind)
+    if pole_id is not None:
+        q = q.where(Change.pole_id == pole_id)
+    return page(db, q, Change.id, limit, offset)

@@ -6,12 +6,11 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Response
 from fastapi.responses import JSONResponse
-from sqlalchemy import select
 
 from app.core.deps import LevelPath, RobotDep, SessionDep, StateDep, TilePath
 from app.core.errors import ConflictError
-from app.core.models import MapVersion, PoleState
-from app.core.paging import LimitQuery, OffsetQuery, page
+from app.core.models import PoleState
+from app.core.paging import LimitQuery, OffsetQuery
 from app.core.state import ServiceState
 from app.maps.geo import NO_ORIGIN, MapOrigin, feature_collection, geopackage
 from app.maps.plan import plan_tile, tile_png, tiles_in
@@ -21,7 +20,7 @@ from app.maps.schemas import (
     PlanPublic,
     VersionsPublic,
 )
-from app.maps.service import check_version, latest_version, states_at
+from app.maps.service import check_version, latest_version, states_at, versions_page
 from poleimage.plan import LEVELS, TILE_PX, cell_m, tile_m
 
 router = APIRouter(prefix="/v1/map", tags=["map"])
@@ -54,7 +53,7 @@ def list_versions(
     db: SessionDep, _who: RobotDep, limit: LimitQuery = 100, offset: OffsetQuery = 0
 ) -> dict[str, Any]:
     """The published map versions, oldest first."""
-    rows, count = page(db, select(MapVersion), MapVersion.number, limit, offset)
+    rows, count = versions_page(db, limit, offset)
     return {"data": rows, "count": count}
 
 

@@ -11,6 +11,7 @@ from sqlalchemy.orm import Session
 from app.core.blobs import unpack_vector
 from app.core.errors import ConflictError, NotFoundError
 from app.core.models import MapVersion, Pole, PoleState
+from app.core.paging import page
 from poleimage.matching import MapPoles
 
 
@@ -149,3 +150,8 @@ def map_poles(
         desc,
         np.array([p.status == "mapped" for p in poles], np.bool_),
     ), poles
+
+
+def versions_page(db: Session, limit: int, offset: int) -> tuple[Sequence[MapVersion], int]:
+    """One page of the published map versions, oldest first, and how many there are."""
+    return page(db, select(MapVersion), MapVersion.number, limit, offset)

@@ -7,9 +7,9 @@ from pathlib import Path
 from fastapi import APIRouter, Response
 from fastapi.responses import FileResponse, JSONResponse
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
-from sqlalchemy import text
 
 import poleimage
+from app.core.db import database_trouble
 from app.core.deps import StateDep
 
 router = APIRouter(tags=["ops"])
@@ -24,11 +24,9 @@ def healthz() -> dict[str, str]:
 @router.get("/readyz")
 def readyz(state: StateDep) -> JSONResponse:
     """Readiness: the database answers a query and the encoder is loaded."""
-    try:
-        with state.engine.connect() as conn:
-            conn.execute(text("SELECT 1"))
-    except Exception as exc:  # any driver error means not ready
-        return JSONResponse({"status": "unavailable", "detail": f"database: {type(exc).__name__}"}, 503)
+    trouble = database_trouble(state.engine)
+    if trouble is not None:
+        return JSONResponse({"status": "unavailable", "detail": f"database: {trouble}"}, 503)
     return JSONResponse({"status": "ok", "encoder": state.encoder.version})
 
 

@@ -5,17 +5,14 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query, Response
-from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.changes.schemas import PNG, public
-from app.core.blobs import unpack_image
 from app.core.deps import MAX_ID, IdPath, RobotDep, SessionDep
-from app.core.errors import BadInputError, NotFoundError
+from app.core.errors import BadInputError
 from app.core.models import Observation, Pole, PoleState, Scan
-from app.core.paging import page
 from app.core.render import pole_image_png
-from app.maps.service import check_version, current_state, valid_at
+from app.maps.service import current_state
 from app.poles.pictures import ObservationPicture, get_observation, observation_png
 from app.poles.schemas import (
     HistoryPublic,
@@ -24,7 +21,7 @@ from app.poles.schemas import (
     PolesPublic,
     StatePublic,
 )
-from app.poles.service import get_pole
+from app.poles.service import find_poles, get_pole, reference_image
 from app.poles.service import pole_history as history_of
 
 router = APIRouter(tags=["poles"])
@@ -81,13 +78,7 @@ def list_poles(
     offset: Annotated[int, Query(ge=0, le=MAX_ID)] = 0,
 ) -> dict[str, Any]:
     """Poles by bounding box and status, by id."""
-    q = select(Pole)
-    box = parse_bbox(bbox)
-    if box is not None:
-        q = q.where(Pole.x.between(box[0], box[2]), Pole.y.between(box[1], box[3]))
-    if status:
-        q = q.where(Pole.status == status)
-    rows, count = page(db, q, Pole.id, limit, offset)
+    rows, count = find_poles(db, parse_bbox(bbox), status, limit, offset)
     return {"data": [pole_public(db, p) for p in rows], "count": count}
 
 
@@ -123,14 +114,7 @@ def pole_reference_image(
     version: Annotated[int | None, Query(ge=0, le=2**31)] = None,
 ) -> Response:
     """The pole's reference Pole-Image in the map now, or at ``version``."""
-    get_pole(db, pole_id)
-    v = check_version(db, version)
-    st = db.scalar(
-        select(PoleState).where(PoleState.pole_id == pole_id, valid_at(v), PoleState.present.is_(True))
-    )
-    if st is None or st.image is None:
-        raise NotFoundError(f"pole {pole_id} has no reference image in map version {v}")
-    return Response(pole_image_png(unpack_image(st.image)), media_type="image/png")
+    return Response(pole_image_png(reference_image(db, pole_id, version)), media_type="image/png")
 
 
 @router.get("/v1/observations/{observation_id}", response_model=ObservationPublic)

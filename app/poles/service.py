@@ -7,11 +7,16 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import datetime
 
+import numpy as np
+import numpy.typing as npt
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from app.core.blobs import unpack_image
 from app.core.errors import NotFoundError
 from app.core.models import Change, MapVersion, Observation, Pole, PoleState, Scan
+from app.core.paging import page
+from app.maps.service import check_version, valid_at
 
 
 def get_pole(db: Session, pole_id: int) -> Pole:
@@ -56,3 +61,29 @@ def pole_history(db: Session, pole_id: int, limit: int, offset: int = 0) -> Hist
     }
     obs = [(o, s) for o, s in rows[:limit]]
     return History(pole, states, obs, len(rows) > limit, changes, published)
+
+
+def find_poles(
+    db: Session, box: tuple[float, float, float, float] | None, status: str | None, limit: int, offset: int
+) -> tuple[Sequence[Pole], int]:
+    """One page of the poles in ``box`` (min_x, min_y, max_x, max_y, world metres) of a status (None: any),
+    by id, and how many there are."""
+    q = select(Pole)
+    if box is not None:
+        q = q.where(Pole.x.between(box[0], box[2]), Pole.y.between(box[1], box[3]))
+    if status:
+        q = q.where(Pole.status == status)
+    return page(db, q, Pole.id, limit, offset)
+
+
+def reference_image(db: Session, pole_id: int, version: int | None) -> npt.NDArray[np.uint8]:
+    """The pole's reference Pole-Image (80, 360) in map ``version`` (None: now); NotFoundError for no such
+    pole or none in that version, ConflictError for a version not published."""
+    get_pole(db, pole_id)
+    v = check_version(db, version)
+    st = db.scalar(
+        select(PoleState).where(PoleState.pole_id == pole_id, valid_at(v), PoleState.present.is_(True))
+    )
+    if st is None or st.image is None:
+        raise NotFoundError(f"pole {pole_id} has no reference image in map version {v}")
+    return unpack_image(st.image)

@@ -6,14 +6,11 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, File, Form, Header, Query, UploadFile
 from pydantic import BaseModel, ValidationError
-from sqlalchemy import select
 
 from app.core.deps import MAX_ID, IdPath, RobotDep, SessionDep, StateDep
-from app.core.errors import BadInputError, NotFoundError, TooLargeError, errors_text, field_errors
-from app.core.models import Scan
-from app.core.paging import page
+from app.core.errors import BadInputError, TooLargeError, errors_text, field_errors
 from app.scans.schemas import ScanMetadata, ScanPublic
-from app.scans.service import process_scan
+from app.scans.service import find_scans, get_scan_row, process_scan
 
 router = APIRouter(prefix="/v1/scans", tags=["scans"])
 
@@ -98,12 +95,7 @@ def list_scans(
     offset: Annotated[int, Query(ge=0, le=MAX_ID)] = 0,
 ) -> dict[str, Any]:
     """Scans, newest first, by robot and session."""
-    q = select(Scan)
-    if robot:
-        q = q.where(Scan.robot == robot)
-    if session:
-        q = q.where(Scan.session == session)
-    rows, count = page(db, q, Scan.id.desc(), limit, offset)
+    rows, count = find_scans(db, robot, session, limit, offset)
     return {
         "data": [
             {
@@ -126,7 +118,4 @@ def list_scans(
 @router.get("/{scan_id}", response_model=ScanPublic)
 def get_scan(db: SessionDep, _who: RobotDep, scan_id: IdPath) -> dict[str, Any]:
     """One scan as its robot was answered."""
-    row = db.get(Scan, scan_id)
-    if row is None:
-        raise NotFoundError(f"scan {scan_id} does not exist")
-    return row.response
+    return get_scan_row(db, scan_id).response

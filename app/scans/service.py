@@ -25,8 +25,9 @@ from app.changes.service import (
     withdraw_removal,
 )
 from app.core.blobs import pack_image, pack_labels, pack_points, pack_vector
-from app.core.errors import BadInputError, ConflictError, TooLargeError
+from app.core.errors import BadInputError, ConflictError, NotFoundError, TooLargeError
 from app.core.models import Change, Observation, Pole, Scan
+from app.core.paging import page
 from app.core.security import Principal
 from app.core.state import ServiceState
 from app.maps.plan import add_scan
@@ -222,7 +223,9 @@ def _store(
     db.add(scan)
     db.flush()  # the Idempotency-Key's unique constraint speaks here
     thresholds = latest_thresholds(db, enc)
-    tracker = TrackerConfig(threshold=s.change_threshold, tilt_deg=s.tilt_deg)
+    tracker = TrackerConfig(threshold=s.change_threshold)
+    if s.tilt_deg is not None:
+        tracker = tracker.model_copy(update={"tilt_deg": s.tilt_deg})
     now = datetime.now(UTC)
     if pose is not None and result.plan is not None:
         add_scan(db, result.plan.to_world(pose), result.plan.kind, now)
@@ -446,3 +449,23 @@ def _count_misses(
             p.miss_count = 0
             present.append(p)
     return missed, present
+
+
+def find_scans(
+    db: Session, robot: str | None, session: str | None, limit: int, offset: int
+) -> tuple[Sequence[Scan], int]:
+    """One page of the scans of a robot and a session (None: any), newest first, and how many there are."""
+    q = select(Scan)
+    if robot:
+        q = q.where(Scan.robot == robot)
+    if session:
+        q = q.where(Scan.session == session)
+    return page(db, q, Scan.id.desc(), limit, offset)
+
+
+def get_scan_row(db: Session, scan_id: int) -> Scan:
+    """The scan ``scan_id``; NotFoundError for no such scan."""
+    row = db.get(Scan, scan_id)
+    if row is None:
+        raise NotFoundError(f"scan {scan_id} does not exist")
+    return row

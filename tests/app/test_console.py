@@ -404,7 +404,7 @@ def test_batch_review_rejects_and_accepts_the_ticked_ones(page: Page, live: Live
 
 
 def test_pole_timeline_pages_and_error_pages(page: Page, live: Live, monkeypatch: pytest.MonkeyPatch) -> None:
-    import app.console.router as console
+    import app.console.service as console
 
     monkeypatch.setattr(console, "TIMELINE_PAGE", 3)
     pg = page
