@@ -28,10 +28,14 @@ def serve(
     """Run the map-maintenance web service (settings from POLEIMAGE_* environment variables)."""
     import os
 
+    from app.core.settings import get_settings
+    from poleimage.workers import usable_cores, worker_context
+
+    if workers == 1 and get_settings().resolved_pipeline_processes:
+        worker_context()  # the pipeline workers' fork server imports torch while this process does
     import uvicorn
 
     from app.main import create_app
-    from poleimage.pipeline import usable_cores
 
     if workers > 1 and "POLEIMAGE_PIPELINE_PROCESSES" not in os.environ:
         # each web worker runs its own pipeline processes: share the cores out rather than multiply them

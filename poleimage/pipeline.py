@@ -5,8 +5,6 @@ change detection come after it (``matching``, ``change``), because they need the
 from __future__ import annotations
 
 import logging
-import math
-import multiprocessing
 import os
 import signal
 import threading
@@ -31,6 +29,7 @@ from poleimage.plan import PlanPoints, scan_plan
 from poleimage.segmentation import FOLIAGE, SegmentationConfig, image_mask
 from poleimage.segmentation.classes import STATIC, is_movable
 from poleimage.segmentation.segmenter import Segmenter, load_segmenter
+from poleimage.workers import worker_context
 
 if TYPE_CHECKING:
     from poleimage.descriptor.encoder import Encoder
@@ -263,18 +262,6 @@ def roll_to_world(images: npt.NDArray[np.uint8], yaw_rad: float) -> npt.NDArray[
     return np.roll(images, shift, axis=-1)
 
 
-def usable_cores() -> int:
-    """The cores this process may use: its CPU affinity, capped by a container's CPU quota (cgroup v2)."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    try:
-        quota, period = Path("/sys/fs/cgroup/cpu.max").read_text().split()[:2]
-        if quota != "max":
-            cores = min(cores, max(1, math.ceil(int(quota) / int(period))))
-    except (OSError, ValueError):
-        pass
-    return cores
-
-
 class PipelineUnavailableError(PoleImageError):
     """The pipeline's worker processes could not run a scan: they never started, or the pool is closed."""
 
@@ -292,10 +279,13 @@ def _start_worker(model_path: str | None, config_json: str, torch_threads: int, 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
-    # a worker whose web worker was killed (SIGKILL, out of memory) would wait on its queue for ever; the
-    # parent's pid comes from the parent, since it may be gone before this line runs
+    # a worker whose web worker was killed (SIGKILL, out of memory) would wait on its queue for ever. Its
+    # parent is the fork server, which leaves with the web worker: the worker is orphaned when its parent
+    # changes, or when the web worker (its pid from the web worker itself) is gone
+    server = os.getppid()
+
     def orphaned() -> None:
-        while os.getppid() == parent:
+        while os.getppid() == server and _alive(parent):
             time.sleep(1.0)
         os._exit(0)
 
@@ -309,6 +299,16 @@ def _start_worker(model_path: str | None, config_json: str, torch_threads: int, 
     _WORKER = ScanPipeline(Encoder.load(model_path), PipelineConfig.model_validate_json(config_json))
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process now has the pid
+        return False
+    return True
+
+
 def _run_in_worker(points: npt.NDArray[np.float32] | None, sensor: str | None = None) -> ScanPoles | str:
     assert _WORKER is not None, "worker not initialised"
     if points is None:  # the warm-up call: which encoder and segmenter this worker runs
@@ -319,8 +319,8 @@ def _run_in_worker(points: npt.NDArray[np.float32] | None, sensor: str | None = 
 class PipelinePool:
     """``ScanPipeline.process`` in worker processes: a web worker that receives scans hands their CPU work
     to ``processes`` processes (all cores, whatever the connections do), and is left with the parsing and
-    the database. Workers are spawned (not forked: the caller has threads); a worker that dies is replaced
-    and its scan run once more."""
+    the database. Workers are forked from a fork server without threads (``poleimage.workers``), not from
+    the caller (it has threads); a worker that dies is replaced and its scan run once more."""
 
     def __init__(
         self,
@@ -346,14 +346,14 @@ class PipelinePool:
             if self._pool is None:
                 self._pool = ProcessPoolExecutor(
                     self.processes,
-                    mp_context=multiprocessing.get_context("spawn"),
+                    mp_context=worker_context(),
                     initializer=_start_worker,
                     initargs=self._args,
                 )
             return self._pool
 
     def start(self) -> None:
-        """Spawn every worker now (each loads torch, the encoder and the segmenter: seconds) and check that
+        """Start every worker now (each loads the encoder and the segmenter) and check that
         they run this encoder and the config's segmenter."""
         pool = self._executor()
         want = f"{self.encoder.version} {load_segmenter(self.config.segmentation.model_path).version}"

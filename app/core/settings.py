@@ -12,8 +12,7 @@ from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from app.maps.geo import MapOrigin
-from poleimage.change.tracker import TrackerConfig
-from poleimage.pipeline import usable_cores
+from poleimage.workers import usable_cores
 
 
 class Settings(BaseSettings):
@@ -56,11 +55,12 @@ class Settings(BaseSettings):
         "change scorer's own (the score 1 % of its training city's unchanged passes exceeded); lower it to "
         "see more, and more false, proposals on a map too small to calibrate",
     )
-    tilt_deg: float = Field(
-        TrackerConfig.model_fields["tilt_deg"].default,
+    tilt_deg: float | None = Field(
+        None,
         gt=0.0,
         lt=45.0,
-        description="a pass's lean this far off its pole's reference proposes a tilt, degrees",
+        description="a pass's lean this far off its pole's reference proposes a tilt, degrees; default: the "
+        "change tracker's own (4)",
     )
 
     map_origin: str | None = Field(

@@ -3,6 +3,8 @@ PostgreSQL (127.0.0.1:5432, trust auth) in a database of this test run's own, em
 
 from __future__ import annotations
 
+import copy
+import hashlib
 import json
 import os
 import uuid
@@ -20,6 +22,7 @@ from app.core.db import Base
 from app.core.security import create_key
 from app.core.settings import Settings
 from app.main import create_app
+from poleimage.pipeline import ScanPipeline, ScanPoles
 
 PG_ADMIN_URL = os.environ.get("POLEIMAGE_TEST_PG", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
 # every table of the models: each PostgreSQL test starts from empty ones (a hand-kept list missed a new table)
@@ -103,11 +106,35 @@ class Service:
         return int(self.get(path, key=self.admin).json()["count"])
 
 
+# What the in-process services' pipelines made of each scan, for the whole test run: the service tests send
+# the small town's scans again and again, and the pipeline is a function of the scan, its sensor, the
+# encoder, the segmenter and the config (tests/test_pipeline.py holds it to that: the pool's answers equal
+# the in-process ones). A test that swaps the segmenter for its own gets its own runs.
+_PIPELINE_RUNS: dict[tuple[str, str, str, str | None, bytes], ScanPoles] = {}
+
+
+class _RememberingPipeline(ScanPipeline):
+    """A ScanPipeline that runs each scan once per test run and answers a copy of that run afterwards."""
+
+    def __init__(self, inner: ScanPipeline) -> None:
+        self.__dict__.update(inner.__dict__)
+
+    def process(self, points: Any, sensor: str | None = None) -> ScanPoles:
+        digest = hashlib.blake2b(points.tobytes(), digest_size=16).digest()
+        key = (self.encoder.version, self.segmenter.version, self.config.model_dump_json(), sensor, digest)
+        if key not in _PIPELINE_RUNS:
+            _PIPELINE_RUNS[key] = super().process(points, sensor)
+        return copy.deepcopy(_PIPELINE_RUNS[key])
+
+
 def make_service(database_url: str, tmp_path: Path, **settings: Any) -> Iterator[Service]:
     # the pipeline in the test's own process (its worker processes are tested on a real server)
     settings.setdefault("pipeline_processes", 0)
     app = create_app(Settings(data_dir=tmp_path, database_url=database_url, **settings))
     with TestClient(app) as client:
+        state = app.state.service
+        assert isinstance(state.pipeline, ScanPipeline)
+        state.pipeline = _RememberingPipeline(state.pipeline)
         with app.state.service.writes() as db:
             keys = [create_key(db, role, role)[1] for role in ("robot", "operator", "admin")]
             db.commit()

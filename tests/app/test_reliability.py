@@ -46,21 +46,28 @@ def session_folder(small_dataset: Dataset, tmp_path: Path) -> Path:
 
 @pytest.fixture
 def server(database_url: str, tmp_path: Path) -> Iterator[LocalServer]:
+    """A server of the test's own: the SIGKILL runs kill it."""
     with LocalServer(tmp_path / "server", database_url) as srv:
         yield srv
 
 
-def _scans(srv: LocalServer) -> list[dict[str, object]]:
-    page = Client(srv.url, srv.keys["admin"]).get("/v1/scans", limit=1000)
+@pytest.fixture(scope="module")
+def shared(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LocalServer]:
+    """One server (SQLite) for the uploader's tests, each its own robot: a start takes seconds."""
+    with LocalServer(tmp_path_factory.mktemp("server")) as srv:
+        yield srv
+
+
+def _scans(srv: LocalServer, robot: str) -> list[dict[str, object]]:
+    page = Client(srv.url, srv.keys["admin"]).get("/v1/scans", robot=robot, limit=1000)
     rows: list[dict[str, object]] = page["data"]
     return rows
 
 
-@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
 def test_upload_resumes_without_sending_twice(
-    server: LocalServer, session_folder: Path, state_home: Path
+    shared: LocalServer, session_folder: Path, state_home: Path
 ) -> None:
-    robot = Client(server.url, server.keys["robot"])
+    robot = Client(shared.url, shared.keys["robot"])
     seen: list[tuple[int, int]] = []
     first = upload_session(
         robot, session_folder, "r1", prior=(0.5, 2.0), workers=3, progress=lambda d, t: seen.append((d, t))
@@ -84,19 +91,18 @@ def test_upload_resumes_without_sending_twice(
     assert (resumed.sent, resumed.skipped, resumed.replayed) == (FRAMES - 5, 5, FRAMES - 5)
     # the cut line was ended before the new records: none of them was glued to it and lost
     assert upload_session(robot, session_folder, "r1", prior=(0.5, 2.0)).skipped == FRAMES
-    scans = _scans(server)
+    scans = _scans(shared, "r1")
     assert len(scans) == FRAMES
     assert {s["session"] for s in scans} == {"drive"}
 
 
-@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
 def test_upload_cli_reports_a_refused_scan_and_sends_the_rest(
-    server: LocalServer, session_folder: Path
+    shared: LocalServer, session_folder: Path
 ) -> None:
     (session_folder / "velodyne" / "000003.bin").write_bytes(b"\x00" * 10)  # not a multiple of 16 bytes
     journal = session_folder.parent / "journal.jsonl"
     report = session_folder.parent / "report.json"
-    args = ["upload", str(session_folder), "--server", server.url, "--key", server.keys["robot"]]
+    args = ["upload", str(session_folder), "--server", shared.url, "--key", shared.keys["robot"]]
     args += ["--robot", "r2", "--session", "s-1", "--journal", str(journal), "--json", str(report)]
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 1, res.output
@@ -107,7 +113,7 @@ def test_upload_cli_reports_a_refused_scan_and_sends_the_rest(
     got = json.loads(report.read_text())
     assert (got["sent"], got["complete"]) == (FRAMES - 1, False)
     assert "3" in got["failed"] and "422" in got["failed"]["3"]
-    assert len(_scans(server)) == FRAMES - 1
+    assert len(_scans(shared, "r2")) == FRAMES - 1
     assert journal.exists() and not default_journal(session_folder, "r2", "s-1").exists()
     assert sorted(p.name for p in session_folder.iterdir()) == ["poses.txt", "velodyne"]
 
@@ -120,9 +126,8 @@ def test_upload_stops_when_the_server_is_gone(session_folder: Path, tmp_path: Pa
     assert (tmp_path / "j.jsonl").read_text() == ""
 
 
-@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
-def test_upload_stops_at_a_key_the_server_refuses(server: LocalServer, session_folder: Path) -> None:
-    report = upload_session(Client(server.url, "pik_00000000_wrong"), session_folder, "r4", workers=2)
+def test_upload_stops_at_a_key_the_server_refuses(shared: LocalServer, session_folder: Path) -> None:
+    report = upload_session(Client(shared.url, "pik_00000000_wrong"), session_folder, "r4", workers=2)
     assert report.aborted is not None and "401" in report.aborted
     assert report.sent == 0 and not report.failed  # not one refusal per frame: the key is wrong for all
 
@@ -147,9 +152,8 @@ def test_sigkill_during_uploads_loses_nothing(server: LocalServer, session_folde
         assert report.integrity == "ok"
 
 
-@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
 def test_a_ros2_bag_is_uploaded_with_its_poses_times_and_frame_numbers(
-    server: LocalServer,
+    shared: LocalServer,
     small_dataset: Dataset,
     tmp_path: Path,
     write_ros_bag: Callable[..., None],
@@ -157,12 +161,12 @@ def test_a_ros2_bag_is_uploaded_with_its_poses_times_and_frame_numbers(
     drive = small_dataset.sessions[0]
     bag = tmp_path / "drive-2026-12-18"
     write_ros_bag(bag, [(drive.scan(i).points, drive.poses[i]) for i in range(5)])
-    robot = Client(server.url, server.keys["robot"])
+    robot = Client(shared.url, shared.keys["robot"])
     report = upload_session(robot, bag, "r9", prior=(0.5, 2.0), workers=2)
     assert (report.frames, report.sent, report.complete) == (5, 5, True)
-    scans = sorted(_scans(server), key=lambda s: int(str(s["id"])))
+    scans = sorted(_scans(shared, "r9"), key=lambda s: int(str(s["id"])))
     assert [s["session"] for s in scans] == ["drive-2026-12-18"] * 5
-    answers = [Client(server.url, server.keys["robot"]).get(f"/v1/scans/{s['id']}") for s in scans]
+    answers = [Client(shared.url, shared.keys["robot"]).get(f"/v1/scans/{s['id']}") for s in scans]
     answers.sort(key=lambda a: int(a["frame"]))  # two in flight: stored in either order
     assert [a["frame"] for a in answers] == [0, 1, 2, 3, 4]
     stamps = [datetime.fromisoformat(a["captured_at"]) for a in answers]
