@@ -19,6 +19,16 @@ if TYPE_CHECKING:
 REAL_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
 
 
+def rings(elevations: tuple[float, ...], per_ring: int = 600, r: float = 15.0) -> np.ndarray:
+    """A scan of a cylinder wall ``r`` metres around the sensor, one ring of returns per laser elevation
+    (degrees): (N, 4) float32, sensor frame."""
+    az = np.linspace(-np.pi, np.pi, per_ring, endpoint=False)
+    e = np.deg2rad(np.repeat(elevations, per_ring))
+    a = np.tile(az, len(elevations))
+    pts = np.stack([r * np.cos(e) * np.cos(a), r * np.cos(e) * np.sin(a), r * np.sin(e)], axis=1)
+    return np.hstack([pts, np.zeros((len(pts), 1))]).astype(np.float32)
+
+
 @pytest.fixture(scope="session")
 def small_dataset(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
     """The 'small' preset (2x2 blocks, 3 sessions of 65 scans, 12 changes), seed 1."""

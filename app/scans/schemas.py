@@ -15,7 +15,7 @@ from poleimage.errors import ScanFormatError
 from poleimage.io.formats import ScanFormat
 from poleimage.matching import pose_from_xyyaw
 from poleimage.scan import validate_pose
-from poleimage.sim.config import SensorName
+from poleimage.sensors import SensorName
 
 Name = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9._:-]+$")
 MAX_COORD_M = 1e7
@@ -176,6 +176,12 @@ class ScanPublic(BaseModel):
     frame: int | None = None
     points: int
     format: str
+    sensor: str | None = Field(
+        None, description="the sensor the scan was read as (None: too few returns to tell, or stored before)"
+    )
+    sensor_source: Literal["named", "told"] | None = Field(
+        None, description="named in the metadata, or told from the elevations of the scan's returns"
+    )
     encoder_version: str
     map_version: int
     pose: PosePublic

@@ -40,6 +40,7 @@ from poleimage.io.formats import read_scan_bytes, sniff_format
 from poleimage.matching import MapPoles, PairIndex, yaw_of
 from poleimage.matching.localise import TRACK_SCANS, Localised, PosePrior, Stamp, TrackPoint, localise
 from poleimage.pipeline import ScanPoles, roll_to_world
+from poleimage.sensors import SensorMismatchError, check_sensor
 
 logger = logging.getLogger(__name__)
 F64 = npt.NDArray[np.float64]
@@ -68,7 +69,10 @@ def replay(db: Session, who: Principal, key: str | None, digest: str) -> dict[st
 
 def parse_points(
     state: ServiceState, raw: bytes, filename: str, meta: ScanMetadata
-) -> npt.NDArray[np.float32]:
+) -> tuple[npt.NDArray[np.float32], str | None]:
+    """The scan's points (N, 4) and the sensor they are read as: the one the metadata names, where the scan
+    agrees with its profile, else the one told from the scan (None: too few returns to tell). BadInputError
+    for a file that cannot be read, a scan that contradicts its sensor or fits none; TooLargeError."""
     s = state.settings
     if len(raw) > s.max_upload_bytes:
         raise TooLargeError(f"scan file is {len(raw)} bytes; the limit is {s.max_upload_bytes}")
@@ -80,7 +84,11 @@ def parse_points(
         raise BadInputError(f"scan holds {len(points)} points; at least {s.min_points} are needed")
     if len(points) > s.max_points:
         raise TooLargeError(f"scan holds {len(points)} points; the limit is {s.max_points}")
-    return points
+    try:
+        sensor = check_sensor(points, meta.sensor)
+    except SensorMismatchError as e:
+        raise BadInputError(str(e)) from e
+    return points, sensor
 
 
 def process_scan(
@@ -98,9 +106,9 @@ def process_scan(
         earlier = replay(db, who, idempotency_key, digest)
     if earlier is not None:
         return earlier
-    points = parse_points(state, raw, filename, meta)
+    points, sensor = parse_points(state, raw, filename, meta)
     fmt = meta.format or sniff_format(raw, filename)
-    result = state.pipeline.process(points, meta.sensor)  # the CPU work, before any lock or transaction
+    result = state.pipeline.process(points, sensor)  # the CPU work, before any lock or transaction
     for stage, sec in result.seconds.items():
         state.metrics.stage.labels(stage).observe(sec)
     with state.write_lock, state.writes() as db:
@@ -359,6 +367,7 @@ def _store(
         if ch is not None:
             proposed.append(ch)
     scan.identified = int(sum(1 for d in detections if d["status"] == "identified"))
+    read_as = None if result.segmentation is None else result.segmentation.sensor
     response = ScanPublic(
         id=scan.id,
         robot=scan.robot,
@@ -367,6 +376,8 @@ def _store(
         frame=meta.frame,
         points=n_points,
         format=fmt,
+        sensor=read_as,
+        sensor_source=None if read_as is None else ("named" if meta.sensor else "told"),
         encoder_version=enc,
         map_version=latest_version(db),
         pose={

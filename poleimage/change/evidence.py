@@ -42,7 +42,7 @@ from poleimage.change.scorer import RegionScorer, Scorer, region_features
 from poleimage.errors import PoleImageError
 from poleimage.segmentation.classes import FOLIAGE, STATIC, is_movable
 from poleimage.segmentation.range_image import ProjectionConfig, pixel_of, project
-from poleimage.segmentation.segmenter import known_sensor, tell_sensor
+from poleimage.sensors import profile, tell_sensor
 
 U16 = npt.NDArray[np.uint16]
 BoolGrid = npt.NDArray[np.bool_]
@@ -303,7 +303,7 @@ class ScanView:
 def _image_of(pts: npt.NDArray[np.float64], sensor: str | None) -> ProjectionConfig:
     name = sensor if sensor is not None else tell_sensor(pts)
     if name is not None:
-        return ProjectionConfig(elevations_deg=known_sensor(name), cols=SIGHT_COLS)
+        return ProjectionConfig(elevations_deg=profile(name).elevations_deg, cols=SIGHT_COLS)
     r = np.maximum(np.linalg.norm(pts, axis=1), 1e-3)
     elev = np.degrees(np.arcsin(np.clip(pts[:, 2] / r, -1.0, 1.0))) if len(pts) else np.array([-25.0, 3.0])
     lo, hi = float(elev.min()), float(elev.max())

@@ -27,7 +27,9 @@ from poleimage.cli.groups import bench_app
 @bench_app.command("sim")
 def bench_sim(
     scans: Annotated[int, typer.Option(min=1, help="scans to time")] = 50,
-    sensor: Annotated[SensorChoice, typer.Option(help="the beam pattern")] = SensorChoice.hdl64e,
+    sensor: Annotated[
+        SensorChoice, typer.Option(help="the sensor (poleimage.sensors)")
+    ] = SensorChoice.hdl64e,
     threads: Annotated[int, typer.Option(min=0, help="ray-casting threads (1 = one core, 0 = all)")] = 1,
     seed: Annotated[int, typer.Option()] = 0,
     json_path: Annotated[Path | None, typer.Option("--json", help="write the timings as JSON")] = None,

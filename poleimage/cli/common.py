@@ -36,9 +36,16 @@ out = Console()
 
 
 class SensorChoice(StrEnum):
+    """The sensors of ``poleimage.sensors.PROFILES``, for the commands' ``--sensor``."""
+
     hdl64e = "HDL-64E"
     hdl32e = "HDL-32E"
     vlp16 = "VLP-16"
+    vlp32c = "VLP-32C"
+    vls128 = "VLS-128"
+    os1_64 = "OS1-64"
+    os1_128 = "OS1-128"
+    xt32 = "XT32"
 
 
 def fail(message: str) -> NoReturn:

@@ -18,7 +18,9 @@ from poleimage.cli.groups import app
 @app.command()
 def detect(
     scans: Annotated[list[Path], typer.Argument(help="scan files (any format the service reads)")],
-    sensor: Annotated[SensorChoice | None, typer.Option(help="the beam pattern; default: told")] = None,
+    sensor: Annotated[
+        SensorChoice | None, typer.Option(help="the sensor (poleimage.sensors); default: told")
+    ] = None,
     json_path: Annotated[Path | None, typer.Option("--json", help="write the poles as JSON")] = None,
 ) -> None:
     """Detect the poles in scans as the service does (its reader, its pipeline and settings, its names);

@@ -43,7 +43,7 @@ def sim(
             "bus shelters and fence, wall or hedge segments built), or kind names, comma-separated"
         ),
     ] = None,
-    sensor: Annotated[SensorChoice | None, typer.Option(help="the beam pattern")] = None,
+    sensor: Annotated[SensorChoice | None, typer.Option(help="the sensor (poleimage.sensors)")] = None,
     narrow_streets: Annotated[
         float | None, typer.Option(help="share of side streets that are narrow, facades close to the drive")
     ] = None,

@@ -31,7 +31,7 @@ from poleimage.errors import ScanFormatError
 from poleimage.scan import Scan, transform_points
 from poleimage.segmentation.classes import FOLIAGE, STATIC, VEHICLE, from_semantic_kitti, is_movable
 from poleimage.segmentation.range_image import ProjectionConfig, project
-from poleimage.segmentation.segmenter import sensor_elevations, tell_sensor
+from poleimage.sensors import profile, tell_sensor
 from poleimage.sim.dataset import Dataset
 
 TEXTURE_COLS = 2048  # about one HDL-64E firing per column
@@ -132,7 +132,7 @@ def texture(points: npt.NDArray[np.floating], classes: npt.NDArray[np.uint8]) ->
     sensor = tell_sensor(points[:, :3])
     if sensor is None:
         return None
-    grid = ProjectionConfig(elevations_deg=sensor_elevations()[sensor], cols=TEXTURE_COLS)
+    grid = ProjectionConfig(elevations_deg=profile(sensor).elevations_deg, cols=TEXTURE_COLS)
     proj = project(np.asarray(points[:, :3]), grid)
     rng = proj.nearest_range()
     cls = np.full(rng.shape, 255, np.uint8)

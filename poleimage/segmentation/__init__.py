@@ -12,8 +12,8 @@ import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 
 from poleimage.segmentation.classes import CLASS_NAMES, FOLIAGE, PERSON, STATIC, VEHICLE, from_semantic_kitti
-from poleimage.segmentation.segmenter import Segmentation, Segmenter, load_segmenter, tell_sensor
-from poleimage.sim.config import SensorName
+from poleimage.segmentation.segmenter import Segmentation, Segmenter, load_segmenter
+from poleimage.sensors import SensorName
 
 __all__ = [
     "CLASS_NAMES",
@@ -29,7 +29,6 @@ __all__ = [
     "load_segmenter",
     "movable_mask",
     "segment",
-    "tell_sensor",
 ]
 
 

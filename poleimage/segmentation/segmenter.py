@@ -31,32 +31,23 @@ from poleimage.descriptor.encoder import (
 from poleimage.errors import PoleImageError
 from poleimage.segmentation.classes import CLASS_NAMES, FOLIAGE, PERSON, STATIC, VEHICLE, is_movable
 from poleimage.segmentation.model import RangeSegNet, SegmenterConfig, argmax_classes
-from poleimage.segmentation.range_image import Projection, ProjectionConfig, project, ranges_of
-from poleimage.sim.sensor import BEAM_PATTERNS
+from poleimage.segmentation.range_image import Projection, ProjectionConfig, project
+from poleimage.sensors import MIN_TELL, PROFILES, elevations_of, profile, tell_sensor
 
 log = logging.getLogger(__name__)
 
 DEFAULT_SEGMENTER = "segmenter.pt"
 CHECKPOINT_KIND = "segmenter"
-# a scan fits a sensor when the lowest and highest elevations of its returns lie this close (degrees) to the
-# sensor's steepest and highest lasers (the highest may see only sky above 1-2 degrees: more slack)
-FIT_LOW_DEG, FIT_HIGH_DEG = 1.5, 3.5
 # a return called static that the segmenter gave a vehicle or a person this probability or more is *doubted*:
 # measured on the evaluation city (seed 7, every 12th scan of session 1, returns within 15 m above the
 # ground called static), a tenth of the truly static ones reach 0.11, against half of the bicycles (0.12)
 # and three quarters of the people (0.14) the segmenter took for static
 DOUBT_P = 0.1
-MIN_TELL = 150  # sampled returns needed to tell a sensor (every 7th of them: about 1,050 returns)
 
 
 def default_segmenter_path() -> Path:
     """The segmenter bundled with the package (``poleimage/models/segmenter.pt``)."""
     return bundled_path(DEFAULT_SEGMENTER)
-
-
-def sensor_elevations() -> dict[str, tuple[float, ...]]:
-    """Laser elevations (degrees) of every sensor the segmenter knows."""
-    return {name: p.elevations_deg for name, p in BEAM_PATTERNS.items()}
 
 
 def segmenter_checkpoint(model: RangeSegNet, **meta: Any) -> dict[str, Any]:
@@ -73,46 +64,8 @@ def segmenter_checkpoint(model: RangeSegNet, **meta: Any) -> dict[str, Any]:
 def range_grid(config: SegmenterConfig, sensor: str) -> ProjectionConfig:
     """The range image a RangeSegNet of ``config`` reads scans of ``sensor`` on: a row per laser, padded
     below to the rows its levels divide."""
-    grid = ProjectionConfig(elevations_deg=sensor_elevations()[sensor], cols=config.cols)
+    grid = ProjectionConfig(elevations_deg=profile(sensor).elevations_deg, cols=config.cols)
     return grid.padded(config.row_multiple)
-
-
-def known_sensor(sensor: str) -> tuple[float, ...]:
-    """The laser elevations (degrees) of a sensor the segmenter knows; PoleImageError for another name."""
-    known = sensor_elevations()
-    if sensor not in known:
-        raise PoleImageError(f"unknown sensor {sensor!r}; the segmenter knows {', '.join(known)}")
-    return known[sensor]
-
-
-def tell_sensor(xyz: npt.NDArray[np.floating]) -> str | None:
-    """The known sensor whose field of view the scan's returns fill (by their elevations), or None.
-
-    xyz: (N, 3) sensor frame, metres. The lowest laser always reaches the ground near the robot, so the
-    low end is sharp; of several that fit, the one with the closest ends wins.
-    """
-    elev = _elevations_deg(xyz)
-    if elev is None:
-        return None
-    lo, hi = np.percentile(elev, [0.1, 99.9])
-    best, best_gap = None, np.inf
-    for name, e in sensor_elevations().items():
-        d_lo, d_hi = abs(lo - min(e)), hi - max(e)
-        if d_lo <= FIT_LOW_DEG and -FIT_HIGH_DEG <= d_hi <= FIT_HIGH_DEG and d_lo + abs(d_hi) < best_gap:
-            best, best_gap = name, d_lo + abs(d_hi)
-    return best
-
-
-def _elevations_deg(xyz: npt.NDArray[np.floating]) -> npt.NDArray[np.float32] | None:
-    """Elevations (degrees) of every 7th return beyond 0.5 m (they tell the layout as well as all do), or
-    None when fewer than MIN_TELL of them."""
-    p = np.asarray(xyz[::7, :3], dtype=np.float32)
-    r = ranges_of(p)
-    ok = r > 0.5
-    if ok.sum() < MIN_TELL:
-        return None
-    out: npt.NDArray[np.float32] = np.degrees(np.arcsin(np.clip(p[ok, 2] / r[ok], -1.0, 1.0)))
-    return out
 
 
 @dataclass(frozen=True)
@@ -203,17 +156,16 @@ class Segmenter:
         if pts.ndim != 2 or pts.shape[1] < 3:
             raise PoleImageError(f"points must be (N, >=3), got {pts.shape}")
         t0 = time.perf_counter()
-        known = sensor_elevations()
         if sensor is not None:
-            known_sensor(sensor)
+            profile(sensor)  # UnknownSensorError for a name no profile has
         told = tell_sensor(pts)
         name = sensor if sensor is not None else told
         if name is None:
-            few = _elevations_deg(pts) is None
+            few = len(elevations_of(pts)) < MIN_TELL
             why = (
                 f"too few returns to tell the sensor ({len(pts)})"
                 if few
-                else f"the scan's beam layout fits no known sensor ({', '.join(known)})"
+                else f"the scan's beam layout fits no known sensor ({', '.join(PROFILES)})"
             )
             return Segmentation(
                 np.full(len(pts), STATIC, np.uint8),

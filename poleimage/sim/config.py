@@ -6,7 +6,8 @@ from typing import Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-SensorName = Literal["HDL-64E", "HDL-32E", "VLP-16"]
+from poleimage.sensors import SensorName
+
 # the kinds of change the simulator makes, in the order they are drawn
 ChangeKind = Literal[
     "object_added",

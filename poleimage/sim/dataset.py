@@ -36,10 +36,11 @@ from poleimage.io.kitti import (
     write_poses,
 )
 from poleimage.scan import Scan, transform_points
+from poleimage.sensors import profile
 from poleimage.sim import objects as ob
 from poleimage.sim.city import NUISANCE_UID0, City, build_city
 from poleimage.sim.config import SimConfig
-from poleimage.sim.sensor import BEAM_PATTERNS, Lidar, sensor_values
+from poleimage.sim.sensor import Lidar, sensor_values
 from poleimage.sim.sessions import Change, SessionWorld, build_sessions
 
 logger = logging.getLogger(__name__)
@@ -212,7 +213,7 @@ def simulate(
     ground = ground_object(city)
     total = sum(len(s.poses) for s in sessions)
     done = 0
-    pattern = BEAM_PATTERNS[config.sensor.model]
+    pattern = profile(config.sensor.model)
     for sw in sessions:
         _write_session(root, sw, ground, config, done, total, progress)
         done += len(sw.poses)
@@ -224,7 +225,7 @@ def simulate(
         "sensor": {
             "model": pattern.name,
             "elevations_deg": [_r(e, 3) for e in pattern.elevations_deg],
-            "azimuth_steps": pattern.azimuth_steps,
+            "azimuth_steps": pattern.columns,
             "max_range_m": sensor_values(config.sensor)[2],
             "mount_height_m": config.sensor.mount_height_m,
         },

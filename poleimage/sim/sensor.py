@@ -1,4 +1,4 @@
-"""The LiDAR: beam patterns of real spinning sensors, ray casting with Open3D, range noise, dropout and
+"""The LiDAR: any sensor of ``poleimage.sensors``, ray casting with Open3D, range noise, dropout and
 intensity; foliage returns scattered a few centimetres into the canopy, as real vegetation gives.
 
 A scan is cast from one pose (no motion distortion within the sweep). Rays that hit nothing within the
@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from poleimage.sensors import profile
 from poleimage.sim import objects as ob
 from poleimage.sim.config import SensorConfig
 from poleimage.sim.geometry import Mesh
@@ -19,50 +20,14 @@ from poleimage.sim.geometry import Mesh
 F32 = npt.NDArray[np.float32]
 
 
-@dataclass(frozen=True)
-class BeamPattern:
-    """A spinning LiDAR: one elevation per laser, ``azimuth_steps`` firings per revolution."""
-
-    name: str
-    elevations_deg: tuple[float, ...]
-    azimuth_steps: int
-    max_range_m: float
-    min_range_m: float
-    range_noise_m: float
-    dropout: float
-    # The ego vehicle under the sensor, sensor frame: x from -rear to +front, |y| < half width, top this far
-    # below the sensor. Steep rays that reach it give no return, as on the real car.
-    ego_box: tuple[float, float, float, float] = (2.2, 1.6, 0.8, 0.6)
-
-    @property
-    def n_rays(self) -> int:
-        return len(self.elevations_deg) * self.azimuth_steps
-
-
-def _hdl64e() -> tuple[float, ...]:
-    # Two blocks of 32 lasers: the upper at about 1/3 degree, the lower at about 1/2 degree spacing,
-    # +2.0 to -24.9 degrees as in KITTI's calibration.
-    upper = np.linspace(2.0, -8.33, 32)
-    lower = np.linspace(-8.87, -24.9, 32)
-    return tuple(float(e) for e in np.concatenate([upper, lower]))
-
-
-BEAM_PATTERNS: dict[str, BeamPattern] = {
-    # 1 cm of range noise: the roughness of KITTI's walls, roads and cars (at the data sheet's 2 cm they came
-    # out twice as rough as the real ones; README, "The simulated fleet")
-    "HDL-64E": BeamPattern("HDL-64E", _hdl64e(), 2083, 120.0, 2.5, 0.01, 0.03),
-    "HDL-32E": BeamPattern(
-        "HDL-32E", tuple(float(e) for e in np.linspace(10.67, -30.67, 32)), 2170, 100.0, 1.0, 0.02, 0.04
-    ),
-    "VLP-16": BeamPattern(
-        "VLP-16", tuple(float(e) for e in np.linspace(15.0, -15.0, 16)), 1800, 100.0, 0.5, 0.03, 0.03
-    ),
-}
+# The ego vehicle under the sensor, sensor frame: x from -rear to +front, |y| < half width, top this far below
+# the sensor. Steep rays that reach it give no return, as on the real car.
+EGO_BOX = (2.2, 1.6, 0.8, 0.6)
 
 
 def sensor_values(config: SensorConfig) -> tuple[float, float, float]:
     """(range noise m, dropout, max range m) of ``config``, the sensor model's own where it says None."""
-    base = BEAM_PATTERNS[config.model]
+    base = profile(config.model)
     return (
         base.range_noise_m if config.range_noise_m is None else config.range_noise_m,
         base.dropout if config.dropout is None else config.dropout,
@@ -130,7 +95,7 @@ class Lidar:
     def __init__(self, config: SensorConfig, scene: SceneArrays, nthreads: int = 0) -> None:
         import open3d as o3d
 
-        base = BEAM_PATTERNS[config.model]
+        base = profile(config.model)
         self.pattern = base
         self.range_noise, self.dropout, self.max_range = sensor_values(config)
         self.nthreads = nthreads
@@ -154,7 +119,7 @@ class Lidar:
 
     def directions(self, rng: np.random.Generator) -> npt.NDArray[np.float64]:
         """Unit ray directions in the sensor frame, laser-major, (L * A, 3); the start azimuth is random."""
-        steps = self.pattern.azimuth_steps
+        steps = self.pattern.columns
         az = (np.arange(steps) + rng.uniform()) * (2 * np.pi / steps)
         ce, se = np.cos(self._elev)[:, None], np.sin(self._elev)[:, None]
         d = np.stack(
@@ -169,7 +134,7 @@ class Lidar:
 
     def _ego_blocked(self, d: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
         """Rays (sensor frame, unit) that hit the roof of the ego vehicle before leaving its outline."""
-        rear, front, half_w, depth = self.pattern.ego_box
+        rear, front, half_w, depth = EGO_BOX
         horiz = np.hypot(d[:, 0], d[:, 1])
         down = -d[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):

@@ -40,7 +40,8 @@ from poleimage.segmentation.range_image import (
     pixel_of,
     project,
 )
-from poleimage.segmentation.segmenter import range_grid, segmenter_checkpoint, sensor_elevations, tell_sensor
+from poleimage.segmentation.segmenter import range_grid, segmenter_checkpoint
+from poleimage.sensors import profile, tell_sensor
 from poleimage.sim.dataset import load_dataset
 from poleimage.training.losses import lovasz_softmax
 from poleimage.training.reproducible import reproducible
@@ -160,7 +161,7 @@ def augment(
     p = (xyz if keep is None else xyz[keep]).astype(np.float64)
     r = np.maximum(np.linalg.norm(p, axis=1), 1e-3)
     if cfg.laser_jitter_deg > 0:
-        grid = ProjectionConfig(elevations_deg=sensor_elevations()[sensor])
+        grid = ProjectionConfig(elevations_deg=profile(sensor).elevations_deg)
         elev = np.arcsin(np.clip(p[:, 2] / r, -1.0, 1.0))
         laser = np.searchsorted(grid.band_edges(), elev)
         elev += np.deg2rad(rng.normal(0.0, cfg.laser_jitter_deg, size=len(grid.elevations_deg)))[laser]

@@ -15,7 +15,7 @@ from app.scans.service import IDEMPOTENCY_REUSED
 from poleimage.segmentation import PERSON, Segmentation, Segmenter
 from poleimage.sim import Dataset
 from tests.app.conftest import Service
-from tests.conftest import Drive
+from tests.conftest import Drive, rings
 
 
 def test_upload_detects_poles_and_stores_the_scan(
@@ -253,8 +253,38 @@ def test_upload_answers_the_segmentation_and_stores_the_labels(service: Service,
 
 
 def test_upload_refuses_an_unknown_sensor_name(service: Service, small_drive: Drive) -> None:
-    res = service.upload(small_drive.scan(0, 2), small_drive.meta(0, 2, sensor="OS1-64"))
-    assert res.status_code == 422 and "sensor" in res.text
+    res = service.upload(small_drive.scan(0, 2), small_drive.meta(0, 2, sensor="HDL-16"))
+    assert res.status_code == 422
+    known = "'HDL-64E', 'HDL-32E', 'VLP-16', 'VLP-32C', 'VLS-128', 'OS1-64', 'OS1-128' or 'XT32'"
+    assert res.json()["detail"] == f"metadata.sensor: Input should be {known}"
+    assert service.count("/v1/scans") == 0
+
+
+def test_upload_refuses_a_scan_of_another_sensor_than_it_names(service: Service, small_drive: Drive) -> None:
+    res = service.upload(small_drive.scan(0, 2), small_drive.meta(0, 2, sensor="VLP-16"))
+    assert res.status_code == 422
+    assert res.json()["detail"] == (
+        "the metadata names VLP-16: lasers from +15.0 to -15.0 degrees, but the scan has returns from +2.0 "
+        "to -24.9 degrees (it looks like HDL-64E)"
+    )
+    assert service.count("/v1/scans") == 0
+
+
+def test_upload_says_which_sensor_it_read_the_scan_as(service: Service, small_drive: Drive) -> None:
+    told = service.upload(small_drive.scan(0, 2), small_drive.meta(0, 2)).json()
+    named = service.upload(small_drive.scan(0, 3), small_drive.meta(0, 3, sensor="HDL-64E")).json()
+    assert (told["sensor"], told["sensor_source"]) == ("HDL-64E", "told")
+    assert (named["sensor"], named["sensor_source"]) == ("HDL-64E", "named")
+    assert told["segmentation"]["sensor"] == "HDL-64E"
+
+
+def test_upload_refuses_a_scan_of_no_known_sensor(service: Service) -> None:
+    pts = rings(tuple(np.linspace(30.0, -10.0, 40)))
+    res = service.upload(pts.tobytes(), {"robot": "r1", "session": "s"})
+    assert res.status_code == 422
+    assert res.json()["detail"].startswith(
+        "the scan fits no known sensor: returns from +30.0 to -10.0 degrees; known: HDL-64E +2.0 to -24.9; "
+    )
     assert service.count("/v1/scans") == 0
 
 

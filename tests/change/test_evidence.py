@@ -126,7 +126,7 @@ def test_cells_beyond_the_field_of_view_or_range_get_no_vote() -> None:
 def test_labels_must_match_points_and_sensors_be_known() -> None:
     with pytest.raises(PoleImageError, match="2 labels for 1 points"):
         ScanView.of_scan(np.ones((1, 3)), np.zeros(2, np.uint8), POSE)
-    with pytest.raises(PoleImageError, match="unknown sensor 'HDL-65E'"):
+    with pytest.raises(PoleImageError, match="no profile for sensor 'HDL-65E'"):
         ScanView.of_scan(np.ones((1, 3)), np.zeros(1, np.uint8), POSE, "HDL-65E")
 
 

@@ -7,7 +7,7 @@ import pytest
 
 from poleimage.errors import PoleImageError
 from poleimage.segmentation.range_image import BEHIND_M, ProjectionConfig, band_sines, laser_band, project
-from poleimage.segmentation.segmenter import sensor_elevations
+from poleimage.sensors import profile
 
 
 def _at(r: float, az_deg: float, el_deg: float) -> list[float]:
@@ -82,7 +82,7 @@ def test_projection_padded_adds_empty_rows_below() -> None:
 
 @pytest.mark.parametrize("sensor", ["HDL-64E", "HDL-32E", "VLP-16"])
 def test_laser_band_is_exactly_the_binary_search(sensor: str) -> None:
-    lasers = sensor_elevations()[sensor]
+    lasers = profile(sensor).elevations_deg
     edges = band_sines(lasers)
     np.testing.assert_allclose(edges, np.sin(ProjectionConfig(elevations_deg=lasers).band_edges()), atol=1e-7)
     s = np.random.default_rng(0).uniform(-1.0, 1.0, 200_000).astype(np.float32)

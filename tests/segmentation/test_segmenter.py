@@ -10,35 +10,16 @@ import pytest
 import torch
 
 from poleimage.descriptor.encoder import CheckpointError
-from poleimage.errors import PoleImageError
 from poleimage.evaluation.segmentation import evaluate_segmentation
-from poleimage.segmentation import STATIC, Segmentation, Segmenter, load_segmenter, segment, tell_sensor
+from poleimage.segmentation import STATIC, Segmentation, Segmenter, load_segmenter, segment
 from poleimage.segmentation.classes import PERSON, VEHICLE
 from poleimage.segmentation.model import RangeSegNet, SegmenterConfig
 from poleimage.segmentation.range_image import project
-from poleimage.segmentation.segmenter import DOUBT_P, segmenter_checkpoint, sensor_elevations
+from poleimage.segmentation.segmenter import DOUBT_P, segmenter_checkpoint
+from poleimage.sensors import UnknownSensorError, profile
 from poleimage.sim import Dataset
 from poleimage.training.segmenter import labelled_scans
-
-
-def _rings(elevations: tuple[float, ...], per_ring: int = 600, r: float = 15.0) -> np.ndarray:
-    """Returns on a cylinder wall r metres away, one ring per laser."""
-    az = np.linspace(-np.pi, np.pi, per_ring, endpoint=False)
-    e = np.deg2rad(np.repeat(elevations, per_ring))
-    a = np.tile(az, len(elevations))
-    pts = np.stack([r * np.cos(e) * np.cos(a), r * np.cos(e) * np.sin(a), r * np.sin(e)], axis=1)
-    return np.hstack([pts, np.zeros((len(pts), 1))]).astype(np.float32)
-
-
-@pytest.mark.parametrize("sensor", ["HDL-64E", "HDL-32E", "VLP-16"])
-def test_tell_sensor_knows_each_beam_layout(sensor: str) -> None:
-    assert tell_sensor(_rings(sensor_elevations()[sensor])) == sensor
-
-
-def test_tell_sensor_refuses_an_unknown_layout() -> None:
-    # 45 degrees up and down (an Ouster-like field of view): no profile fits
-    assert tell_sensor(_rings(tuple(np.linspace(22.5, -22.5, 64)))) is None
-    assert tell_sensor(np.zeros((10, 4), np.float32)) is None  # too few returns to tell
+from tests.conftest import rings
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +29,7 @@ def untrained() -> Segmenter:
 
 
 def test_segment_falls_back_to_static_and_says_why(untrained: Segmenter) -> None:
-    pts = _rings(tuple(np.linspace(22.5, -22.5, 64)))
+    pts = rings(tuple(np.linspace(30.0, -10.0, 40)))  # no sensor's layout
     seg = untrained.segment(pts)
     assert isinstance(seg, Segmentation)
     assert (seg.sensor, seg.judged) == (None, False)
@@ -59,13 +40,13 @@ def test_segment_falls_back_to_static_and_says_why(untrained: Segmenter) -> None
 
 
 def test_segment_reads_a_named_sensor_and_refuses_an_unknown_name(untrained: Segmenter) -> None:
-    pts = _rings(sensor_elevations()["VLP-16"])
+    pts = rings(profile("VLP-16").elevations_deg)
     seg = untrained.segment(pts, "VLP-16")
     assert (seg.sensor, seg.judged, seg.note) == ("VLP-16", True, "")
     assert seg.labels.shape == (len(pts),)
     assert sum(seg.counts().values()) == len(pts)
-    with pytest.raises(PoleImageError, match="unknown sensor 'OS1-64'"):
-        untrained.segment(pts, "OS1-64")
+    with pytest.raises(UnknownSensorError, match="no profile for sensor 'HDL-16'"):
+        untrained.segment(pts, "HDL-16")
 
 
 def test_segment_of_no_returns(untrained: Segmenter) -> None:
@@ -79,7 +60,7 @@ def test_checkpoint_round_trip_gives_the_same_labels(untrained: Segmenter, tmp_p
     model = RangeSegNet(SegmenterConfig(cols=256, channels=(8, 16)))
     torch.save(segmenter_checkpoint(model, note="test"), path)
     loaded = Segmenter.load(path)
-    pts = _rings(sensor_elevations()["HDL-32E"])
+    pts = rings(profile("HDL-32E").elevations_deg)
     assert np.array_equal(loaded.segment(pts).labels, Segmenter(model.eval()).segment(pts).labels)
     assert loaded.meta["note"] == "test"
     assert loaded.version.startswith("seg-")
@@ -95,7 +76,7 @@ def test_load_refuses_an_encoder_checkpoint(tmp_path: Path) -> None:
 
 
 def test_segment_uses_the_bundled_segmenter() -> None:
-    pts = _rings(sensor_elevations()["HDL-64E"])
+    pts = rings(profile("HDL-64E").elevations_deg)
     seg = segment(pts)
     assert seg.sensor == "HDL-64E" and seg.judged and seg.labels.shape == (len(pts),)
 

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
+from poleimage.sensors import PROFILES, check_sensor, tell_sensor
 from poleimage.sim import objects as ob
 from poleimage.sim.config import SensorConfig
 from poleimage.sim.geometry import box, concat
 from poleimage.sim.sensor import (
-    BEAM_PATTERNS,
     FOLIAGE_DEPTH_M,
     GLASS_DEPTH_M,
     GLASS_RETURN,
@@ -33,11 +33,11 @@ def _pose(height: float = 1.73) -> np.ndarray:
     return pose
 
 
-@pytest.mark.parametrize("model", ["HDL-64E", "HDL-32E", "VLP-16"])
+@pytest.mark.parametrize("model", list(PROFILES))
 def test_points_lie_on_the_surfaces_they_hit(model: str) -> None:
     lidar = Lidar(SensorConfig(model=model, range_noise_m=0.0, dropout=0.0), _scene())
     pts, sem, inst = lidar.scan(_pose(), np.random.default_rng(0))
-    assert pts.dtype == np.float32 and len(pts) <= BEAM_PATTERNS[model].n_rays
+    assert pts.dtype == np.float32 and len(pts) <= PROFILES[model].lasers * PROFILES[model].columns
     on_ground = sem == 40
     on_wall = sem == 50
     assert on_ground.sum() > 0 and on_wall.sum() > 0 and (on_ground | on_wall).all()
@@ -45,15 +45,15 @@ def test_points_lie_on_the_surfaces_they_hit(model: str) -> None:
     np.testing.assert_allclose(pts[on_wall, 0], WALL_X, atol=1e-3)
     assert (inst[on_wall] == 7).all() and (inst[on_ground] == 0).all()
     ranges = np.linalg.norm(pts[:, :3], axis=1)
-    assert ranges.min() > BEAM_PATTERNS[model].min_range_m
+    assert ranges.min() > PROFILES[model].min_range_m
 
 
-@pytest.mark.parametrize("model", ["HDL-64E", "HDL-32E", "VLP-16"])
+@pytest.mark.parametrize("model", list(PROFILES))
 def test_rings_follow_the_beam_pattern(model: str) -> None:
     lidar = Lidar(SensorConfig(model=model, range_noise_m=0.0, dropout=0.0), _scene())
     pts, _, _ = lidar.scan(_pose(), np.random.default_rng(1))
     elev = np.degrees(np.arctan2(pts[:, 2], np.hypot(pts[:, 0], pts[:, 1])))
-    lasers = np.asarray(BEAM_PATTERNS[model].elevations_deg)
+    lasers = np.asarray(PROFILES[model].elevations_deg)
     nearest = np.abs(elev[:, None] - lasers[None, :]).min(axis=1)
     assert nearest.max() < 1e-3  # every point lies on one of the lasers' cones
     seen = np.unique(np.argmin(np.abs(elev[:, None] - lasers[None, :]), axis=1))
@@ -153,3 +153,15 @@ def test_every_class_the_builders_use_has_a_reflectivity() -> None:
     assert used == set(ob.VEHICLE_LABELS) | set(ob.PERSON_LABELS)
     assert set(labels[(labels & ob.GLASS) != 0].tolist()) == {ob.CAR | ob.GLASS}  # windows: cars only
     assert used <= set(REFLECTIVITY)
+
+
+@pytest.mark.parametrize("model", list(PROFILES))
+def test_a_scan_of_each_sensor_is_told_as_it(model: str) -> None:
+    # a wall 60 m high and wide 20 m ahead: every laser, the highest too, returns from something
+    ground = box((400.0, 400.0, 1.0), (0.0, 0.0, -1.0), label=40)
+    wall = box((1.0, 60.0, 60.0), (WALL_X + 0.5, 0.0, 0.0), label=50)
+    inst = np.concatenate([np.zeros(12, np.uint16), np.full(12, 7, np.uint16)])
+    lidar = Lidar(SensorConfig(model=model), SceneArrays(concat([ground, wall]), inst))
+    pts, _, _ = lidar.scan(_pose(), np.random.default_rng(3))
+    assert tell_sensor(pts) == model
+    assert check_sensor(pts, model) == model

@@ -12,7 +12,7 @@ import torch
 from poleimage.segmentation.classes import IGNORE, from_semantic_kitti
 from poleimage.segmentation.model import RangeSegNet, SegmenterConfig
 from poleimage.segmentation.range_image import ProjectionConfig, pixel_of
-from poleimage.segmentation.segmenter import sensor_elevations
+from poleimage.sensors import profile
 from poleimage.sim import Dataset
 from poleimage.training.segmenter import (
     Instance,
@@ -114,7 +114,7 @@ def test_augment_laser_offsets_move_elevations_not_ranges() -> None:
     az_in, az_out = np.arctan2(xyz[:, 1], xyz[:, 0]), np.arctan2(out[:, 1], out[:, 0])
     np.testing.assert_allclose(az_out, az_in, atol=1e-5)
     # one offset per laser: every return of a laser turns by the same angle, and the lasers differ
-    grid = ProjectionConfig(elevations_deg=sensor_elevations()["HDL-64E"])
+    grid = ProjectionConfig(elevations_deg=profile("HDL-64E").elevations_deg)
 
     def elev(p: np.ndarray) -> np.ndarray:
         out: np.ndarray = np.arcsin(p[:, 2] / np.linalg.norm(p, axis=1))
