@@ -193,7 +193,7 @@ class ScanPipeline:
         ts = time.perf_counter()
         ground = pole_ground(points, cfg.detection)
         tg = time.perf_counter()
-        found = detect_poles(points, cfg.detection, ground, cfg.max_range_m + REFINE_MARGIN_M)
+        found = detect_poles(points, cfg.detection, ground, cfg.max_range_m + REFINE_MARGIN_M, seg.sensor)
         poles = [p for p in found if p.range_m <= cfg.max_range_m]
         t1 = time.perf_counter()
         local = local_point_index_sets(points, poles, cfg.image)

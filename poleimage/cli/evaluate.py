@@ -95,6 +95,10 @@ def eval_detection(
     match: Annotated[
         float | None, typer.Option(help="match radius, m (default 0.5 simulated, 0.7 real)")
     ] = None,
+    sensor: Annotated[
+        SensorChoice | None,
+        typer.Option(help="read the scans as this sensor's (default: the data set's, else told from each)"),
+    ] = None,
     json_path: Annotated[Path | None, typer.Option("--json", help="write the report as JSON")] = None,
 ) -> None:
     """Score pole detection: precision, recall and axis error, overall, by range and by kind."""
@@ -104,7 +108,12 @@ def eval_detection(
     writable_file(json_path, "--json")
     with errors(), progress("detecting") as update:
         report = evaluate_detection(
-            load_dataset(data), every=every, max_range_m=max_range, match_m=match, progress=update
+            load_dataset(data),
+            every=every,
+            max_range_m=max_range,
+            match_m=match,
+            progress=update,
+            sensor=None if sensor is None else sensor.value,
         )
     table = Table(
         title=f"pole detection on {data} ({report.scans} scans, match {report.match_m} m, "

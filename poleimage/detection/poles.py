@@ -22,12 +22,14 @@ from pydantic import BaseModel, ConfigDict, Field
 from scipy import ndimage
 
 from poleimage.detection.ground import GroundConfig, GroundModel, estimate_ground
+from poleimage.sensors import DEFAULT_SENSOR, profile
 
 F64 = npt.NDArray[np.float64]
 
 
 class DetectionConfig(BaseModel):
-    """Settings of the detector; the defaults suit an HDL-64E on a car (KITTI)."""
+    """Settings of the detector; the defaults suit a sensor on a car's roof (KITTI's HDL-64E, 1.73 m up).
+    What depends on the sensor (its highest laser) comes from its profile (``for_sensor``)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
@@ -52,7 +54,11 @@ class DetectionConfig(BaseModel):
     top_slack_m: float = Field(0.1, ge=0.0, description="a pole's returns reach this close to the top beam")
     tall_m: float = Field(2.2, gt=0.0, description="returns this high above the ground mark a pole anyway")
     carried_height_m: float = Field(2.05, ge=0.0, description="anything held above this marks a pole")
-    sensor_max_elevation_deg: float = Field(2.0, description="the sensor's highest beam (HDL-64E: +2 deg)")
+    sensor_max_elevation_deg: float | None = Field(
+        None,
+        description="the sensor's highest laser, degrees; None: the scan's sensor's profile (HDL-64E's +2 "
+        "where the sensor is not known)",
+    )
     max_radius_m: float = Field(0.45, gt=0.0, description="thicker structures are not poles")
     min_points: int = Field(8, ge=3, description="returns a pole needs on its shaft")
     max_depth_ratio: float = Field(
@@ -67,6 +73,14 @@ class DetectionConfig(BaseModel):
     )
     min_extent_m: float = Field(0.4, gt=0.0, description="vertical extent of the returns on the shaft")
     merge_m: float = Field(0.6, gt=0.0, description="candidates closer than this are one pole")
+
+    def for_sensor(self, sensor: str | None) -> DetectionConfig:
+        """This config with what it leaves to the sensor taken from ``sensor``'s profile (the HDL-64E's where
+        None): the highest laser."""
+        if self.sensor_max_elevation_deg is not None:
+            return self
+        top = profile(sensor or DEFAULT_SENSOR).top_deg
+        return self.model_copy(update={"sensor_max_elevation_deg": top})
 
 
 @dataclass(frozen=True)
@@ -96,7 +110,9 @@ _POPCOUNT16 = np.array([bin(k).count("1") for k in range(1 << 16)], dtype=np.uin
 def _beam_reach(dist: npt.ArrayLike, ground_z: npt.ArrayLike, cfg: DetectionConfig) -> F64:
     """How high above the ground the sensor's highest beam reaches at horizontal distance ``dist`` where the
     ground lies at ``ground_z`` (sensor frame), metres."""
-    reach = np.asarray(dist) * np.tan(np.radians(cfg.sensor_max_elevation_deg)) - np.asarray(ground_z)
+    top = cfg.for_sensor(None).sensor_max_elevation_deg
+    assert top is not None
+    reach = np.asarray(dist) * np.tan(np.radians(top)) - np.asarray(ground_z)
     return np.asarray(reach, dtype=np.float64)
 
 
@@ -162,16 +178,18 @@ def detect_poles(
     config: DetectionConfig | None = None,
     ground_fit: tuple[GroundModel, npt.NDArray[np.bool_]] | None = None,
     within_m: float | None = None,
+    sensor: str | None = None,
 ) -> list[Pole]:
     """Find the poles in one scan.
 
-    points: (N, 4) float32, x, y, z in metres in the sensor frame, then intensity; ``ground_fit``: what
+    points: (N, 4) float32, x, y, z in metres in the sensor frame, then intensity; ``sensor``: the sensor
+    it came from (``poleimage.sensors``; None: an HDL-64E's settings); ``ground_fit``: what
     ``pole_ground`` gives for these points and config (computed here when not given); ``within_m``: only
     candidates within this horizontal distance of the sensor are refined (a caller that keeps the poles
     within some range passes that range and a margin: refining a candidate costs most of the time, and
     the search grid's corners reach 1.4 times ``max_range_m``). Returns the poles, best score first.
     """
-    cfg = config or DetectionConfig()
+    cfg = (config or DetectionConfig()).for_sensor(sensor)
     r = cfg.max_range_m
     ground, is_ground = ground_fit if ground_fit is not None else pole_ground(points, cfg)
     xyz = np.asarray(points[:, :3], dtype=np.float64)

@@ -19,6 +19,7 @@ from scipy.optimize import linear_sum_assignment
 
 from poleimage.detection.poles import DetectionConfig, Pole, detect_poles
 from poleimage.scan import transform_points
+from poleimage.sensors import tell_sensor
 from poleimage.sim.dataset import Dataset, GTPole, SessionData
 
 RANGE_BINS = ((0.0, 5.0), (5.0, 10.0), (10.0, 20.0))
@@ -149,8 +150,12 @@ def evaluate_detection(
     match_m: float | None = None,
     min_gt_points: int = 15,
     progress: Callable[[int, int], None] | None = None,
+    sensor: str | None = None,
 ) -> DetectionReport:
     """Run the detector over every ``every``-th scan of ``ds`` and score it (see the module docstring).
+
+    sensor: the sensor the scans are read as (the data set's own where it names one, else told from each
+    scan; ``poleimage.sensors``).
 
     match_m defaults to 0.5 m on simulated data and 0.7 m on real data (whose pole map is aligned to the
     scans to about 0.2 m only).
@@ -164,7 +169,8 @@ def evaluate_detection(
     for n, (s, i) in enumerate(jobs):
         scan = s.scan(i)
         t0 = time.perf_counter()
-        dets = detect_poles(scan.points, config)
+        read_as = sensor or scan.sensor or tell_sensor(scan.points)
+        dets = detect_poles(scan.points, config, sensor=read_as)
         times.append(time.perf_counter() - t0)
         poles, gxy = _gt_in_sensor_frame(s, i)
         rng = np.hypot(gxy[:, 0], gxy[:, 1]) if len(gxy) else np.zeros(0)
