@@ -1,12 +1,23 @@
 """The science's commands of ``poleimage``, one module per group: ``sim`` (``sim``, ``preview``), ``detect``,
-``data`` (``collect``, ``show-images``), ``changes``, ``train``, ``evaluate`` and ``evaluate_change``
-(``eval ...``), ``bench``, ``robot`` (``upload``, ``calibrate``); ``common`` what they share, ``groups``
-the Typer apps. Each command turns library errors into a message and an exit code. ``harness/cli.py``
-adds the service's commands and those that drive a running service."""
+``data`` (``collect``, ``show-images``), ``changes``, ``train``, ``evaluate``, ``evaluate_change`` and
+``evaluate_sensors`` (``eval ...``), ``bench``, ``robot`` (``upload``, ``calibrate``); ``common`` what
+they share, ``groups`` the Typer apps. Each command turns library errors into a message and an exit code.
+``harness/cli.py`` adds the service's commands and those that drive a running service."""
 
 from __future__ import annotations
 
-from poleimage.cli import bench, changes, data, detect, evaluate, evaluate_change, robot, sim, train
+from poleimage.cli import (
+    bench,
+    changes,
+    data,
+    detect,
+    evaluate,
+    evaluate_change,
+    evaluate_sensors,
+    robot,
+    sim,
+    train,
+)
 from poleimage.cli.groups import app, bench_app, eval_app, train_app
 
 __all__ = [
@@ -19,6 +30,7 @@ __all__ = [
     "eval_app",
     "evaluate",
     "evaluate_change",
+    "evaluate_sensors",
     "robot",
     "sim",
     "train",

@@ -108,6 +108,32 @@ class Observations:
             source=" + ".join(p.source for p in parts),
         )
 
+    def with_map_from(self, other: Observations) -> Observations:
+        """This set with its first session's observations and tracks replaced by ``other``'s first session
+        (the same streets seen by another sensor): what a map made with one sensor and queried with
+        another is. Track ground-truth ids must name the same poles in both."""
+        mine, theirs = self.obs_session > 0, other.obs_session == 0
+        keep_t, take_t = self.track_session > 0, other.track_session == 0
+        new_id = np.full(self.n_tracks, -1, np.int64)
+        new_id[keep_t] = np.arange(int(keep_t.sum())) + int(take_t.sum())
+        their_id = np.full(other.n_tracks, -1, np.int64)
+        their_id[take_t] = np.arange(int(take_t.sum()))
+        return Observations(
+            sessions=[f"{other.source}:{other.sessions[0]}", *self.sessions[1:]],
+            obs_track=np.concatenate([their_id[other.obs_track[theirs]], new_id[self.obs_track[mine]]]),
+            obs_session=np.concatenate([other.obs_session[theirs], self.obs_session[mine]]),
+            obs_scan=np.concatenate([other.obs_scan[theirs], self.obs_scan[mine]]),
+            obs_range=np.concatenate([other.obs_range[theirs], self.obs_range[mine]]),
+            obs_xy=np.concatenate([other.obs_xy[theirs], self.obs_xy[mine]]),
+            obs_images=np.concatenate([other.obs_images[theirs], self.obs_images[mine]]),
+            track_session=np.concatenate([other.track_session[take_t], self.track_session[keep_t]]),
+            track_xy=np.concatenate([other.track_xy[take_t], self.track_xy[keep_t]]),
+            track_count=np.concatenate([other.track_count[take_t], self.track_count[keep_t]]),
+            track_images=np.concatenate([other.track_images[take_t], self.track_images[keep_t]]),
+            track_gt=np.concatenate([other.track_gt[take_t], self.track_gt[keep_t]]),
+            source=f"{other.source} map, {self.source} queries",
+        )
+
     def save(self, path: str | Path) -> None:
         """Write as a compressed .npz (images bit-packed)."""
         np.savez_compressed(
@@ -174,11 +200,12 @@ def observe_scan(
     sensor: str | None = None,
 ) -> _ScanPoles:
     """Detect the poles of one scan and draw their Pole-Images with world bearings."""
-    poles = [p for p in detect_poles(points, cfg.detection) if p.range_m <= cfg.max_range_m]
+    read_as = sensor or cfg.segmentation.sensor
+    poles = [p for p in detect_poles(points, cfg.detection, sensor=read_as) if p.range_m <= cfg.max_range_m]
     rot = pose[:3, :3]
     drawn = points
     if cfg.segmented and poles:
-        seg = load_segmenter(cfg.segmentation.model_path).segment(points, sensor or cfg.segmentation.sensor)
+        seg = load_segmenter(cfg.segmentation.model_path).segment(points, read_as)
         drawn = points[image_mask(seg.labels, cfg.foliage_in_image)]
     images = pole_images(drawn, poles, cfg.image, rotation=rot)  # bearings in the world frame
     xy = np.array([(rot @ np.array([p.x, p.y, p.z]) + pose[:3, 3])[:2] for p in poles]).reshape(-1, 2)
