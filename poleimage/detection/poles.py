@@ -51,6 +51,18 @@ class DetectionConfig(BaseModel):
     slit_front_share: float = Field(
         0.6, gt=0.0, le=1.0, description="beside a pole, a larger share of nearer returns means a slit view"
     )
+    surface_share: float = Field(
+        0.7,
+        gt=0.0,
+        le=1.0,
+        description="a larger share of a pole's rings in line with the returns beside it means a surface",
+    )
+    surface_gap_m: float = Field(
+        0.5, gt=0.0, description="ranges this close to a straight line of the azimuth: on one surface"
+    )
+    under_rings: int = Field(
+        2, ge=0, description="rings passing below a pole's lowest return that make it leaves (0: never)"
+    )
     top_slack_m: float = Field(0.1, ge=0.0, description="a pole's returns reach this close to the top beam")
     tall_m: float = Field(2.2, gt=0.0, description="returns this high above the ground mark a pole anyway")
     carried_height_m: float = Field(2.05, ge=0.0, description="anything held above this marks a pole")
@@ -277,9 +289,11 @@ def detect_poles(
         if cfg.slit_front_share < 1.0:
             if view is None:
                 view = _RangeView(points, centres[kept], r + 2.0)
+            near = np.hypot(pts_k[:, 0] - pole.x, pts_k[:, 1] - pole.y) < pole.radius + 0.08
             # the shaft's own returns below the height of plates, lamps and canopies
-            on = (np.hypot(pts_k[:, 0] - pole.x, pts_k[:, 1] - pole.y) < pole.radius + 0.08) & (hag_k < 2.0)
-            if view.seen_through_slit(pole, pts_k[on], cfg):
+            if view.seen_through_slit(pole, pts_k[near & (hag_k < 2.0)], cfg):
+                continue
+            if view.on_surface(pole, pts_k[near], cfg) or view.floats(pole, pts_k[near], cfg):
                 continue
         poles.append(pole)
     poles = _merge(poles, cfg.merge_m)
@@ -294,7 +308,9 @@ class _RangeView:
     ROW0 = 400  # quarter-degree elevation rows from -100 to +100 degrees
 
     def __init__(self, xyz: npt.NDArray[np.float32], around: F64, max_range: float) -> None:
-        """Keeps only the returns at the azimuths of the points ``around`` (K, 2) and beside them."""
+        """Keeps only the returns at the azimuths of the points ``around`` (K, 2) and beside them; those
+        within ``max_range`` (horizontal, metres) are what stands beside a pole, those beyond what the rays
+        that passed it reached."""
         x, y = xyz[:, 0], xyz[:, 1]
         az = np.arctan2(y, x)
         bins = ((az + np.float32(np.pi)) * np.float32(self.BINS / (2 * np.pi))).astype(np.int32) % self.BINS
@@ -309,15 +325,14 @@ class _RangeView:
             wanted[np.arange(b - w, b + w + 1) % self.BINS] = True
         keep = np.flatnonzero(wanted[bins])
         rng = np.hypot(x[keep], y[keep])
-        inside = rng < max_range
-        keep, rng = keep[inside], rng[inside]
         # sorted by bin (a radix sort on small integers), then made monotone within each bin for searchsorted
         order = np.argsort(bins[keep].astype(np.int16), kind="stable")
         keep = keep[order]
         self.az = np.maximum.accumulate(az[keep])  # moves values by less than one bin
         self.rng = rng[order]
-        elev = np.degrees(np.arctan2(xyz[keep, 2], self.rng))
-        self.row = self._rows(elev)
+        self.inside = self.rng < max_range
+        self.elev = np.degrees(np.arctan2(xyz[keep, 2], self.rng))
+        self.row = self._rows(self.elev)
 
     @classmethod
     def _rows(cls, elev_deg: npt.NDArray[np.floating]) -> npt.NDArray[np.int32]:
@@ -342,10 +357,94 @@ class _RangeView:
         front = back = 0
         for lo, hi in ((az_c - half - far, az_c - half - near), (az_c + half + near, az_c + half + far)):
             a, b = np.searchsorted(self.az, np.array([lo, hi], dtype=np.float32))
-            d = self.rng[a:b][rows[self.row[a:b]]]
+            d = self.rng[a:b][rows[self.row[a:b]] & self.inside[a:b]]
             front += int((d < r - 0.5).sum())
             back += int((d > r + 0.5).sum())
         return front >= 5 and front > cfg.slit_front_share * (front + back)
+
+    def on_surface(self, pole: Pole, shaft: F64, cfg: DetectionConfig) -> bool:
+        """Whether the pole's returns ``shaft`` continue a surface: ring by ring, the range of its own returns
+        and of the two nearest in azimuth on either side of it change evenly with the azimuth, as on a
+        plane.
+
+        A wall seen at a grazing angle by a sensor of few columns a turn falls apart into columns of returns
+        some decimetres apart along it, each as thin and as free around as a pole in the grid; beside each
+        lie the wall's next columns, nearer on one side and farther on the other, their range changing by
+        the same step from column to column. Beside a pole lies what is behind it or in front of it: the
+        range jumps at the pole, or (a wall on one side, a car on the other) it jumps by unequal steps.
+        """
+        if len(shaft) == 0:
+            return False
+        r = pole.range_m
+        az_c = np.arctan2(pole.y, pole.x)
+        half = np.arcsin(min(1.0, (pole.radius + 0.05) / max(r, 0.1)))
+        far = np.radians(1.5)
+        rows = self._rows(np.degrees(np.arctan2(shaft[:, 2], np.hypot(shaft[:, 0], shaft[:, 1]))))
+        own, of_row = np.unique(rows, return_inverse=True)
+        # per row of the pole's own: its returns' mean position, then two returns on either side
+        n = np.bincount(of_row)
+        p = np.stack([np.bincount(of_row, shaft[:, j]) / n for j in (0, 1)], axis=1)
+        az = np.full((len(own), 5), np.nan)
+        rng = np.full((len(own), 5), np.nan)
+        az[:, 2], rng[:, 2] = np.arctan2(p[:, 1], p[:, 0]) - az_c, np.hypot(p[:, 0], p[:, 1])
+        a, b = np.searchsorted(self.az, np.array([az_c - half - far, az_c + half + far], dtype=np.float32))
+        slot_of = np.full(2 * self.ROW0 + 1, -1)
+        slot_of[own] = np.arange(len(own))
+        k = np.arange(a, b)
+        slot = slot_of[self.row[a:b]]
+        d_az = self.az[a:b] - az_c
+        # beside the pole, in its rows, and not its own silhouette (its radius may be under-estimated)
+        far_from_axis = self.rng[a:b] ** 2 + r * r - 2 * r * self.rng[a:b] * np.cos(d_az)
+        keep = (slot >= 0) & self.inside[a:b] & (np.abs(d_az) > half)
+        keep &= far_from_axis > (pole.radius + 0.15) ** 2
+        k, slot, d_az = k[keep], slot[keep], d_az[keep]
+        # per row and side, its two returns nearest the pole in azimuth
+        group = 2 * slot + (d_az > 0)
+        order = np.lexsort((np.abs(d_az), group))
+        k, group, d_az = k[order], group[order], d_az[order]
+        rank = np.arange(len(k)) - np.searchsorted(group, group, side="left")
+        two = rank < 2
+        k, group, rank = k[two], group[two], rank[two]
+        col = np.where(group % 2 == 1, 3 + rank, 1 - rank)
+        az[group // 2, col] = d_az[two]
+        rng[group // 2, col] = self.rng[k]
+        full = np.isfinite(rng).all(axis=1)
+        if full.sum() < 2:
+            return False
+        az, rng = az[full], rng[full]
+        # the range as a straight line of the azimuth, fitted over the five returns of each row
+        da = az - az.mean(axis=1, keepdims=True)
+        dr = rng - rng.mean(axis=1, keepdims=True)
+        slope = (da * dr).sum(axis=1) / np.maximum((da * da).sum(axis=1), 1e-18)
+        gap = np.abs(dr - slope[:, None] * da).max(axis=1)
+        return bool((gap <= cfg.surface_gap_m).sum() > cfg.surface_share * len(gap))
+
+    def floats(self, pole: Pole, shaft: F64, cfg: DetectionConfig) -> bool:
+        """Whether rays passed where the pole would stand below its lowest return ``shaft`` (its returns,
+        sensor frame): a pole stands on the ground, a crown's lower leaves do not.
+
+        A sparse sensor's rings cross a tree's crown a few at a time, and a column of leaves can look as
+        thin and free as a pole; below it, rays pass on to what lies behind. A pole hidden below by a car
+        or a hedge has the car's or the hedge's returns there, in front of it.
+        """
+        if len(shaft) == 0 or cfg.under_rings == 0:
+            return False
+        r = pole.range_m
+        low, high = cfg.min_height_m, float(shaft[:, 2].min() - pole.z) - 0.3
+        if high - low < 0.3:
+            return False
+        az_c = np.arctan2(pole.y, pole.x)
+        half = np.arcsin(min(1.0, 0.7 * pole.radius / max(r, 0.1)))
+        a, b = np.searchsorted(self.az, np.array([az_c - half, az_c + half], dtype=np.float32))
+        # the height at the pole's range of each ray that went on at least half a metre past it
+        past = self.rng[a:b] > r + 0.5
+        height = r * np.tan(np.radians(self.elev[a:b][past])) - pole.z
+        under = (height >= low) & (height <= high)
+        return len(np.unique(self.row[a:b][past][under])) >= cfg.under_rings
+
+    def _xy(self, k: npt.NDArray[np.intp]) -> F64:
+        """(len(k), 2) the horizontal position of returns k."""
+        return np.stack([self.rng[k] * np.cos(self.az[k]), self.rng[k] * np.sin(self.az[k])], axis=1)
 
 
 def _refine(

@@ -1,17 +1,18 @@
-"""Pole detection on scenes built by hand and cast with the simulated HDL-64E."""
+"""Pole detection on scenes built by hand and cast with the simulated sensors (the HDL-64E unless named)."""
 
 import numpy as np
 import pytest
 
 from poleimage import detect_poles
-from poleimage.detection.poles import _quantiles, _slice_spread
+from poleimage.detection.poles import DetectionConfig, _quantiles, _slice_spread
+from poleimage.sensors import SensorName
 from poleimage.sim.config import SensorConfig
 from poleimage.sim.geometry import Mesh, box, concat, cylinder
 from poleimage.sim.sensor import Lidar, SceneArrays
 
 
-def _scan(parts: list[Mesh], slope: float = 0.0) -> np.ndarray:
-    """Cast one noise-free HDL-64E sweep from 1.73 m above the origin of a plane of the given slope."""
+def _scan(parts: list[Mesh], slope: float = 0.0, sensor: SensorName = "HDL-64E") -> np.ndarray:
+    """Cast one noise-free sweep of ``sensor`` from 1.73 m above the origin of a plane of the given slope."""
     g = np.linspace(-60, 60, 61)
     x, y = np.meshgrid(g, g, indexing="ij")
     verts = np.stack([x.ravel(), y.ravel(), slope * x.ravel()], axis=1)
@@ -22,7 +23,7 @@ def _scan(parts: list[Mesh], slope: float = 0.0) -> np.ndarray:
     ground = Mesh(verts, tris, np.full(len(tris), 40, np.uint16))
     mesh = concat([ground, *parts])
     scene = SceneArrays(mesh, np.zeros(mesh.n_triangles, np.uint16))
-    lidar = Lidar(SensorConfig(range_noise_m=0.0, dropout=0.0), scene)
+    lidar = Lidar(SensorConfig(model=sensor, range_noise_m=0.0, dropout=0.0), scene)
     pose = np.eye(4)
     pose[2, 3] = 1.73
     return lidar.scan(pose, np.random.default_rng(0))[0]
@@ -68,6 +69,32 @@ def test_tree_trunk_under_its_canopy_is_found() -> None:
     assert len(poles) == 1
     assert np.hypot(poles[0].x - 9.0, poles[0].y + 4.0) < 0.08
     assert poles[0].radius == pytest.approx(info.radius, abs=0.06)
+
+
+def test_a_wall_seen_at_a_grazing_angle_by_a_sensor_of_few_columns_is_no_pole() -> None:
+    # the OS1-64's 1024 columns a turn cut a wall along the line of sight into columns of returns most of a
+    # metre apart, each thin and free around in the grid: beside each, the wall's next ones, in line
+    wall = box((20.0, 0.3, 6.0), (21.0, 3.0, -0.05), label=50)
+    points = _scan([wall], sensor="OS1-64")
+    seen_as_poles = detect_poles(points, DetectionConfig(surface_share=1.0), sensor="OS1-64")
+    assert len(seen_as_poles) >= 2 and all(abs(p.y - 2.85) < 0.2 for p in seen_as_poles)
+    assert detect_poles(points, sensor="OS1-64") == []
+
+
+def test_leaves_over_a_gap_are_no_pole_and_a_pole_behind_a_car_is() -> None:
+    # a column of leaves 1.8 m above the ground, seen by a VLP-16's rings: below it rays pass on; a pole
+    # as thin whose foot a car hides has the car in front of its foot
+    leaves = cylinder(0.12, 2.0, (10.0, 3.0, 1.8), label=70)
+    pole = cylinder(0.12, 5.0, (12.0, -4.0, -0.05), label=80)
+    car = box((4.0, 1.8, 1.5), (9.5, -3.3, -0.05), label=10)
+    points = _scan([leaves, pole, car], sensor="VLP-16")
+    found = sorted(
+        (round(p.x), round(p.y))
+        for p in detect_poles(points, DetectionConfig(under_rings=0), sensor="VLP-16")
+    )
+    assert found == [(10, 3), (12, -4)]
+    found = [(round(p.x), round(p.y)) for p in detect_poles(points, sensor="VLP-16")]
+    assert found == [(12, -4)]
 
 
 def test_person_is_not_a_pole() -> None:
