@@ -14,7 +14,7 @@ from rich.table import Table
 
 from app import cli as service
 from poleimage import cli as science
-from poleimage.cli.common import errors, fail, out, progress, writable_file, write_json
+from poleimage.cli.common import SensorChoice, errors, fail, out, progress, writable_file, write_json
 
 
 def _group(name: str) -> typer.Typer:
@@ -101,6 +101,10 @@ def eval_service(
     operator_key: Annotated[str, typer.Option(help="with --server: an operator key")] = "",
     admin_key: Annotated[str, typer.Option(help="with --server: an admin key")] = "",
     every: Annotated[int, typer.Option(min=1, help="upload every k-th scan")] = 1,
+    sensor: Annotated[
+        SensorChoice | None,
+        typer.Option(help="the sensor the uploads name (default: none, the service tells it from the scans)"),
+    ] = None,
     json_out: Annotated[Path | None, typer.Option("--json", help="write the scores as JSON")] = None,
 ) -> None:
     """The service end to end over HTTP: map drive, first map, calibration, two sessions; scored against the
@@ -110,7 +114,12 @@ def eval_service(
     writable_file(json_out, "--json")
     with errors(), progress("uploading") as tick:
         scores = run_against(
-            data, server, (robot_key, operator_key, admin_key), every, lambda _s, d, t: tick(d, t)
+            data,
+            server,
+            (robot_key, operator_key, admin_key),
+            every,
+            lambda _s, d, t: tick(d, t),
+            None if sensor is None else sensor.value,
         )
     for title, rows in summary(scores).items():
         table = Table(title=title)

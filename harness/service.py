@@ -62,12 +62,15 @@ def _upload_session(
     every: int,
     rng: np.random.Generator,
     progress: Progress | None,
+    sensor: str | None = None,
 ) -> list[tuple[int, dict[str, Any]]]:
     sess = ds.sessions[s]
     out = []
     idx = list(range(0, len(sess), every))
     for n, i in enumerate(idx):
         meta: dict[str, Any] = {"robot": "eval-robot", "session": sess.name, "frame": i}
+        if sensor is not None:
+            meta["sensor"] = sensor
         if prior is not None:
             meta["pose_prior"] = prior_json(sess.poses[i], prior[0], prior[1], rng)
         res = keys.robot.upload_file(sess.scan_path(i), meta, idempotency_key=f"{sess.name}-{i:06d}")
@@ -85,9 +88,11 @@ def run(
     seed: int = 0,
     progress: Progress | None = None,
     without_prior: int | None = 2,
+    sensor: str | None = None,
 ) -> dict[str, Any]:
     """Run the protocol against an empty service; returns the scores (JSON-ready). ``without_prior``: the
-    session uploaded without pose priors (None: every session with them)."""
+    session uploaded without pose priors (None: every session with them); ``sensor``: the sensor the
+    uploads name in their metadata (None: they name none, and the service tells it from each scan)."""
     if not ds.simulated or len(ds.sessions) < 3:
         raise ValueError("the service benchmark needs a simulated data set with three sessions")
     rng = np.random.default_rng(seed)
@@ -95,15 +100,15 @@ def run(
     for sess in ds.sessions:
         for p in sess.poles:
             gt_all[p.id] = (p.x, p.y)
-    _upload_session(keys, ds, 0, (0.0, 0.0), every, rng, progress)
+    _upload_session(keys, ds, 0, (0.0, 0.0), every, rng, progress, sensor)
     first = keys.operator.accept_all("new", note="first map: the poles of the map drive")
     map_poles = keys.robot.get("/v1/map")["poles"]
-    runs = {1: _upload_session(keys, ds, 1, prior_sigma, every, rng, progress)}
+    runs = {1: _upload_session(keys, ds, 1, prior_sigma, every, rng, progress, sensor)}
     # thresholds from the first revisit: observations independent of the references they are judged by
     cal = keys.admin.calibrate()
     for s in range(2, len(ds.sessions)):
         prior = None if s == without_prior else prior_sigma
-        runs[s] = _upload_session(keys, ds, s, prior, every, rng, progress)
+        runs[s] = _upload_session(keys, ds, s, prior, every, rng, progress, sensor)
     # ground truth of each map pole: the nearest pole of the map drive's world
     s0 = ds.sessions[0]
     tree0 = cKDTree(np.array([(p.x, p.y) for p in s0.poles]))
@@ -415,6 +420,7 @@ def run_against(
     keys: tuple[str, str, str],
     every: int = 1,
     progress: Progress | None = None,
+    sensor: str | None = None,
 ) -> dict[str, Any]:
     """``run`` on the data set at ``data`` against ``server`` with (robot, operator, admin) keys; with no
     server, a fresh local one (``poleimage serve``, its own SQLite file) is started and stopped."""
@@ -425,13 +431,13 @@ def run_against(
         if not all(keys):
             raise PoleImageError("with a server, give a robot, an operator and an admin key")
         clients = Keys(*(Client(server, k, timeout_s=120.0) for k in keys))
-        return run(clients, ds, every=every, progress=progress)
+        return run(clients, ds, every=every, progress=progress, sensor=sensor)
     with (
         tempfile.TemporaryDirectory(prefix="poleimage-eval-") as tmp,
         LocalServer(Path(tmp)) as srv,
     ):
         clients = Keys(*(Client(srv.url, srv.keys[role], timeout_s=120.0) for role in ROLES))
-        scores = run(clients, ds, every=every, progress=progress)
+        scores = run(clients, ds, every=every, progress=progress, sensor=sensor)
         scores["store"] = store_size(Path(tmp) / "poleimage.db")
         return scores
 
@@ -478,6 +484,11 @@ def _share(found: int, n: int) -> str:
     return f"{found} of {n} ({found / n:.3f})" if n else "none"
 
 
+def _figure(x: float | None, fmt: str = ".3f") -> str:
+    """A score, or "none" where there was nothing to score (no identification, no posed scan)."""
+    return "none" if x is None else format(x, fmt)
+
+
 def summary(scores: dict[str, Any]) -> dict[str, list[tuple[str, str]]]:
     """The scores of ``run`` as tables to read: title -> rows of (what, figure)."""
     ch, nu = scores["changes"], scores["nuisance"]
@@ -515,8 +526,10 @@ def summary(scores: dict[str, Any]) -> dict[str, list[tuple[str, str]]]:
     tables["identification"] = [
         (
             f"{name}, {'with' if v['prior'] else 'without'} a prior",
-            f"{v['identification_rate']:.3f} identified, {v['identification_precision']:.3f} right, "
-            f"{v['scans_posed']} of {v['scans']} scans posed",
+            f"{_figure(v['identification_rate'])} identified, "
+            f"{_figure(v['identification_precision'])} right, "
+            f"{v['scans_posed']} of {v['scans']} scans posed (median error "
+            f"{_figure(v['pose_error_median_m'], '.2f')} m, {_figure(v['yaw_error_median_deg'], '.2f')} deg)",
         )
         for name, v in scores.items()
         if name.startswith("session_")

@@ -111,10 +111,16 @@ def parse_change_kinds(text: str) -> tuple[str, ...]:
 
 
 def observations_of(
-    data: Path | None, obs_path: Path | None, every: int, all_returns: bool = False
+    data: Path | None,
+    obs_path: Path | None,
+    every: int,
+    all_returns: bool = False,
+    sensor: str | None = None,
 ) -> Observations:
-    """Observations from a file (``--obs``), or tracked now in the data set (``--data``); their Pole-Images
-    from the static returns, or from every return with ``all_returns``."""
+    """Observations from a file (``--obs``), or tracked now in the data set (``--data``, its scans read as
+    ``sensor``'s where given, else as the data set's own); their Pole-Images from the static returns, or
+    from every return with ``all_returns``."""
+    from poleimage.segmentation import SegmentationConfig
     from poleimage.sim import load_dataset
     from poleimage.training.tracking import Observations, TrackingConfig, collect
 
@@ -123,7 +129,7 @@ def observations_of(
     if data is None:
         fail("give --data (a data set folder) or --obs (an observations file that exists)")
     with progress("tracking poles") as update:
-        cfg = TrackingConfig(segmented=not all_returns)
+        cfg = TrackingConfig(segmented=not all_returns, segmentation=SegmentationConfig(sensor=sensor))
         obs = collect(load_dataset(data), cfg, every=every, progress=update)
     if obs_path is not None:
         obs.save(obs_path)

@@ -206,6 +206,10 @@ def eval_retrieval(
     all_returns: Annotated[
         bool, typer.Option(help="with --data: Pole-Images from every return (no segmentation), as before")
     ] = False,
+    sensor: Annotated[
+        SensorChoice | None,
+        typer.Option(help="with --data: read the scans as this sensor's (default: the data set's, or told)"),
+    ] = None,
     json_path: Annotated[Path | None, typer.Option("--json", help="write the reports as JSON")] = None,
 ) -> None:
     """Cross-session identification: Recall@1/5/10 and MRR of IRIS and the encoders, by range."""
@@ -224,7 +228,7 @@ def eval_retrieval(
     reports = []
     with errors():
         methods = _methods(model or ["CL=default"], iris)
-        obs = observations_of(data, obs_path, every, all_returns)
+        obs = observations_of(data, obs_path, every, all_returns, None if sensor is None else sensor.value)
         sets = []
         if len(obs.sessions) > 1:
             sets = [cross_session_set(obs, p, db_session, per_pole_bin) for p in protocols]  # type: ignore[arg-type]

@@ -200,7 +200,7 @@ def observe_scan(
     sensor: str | None = None,
 ) -> _ScanPoles:
     """Detect the poles of one scan and draw their Pole-Images with world bearings."""
-    read_as = sensor or cfg.segmentation.sensor
+    read_as = cfg.segmentation.sensor or sensor  # the config's, where it names one, over the data set's
     poles = [p for p in detect_poles(points, cfg.detection, sensor=read_as) if p.range_m <= cfg.max_range_m]
     rot = pose[:3, :3]
     drawn = points

@@ -162,6 +162,13 @@ def test_at_the_scorer_s_own_threshold_changes_are_found_and_parked_cars_are_not
         "recall, observable changes",
         f"{changes['found']} of 10 ({changes['found'] / 10:.3f})",
     )
+    s2 = scores["session_2"]
+    assert tables["identification"][1] == (
+        "session_2, with a prior",
+        f"{s2['identification_rate']:.3f} identified, {s2['identification_precision']:.3f} right, "
+        f"{s2['scans_posed']} of {s2['scans']} scans posed (median error {s2['pose_error_median_m']:.2f} m, "
+        f"{s2['yaw_error_median_deg']:.2f} deg)",
+    )
     assert changes["withdrawn"]["true"] == 0
     proposals = keys.robot.changes(kind="changed") + keys.robot.changes(kind="changed", status="withdrawn")
     cars = [xy for s in range(1, len(small_dataset.sessions)) for xy in _vehicles(small_dataset, s)]
