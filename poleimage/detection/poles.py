@@ -57,8 +57,14 @@ class DetectionConfig(BaseModel):
         le=1.0,
         description="a larger share of a pole's rings in line with the returns beside it means a surface",
     )
-    surface_gap_m: float = Field(
-        0.5, gt=0.0, description="ranges this close to a straight line of the azimuth: on one surface"
+    surface_step_ratio: float = Field(
+        4.0,
+        ge=1.0,
+        description="range steps from column to column one way, the largest at most this many times the "
+        "smallest: one surface",
+    )
+    plate_depth_m: float = Field(
+        0.08, ge=0.0, description="returns over a gap no deeper than this are a plate, not leaves"
     )
     under_rings: int = Field(
         2, ge=0, description="rings passing below a pole's lowest return that make it leaves (0: never)"
@@ -412,12 +418,13 @@ class _RangeView:
         if full.sum() < 2:
             return False
         az, rng = az[full], rng[full]
-        # the range as a straight line of the azimuth, fitted over the five returns of each row
-        da = az - az.mean(axis=1, keepdims=True)
-        dr = rng - rng.mean(axis=1, keepdims=True)
-        slope = (da * dr).sum(axis=1) / np.maximum((da * da).sum(axis=1), 1e-18)
-        gap = np.abs(dr - slope[:, None] * da).max(axis=1)
-        return bool((gap <= cfg.surface_gap_m).sum() > cfg.surface_share * len(gap))
+        # the range's steps from return to return, per radian of azimuth: alike on a plane seen at a slant
+        # (a plate facing the sensor, whose steps are noise about none, is no wall seen edge-on)
+        steps = np.diff(rng, axis=1) / np.maximum(np.diff(az, axis=1), 1e-9)
+        size = np.abs(steps)
+        same_way = (np.sign(steps) == np.sign(steps[:, :1])).all(axis=1)
+        even = same_way & (size.max(axis=1) <= cfg.surface_step_ratio * size.min(axis=1))
+        return bool(even.sum() > cfg.surface_share * len(even))
 
     def floats(self, pole: Pole, shaft: F64, cfg: DetectionConfig) -> bool:
         """Whether rays passed where the pole would stand below its lowest return ``shaft`` (its returns,
@@ -432,6 +439,15 @@ class _RangeView:
         r = pole.range_m
         low, high = cfg.min_height_m, float(shaft[:, 2].min() - pole.z) - 0.3
         if high - low < 0.3:
+            return False
+        # a flat face (a sign's plate hung beside its post, at any slant) is no crown: leaves return from
+        # deep inside it
+        u = np.array([pole.x, pole.y]) / max(r, 0.1)
+        depth, across = shaft[:, :2] @ u, shaft[:, :2] @ np.array([-u[1], u[0]])
+        da, dd = across - across.mean(), depth - depth.mean()
+        off_plane = dd - da * float((da * dd).sum() / max(float((da * da).sum()), 1e-12))
+        lo_d, hi_d = np.percentile(off_plane, [10, 90])
+        if hi_d - lo_d <= cfg.plate_depth_m:
             return False
         az_c = np.arctan2(pole.y, pole.x)
         half = np.arcsin(min(1.0, 0.7 * pole.radius / max(r, 0.1)))
