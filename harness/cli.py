@@ -105,6 +105,10 @@ def eval_service(
         SensorChoice | None,
         typer.Option(help="the sensor the uploads name (default: none, the service tells it from the scans)"),
     ] = None,
+    map_data: Annotated[
+        Path | None,
+        typer.Option(help="the map drive from this data set (the same town seen by another sensor)"),
+    ] = None,
     json_out: Annotated[Path | None, typer.Option("--json", help="write the scores as JSON")] = None,
 ) -> None:
     """The service end to end over HTTP: map drive, first map, calibration, two sessions; scored against the
@@ -120,6 +124,7 @@ def eval_service(
             every,
             lambda _s, d, t: tick(d, t),
             None if sensor is None else sensor.value,
+            map_data,
         )
     for title, rows in summary(scores).items():
         table = Table(title=title)

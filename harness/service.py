@@ -31,7 +31,7 @@ from harness.server import ROLES, LocalServer
 from poleimage.client import Client
 from poleimage.errors import PoleImageError
 from poleimage.evaluation.priors import prior_json
-from poleimage.matching import yaw_of
+from poleimage.matching import MatchConfig, yaw_of
 from poleimage.sim.dataset import Dataset
 
 logger = logging.getLogger(__name__)
@@ -52,6 +52,11 @@ class Keys:
     robot: Client
     operator: Client
     admin: Client
+
+
+# a scan the service posed this far off stands at another place, not imprecisely at its own: the matcher's
+# own distance between places (MatchConfig.distinct_m), and a heading no pole match leaves that far off
+WRONG_PLACE_M, WRONG_YAW_DEG = MatchConfig().distinct_m, 10.0
 
 
 def _upload_session(
@@ -89,10 +94,16 @@ def run(
     progress: Progress | None = None,
     without_prior: int | None = 2,
     sensor: str | None = None,
+    calibrate: bool = True,
+    map_ds: Dataset | None = None,
 ) -> dict[str, Any]:
     """Run the protocol against an empty service; returns the scores (JSON-ready). ``without_prior``: the
     session uploaded without pose priors (None: every session with them); ``sensor``: the sensor the
-    uploads name in their metadata (None: they name none, and the service tells it from each scan)."""
+    uploads name in their metadata (None: they name none, and the service tells it from each scan);
+    ``calibrate``: calibrate the thresholds after the first revisit (False: a town too small to, judged by
+    the threshold before a calibration); ``map_ds``: the map drive from this data set's first session
+    instead (the same town of the same seed seen by another sensor: a map made with one sensor, queried
+    with another)."""
     if not ds.simulated or len(ds.sessions) < 3:
         raise ValueError("the service benchmark needs a simulated data set with three sessions")
     rng = np.random.default_rng(seed)
@@ -100,17 +111,21 @@ def run(
     for sess in ds.sessions:
         for p in sess.poles:
             gt_all[p.id] = (p.x, p.y)
-    _upload_session(keys, ds, 0, (0.0, 0.0), every, rng, progress, sensor)
+    mapping = ds if map_ds is None else map_ds
+    same_poles = [p.id for p in mapping.sessions[0].poles] == [p.id for p in ds.sessions[0].poles]
+    if not same_poles:
+        raise ValueError("the map's data set is not of the same town (its poles differ)")
+    _upload_session(keys, mapping, 0, (0.0, 0.0), every, rng, progress, None if map_ds else sensor)
     first = keys.operator.accept_all("new", note="first map: the poles of the map drive")
     map_poles = keys.robot.get("/v1/map")["poles"]
     runs = {1: _upload_session(keys, ds, 1, prior_sigma, every, rng, progress, sensor)}
     # thresholds from the first revisit: observations independent of the references they are judged by
-    cal = keys.admin.calibrate()
+    cal = keys.admin.calibrate() if calibrate else None
     for s in range(2, len(ds.sessions)):
         prior = None if s == without_prior else prior_sigma
         runs[s] = _upload_session(keys, ds, s, prior, every, rng, progress, sensor)
     # ground truth of each map pole: the nearest pole of the map drive's world
-    s0 = ds.sessions[0]
+    s0 = mapping.sessions[0]
     tree0 = cKDTree(np.array([(p.x, p.y) for p in s0.poles]))
     ids0 = [p.id for p in s0.poles]
     map_gt: dict[int, int] = {}
@@ -124,7 +139,9 @@ def run(
         "map_poles": len(map_poles),
         "map_poles_true": len(map_gt),
         "map_drive_true_poles": len(s0.poles),
-        "calibration": {"threshold": cal["thresholds"]["overall"], "observations": cal["observations"]},
+        "calibration": None
+        if cal is None
+        else {"threshold": cal["thresholds"]["overall"], "observations": cal["observations"]},
     }
     unchanged_obs = exceed_obs = 0
     unchanged_passes: set[tuple[int, int]] = set()  # (session, map pole) of unchanged poles seen
@@ -135,6 +152,8 @@ def run(
         ids = [p.id for p in sess.poles]
         answerable = correct = identified = wrong = 0
         errs: list[tuple[float, float]] = []
+        own: list[bool] = []  # posed by the service itself, not the prior passed on
+        off: list[dict[str, Any]] = []  # the scans it posed at another place (WRONG_PLACE_M, WRONG_YAW_DEG)
         sources: dict[str, int] = {}
         wrong_by: dict[str, int] = {}
         for i, res in results:
@@ -144,6 +163,17 @@ def run(
                 est = np.array(res["pose"]["matrix"]).reshape(4, 4)
                 dyaw = math.degrees(abs((yaw_of(est) - yaw_of(pose) + math.pi) % (2 * math.pi) - math.pi))
                 errs.append((float(np.hypot(*(est[:2, 3] - pose[:2, 3]))), dyaw))
+                own.append(res["pose"]["source"] != "prior")
+                if own[-1] and (errs[-1][0] > WRONG_PLACE_M or dyaw > WRONG_YAW_DEG):
+                    off.append(
+                        {
+                            "frame": i,
+                            "source": res["pose"]["source"],
+                            "error_m": round(errs[-1][0], 3),
+                            "yaw_error_deg": round(dyaw, 3),
+                            "matched_poles": res["pose"]["matched_poles"],
+                        }
+                    )
             for det in res["detections"]:
                 w = pose[:3, :3] @ np.array([det["x"], det["y"], det["z"]]) + pose[:3, 3]
                 d, j = tree.query(w[:2])
@@ -179,8 +209,11 @@ def run(
             "pose_sources": sources,
             "pose_error_median_m": float(np.median(e[:, 0])) if len(e) else None,
             "yaw_error_median_deg": float(np.median(e[:, 1])) if len(e) else None,
+            "pose_error_max_m": float(e[:, 0].max()) if len(e) else None,
+            "scans_posed_wrong": len(off),
+            "posed_wrong": off,
         }
-    scores["changes"] = _score_changes(keys, ds, map_gt, gt_all, mapped_gt)
+    scores["changes"] = _score_changes(keys, ds, map_gt, gt_all, mapped_gt, cal is not None)
     late = scores["changes"]["false_changed_raised_after_calibration"]
     scores["nuisance"] = {
         "descriptor_drift": {
@@ -188,7 +221,7 @@ def run(
             "beyond_threshold": exceed_obs,
             "rate": exceed_obs / unchanged_obs if unchanged_obs else None,
         },
-        "target_rate": cal["false_alarm_rate"],
+        "target_rate": None if cal is None else cal["false_alarm_rate"],
         "unchanged_passes_after_calibration": len(unchanged_passes),
         "proposals_on_unchanged_poles_after_calibration": late,  # raised, withdrawn since or not
         "proposal_rate": late / len(unchanged_passes) if unchanged_passes else None,
@@ -211,6 +244,7 @@ def _score_changes(
     map_gt: dict[int, int],
     gt_all: dict[int, tuple[float, float]],
     mapped_gt: set[int],
+    calibrated: bool = True,
 ) -> dict[str, Any]:
     proposals = keys.robot.changes(status="pending")
     withdrawn = keys.robot.changes(status="withdrawn")
@@ -218,7 +252,8 @@ def _score_changes(
     gt_tree = cKDTree(np.array(list(gt_all.values())))
     gt_ids = list(gt_all)
     real = [c for c in ds.changes if c.session >= 1]
-    calibrated_at = keys.admin.get("/v1/calibrations/latest")["created_at"]
+    # without a calibration, every proposal counts as one after it
+    calibrated_at = keys.admin.get("/v1/calibrations/latest")["created_at"] if calibrated else ""
 
     def scan_distances(k: int, places: list[Any]) -> npt.NDArray[np.float64]:
         """Each scan of session k: its horizontal distance to the nearest of ``places`` (x, y, ...)."""
@@ -421,23 +456,25 @@ def run_against(
     every: int = 1,
     progress: Progress | None = None,
     sensor: str | None = None,
+    map_data: str | Path | None = None,
 ) -> dict[str, Any]:
     """``run`` on the data set at ``data`` against ``server`` with (robot, operator, admin) keys; with no
     server, a fresh local one (``poleimage serve``, its own SQLite file) is started and stopped."""
     from poleimage.sim.dataset import load_dataset
 
     ds = load_dataset(data)
+    map_ds = None if map_data is None else load_dataset(map_data)
     if server is not None:
         if not all(keys):
             raise PoleImageError("with a server, give a robot, an operator and an admin key")
         clients = Keys(*(Client(server, k, timeout_s=120.0) for k in keys))
-        return run(clients, ds, every=every, progress=progress, sensor=sensor)
+        return run(clients, ds, every=every, progress=progress, sensor=sensor, map_ds=map_ds)
     with (
         tempfile.TemporaryDirectory(prefix="poleimage-eval-") as tmp,
         LocalServer(Path(tmp)) as srv,
     ):
         clients = Keys(*(Client(srv.url, srv.keys[role], timeout_s=120.0) for role in ROLES))
-        scores = run(clients, ds, every=every, progress=progress, sensor=sensor)
+        scores = run(clients, ds, every=every, progress=progress, sensor=sensor, map_ds=map_ds)
         scores["store"] = store_size(Path(tmp) / "poleimage.db")
         return scores
 

@@ -1,0 +1,88 @@
+"""One small town per sensor family (16, 32 and 128 lasers; the 64 lasers' HDL-64E is test_end_to_end.py's
+town) through the service over HTTP, the uploads naming no sensor: each scan read as the sensor it came
+from, a map made from the map drive, poles identified with a prior and without. The town: the small preset
+of seed 107 with a scan every 8 m (32 a session), simulated once per family."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+
+from harness.service import Keys, run
+from poleimage.client import Client
+from poleimage.sim import SimConfig, simulate
+from tests.app.conftest import make_service
+
+FAMILIES = {"16": "VLP-16", "32": "HDL-32E", "128": "OS1-128"}
+
+
+def _town(sensor: str) -> SimConfig:
+    cfg = SimConfig.preset("small", seed=107)
+    return cfg.model_copy(
+        update={
+            "sessions": cfg.sessions.model_copy(update={"scan_spacing_m": 8.0}),
+            "sensor": cfg.sensor.model_copy(update={"model": sensor}),
+        }
+    )
+
+
+@pytest.fixture(scope="module")
+def family_run(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[tuple[str, dict[str, Any], list[dict[str, Any]]]]:
+    """(sensor, the protocol's scores, every later session's scan as the service answers it)."""
+    sensor: str = request.param
+    tmp = tmp_path_factory.mktemp(f"family-{sensor}")
+    ds = simulate(_town(sensor), tmp / "town")
+    for service in make_service(f"sqlite:///{tmp / 'service.db'}", tmp):
+        keys = Keys(
+            *(Client.over(service.client, k) for k in (service.robot, service.operator, service.admin))
+        )
+        # too few passes to calibrate: judged by the threshold before a calibration
+        scores = run(keys, ds, calibrate=False)
+        answers = [
+            keys.robot.get(f"/v1/scans/{row['id']}")
+            for s in ("session_01", "session_02")
+            for row in keys.robot.get("/v1/scans", session=s, limit=1000)["data"]
+        ]
+        yield sensor, scores, answers
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("family_run", list(FAMILIES.values()), indirect=True)
+def test_each_scan_is_read_as_its_sensor_and_identified_with_a_prior(
+    family_run: tuple[str, dict[str, Any], list[dict[str, Any]]],
+) -> None:
+    sensor, scores, answers = family_run
+    assert len(answers) == 64
+    assert {(a["sensor"], a["sensor_source"]) for a in answers} == {(sensor, "told")}
+    assert {a["segmentation"]["sensor"] for a in answers} == {sensor}
+    assert scores["map_poles"] >= 12 and scores["map_poles_true"] >= 0.9 * scores["map_poles"]
+    with_prior = scores["session_1"]
+    assert with_prior["scans_posed"] == with_prior["scans"] == 32
+    assert with_prior["identification_rate"] >= 0.95 and with_prior["identification_precision"] >= 0.97
+    assert with_prior["scans_posed_wrong"] == 0
+
+
+# measured 2026-12-23: 3 of the VLP-16's 32 scans posed 72 m off (12 of 44 identities wrong), on a parallel
+# street whose poles its map drive left unmapped and which stand as the mapped street's do; the plan view's
+# walls agree there as well (0.68-0.99 of them): README, "Every common LiDAR"
+WRONG_ON_A_PARTIAL_MAP = pytest.mark.xfail(strict=True, reason="poses 72 m off on a partial map")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "family_run",
+    [pytest.param("VLP-16", marks=WRONG_ON_A_PARTIAL_MAP), "HDL-32E", "OS1-128"],
+    indirect=True,
+)
+def test_without_a_prior_no_scan_is_posed_wrong(
+    family_run: tuple[str, dict[str, Any], list[dict[str, Any]]],
+) -> None:
+    _, scores, _ = family_run
+    without = scores["session_2"]
+    assert without["scans_posed"] >= 8
+    assert without["scans_posed_wrong"] == 0 and without["identified_wrong"] == 0
+    assert without["pose_error_median_m"] <= 0.3 and without["yaw_error_median_deg"] <= 2.0
