@@ -379,7 +379,7 @@ class _RangeView:
         the same step from column to column. Beside a pole lies what is behind it or in front of it: the
         range jumps at the pole, or (a wall on one side, a car on the other) it jumps by unequal steps.
         """
-        if len(shaft) == 0:
+        if len(shaft) == 0 or cfg.surface_share >= 1.0:  # a share no row count can exceed: never
             return False
         r = pole.range_m
         az_c = np.arctan2(pole.y, pole.x)
