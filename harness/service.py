@@ -156,6 +156,7 @@ def run(
         off: list[dict[str, Any]] = []  # the scans it posed at another place (WRONG_PLACE_M, WRONG_YAW_DEG)
         sources: dict[str, int] = {}
         wrong_by: dict[str, int] = {}
+        wrong_what: dict[str, int] = {}
         for i, res in results:
             sources[res["pose"]["source"]] = sources.get(res["pose"]["source"], 0) + 1
             pose = sess.poses[i]
@@ -184,6 +185,17 @@ def run(
                     wrong += int(said != truth)
                     src = res["pose"]["source"]
                     wrong_by[src] = wrong_by.get(src, 0) + int(said != truth)
+                    if said != truth:
+                        # what was taken for a mapped pole: no pole at all, a pole the map lacks, or a
+                        # false map pole (one no real pole stands at)
+                        what = (
+                            "no pole"
+                            if truth is None
+                            else "unmapped pole"
+                            if truth not in mapped_gt
+                            else ("false map pole" if said is None else "another mapped pole")
+                        )
+                        wrong_what[what] = wrong_what.get(what, 0) + 1
                 if truth is not None and truth in mapped_gt:
                     answerable += 1
                     correct += int(said == truth)
@@ -205,6 +217,7 @@ def run(
             "identified_wrong": wrong,
             "identification_precision": 1 - wrong / identified if identified else None,
             "identified_wrong_by_pose_source": wrong_by,
+            "identified_wrong_as": wrong_what,
             "scans_posed": len(e),
             "pose_sources": sources,
             "pose_error_median_m": float(np.median(e[:, 0])) if len(e) else None,
