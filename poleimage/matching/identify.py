@@ -41,6 +41,13 @@ class MatchConfig(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     gate_m: float = Field(0.8, gt=0.0, description="position gate once the pose is known well")
+    refined_gate_m: float = Field(
+        0.6,
+        gt=0.0,
+        description="once two or more mapped poles fix the pose, a detection is a map pole only this near "
+        "it: on the town of seed 101 the right matches lay within 0.54 m, a pole the map lacks taken for "
+        "the mapped one beside it 0.76 m and more away (README, 'Every common LiDAR')",
+    )
     prior_sigmas: float = Field(3.0, gt=0.0, description="the gate also spans this many prior sigmas")
     max_gate_m: float = Field(6.0, gt=0.0, description="widest gate, however loose the prior")
     descriptor_weight: float = Field(
@@ -262,6 +269,7 @@ def identify_with_prior(
     source: PoseSource = "prior"
     # refine twice: a loose prior first matches by a wide gate, the refined pose then by a tighter one
     sxy, syaw = sigma_xy_m, sigma_yaw_deg
+    fixed = False
     for _ in range(2):
         anchors = int(_surveyed(poles, match).sum())
         if anchors < 1:
@@ -271,7 +279,10 @@ def identify_with_prior(
         # what the refined pose is still unsure of: the fused uncertainties, roughly
         sxy = float(np.sqrt(1.0 / (1.0 / max(sxy, 1e-9) ** 2 + anchors / cfg.pole_sigma_m**2)))
         syaw = min(syaw, 1.0)
-        gate = np.minimum(cfg.gate_m + cfg.prior_sigmas * (sxy + rng * np.radians(syaw)), cfg.max_gate_m)
+        # the gate only narrows: once two poles fixed the pose, it stays within refined_gate_m
+        fixed = fixed or anchors >= 2
+        wide = cfg.gate_m + cfg.prior_sigmas * (sxy + rng * np.radians(syaw))
+        gate = np.minimum(gate, np.minimum(wide, cfg.refined_gate_m if fixed else cfg.max_gate_m))
         match, dist = _assign(_to_world(pose, det_xy), desc, poles, gate, cfg)
     return Identification(pose, source, match, dist, int((match >= 0).sum()))
 
