@@ -44,9 +44,9 @@ class MatchConfig(BaseModel):
     refined_gate_m: float = Field(
         0.6,
         gt=0.0,
-        description="once two or more mapped poles fix the pose, a detection is a map pole only this near "
-        "it: on the town of seed 101 the right matches lay within 0.54 m, a pole the map lacks taken for "
-        "the mapped one beside it 0.76 m and more away (README, 'Every common LiDAR')",
+        description="once two refinements on two or more mapped poles fixed the pose, a detection is a map "
+        "pole only this near it: on the town of seed 101 the right matches lay within 0.54 m, a pole the "
+        "map lacks taken for the mapped one beside it 0.76 m and more away (README, 'Every common LiDAR')",
     )
     prior_sigmas: float = Field(3.0, gt=0.0, description="the gate also spans this many prior sigmas")
     max_gate_m: float = Field(6.0, gt=0.0, description="widest gate, however loose the prior")
@@ -269,7 +269,6 @@ def identify_with_prior(
     source: PoseSource = "prior"
     # refine twice: a loose prior first matches by a wide gate, the refined pose then by a tighter one
     sxy, syaw = sigma_xy_m, sigma_yaw_deg
-    fixed = False
     for _ in range(2):
         anchors = int(_surveyed(poles, match).sum())
         if anchors < 1:
@@ -279,11 +278,22 @@ def identify_with_prior(
         # what the refined pose is still unsure of: the fused uncertainties, roughly
         sxy = float(np.sqrt(1.0 / (1.0 / max(sxy, 1e-9) ** 2 + anchors / cfg.pole_sigma_m**2)))
         syaw = min(syaw, 1.0)
-        # the gate only narrows: once two poles fixed the pose, it stays within refined_gate_m
-        fixed = fixed or anchors >= 2
-        wide = cfg.gate_m + cfg.prior_sigmas * (sxy + rng * np.radians(syaw))
-        gate = np.minimum(gate, np.minimum(wide, cfg.refined_gate_m if fixed else cfg.max_gate_m))
+        gate = np.minimum(cfg.gate_m + cfg.prior_sigmas * (sxy + rng * np.radians(syaw)), cfg.max_gate_m)
         match, dist = _assign(_to_world(pose, det_xy), desc, poles, gate, cfg)
+    # the pose refined twice on two or more mapped poles: a detection is a map pole only within
+    # refined_gate_m of it (a pole the map lacks stands by a mapped one); the pose fitted again from the
+    # prior on the matches that leaves
+    if source == "refined" and int(_surveyed(poles, match).sum()) >= 2:
+        near = np.where(dist <= cfg.refined_gate_m, match, -1)
+        if (near != match).any() and int(_surveyed(poles, near).sum()) >= 2:
+            pose = _refine(
+                prior.copy(), det_xy, poles, near, det_z, sigma_xy_m, sigma_yaw_deg, cfg.pole_sigma_m
+            )
+            match, dist = _assign(
+                _to_world(pose, det_xy), desc, poles, np.minimum(gate, cfg.refined_gate_m), cfg
+            )
+        else:
+            match, dist = near, np.where(near >= 0, dist, np.nan)
     return Identification(pose, source, match, dist, int((match >= 0).sum()))
 
 

@@ -88,7 +88,7 @@ def test_candidates_are_identified_but_never_move_a_prior() -> None:
     assert r.matched == 3 and r.source == "refined" and abs(_pose(r)[1, 3]) < 0.05
 
 
-def test_once_two_poles_fix_the_pose_a_pole_the_map_lacks_is_not_taken_for_the_one_beside_it() -> None:
+def test_once_poles_fix_the_pose_a_pole_the_map_lacks_is_not_taken_for_the_one_beside_it() -> None:
     # six mapped poles; the sensor at the origin sees five where the map has them and, instead of the sixth
     # (hidden), an unmapped pole 0.9 m from it
     xy = np.array([[10.0, 2.0], [14.0, -3.0], [-8.0, 6.0], [3.0, -12.0], [-11.0, -9.0], [6.0, 5.0]])
@@ -98,7 +98,7 @@ def test_once_two_poles_fix_the_pose_a_pole_the_map_lacks_is_not_taken_for_the_o
     none = np.zeros((6, 16), np.float32)
     r = identify_with_prior(seen, np.zeros(6), none, poles, prior, 1.0, 2.0)
     assert r.source == "refined" and r.match.tolist() == [0, 1, 2, 3, 4, -1]
-    assert np.hypot(*_pose(r)[:2, 3]) < 0.1  # the first refinement, with it, pulled the pose 0.09 m
+    assert np.hypot(*_pose(r)[:2, 3]) < 0.01  # fitted again without it (with it: 0.12 m off)
     # a gate as wide as before (the prior's, three sigmas, narrowed only by the fused uncertainties): taken
     loose = identify_with_prior(
         seen, np.zeros(6), none, poles, prior, 1.0, 2.0, MatchConfig(refined_gate_m=2.0)
