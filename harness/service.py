@@ -114,7 +114,10 @@ def run(
     mapping = ds if map_ds is None else map_ds
     same_poles = [p.id for p in mapping.sessions[0].poles] == [p.id for p in ds.sessions[0].poles]
     if not same_poles:
-        raise ValueError("the map's data set is not of the same town (its poles differ)")
+        raise PoleImageError(
+            "the map's data set is not of the same town: its poles differ (simulate it with the same seed "
+            "and size)"
+        )
     _upload_session(keys, mapping, 0, (0.0, 0.0), every, rng, progress, None if map_ds else sensor)
     first = keys.operator.accept_all("new", note="first map: the poles of the map drive")
     map_poles = keys.robot.get("/v1/map")["poles"]
