@@ -221,7 +221,11 @@ def tell_sensor(xyz: npt.NDArray[np.floating]) -> str | None:
 
     xyz: (N, >=3) sensor frame, metres.
     """
-    layout, elev = layout_of(xyz)
+    return _tell(*layout_of(xyz))
+
+
+def _tell(layout: ScanLayout, elev: npt.NDArray[np.floating]) -> str | None:
+    """``tell_sensor`` on a scan's layout and sampled elevations (``layout_of``)."""
     if layout.sampled < MIN_TELL:
         return None
     # the profiles whose both ends the scan shows; where none, those whose highest lasers may have seen sky
@@ -244,7 +248,7 @@ def check_sensor(xyz: npt.NDArray[np.floating], name: str | None) -> str | None:
     layout, elev = layout_of(xyz)
     if layout.sampled < MIN_TELL:
         return name
-    told = tell_sensor(xyz)
+    told = _tell(layout, elev)
     if named is None:
         if told is None:
             raise SensorMismatchError(

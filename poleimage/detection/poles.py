@@ -307,6 +307,13 @@ def detect_poles(
     return poles
 
 
+def _bearing(pole: Pole, half_width_m: float) -> tuple[float, float, float]:
+    """A pole's horizontal range (metres), its azimuth and the half-angle a width of ``2 * half_width_m``
+    across it spans seen from the sensor (radians)."""
+    r = pole.range_m
+    return r, float(np.arctan2(pole.y, pole.x)), float(np.arcsin(min(1.0, half_width_m / max(r, 0.1))))
+
+
 class _RangeView:
     """The scan as seen from the sensor (azimuth, elevation, horizontal range), sorted by azimuth."""
 
@@ -351,9 +358,7 @@ class _RangeView:
         A pole standing free has background (or nothing) beside it. A strip of a facade seen through a gap
         between two nearer objects looks thin and isolated in the grid, but beside it are the occluders.
         """
-        r = pole.range_m
-        az_c = np.arctan2(pole.y, pole.x)
-        half = np.arcsin(min(1.0, (pole.radius + 0.05) / max(r, 0.1)))
+        r, az_c, half = _bearing(pole, pole.radius + 0.05)
         near, far = np.radians(0.25), np.radians(1.5)
         if len(shaft) == 0:
             return False
@@ -381,9 +386,7 @@ class _RangeView:
         """
         if len(shaft) == 0 or cfg.surface_share >= 1.0:  # a share no row count can exceed: never
             return False
-        r = pole.range_m
-        az_c = np.arctan2(pole.y, pole.x)
-        half = np.arcsin(min(1.0, (pole.radius + 0.05) / max(r, 0.1)))
+        r, az_c, half = _bearing(pole, pole.radius + 0.05)
         far = np.radians(1.5)
         rows = self._rows(np.degrees(np.arctan2(shaft[:, 2], np.hypot(shaft[:, 0], shaft[:, 1]))))
         own, of_row = np.unique(rows, return_inverse=True)
@@ -449,18 +452,13 @@ class _RangeView:
         lo_d, hi_d = np.percentile(off_plane, [10, 90])
         if hi_d - lo_d <= cfg.plate_depth_m:
             return False
-        az_c = np.arctan2(pole.y, pole.x)
-        half = np.arcsin(min(1.0, 0.7 * pole.radius / max(r, 0.1)))
+        _, az_c, half = _bearing(pole, 0.7 * pole.radius)
         a, b = np.searchsorted(self.az, np.array([az_c - half, az_c + half], dtype=np.float32))
         # the height at the pole's range of each ray that went on at least half a metre past it
         past = self.rng[a:b] > r + 0.5
         height = r * np.tan(np.radians(self.elev[a:b][past])) - pole.z
         under = (height >= low) & (height <= high)
         return len(np.unique(self.row[a:b][past][under])) >= cfg.under_rings
-
-    def _xy(self, k: npt.NDArray[np.intp]) -> F64:
-        """(len(k), 2) the horizontal position of returns k."""
-        return np.stack([self.rng[k] * np.cos(self.az[k]), self.rng[k] * np.sin(self.az[k])], axis=1)
 
 
 def _refine(
