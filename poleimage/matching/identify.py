@@ -21,6 +21,7 @@ import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
+from scipy.special import gammaincc
 
 from poleimage.errors import PoleImageError
 
@@ -77,6 +78,15 @@ class MatchConfig(BaseModel):
         "score above the best place elsewhere: on the city of seed 7 every wrong global pose scored within "
         "1.05 of another place, and 0.82 of the right ones beyond 1.25 (README, 'No pose rather than a "
         "wrong one')",
+    )
+    max_chance: float = Field(
+        0.25,
+        ge=0.0,
+        le=1.0,
+        description="a place found without prior is taken only where its matched poles' descriptors agree "
+        "better than this chance of agreeing as well at a wrong place (``chance_agreement``): on a map "
+        "that lacks a street whose poles stand as a mapped street's do, the constellation alone posed "
+        "VLP-16 scans 60-100 m off (README, 'Every common LiDAR')",
     )
 
 
@@ -332,6 +342,7 @@ def identify_without_prior(
     config: MatchConfig | None = None,
     pairs: PairIndex | None = None,
     around: tuple[F64, float, float] | None = None,
+    aliases_m: float | None = None,
 ) -> Identification:
     """Identify detections with no pose. Hypotheses: each detection pair (i, j) against every map pole pair
     (a, b) at the same distance (the constellation), and against the pairs of each detection's nearest map
@@ -393,16 +404,19 @@ def identify_without_prior(
     src = det_xy[pi]
     tx = poles.xy[a, 0] - (c * src[:, 0] - s * src[:, 1])
     ty = poles.xy[a, 1] - (s * src[:, 0] + c * src[:, 1])
+    inside = np.ones(len(a), bool)  # where the answer may lie; the others only compete with it
     if around is not None:
         guess, radius, yaw_tol = around
         dyaw = np.abs(np.angle(np.exp(1j * (yaw - yaw_of(guess)))))
-        ok = (np.hypot(tx - guess[0, 3], ty - guess[1, 3]) <= radius) & (dyaw <= np.radians(yaw_tol))
+        off = np.hypot(tx - guess[0, 3], ty - guess[1, 3])
+        ok = (off <= max(radius, aliases_m or 0.0)) & (dyaw <= np.radians(yaw_tol))
+        inside = off[ok] <= radius
         yaw, c, s, tx, ty, a, b, pi, pj = (v[ok] for v in (yaw, c, s, tx, ty, a, b, pi, pj))
-        if len(a) == 0:
+        if not inside.any():
             return none
     if len(a) > cfg.max_hypotheses:
         sel = np.random.default_rng(0).choice(len(a), cfg.max_hypotheses, replace=False)
-        yaw, c, s, tx, ty, a, b, pi, pj = (v[sel] for v in (yaw, c, s, tx, ty, a, b, pi, pj))
+        yaw, c, s, tx, ty, a, b, pi, pj, inside = (v[sel] for v in (yaw, c, s, tx, ty, a, b, pi, pj, inside))
     # score each: how many detections land within inlier_m of a map pole, and how alike their descriptors are
     wx = c[:, None] * det_xy[None, :, 0] - s[:, None] * det_xy[None, :, 1] + tx[:, None]
     wy = s[:, None] * det_xy[None, :, 0] + c[:, None] * det_xy[None, :, 1] + ty[:, None]
@@ -426,6 +440,9 @@ def identify_without_prior(
             misses[k] = float((gap > 2 * cfg.inlier_m).sum())
     final = score[top] - cfg.miss_weight * misses
     order = np.argsort(-final, kind="stable")
+    order = order[inside[top[order]]]
+    if len(order) == 0:
+        return none
     best = int(top[order[0]])
     inliers = int(hit[best].sum())
     if inliers < max(cfg.min_inliers, cfg.min_explained * n) or misses[order[0]] > inliers:
@@ -449,8 +466,34 @@ def identify_without_prior(
     found = identify_with_prior(det_xy, det_z, desc, poles, guess, cfg.inlier_m / cfg.prior_sigmas, 1.0, cfg)
     if found.matched < cfg.min_inliers:
         return none
+    if around is None:
+        # the constellation alone aliases where the map lacks a street whose poles stand as a mapped one's:
+        # the surroundings must say it too
+        chance = chance_agreement(desc, poles.descriptors, found.match)
+        if chance > cfg.max_chance:
+            logger.debug("no pose: the matched poles' descriptors agree as well by chance %.2f", chance)
+            return none
     source: PoseSource = "estimated" if around is None else "tracked"
     return Identification(found.pose, source, found.match, found.residual_m, found.inliers, margin)
+
+
+def chance_agreement(desc: F32, map_desc: F32, match: I64) -> float:
+    """How likely descriptors agree as well as the matched ones do by chance: each matched detection's map
+    pole ranks among all ``map_desc`` rows (M, D) by cosine similarity, p_i = (rank_i + 1) / M (ties counted
+    against it), uniform in (0, 1] where the match is wrong, so -sum(log p_i) over the k matched poles with
+    descriptors is a Gamma(k, 1) draw there, and its upper tail is the answer (1.0: nothing to judge by).
+
+    desc: (N, D) unit descriptors of the detections; match: (N,) indices into map_desc, -1 unmatched."""
+    usable = np.flatnonzero(~np.isnan(map_desc).any(axis=1))
+    judged = np.flatnonzero(match >= 0)
+    judged = judged[np.isin(match[judged], usable)]
+    if len(judged) == 0 or len(usable) < 2:
+        return 1.0
+    cos = desc[judged] @ map_desc[usable].T  # (k, M)
+    own = cos[np.arange(len(judged)), np.searchsorted(usable, match[judged])]  # (k,)
+    rank = (cos >= own[:, None]).sum(axis=1)  # itself included: 1 for the most alike
+    surprise = float(-np.log(rank / len(usable)).sum())
+    return float(gammaincc(len(judged), surprise))
 
 
 def _check(det_xy: F64, det_z: F64, desc: F32) -> None:

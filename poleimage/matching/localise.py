@@ -41,6 +41,11 @@ TRACK_SCANS = 12  # a robot is tracked from its posed scans among its last few o
 # instead (poses 4-9 m off); 4 m was chosen on the city of seed 7, where a radius growing by a metre a step
 # since the last posed scan identified fewer (README, "No pose rather than a wrong one")
 TRACK_RADIUS_M = 4.0
+# With no motion known (one posed scan before), the robot may have gone further than that: a place found
+# within the radius must stand out among those this far away too. Without, an XT32's scan 4 m on from its
+# last posed one matched its two poles to the pair one spacing behind, 3.4 m off (README, "Every common
+# LiDAR")
+TRACK_ALIASES_M = 8.0
 TRACK_YAW_DEG = 30.0
 TRACK_MAX_FRAMES = 12  # the most frames since the last posed scan that a robot is tracked over
 TRACK_MAX_GAP_S = 3.0  # ... or seconds
@@ -218,7 +223,8 @@ def localise(
         if predicted is None:
             return _unposed(found, dim)
         guess, steps, moving = predicted.pose, predicted.steps, predicted.moving
-        local = pole_map.mapped_near((guess[0, 3], guess[1, 3]), reach + TRACK_RADIUS_M)
+        aliases = TRACK_RADIUS_M if moving else TRACK_ALIASES_M
+        local = pole_map.mapped_near((guess[0, 3], guess[1, 3]), reach + aliases)
         found = identify_without_prior(
             xy,
             z,
@@ -226,6 +232,7 @@ def localise(
             local,
             cfg.model_copy(update={"min_inliers": 2}),
             around=(guess, TRACK_RADIUS_M, min(TRACK_YAW_DEG + 5.0 * (steps - 1), 60.0)),
+            aliases_m=aliases,
         )
         if found.pose is None:
             one = one_pole_fix(xy, z, desc, local, guess, cfg) if steps <= ONE_POLE_STEPS and moving else None

@@ -66,23 +66,23 @@ def test_each_scan_is_read_as_its_sensor_and_identified_with_a_prior(
     assert with_prior["scans_posed_wrong"] == 0
 
 
-# measured 2026-12-23: 3 of the VLP-16's 32 scans posed 72 m off (12 of 44 identities wrong), on a parallel
-# street whose poles its map drive left unmapped and which stand as the mapped street's do; the plan view's
-# walls agree there as well (0.68-0.99 of them): README, "Every common LiDAR"
-WRONG_ON_A_PARTIAL_MAP = pytest.mark.xfail(strict=True, reason="poses 72 m off on a partial map")
+# the fewest scans of 32 each family's session without priors must pose (none wrong): measured 2026-12-24
+# 6 (VLP-16), 13 (HDL-32E), 23 (OS1-128). Before the descriptors had to agree better than chance (README,
+# "Every common LiDAR"), the VLP-16 posed 11, 3 of them 72 m off on a street its map lacks
+LEAST_POSED = {"VLP-16": 5, "HDL-32E": 10, "OS1-128": 18}
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "family_run",
-    [pytest.param("VLP-16", marks=WRONG_ON_A_PARTIAL_MAP), "HDL-32E", "OS1-128"],
+    list(FAMILIES.values()),
     indirect=True,
 )
 def test_without_a_prior_no_scan_is_posed_wrong(
     family_run: tuple[str, dict[str, Any], list[dict[str, Any]]],
 ) -> None:
-    _, scores, _ = family_run
+    sensor, scores, _ = family_run
     without = scores["session_2"]
-    assert without["scans_posed"] >= 8
+    assert without["scans_posed"] >= LEAST_POSED[sensor]
     assert without["scans_posed_wrong"] == 0 and without["identified_wrong"] == 0
     assert without["pose_error_median_m"] <= 0.3 and without["yaw_error_median_deg"] <= 2.0

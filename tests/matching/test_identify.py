@@ -11,6 +11,7 @@ from poleimage.matching import (
     Identification,
     MapPoles,
     MatchConfig,
+    chance_agreement,
     identify_with_prior,
     identify_without_prior,
     pose_from_xyyaw,
@@ -126,23 +127,64 @@ def test_without_a_prior_the_constellation_gives_identities_and_pose() -> None:
     assert np.hypot(*(_pose(r)[:2, 3] - true[:2, 3])) < 0.1
 
 
-def test_without_a_prior_the_constellation_suffices_when_descriptors_say_nothing() -> None:
-    # six poles in view: their layout alone tells the place, well beyond the margin
+def test_chance_agreement_by_hand() -> None:
+    # four map poles with descriptors e0..e3 (and one without); detection 0 is e0 itself (rank 1 of 4,
+    # p = 1/4), detection 1 is matched to pole 2 but more alike pole 1 (rank 2, p = 2/4), detection 2 is
+    # unmatched: surprise ln 4 + ln 2 = ln 8, and a Gamma(2, 1) lies above it with e^-s (1 + s)
+    eye = np.eye(16, dtype=np.float32)
+    map_desc = np.concatenate([eye[:4], np.full((1, 16), np.nan, np.float32)])
+    d1 = eye[1] + 0.9 * eye[2]
+    desc = np.stack([eye[0], d1 / np.linalg.norm(d1), eye[3]])
+    chance = chance_agreement(desc, map_desc, np.array([0, 2, -1]))
+    assert chance == pytest.approx((1.0 + math.log(8.0)) / 8.0, rel=1e-6)
+    # a pole without a descriptor says nothing: nothing judged, chance 1
+    assert chance_agreement(desc, map_desc, np.array([4, -1, -1])) == 1.0
+
+
+def test_without_a_prior_a_street_the_map_lacks_is_not_taken_for_one_whose_poles_stand_alike() -> None:
+    # six poles in view stand as six mapped poles do, but their surroundings are another street's: the
+    # layout alone would pose the scan at the mapped street; their descriptors, no more alike than chance,
+    # leave it unposed
     poles, rng = _world(3, m=800)
     true = pose_from_xyyaw(200.0, 200.0, 0.0, 0.3)
-    near, det, z, _ = _observe(poles, true, rng)
+    near, det, z, own = _observe(poles, true, rng)
     assert len(near) == 6
-    noise = rng.normal(size=(len(det), 16)).astype(np.float32)
-    noise /= np.linalg.norm(noise, axis=1, keepdims=True)
-    r = identify_without_prior(det, z, noise, poles)
-    np.testing.assert_array_equal(r.match, near)
+    other = rng.normal(size=(len(det), 16)).astype(np.float32)
+    other /= np.linalg.norm(other, axis=1, keepdims=True)
+    layout_only = identify_without_prior(det, z, other, poles, MatchConfig(max_chance=1.0))
+    np.testing.assert_array_equal(layout_only.match, near)
+    assert chance_agreement(other, poles.descriptors, layout_only.match) > 0.25
+    r = identify_without_prior(det, z, other, poles)
+    assert r.pose is None and r.matched == 0
+    # the mapped street's own surroundings: posed
+    assert chance_agreement(own, poles.descriptors, near) < 1e-6
+    np.testing.assert_array_equal(identify_without_prior(det, z, own, poles).match, near)
     # three in view with descriptors that say nothing: another place holds two of them at the same spacing,
-    # one inlier short, within the margin: no pose
+    # one inlier short, within the margin: no pose even by the layout alone
     poles, rng = _world(3)
     near, det, z, _ = _observe(poles, true, rng)
     noise = rng.normal(size=(len(det), 16)).astype(np.float32)
     noise /= np.linalg.norm(noise, axis=1, keepdims=True)
-    assert len(near) == 3 and identify_without_prior(det, z, noise, poles).pose is None
+    assert len(near) == 3
+    assert identify_without_prior(det, z, noise, poles, MatchConfig(max_chance=1.0)).pose is None
+
+
+def test_tracked_with_no_motion_known_the_place_must_stand_out_among_those_further_on() -> None:
+    # streetlights every 8 m, all alike; the robot's last pose at x = 10 and no motion known; it is at
+    # x = 14.5 now and sees two of them. Within 4 m of the guess only x = 6.5 puts them on map poles (8 m
+    # off); x = 14.5 does as well 4.5 m away: with the places up to 8 m away competing, no pose
+    x = np.arange(0.0, 41.0, 8.0)
+    xy = np.stack([x, np.full_like(x, 6.0)], 1)
+    desc = np.tile(np.eye(16, dtype=np.float32)[0], (len(xy), 1))
+    poles = MapPoles(np.arange(len(xy)), xy, np.zeros(len(xy)), desc)
+    det = xy[[1, 2]] - [14.5, 0.0]
+    guess = pose_from_xyyaw(10.0, 0.0, 0.0, 0.0)
+    cfg = MatchConfig(min_inliers=2)
+    args = (det, np.zeros(2), desc[:2], poles, cfg)
+    wrong = identify_without_prior(*args, around=(guess, 4.0, 30.0))
+    assert wrong.source == "tracked" and _pose(wrong)[0, 3] == pytest.approx(6.5)
+    r = identify_without_prior(*args, around=(guess, 4.0, 30.0), aliases_m=8.0)
+    assert r.pose is None and r.source == "none"
 
 
 def test_without_a_prior_a_repeating_street_is_not_claimed() -> None:
@@ -165,13 +207,20 @@ def test_without_a_prior_a_repeating_street_is_not_claimed() -> None:
     r2 = identify_without_prior(det2, np.zeros(len(det2)), np.concatenate([desc[near], desc[:1]]), poles2)
     assert r2.pose is None
     loose = identify_without_prior(
-        det2, np.zeros(len(det2)), np.concatenate([desc[near], desc[:1]]), poles2, MatchConfig(min_margin=1.0)
+        det2,
+        np.zeros(len(det2)),
+        np.concatenate([desc[near], desc[:1]]),
+        poles2,
+        MatchConfig(min_margin=1.0, max_chance=1.0),
     )
     assert loose.margin == pytest.approx(1.2)  # one inlier and one perfect descriptor's bonus
     # two out of step (a sign post and a hydrant) make the place unique
     xy3 = np.concatenate([xy, sign, hydrant])
     poles3 = MapPoles(np.arange(len(xy3)), xy3, np.zeros(len(xy3)), np.concatenate([desc, desc[:2]]))
     det3 = np.concatenate([det, [[3.0, 8.0], [-3.5, -8.5]]])
-    r3 = identify_without_prior(det3, np.zeros(len(det3)), np.concatenate([desc[near], desc[:2]]), poles3)
-    assert r3.source == "estimated" and np.hypot(*(_pose(r3)[:2, 3] - true[:2, 3])) < 0.05
-    assert r3.margin is not None and r3.margin > 1.25
+    desc3 = np.concatenate([desc[near], desc[:2]])
+    layout = identify_without_prior(det3, np.zeros(len(det3)), desc3, poles3, MatchConfig(max_chance=1.0))
+    assert layout.source == "estimated" and np.hypot(*(_pose(layout)[:2, 3] - true[:2, 3])) < 0.05
+    assert layout.margin is not None and layout.margin > 1.25
+    # ... by their layout: poles all alike say nothing of a street the map may lack, so no pose by default
+    assert identify_without_prior(det3, np.zeros(len(det3)), desc3, poles3).pose is None
