@@ -99,6 +99,21 @@ def eval_detection(
         SensorChoice | None,
         typer.Option(help="read the scans as this sensor's (default: the data set's, else told from each)"),
     ] = None,
+    window: Annotated[
+        int,
+        typer.Option(
+            min=1, max=10, help="detect in each scan and the ones before it, moved by the data set's poses"
+        ),
+    ] = 1,
+    pose_noise_m: Annotated[
+        float, typer.Option(min=0.0, help="with --window: error put on each pose of it, m (1 sigma)")
+    ] = 0.0,
+    pose_noise_deg: Annotated[
+        float, typer.Option(min=0.0, help="with --window: error put on each pose's heading, deg (1 sigma)")
+    ] = 0.0,
+    register: Annotated[
+        bool, typer.Option(help="with --window: refine its poses by scan-to-scan ICP first")
+    ] = False,
     json_path: Annotated[Path | None, typer.Option("--json", help="write the report as JSON")] = None,
 ) -> None:
     """Score pole detection: precision, recall and axis error, overall, by range and by kind."""
@@ -114,10 +129,13 @@ def eval_detection(
             match_m=match,
             progress=update,
             sensor=None if sensor is None else sensor.value,
+            window=window,
+            pose_noise=(pose_noise_m, pose_noise_deg),
+            register=register,
         )
     table = Table(
-        title=f"pole detection on {data} ({report.scans} scans, match {report.match_m} m, "
-        f"within {report.max_range_m:.0f} m)"
+        title=f"pole detection on {data} ({report.scans} scans, windows of {window}, "
+        f"match {report.match_m} m, within {report.max_range_m:.0f} m)"
     )
     for col in ("group", "poles", "found", "detections", "precision", "recall", "axis RMSE m"):
         table.add_column(col, justify="right" if col != "group" else "left")

@@ -197,6 +197,7 @@ def detect_poles(
     ground_fit: tuple[GroundModel, npt.NDArray[np.bool_]] | None = None,
     within_m: float | None = None,
     sensor: str | None = None,
+    view_points: npt.NDArray[np.float32] | None = None,
 ) -> list[Pole]:
     """Find the poles in one scan.
 
@@ -205,7 +206,9 @@ def detect_poles(
     ``pole_ground`` gives for these points and config (computed here when not given); ``within_m``: only
     candidates within this horizontal distance of the sensor are refined (a caller that keeps the poles
     within some range passes that range and a margin: refining a candidate costs most of the time, and
-    the search grid's corners reach 1.4 times ``max_range_m``). Returns the poles, best score first.
+    the search grid's corners reach 1.4 times ``max_range_m``); ``view_points``: the one scan whose range
+    image the tests of what the rays saw read (None: ``points``; a window of scans moved into one scan's
+    frame passes that scan: ``poleimage.detection.window``). Returns the poles, best score first.
     """
     cfg = (config or DetectionConfig()).for_sensor(sensor)
     r = cfg.max_range_m
@@ -294,7 +297,7 @@ def detect_poles(
             continue
         if cfg.slit_front_share < 1.0:
             if view is None:
-                view = _RangeView(points, centres[kept], r + 2.0)
+                view = _RangeView(points if view_points is None else view_points, centres[kept], r + 2.0)
             near = np.hypot(pts_k[:, 0] - pole.x, pts_k[:, 1] - pole.y) < pole.radius + 0.08
             # the shaft's own returns below the height of plates, lamps and canopies
             if view.seen_through_slit(pole, pts_k[near & (hag_k < 2.0)], cfg):

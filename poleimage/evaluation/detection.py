@@ -9,6 +9,7 @@ is a false positive. Recall is over the counted poles; the axis error is over th
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -18,6 +19,8 @@ import numpy.typing as npt
 from scipy.optimize import linear_sum_assignment
 
 from poleimage.detection.poles import DetectionConfig, Pole, detect_poles
+from poleimage.detection.window import ScanWindow, detect_in_window
+from poleimage.matching.identify import pose_from_xyyaw
 from poleimage.scan import transform_points
 from poleimage.sensors import tell_sensor
 from poleimage.sim.dataset import Dataset, GTPole, SessionData
@@ -142,6 +145,14 @@ def _gt_in_sensor_frame(s: SessionData, i: int) -> tuple[list[GTPole], npt.NDArr
     return poles, transform_points(np.linalg.inv(s.poses[i]), world)[:, :2]
 
 
+def _noise(rng: np.random.Generator, sigma_m: float, sigma_deg: float) -> npt.NDArray[np.float64]:
+    """A random planar pose error (4, 4): x, y ~ N(0, sigma_m), yaw ~ N(0, sigma_deg)."""
+    if sigma_m == 0.0 and sigma_deg == 0.0:
+        return np.eye(4)
+    dx, dy = rng.normal(0.0, sigma_m, 2)
+    return pose_from_xyyaw(float(dx), float(dy), 0.0, math.radians(float(rng.normal(0.0, sigma_deg))))
+
+
 def evaluate_detection(
     ds: Dataset,
     config: DetectionConfig | None = None,
@@ -151,31 +162,58 @@ def evaluate_detection(
     min_gt_points: int = 15,
     progress: Callable[[int, int], None] | None = None,
     sensor: str | None = None,
+    window: int = 1,
+    pose_noise: tuple[float, float] = (0.0, 0.0),
+    register: bool = False,
+    seed: int = 0,
 ) -> DetectionReport:
     """Run the detector over every ``every``-th scan of ``ds`` and score it (see the module docstring).
 
     sensor: the sensor the scans are read as (the data set's own where it names one, else told from each
-    scan; ``poleimage.sensors``).
+    scan; ``poleimage.sensors``). window: each scan's poles are found in it and the ``window - 1`` scans
+    before it in its session, moved by the data set's poses (``poleimage.detection.window``; the odometry a
+    robot would give); a pole then counts where the window's scans together saw it with
+    ``min_gt_points`` returns. The time is per window. pose_noise: (metres, degrees) of Gaussian error put
+    on each of the window's poses (drawn from ``seed``), as a pose prior's would be; register: refine them
+    by ICP first, each scan against the one before it (``ScanWindow``).
 
     match_m defaults to 0.5 m on simulated data and 0.7 m on real data (whose pole map is aligned to the
     scans to about 0.2 m only).
     """
-    if every < 1:
-        raise ValueError("every must be at least 1")
+    if every < 1 or window < 1:
+        raise ValueError("every and window must be at least 1")
     match = match_m if match_m is not None else (0.5 if ds.simulated else 0.7)
     report = DetectionReport(str(ds.root), ds.simulated, 0, match, max_range_m)
     jobs = [(s, i) for s in ds.sessions for i in range(0, len(s), every)]
+    noise_rng = np.random.default_rng(seed)
+    streams: dict[int, tuple[ScanWindow, int]] = {}  # per session: its window and the last frame in it
     times = []
     for n, (s, i) in enumerate(jobs):
         scan = s.scan(i)
+        frames = range(max(0, i - window + 1), i + 1)
+        if window > 1:
+            stream, pushed = streams.get(id(s), (ScanWindow(window, register), -1))
+            if pushed < frames[0] - 1:  # a gap (every > 1): the window starts again
+                stream = ScanWindow(window, register)
+            earlier = [(s.scan(k).points, s.poses[k]) for k in frames[:-1] if k > pushed]
         t0 = time.perf_counter()
         read_as = sensor or scan.sensor or tell_sensor(scan.points)
-        dets = detect_poles(scan.points, config, sensor=read_as)
+        if window == 1:
+            dets = detect_poles(scan.points, config, sensor=read_as)
+        else:
+            for pts, pose in earlier:
+                stream.push(pts, pose @ _noise(noise_rng, *pose_noise))
+            scans, poses = stream.push(scan.points, s.poses[i] @ _noise(noise_rng, *pose_noise))
+            streams[id(s)] = (stream, i)
+            dets = detect_in_window(scans, poses, config, sensor=read_as)
         times.append(time.perf_counter() - t0)
         poles, gxy = _gt_in_sensor_frame(s, i)
         rng = np.hypot(gxy[:, 0], gxy[:, 1]) if len(gxy) else np.zeros(0)
         if ds.simulated:
-            seen = {v.pole_id: v.points for v in s.visibility[i]}
+            seen: dict[int, int] = {}
+            for k in frames:
+                for v in s.visibility[k]:
+                    seen[v.pole_id] = seen.get(v.pole_id, 0) + v.points
             counted = np.array(
                 [seen.get(p.id, 0) >= min_gt_points and p.kind not in EXCLUDED_KINDS for p in poles], bool
             )

@@ -1,0 +1,157 @@
+"""Poles from a short window of scans. A sparse sensor puts few returns on a pole in one scan (a VLP-16's
+lasers are 2 degrees apart: a pole 20 m away meets one every 0.7 m of its height); the robot's last few
+scans, moved into the frame of the newest by their poses (odometry or pose priors), put more on it, from
+several places, the way Polex builds its maps from accumulated scans. The tests of what the rays saw
+(through a slit, along a wall, over a gap) read the newest scan's range image alone: the window's points
+come from several viewpoints, and the newest is where the poles are reported.
+
+Poses good enough to stack scans (a few centimetres between them) are odometry's, not a service's pose
+priors' (a metre): ``register_window`` refines them scan to scan by point-to-plane ICP (Open3D), and
+leaves out a scan that does not register."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+from pydantic import BaseModel, ConfigDict, Field
+
+from poleimage.detection.poles import DetectionConfig, Pole, detect_poles
+from poleimage.errors import PoleImageError
+
+logger = logging.getLogger(__name__)
+F32 = npt.NDArray[np.float32]
+F64 = npt.NDArray[np.float64]
+
+
+class RegistrationConfig(BaseModel):
+    """Scan-to-scan ICP (metres). On the VLP-16's town of seed 107, scans 4 m apart given poses 0.2-1.2 m
+    and up to 4 degrees off came out within 0.034 m and 0.04 degrees (README, "Windows of scans")."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    voxel_m: float = Field(0.5, gt=0.0, description="both scans thinned to one point per voxel")
+    max_correspondence_m: float = Field(1.0, gt=0.0, description="point pairs further apart are ignored")
+    normal_radius_m: float = Field(1.5, gt=0.0, description="the target's normals from neighbours within")
+    normal_neighbours: int = Field(10, ge=3, description="... and at most this many")
+    iterations: int = Field(30, ge=1)
+    min_fitness: float = Field(
+        0.5,
+        ge=0.0,
+        le=1.0,
+        description="share of the thinned points paired at the end, below which it failed",
+    )
+
+
+class WindowError(PoleImageError):
+    """A window of scans that cannot be put together (no scans, poses missing or of the wrong shape)."""
+
+
+def window_points(scans: Sequence[F32], poses: Sequence[F64]) -> F32:
+    """The points of a window of scans in the sensor frame of its last scan.
+
+    scans: K arrays (N_k, 4) float32, x, y, z in metres in each scan's sensor frame, then intensity;
+    poses: K (4, 4) sensor-to-world poses, one per scan. Returns (sum N_k, 4) float32, the last scan's
+    points first (as they were), then the earlier ones', newest first."""
+    if not scans or len(scans) != len(poses):
+        raise WindowError(f"a window needs one pose per scan: {len(scans)} scans, {len(poses)} poses")
+    for k, pose in enumerate(poses):
+        if np.shape(pose) != (4, 4) or not np.isfinite(pose).all():
+            raise WindowError(f"pose {k} of the window is not a finite 4x4 matrix: shape {np.shape(pose)}")
+    to_last = np.linalg.inv(np.asarray(poses[-1], np.float64))
+    out = [np.asarray(scans[-1], np.float32)]
+    for pts, pose in zip(scans[-2::-1], poses[-2::-1], strict=True):
+        rel = to_last @ np.asarray(pose, np.float64)  # (4, 4): that scan's frame into the last one's
+        moved = np.empty((len(pts), 4), np.float32)
+        moved[:, :3] = pts[:, :3].astype(np.float64) @ rel[:3, :3].T + rel[:3, 3]
+        moved[:, 3] = pts[:, 3]
+        out.append(moved)
+    return np.concatenate(out)
+
+
+def detect_in_window(
+    scans: Sequence[F32],
+    poses: Sequence[F64],
+    config: DetectionConfig | None = None,
+    within_m: float | None = None,
+    sensor: str | None = None,
+) -> list[Pole]:
+    """The poles of the last scan of a window, found in the points of all of them (``window_points``),
+    in the last scan's sensor frame, best score first; ``config``, ``within_m`` and ``sensor`` as
+    ``detect_poles`` takes them."""
+    merged = window_points(scans, poses)
+    return detect_poles(merged, config, within_m=within_m, sensor=sensor, view_points=scans[-1])
+
+
+def register_to(source: F32, target: F32, guess: F64, config: RegistrationConfig | None = None) -> F64 | None:
+    """The transform (4, 4) that takes ``source``'s sensor frame into ``target``'s, refined from ``guess``
+    by point-to-plane ICP; None where it did not converge onto enough of the scan (``min_fitness``).
+    source, target: (N, 4) float32 scans, metres."""
+    import open3d as o3d  # the adapter's own dependency
+
+    cfg = config or RegistrationConfig()
+    reg = o3d.pipelines.registration
+
+    def cloud(pts: F32) -> o3d.geometry.PointCloud:
+        xyz = o3d.utility.Vector3dVector(np.asarray(pts[:, :3], np.float64))
+        return o3d.geometry.PointCloud(xyz).voxel_down_sample(cfg.voxel_m)
+
+    src, dst = cloud(source), cloud(target)
+    dst.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(cfg.normal_radius_m, cfg.normal_neighbours))
+    found = reg.registration_icp(
+        src,
+        dst,
+        cfg.max_correspondence_m,
+        np.asarray(guess, np.float64),
+        reg.TransformationEstimationPointToPlane(),
+        reg.ICPConvergenceCriteria(max_iteration=cfg.iterations),
+    )
+    if found.fitness < cfg.min_fitness:
+        logger.info("a scan of the window did not register: fitness %.2f", found.fitness)
+        return None
+    out: F64 = np.asarray(found.transformation, np.float64)
+    return out
+
+
+class ScanWindow:
+    """A robot's last ``size`` scans as they come, for ``detect_in_window``: each new scan, given with its
+    pose (4, 4) sensor-to-world, is registered once against the one before it (``register_to``, from the
+    two poses given, where ``register``), and the window's poses are chained back from the newest. A scan
+    that does not register starts the window again."""
+
+    def __init__(self, size: int, register: bool = True, config: RegistrationConfig | None = None) -> None:
+        if size < 1:
+            raise WindowError(f"a window holds at least one scan, not {size}")
+        self.size = size
+        self.register = register
+        self.config = config
+        self._scans: list[F32] = []
+        self._given: list[F64] = []  # the poses as given
+        self._steps: list[F64] = []  # _steps[k]: scan k's frame into scan k + 1's, as registered
+
+    def __len__(self) -> int:
+        return len(self._scans)
+
+    def push(self, points: F32, pose: F64) -> tuple[list[F32], list[F64]]:
+        """Add the newest scan (N, 4); returns the window's scans, oldest first, and their poses, the
+        newest's as given, the earlier ones' chained from it through the registered steps."""
+        pose = np.asarray(pose, np.float64)
+        if pose.shape != (4, 4) or not np.isfinite(pose).all():
+            raise WindowError(f"a scan's pose must be a finite 4x4 matrix, not shape {pose.shape}")
+        if self._scans:
+            guess = np.linalg.inv(pose) @ self._given[-1]
+            step = register_to(self._scans[-1], points, guess, self.config) if self.register else guess
+            if step is None:
+                self._scans, self._given, self._steps = [], [], []
+            else:
+                self._steps.append(step)
+        self._scans.append(points)
+        self._given.append(pose)
+        if len(self._scans) > self.size:
+            del self._scans[0], self._given[0], self._steps[0]
+        poses = [pose]
+        for step in reversed(self._steps):
+            poses.append(poses[-1] @ step)
+        return list(self._scans), poses[::-1]
