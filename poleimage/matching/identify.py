@@ -80,13 +80,15 @@ class MatchConfig(BaseModel):
         "wrong one')",
     )
     max_chance: float = Field(
-        0.25,
+        0.05,
         ge=0.0,
         le=1.0,
         description="a place found without prior is taken only where its matched poles' descriptors agree "
-        "better than this chance of agreeing as well at a wrong place (``chance_agreement``): on a map "
-        "that lacks a street whose poles stand as a mapped street's do, the constellation alone posed "
-        "VLP-16 scans 60-100 m off (README, 'Every common LiDAR')",
+        "better than this chance of agreeing as well at a wrong place (``chance_agreement``): on maps that "
+        "lack streets whose poles stand as mapped streets' do (the towns of seed 103), the constellation "
+        "alone posed scans of seven of the eight sensors 60-100 m off, one HDL-64E's at a chance of 0.06; "
+        "the right places of the held-out city of seed 45 lay at 0.07 and below in 99 % of its scans "
+        "(README, 'Every common LiDAR')",
     )
 
 

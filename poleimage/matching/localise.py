@@ -46,13 +46,19 @@ TRACK_RADIUS_M = 4.0
 # last posed one matched its two poles to the pair one spacing behind, 3.4 m off (README, "Every common
 # LiDAR")
 TRACK_ALIASES_M = 8.0
+# ... and only on the scan right after its last posed one, about one step on: nine frames after its one
+# posed scan, a VLP-16 was 72 m on and took a look-alike place by its last pose (README, "Every common
+# LiDAR")
+UNKNOWN_MOTION_STEPS = 1.25
 TRACK_YAW_DEG = 30.0
 TRACK_MAX_FRAMES = 12  # the most frames since the last posed scan that a robot is tracked over
 TRACK_MAX_GAP_S = 3.0  # ... or seconds
 TRACK_STEP_S = 0.5  # without a known motion, the yaw window widens by a step per this many seconds
 ONE_POLE_NEAR_M = 1.5  # one pole fixes a pose when the prediction puts it this near a map pole
 ONE_POLE_ALONE_M = 4.0  # ... and no other map pole stands this near it
-ONE_POLE_STEPS = 1.25  # ... and it comes about one step after a posed scan
+ONE_POLE_STEPS = 1.25  # ... and it comes about one step after a posed scan, the robot's scan just before
+# it (at an unposed one between, the robot may have turned: one pole cannot see its heading, and two scans
+# of the town of seed 107 were posed 26 degrees off at a corner, README "Every common LiDAR")
 
 
 class PoleMap(Protocol[Row]):
@@ -112,12 +118,14 @@ class TrackPoint:
 @dataclass(frozen=True)
 class Prediction:
     """Where the robot's earlier scans put it now: the pose, how many of the last motion's steps it was
-    carried on (1.0: one scan after the last posed one, at the pace between the last two), and whether a
-    motion was known (two posed scans before this one)."""
+    carried on (1.0: one scan after the last posed one, at the pace between the last two), whether a
+    motion was known (two posed scans before this one), and whether the robot's scan just before this one
+    is the posed one it starts from (not an unposed one, in which the robot may have turned)."""
 
     pose: F64
     steps: float
     moving: bool
+    right_after: bool = True
 
 
 def _on(clock: str, stamp: Stamp) -> float | None:
@@ -154,10 +162,13 @@ def predicted_pose(recent: Sequence[TrackPoint], now: Stamp) -> Prediction | Non
     assert last.pose is not None
     if gap > limit:
         return None
+    assert at is not None
+    since = [(at - t, p) for p in recent if (t := _on(clock, p.stamp)) is not None and t < at]
+    right_after = min(since, key=lambda e: e[0])[1] is last
     older = [(g, p) for g, p in before[1:] if g > gap]
     if not older:
         # no motion known: the yaw window widens with the frames (or the half seconds) since
-        return Prediction(last.pose, max(1.0, gap / step), False)
+        return Prediction(last.pose, max(1.0, gap / step), False, right_after)
     g_prev, prev = older[0]
     assert prev.pose is not None
     steps = gap / (g_prev - gap)  # the motion prev -> last took (g_prev - gap); carry it on over gap
@@ -167,7 +178,7 @@ def predicted_pose(recent: Sequence[TrackPoint], now: Stamp) -> Prediction | Non
     yaw = math.atan2(delta[1, 0], delta[0, 0]) * steps
     move = delta[:2, 3] * steps
     out: F64 = last.pose @ pose_from_xyyaw(float(move[0]), float(move[1]), 0.0, yaw)
-    return Prediction(out, steps, True)
+    return Prediction(out, steps, True, right_after)
 
 
 def one_pole_fix(
@@ -223,6 +234,9 @@ def localise(
         if predicted is None:
             return _unposed(found, dim)
         guess, steps, moving = predicted.pose, predicted.steps, predicted.moving
+        if not moving and not (predicted.right_after and steps <= UNKNOWN_MOTION_STEPS):
+            return _unposed(found, dim)
+        one_pole = moving and predicted.right_after and steps <= ONE_POLE_STEPS
         aliases = TRACK_RADIUS_M if moving else TRACK_ALIASES_M
         local = pole_map.mapped_near((guess[0, 3], guess[1, 3]), reach + aliases)
         found = identify_without_prior(
@@ -235,7 +249,7 @@ def localise(
             aliases_m=aliases,
         )
         if found.pose is None:
-            one = one_pole_fix(xy, z, desc, local, guess, cfg) if steps <= ONE_POLE_STEPS and moving else None
+            one = one_pole_fix(xy, z, desc, local, guess, cfg) if one_pole else None
             if one is None:
                 return _unposed(found, dim)
             found = Identification(one.pose, "tracked", one.match, one.residual_m, one.inliers)

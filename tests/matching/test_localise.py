@@ -76,7 +76,7 @@ def test_predicted_pose_carries_the_last_motion_on() -> None:
     b = pose_from_xyyaw(1.0, 0.0, 0.0, math.radians(2.0))
     # frames 9 (unposed), 8 (b), 7 (unposed), 6 (a); this is frame 10
     pred = predicted_pose(_track(None, b, None, a), Stamp(frame=10))
-    assert pred is not None and (pred.steps, pred.moving) == (1.0, True)
+    assert pred is not None and (pred.steps, pred.moving, pred.right_after) == (1.0, True, False)
     # a -> b took 2 frames (1 m, 2 degrees): 2 frames on from b go another 1 m and 2 degrees
     assert math.degrees(yaw_of(pred.pose)) == pytest.approx(4.0)
     np.testing.assert_allclose(pred.pose, b @ pose_from_xyyaw(1.0, 0.0, 0.0, math.radians(2.0)), atol=1e-12)
@@ -197,6 +197,19 @@ def test_one_pole_fixes_the_pose_only_alone_and_right_after_a_posed_scan() -> No
         ).identification.pose
         is None
     )
+    # ... nor where the motion was as long (frames 8 and 6 posed, 9 and 7 not: one step of it) but the
+    # robot's scan just before this one went unposed: it may have turned there
+    far = pose_from_xyyaw(-2.0, 0.0, 0.0, 0.0)
+    two = pose_from_xyyaw(-4.0, 0.0, 0.0, 0.0)
+    pred = predicted_pose(_track(None, far, None, two), Stamp(frame=10))
+    assert pred is not None and pred.steps == 1.0 and pred.moving and not pred.right_after
+    np.testing.assert_allclose(pred.pose, now, atol=1e-12)
+    assert (
+        localise(
+            xy, z, desc, lone, recent=lambda: _track(None, far, None, two), stamp=Stamp(frame=10)
+        ).identification.pose
+        is None
+    )
 
 
 def test_scans_far_apart_uploaded_one_after_the_other_are_not_tracked_over() -> None:
@@ -214,3 +227,20 @@ def test_scans_far_apart_uploaded_one_after_the_other_are_not_tracked_over() -> 
     # the same scan right after frame 95: tracked, matched to both
     out = localise(xy, z, desc, m, recent=lambda: recent, stamp=Stamp(frame=96), max_range_m=20.0)
     assert out.identification.source == "tracked" and out.identification.matched == 2
+
+
+def test_with_no_motion_known_the_robot_is_tracked_only_on_the_scan_right_after_its_posed_one() -> None:
+    # one posed scan (frame 5); this scan sees two poles as they stand from that pose. Right after it, the
+    # robot is looked for there; nine frames on it may be anywhere (a VLP-16 was 72 m on), and an unposed
+    # scan between leaves its motion as unknown
+    last = pose_from_xyyaw(5.0, 0.0, 0.0, 0.0)
+    m = ArrayMap(np.array([[9.0, 3.0], [12.0, -4.0], [500.0, 500.0]]))
+    xy, z, desc = _seen(m, last, [0, 1])
+    posed = TrackPoint(last, Stamp(frame=5))
+    near = localise(xy, z, desc, m, recent=lambda: [posed], stamp=Stamp(frame=6), max_range_m=20.0)
+    assert near.identification.source == "tracked" and near.identification.matched == 2
+    far = localise(xy, z, desc, m, recent=lambda: [posed], stamp=Stamp(frame=14), max_range_m=20.0)
+    assert far.identification.pose is None and far.identification.matched == 0
+    between = [TrackPoint(None, Stamp(frame=6)), posed]
+    out = localise(xy, z, desc, m, recent=lambda: between, stamp=Stamp(frame=7), max_range_m=20.0)
+    assert out.identification.pose is None
