@@ -77,6 +77,11 @@ class DetectionReport:
     by_range: dict[str, Tally] = field(default_factory=dict)
     by_kind: dict[str, Tally] = field(default_factory=dict)
     median_ms: float = float("nan")
+    # how each scan's poles were found: in a window of this many scans, their poses off by (m, degrees),
+    # registered or not (``evaluate_detection``)
+    window: int = 1
+    pose_noise: tuple[float, float] = (0.0, 0.0)
+    registered: bool = False
 
     def to_json(self) -> dict[str, object]:
         return {
@@ -85,6 +90,12 @@ class DetectionReport:
             "scans": self.scans,
             "match_m": self.match_m,
             "max_range_m": self.max_range_m,
+            "window": {
+                "scans": self.window,
+                "pose_noise_m": self.pose_noise[0],
+                "pose_noise_deg": self.pose_noise[1],
+                "registered": self.registered,
+            },
             "median_ms_per_scan": round(self.median_ms, 2),
             "overall": self.overall.to_json(),
             "by_range": {k: t.to_json() for k, t in self.by_range.items()},
@@ -183,7 +194,16 @@ def evaluate_detection(
     if every < 1 or window < 1:
         raise ValueError("every and window must be at least 1")
     match = match_m if match_m is not None else (0.5 if ds.simulated else 0.7)
-    report = DetectionReport(str(ds.root), ds.simulated, 0, match, max_range_m)
+    report = DetectionReport(
+        str(ds.root),
+        ds.simulated,
+        0,
+        match,
+        max_range_m,
+        window=window,
+        pose_noise=pose_noise,
+        registered=register,
+    )
     jobs = [(s, i) for s in ds.sessions for i in range(0, len(s), every)]
     noise_rng = np.random.default_rng(seed)
     streams: dict[int, tuple[ScanWindow, int]] = {}  # per session: its window and the last frame in it

@@ -111,6 +111,13 @@ def test_a_window_of_a_vlp16_finds_poles_single_scans_miss(tiny_vlp16: Dataset) 
     assert window.precision > single.precision + 0.05 and window.recall >= single.recall
     # poses half a metre and 2 degrees off (a pose prior's) stack the scans into a blur; ICP recovers them
     noisy = evaluate_detection(tiny_vlp16, window=3, pose_noise=(0.5, 2.0)).overall
-    registered = evaluate_detection(tiny_vlp16, window=3, pose_noise=(0.5, 2.0), register=True).overall
+    report = evaluate_detection(tiny_vlp16, window=3, pose_noise=(0.5, 2.0), register=True)
+    registered = report.overall
+    assert report.to_json()["window"] == {
+        "scans": 3,
+        "pose_noise_m": 0.5,
+        "pose_noise_deg": 2.0,
+        "registered": True,
+    }
     assert noisy.precision < single.precision
     assert registered.found >= window.found - 5 and registered.precision > single.precision + 0.05
