@@ -306,10 +306,6 @@ def identify_with_prior(
             )
         else:
             match, dist = near, np.where(near >= 0, dist, np.nan)
-    if source == "refined" and int(_surveyed(poles, match).sum()) == 0:
-        # the poles the pose was refined on are matched at it no more: nothing supports it, the prior
-        # stands (a pose refined 3.6 m and 10 degrees off on the city of seed 45, none matched)
-        pose, source = prior.copy(), "prior"
     return Identification(pose, source, match, dist, int((match >= 0).sum()))
 
 

@@ -224,16 +224,3 @@ def test_without_a_prior_a_repeating_street_is_not_claimed() -> None:
     assert layout.margin is not None and layout.margin > 1.25
     # ... by their layout: poles all alike say nothing of a street the map may lack, so no pose by default
     assert identify_without_prior(det3, np.zeros(len(det3)), desc3, poles3).pose is None
-
-
-def test_a_pose_refined_on_poles_it_then_loses_falls_back_to_the_prior() -> None:
-    # two mapped poles 7.2 m apart, two detections 4.3 m apart (not them: poles the map lacks, say): the
-    # wide gate of a 1 m prior matches them, the refinement pulls the pose 2.9 m to fit, and at that pose
-    # neither is within the gate any more. The pose stands on nothing: the prior's, nothing identified
-    xy = np.array([[10.0, 3.0], [14.0, -3.0], [60.0, 60.0]])
-    poles = MapPoles(np.arange(3), xy, np.zeros(3), np.full((3, 16), np.nan, np.float32))
-    det = np.array([[9.0, 1.0], [12.5, -1.0]])
-    prior = pose_from_xyyaw(0.0, 0.0, 0.0, 0.0)
-    r = identify_with_prior(det, np.zeros(2), np.zeros((2, 16), np.float32), poles, prior, 1.0, 2.0)
-    assert r.source == "prior" and r.matched == 0
-    np.testing.assert_array_equal(r.pose, prior)
