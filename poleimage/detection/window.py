@@ -6,8 +6,8 @@ several places, the way Polex builds its maps from accumulated scans. The tests 
 come from several viewpoints, and the newest is where the poles are reported.
 
 Poses good enough to stack scans (a few centimetres between them) are odometry's, not a service's pose
-priors' (a metre): ``register_window`` refines them scan to scan by point-to-plane ICP (Open3D), and
-leaves out a scan that does not register."""
+priors' (a metre): ``ScanWindow`` refines them scan to scan by point-to-plane ICP (Open3D), and starts
+again at a scan that does not register."""
 
 from __future__ import annotations
 
@@ -49,6 +49,13 @@ class WindowError(PoleImageError):
     """A window of scans that cannot be put together (no scans, poses missing or of the wrong shape)."""
 
 
+def _checked_pose(pose: npt.ArrayLike, what: str) -> F64:
+    out: F64 = np.asarray(pose, np.float64)
+    if out.shape != (4, 4) or not np.isfinite(out).all():
+        raise WindowError(f"{what} is not a finite 4x4 matrix: shape {out.shape}")
+    return out
+
+
 def window_points(scans: Sequence[F32], poses: Sequence[F64]) -> F32:
     """The points of a window of scans in the sensor frame of its last scan.
 
@@ -57,13 +64,11 @@ def window_points(scans: Sequence[F32], poses: Sequence[F64]) -> F32:
     points first (as they were), then the earlier ones', newest first."""
     if not scans or len(scans) != len(poses):
         raise WindowError(f"a window needs one pose per scan: {len(scans)} scans, {len(poses)} poses")
-    for k, pose in enumerate(poses):
-        if np.shape(pose) != (4, 4) or not np.isfinite(pose).all():
-            raise WindowError(f"pose {k} of the window is not a finite 4x4 matrix: shape {np.shape(pose)}")
-    to_last = np.linalg.inv(np.asarray(poses[-1], np.float64))
+    checked = [_checked_pose(pose, f"pose {k} of the window") for k, pose in enumerate(poses)]
+    to_last = np.linalg.inv(checked[-1])
     out = [np.asarray(scans[-1], np.float32)]
-    for pts, pose in zip(scans[-2::-1], poses[-2::-1], strict=True):
-        rel = to_last @ np.asarray(pose, np.float64)  # (4, 4): that scan's frame into the last one's
+    for pts, pose in zip(scans[-2::-1], checked[-2::-1], strict=True):
+        rel = to_last @ pose  # (4, 4): that scan's frame into the last one's
         moved = np.empty((len(pts), 4), np.float32)
         moved[:, :3] = pts[:, :3].astype(np.float64) @ rel[:3, :3].T + rel[:3, 3]
         moved[:, 3] = pts[:, 3]
@@ -137,16 +142,15 @@ class ScanWindow:
     def push(self, points: F32, pose: F64) -> tuple[list[F32], list[F64]]:
         """Add the newest scan (N, 4); returns the window's scans, oldest first, and their poses, the
         newest's as given, the earlier ones' chained from it through the registered steps."""
-        pose = np.asarray(pose, np.float64)
-        if pose.shape != (4, 4) or not np.isfinite(pose).all():
-            raise WindowError(f"a scan's pose must be a finite 4x4 matrix, not shape {pose.shape}")
-        if self._scans:
+        pose = _checked_pose(pose, "a scan's pose")
+        step = None
+        if self._scans and self.size > 1:
             guess = np.linalg.inv(pose) @ self._given[-1]
             step = register_to(self._scans[-1], points, guess, self.config) if self.register else guess
-            if step is None:
-                self._scans, self._given, self._steps = [], [], []
-            else:
-                self._steps.append(step)
+        if step is None:  # the first scan, a window of one, or a scan that did not register
+            self._scans, self._given, self._steps = [], [], []
+        else:
+            self._steps.append(step)
         self._scans.append(points)
         self._given.append(pose)
         if len(self._scans) > self.size:

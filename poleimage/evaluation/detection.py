@@ -18,7 +18,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.optimize import linear_sum_assignment
 
-from poleimage.detection.poles import DetectionConfig, Pole, detect_poles
+from poleimage.detection.poles import DetectionConfig, Pole
 from poleimage.detection.window import ScanWindow, detect_in_window
 from poleimage.matching.identify import pose_from_xyyaw
 from poleimage.scan import transform_points
@@ -204,28 +204,24 @@ def evaluate_detection(
         pose_noise=pose_noise,
         registered=register,
     )
-    jobs = [(s, i) for s in ds.sessions for i in range(0, len(s), every)]
+    jobs = [(k, s, i) for k, s in enumerate(ds.sessions) for i in range(0, len(s), every)]
     noise_rng = np.random.default_rng(seed)
     streams: dict[int, tuple[ScanWindow, int]] = {}  # per session: its window and the last frame in it
     times = []
-    for n, (s, i) in enumerate(jobs):
+    for n, (k_s, s, i) in enumerate(jobs):
         scan = s.scan(i)
         frames = range(max(0, i - window + 1), i + 1)
-        if window > 1:
-            stream, pushed = streams.get(id(s), (ScanWindow(window, register), -1))
-            if pushed < frames[0] - 1:  # a gap (every > 1): the window starts again
-                stream = ScanWindow(window, register)
-            earlier = [(s.scan(k).points, s.poses[k]) for k in frames[:-1] if k > pushed]
+        stream, pushed = streams.get(k_s, (ScanWindow(window, register), -1))
+        if pushed < frames[0] - 1:  # a gap (every > 1): the window starts again
+            stream = ScanWindow(window, register)
+        earlier = [(s.scan(k).points, s.poses[k]) for k in frames[:-1] if k > pushed]
         t0 = time.perf_counter()
         read_as = sensor or scan.sensor or tell_sensor(scan.points)
-        if window == 1:
-            dets = detect_poles(scan.points, config, sensor=read_as)
-        else:
-            for pts, pose in earlier:
-                stream.push(pts, pose @ _noise(noise_rng, *pose_noise))
-            scans, poses = stream.push(scan.points, s.poses[i] @ _noise(noise_rng, *pose_noise))
-            streams[id(s)] = (stream, i)
-            dets = detect_in_window(scans, poses, config, sensor=read_as)
+        for pts, pose in earlier:
+            stream.push(pts, pose @ _noise(noise_rng, *pose_noise))
+        scans, poses = stream.push(scan.points, s.poses[i] @ _noise(noise_rng, *pose_noise))
+        streams[k_s] = (stream, i)
+        dets = detect_in_window(scans, poses, config, sensor=read_as)  # one scan: detect_poles on it
         times.append(time.perf_counter() - t0)
         poles, gxy = _gt_in_sensor_frame(s, i)
         rng = np.hypot(gxy[:, 0], gxy[:, 1]) if len(gxy) else np.zeros(0)
