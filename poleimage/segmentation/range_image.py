@@ -45,11 +45,19 @@ class ProjectionConfig(BaseModel):
     elevations_deg: tuple[float, ...] = Field(min_length=2, description="the lasers' elevations, degrees")
     cols: int = Field(1024, ge=8, description="azimuth columns per revolution")
     rows: int | None = Field(None, description="image rows; None: one per laser")
+    repeat: int = Field(
+        1,
+        ge=1,
+        description="each of the cols / repeat columns the returns are projected on is shown this many "
+        "times side by side: a sensor of fewer firings a turn seen at the width of one of more",
+    )
 
     @model_validator(mode="after")
     def _check(self) -> ProjectionConfig:
         if self.rows is not None and self.rows < len(self.elevations_deg):
             raise ValueError(f"rows must be at least the {len(self.elevations_deg)} lasers, not {self.rows}")
+        if self.cols % self.repeat:
+            raise ValueError(f"cols ({self.cols}) must be a multiple of repeat ({self.repeat})")
         return self
 
     @property
@@ -182,6 +190,11 @@ def project(xyz: npt.NDArray[np.floating], config: ProjectionConfig) -> Projecti
     """
     if xyz.ndim != 2 or xyz.shape[1] < 3:
         raise PoleImageError(f"points must be (N, >=3), got {xyz.shape}")
+    if config.repeat > 1:
+        native = project(xyz, config.model_copy(update={"cols": config.cols // config.repeat, "repeat": 1}))
+        k = config.repeat
+        image = np.repeat(native.image, k, axis=2)
+        return Projection(image, native.row, native.col * k, native.behind, native.rows, config.cols)
     h, w = config.height, config.cols
     p = np.asarray(xyz, dtype=np.float32)
     r = ranges_of(p)

@@ -1,7 +1,9 @@
 """The ``Segmenter``: every return of a scan labelled static, vehicle, person or foliage.
 
 It projects the scan onto the range image of its sensor (named by the caller, or told from the scan's
-elevations), runs the bundled RangeSegNet and reads the label of every return. A scan whose beam layout
+elevations; ``range_grid``: a row per laser, lasers closer than the training sensors' share one, and the
+firings of a sensor of few columns a turn widened to the columns of one of many), runs the bundled
+RangeSegNet and reads the label of every return. A scan whose beam layout
 matches no known sensor is not guessed at: every return is taken as static (what the pipeline did before
 it had a segmenter), and the result says so (``judged`` False, with the reason).
 """
@@ -43,6 +45,10 @@ CHECKPOINT_KIND = "segmenter"
 # ground called static), a tenth of the truly static ones reach 0.11, against half of the bicycles (0.12)
 # and three quarters of the people (0.14) the segmenter took for static
 DOUBT_P = 0.1
+# the finest laser spacing the segmenter reads as rows of their own (degrees): the sensors it was trained on
+# are 0.33 (the HDL-64E's upper block) to 2 degrees apart; a VLS-128's 0.11 would show every object three
+# times as tall in rows as it learnt them (vehicle IoU 0.09 against the HDL-64E's 0.80, README)
+FINEST_ROW_DEG = 0.3
 
 
 def default_segmenter_path() -> Path:
@@ -61,10 +67,31 @@ def segmenter_checkpoint(model: RangeSegNet, **meta: Any) -> dict[str, Any]:
     }
 
 
+def segmenter_rows(
+    elevations_deg: tuple[float, ...], finest_deg: float = FINEST_ROW_DEG
+) -> tuple[float, ...]:
+    """The elevations of the range image's rows for lasers at ``elevations_deg`` (highest first): a row per
+    laser, but lasers nearer than ``finest_deg`` below a row's first share it (at their mean elevation)."""
+    rows: list[list[float]] = []
+    for e in elevations_deg:
+        if rows and rows[-1][0] - e < finest_deg:
+            rows[-1].append(e)
+        else:
+            rows.append([e])
+    return tuple(float(np.mean(r)) for r in rows)
+
+
 def range_grid(config: SegmenterConfig, sensor: str) -> ProjectionConfig:
-    """The range image a RangeSegNet of ``config`` reads scans of ``sensor`` on: a row per laser, padded
-    below to the rows its levels divide."""
-    grid = ProjectionConfig(elevations_deg=profile(sensor).elevations_deg, cols=config.cols)
+    """The range image a RangeSegNet of ``config`` reads scans of ``sensor`` on, as like the training
+    sensors' as the sensor allows: a row per laser (lasers closer than ``FINEST_ROW_DEG`` share one), each
+    firing of a sensor of half the columns or fewer shown in as many columns as an HDL-64E's would fill;
+    padded below to the rows its levels divide."""
+    prof = profile(sensor)
+    repeat = max(1, round(config.cols / prof.columns))
+    while config.cols % repeat:
+        repeat -= 1
+    rows = segmenter_rows(prof.elevations_deg)
+    grid = ProjectionConfig(elevations_deg=rows, cols=config.cols, repeat=repeat)
     return grid.padded(config.row_multiple)
 
 

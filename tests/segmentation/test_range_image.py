@@ -91,3 +91,16 @@ def test_laser_band_is_exactly_the_binary_search(sensor: str) -> None:
     odd = np.array([np.nan, np.inf, -np.inf, 1.0, -1.0, 1.5, -1.5], np.float32)
     s = np.concatenate([s, *near, odd])
     np.testing.assert_array_equal(laser_band(s, lasers), np.searchsorted(edges, s))
+
+
+def test_project_with_repeated_columns_shows_each_firing_twice() -> None:
+    # 8 columns shown as 16: each return's pixel of the 8-column grid, twice side by side
+    wide = CFG.model_copy(update={"cols": 16, "repeat": 2})
+    pts = np.array([_at(10.0, 0.0, 1.0), _at(8.0, 90.0, -3.0)], np.float32)
+    narrow, p = project(pts, CFG), project(pts, wide)
+    assert p.image.shape == (5, 4, 16) and p.cols == 16
+    assert p.col.tolist() == [8, 4] and p.row.tolist() == narrow.row.tolist()
+    np.testing.assert_array_equal(p.image[:, :, 0::2], narrow.image)
+    np.testing.assert_array_equal(p.image[:, :, 1::2], narrow.image)
+    with pytest.raises(ValueError, match="multiple of repeat"):
+        ProjectionConfig(elevations_deg=(1.0, -1.0), cols=9, repeat=2)

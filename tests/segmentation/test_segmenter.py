@@ -15,7 +15,7 @@ from poleimage.segmentation import STATIC, Segmentation, Segmenter, load_segment
 from poleimage.segmentation.classes import PERSON, VEHICLE
 from poleimage.segmentation.model import RangeSegNet, SegmenterConfig
 from poleimage.segmentation.range_image import project
-from poleimage.segmentation.segmenter import DOUBT_P, segmenter_checkpoint
+from poleimage.segmentation.segmenter import DOUBT_P, range_grid, segmenter_checkpoint, segmenter_rows
 from poleimage.sensors import UnknownSensorError, profile
 from poleimage.sim import Dataset
 from poleimage.training.segmenter import labelled_scans
@@ -134,3 +134,19 @@ def test_bundled_segmenter_on_real_kitti07(real_data: Path) -> None:
     assert rep.iou["person"] >= 0.12 and rep.iou["foliage"] >= 0.37
     assert rep.per_kitti["building"][1] >= 0.87  # a house wall beside the car is no van
     assert rep.per_kitti["road"][1] >= 0.98  # the road is never a car
+
+
+def test_range_grid_is_like_the_training_sensors_grids() -> None:
+    cfg = SegmenterConfig()
+    # lasers 0.11 degrees apart share rows of three (0.33 apart, the HDL-64E's finest), at their mean
+    assert segmenter_rows((1.0, 0.9, 0.8, 0.7, 0.6, -1.0)) == pytest.approx((0.9, 0.65, -1.0))
+    vls = range_grid(cfg, "VLS-128")
+    assert len(vls.elevations_deg) == 80 and vls.repeat == 1  # those 0.11 apart, from +2 to -6, by threes
+    # a sensor the segmenter was trained on, and one 0.33 degrees apart, keep a row per laser
+    for name in ("HDL-64E", "VLP-32C", "VLP-16"):
+        grid = range_grid(cfg, name)
+        assert grid.elevations_deg == profile(name).elevations_deg and grid.repeat == 1
+        assert grid.cols == cfg.cols
+    # an Ouster's 1024 firings a turn fill the 2048 columns two by two
+    os1 = range_grid(cfg, "OS1-128")
+    assert (os1.cols, os1.repeat, len(os1.elevations_deg)) == (2048, 2, 128)
