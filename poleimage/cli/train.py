@@ -164,6 +164,16 @@ def train_segmenter_cmd(
         ),
     ] = ",".join(str(c) for c in _SEGMENTER_CHANNELS),
     threads: Annotated[int, typer.Option(min=1, help="PyTorch threads")] = 2,
+    lr: Annotated[
+        float, typer.Option(min=1e-6, help="Adam's peak learning rate (one cycle: up over 10 %, then down)")
+    ] = 2e-3,
+    init: Annotated[
+        Path | None,
+        typer.Option(
+            "--init",
+            help="start from this segmenter's weights (fine-tuning); --channels and --roughness must be its",
+        ),
+    ] = None,
     json_path: Annotated[
         Path | None, typer.Option("--json", help="write the best checkpoint's metrics")
     ] = None,
@@ -171,6 +181,7 @@ def train_segmenter_cmd(
     """Train the range-image segmenter (static, vehicle, person, foliage) on labelled scans."""
     from poleimage.segmentation.classes import CLASS_NAMES
     from poleimage.segmentation.model import SegmenterConfig
+    from poleimage.segmentation.segmenter import read_network
     from poleimage.training.segmenter import SegmenterTrainConfig, labelled_scans, train_segmenter
 
     writable_file(json_path, "--json")
@@ -186,8 +197,10 @@ def train_segmenter_cmd(
         paste_furniture=paste_furniture,
         thin_weight=thin_weight,
         threads=threads,
+        lr=lr,
     )
     with errors():
+        start = read_network(init)[0] if init is not None else None
         train_scans = labelled_scans(data, every)
         val_scans = labelled_scans(val or [], val_every)
         with progress("training the segmenter") as update:
@@ -198,7 +211,13 @@ def train_segmenter_cmd(
                 cfg,
                 SegmenterConfig(roughness=roughness, channels=levels),
                 progress=update,
-                data={"train": [str(p) for p in data], "val": [str(p) for p in val or []], "every": every},
+                data={
+                    "train": [str(p) for p in data],
+                    "val": [str(p) for p in val or []],
+                    "every": every,
+                    **({"init": str(init)} if init is not None else {}),
+                },
+                init=start,
             )
     h = best["history"]
     ious = ", ".join(f"{n} {v:.3f}" for n, v in zip(CLASS_NAMES, best["metrics"]["val_iou"], strict=True))

@@ -67,6 +67,17 @@ def segmenter_checkpoint(model: RangeSegNet, **meta: Any) -> dict[str, Any]:
     }
 
 
+def read_network(path: str | Path) -> tuple[RangeSegNet, dict[str, Any]]:
+    """The trainable network of segmenter checkpoint ``path`` (not fused for inference) and its metadata."""
+    p = Path(path)
+    ckpt = read_checkpoint(p)
+    if ckpt.get("kind") != CHECKPOINT_KIND:
+        raise CheckpointError(f"{p}: not a segmenter checkpoint (kind {ckpt.get('kind')!r})")
+    model = RangeSegNet(SegmenterConfig.from_dict(ckpt["model_config"]))
+    load_weights(model, ckpt, p)
+    return model, {k: v for k, v in ckpt.items() if k not in ("state_dict", "optimizer")}
+
+
 def segmenter_rows(
     elevations_deg: tuple[float, ...], finest_deg: float = FINEST_ROW_DEG
 ) -> tuple[float, ...]:
@@ -158,12 +169,7 @@ class Segmenter:
     def load(cls, path: str | Path | None = None) -> Segmenter:
         """The segmenter of checkpoint ``path``, or the bundled one when None."""
         p = Path(path) if path is not None else default_segmenter_path()
-        ckpt = read_checkpoint(p)
-        if ckpt.get("kind") != CHECKPOINT_KIND:
-            raise CheckpointError(f"{p}: not a segmenter checkpoint (kind {ckpt.get('kind')!r})")
-        model = RangeSegNet(SegmenterConfig.from_dict(ckpt["model_config"]))
-        load_weights(model, ckpt, p)
-        meta = {k: v for k, v in ckpt.items() if k not in ("state_dict", "optimizer")}
+        model, meta = read_network(p)
         return cls(model, meta, name=p.stem)
 
     @property

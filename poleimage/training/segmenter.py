@@ -15,6 +15,7 @@ validation scans is kept as ``best.pt``; ``last.pt`` is written after each epoch
 
 from __future__ import annotations
 
+import copy
 import logging
 import time
 from collections.abc import Callable, Sequence
@@ -396,17 +397,26 @@ def train_segmenter(
     model_config: SegmenterConfig | None = None,
     progress: Callable[[int, int], None] | None = None,
     data: dict[str, Any] | None = None,
+    init: RangeSegNet | None = None,
 ) -> dict[str, Any]:
     """Train a RangeSegNet; writes ``last.pt`` and ``best.pt`` in ``out_dir``; returns the best checkpoint
-    dict (loadable by ``Segmenter.load``)."""
+    dict (loadable by ``Segmenter.load``). ``init``: start from a copy of this network's weights (fine-tuning;
+    its configuration stands, and ``model_config``, when given, must be the same)."""
     cfg = config or SegmenterTrainConfig()
     if not train:
         raise SegmenterTrainingError("no labelled scans to train on")
+    if init is not None and model_config is not None and model_config != init.config:
+        raise SegmenterTrainingError(
+            f"the network to start from is configured {init.config.to_dict()}, not {model_config.to_dict()}"
+        )
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
-    model = RangeSegNet(model_config or SegmenterConfig())
+    if init is not None:
+        model = copy.deepcopy(init).train()
+    else:
+        model = RangeSegNet(model_config or SegmenterConfig())
     weights = torch.from_numpy(class_weights(train, cfg.weight_power))
     counts = {
         "person": cfg.paste_people,

@@ -18,6 +18,7 @@ from poleimage.training.segmenter import (
     Instance,
     LabelledScan,
     SegmenterTrainConfig,
+    SegmenterTrainingError,
     _loss,
     _with_pasted,
     augment,
@@ -51,6 +52,26 @@ def test_training_twice_gives_the_same_weights_bit_for_bit(small_dataset: Datase
     assert deterministic and all(deterministic)
     # the trainer leaves PyTorch's settings as it found them
     assert not torch.are_deterministic_algorithms_enabled()
+
+
+def test_fine_tuning_starts_from_the_given_weights_and_leaves_them_be(
+    small_dataset: Dataset, tmp_path: Path
+) -> None:
+    scans = labelled_scans([small_dataset.root], every=48)
+    cfg = SegmenterTrainConfig(epochs=1, batch=2, paste_people=0, threads=2, lr=1e-4)
+    small = SegmenterConfig(channels=(8, 16))
+    torch.manual_seed(5)  # weights the trainer of seed 0 would not draw
+    start = RangeSegNet(small)
+    before = {k: v.clone() for k, v in start.state_dict().items()}
+    tuned = train_segmenter(scans, [], tmp_path / "ft", cfg, small, init=start)["state_dict"]
+    assert all(torch.equal(before[k], v) for k, v in start.state_dict().items())  # the given net untouched
+    fresh = train_segmenter(scans, [], tmp_path / "fresh", cfg, small)["state_dict"]
+    # a small learning rate over one epoch moves the weights little from where they started
+    w = "stem.0.weight"
+    assert (tuned[w] - before[w]).abs().max() < (fresh[w] - before[w]).abs().max()
+    assert not torch.equal(tuned[w], before[w])
+    with pytest.raises(SegmenterTrainingError, match="configured"):
+        train_segmenter(scans, [], tmp_path / "bad", cfg, SegmenterConfig(channels=(8, 16, 32)), init=start)
 
 
 def test_iou_by_hand() -> None:
