@@ -41,10 +41,12 @@ TRACK_SCANS = 12  # a robot is tracked from its posed scans among its last few o
 # instead (poses 4-9 m off); 4 m was chosen on the city of seed 7, where a radius growing by a metre a step
 # since the last posed scan identified fewer (README, "No pose rather than a wrong one")
 TRACK_RADIUS_M = 4.0
-# With no motion known (one posed scan before), the robot may have gone further than that: a place found
-# within the radius must stand out among those this far away too. Without, an XT32's scan 4 m on from its
-# last posed one matched its two poles to the pair one spacing behind, 3.4 m off (README, "Every common
-# LiDAR")
+# The robot may be further from the prediction than that: with no motion known (one posed scan before),
+# or a motion carried on from two posed scans frames apart, through a turn. A place found within the radius
+# must stand out among those this far away too. Without, an XT32's scan 4 m on from its last posed one
+# (no motion known) matched its two poles to the pair one spacing behind, 3.4 m off; and an HDL-32E that
+# turned a corner between its posed scans 7 frames apart was predicted 6 m and 13 degrees off and took the
+# pair of streetlights behind, 7.2 m off (README, "Every common LiDAR")
 TRACK_ALIASES_M = 8.0
 # ... and only on the scan right after its last posed one, about one step on: nine frames after its one
 # posed scan, a VLP-16 was 72 m on and took a look-alike place by its last pose (README, "Every common
@@ -237,7 +239,7 @@ def localise(
         if not moving and not (predicted.right_after and steps <= UNKNOWN_MOTION_STEPS):
             return _unposed(found, dim)
         one_pole = moving and predicted.right_after and steps <= ONE_POLE_STEPS
-        aliases = TRACK_RADIUS_M if moving else TRACK_ALIASES_M
+        aliases = TRACK_ALIASES_M
         local = pole_map.mapped_near((guess[0, 3], guess[1, 3]), reach + aliases)
         found = identify_without_prior(
             xy,

@@ -10,8 +10,8 @@ import pytest
 
 from poleimage.matching import MapPoles, PairIndex, pose_from_xyyaw, yaw_of
 from poleimage.matching.localise import (
+    TRACK_ALIASES_M,
     TRACK_MAX_FRAMES,
-    TRACK_RADIUS_M,
     PosePrior,
     Stamp,
     TrackPoint,
@@ -170,7 +170,7 @@ def test_the_robot_is_tracked_from_its_last_poses_with_two_poles() -> None:
     ident = out.identification
     assert ident.source == "tracked" and ident.matched == 2
     np.testing.assert_allclose(ident.pose[:2, 3], [0.0, 0.0], atol=1e-6)  # type: ignore[index]
-    assert ("mapped_near", 20.0 + 6.0 + TRACK_RADIUS_M) in m.asked
+    assert ("mapped_near", 20.0 + 6.0 + TRACK_ALIASES_M) in m.asked  # the places that compete with it
 
 
 def test_one_pole_fixes_the_pose_only_alone_and_right_after_a_posed_scan() -> None:
@@ -244,3 +244,22 @@ def test_with_no_motion_known_the_robot_is_tracked_only_on_the_scan_right_after_
     between = [TrackPoint(None, Stamp(frame=6)), posed]
     out = localise(xy, z, desc, m, recent=lambda: between, stamp=Stamp(frame=7), max_range_m=20.0)
     assert out.identification.pose is None
+
+
+def test_a_motion_carried_on_through_a_turn_is_no_proof_against_the_place_further_on() -> None:
+    # streetlights every 8 m along y = 6, all alike but for their descriptors. The robot was posed heading
+    # north at frame 2 and east at frame 9, round a corner; carrying that motion on by a seventh puts it at
+    # (11, -1) turned 13 degrees, but it drove on 8 m, to (18, 0), and sees the lights at x = 16 and 24.
+    # Within the 4 m of the prediction, the pair at x = 8 and 16 takes them (8 m off); the right place,
+    # 7 m from the prediction, explains them as well: no pose
+    x = np.arange(-16.0, 65.0, 8.0)
+    m = ArrayMap(np.stack([x, np.full_like(x, 6.0)], 1))
+    prev, last = pose_from_xyyaw(3.0, -7.0, 0.0, math.pi / 2), pose_from_xyyaw(10.0, 0.0, 0.0, 0.0)
+    recent = [TrackPoint(last, Stamp(frame=9)), TrackPoint(prev, Stamp(frame=2))]
+    pred = predicted_pose(recent, Stamp(frame=10))
+    assert pred is not None and pred.moving and pred.right_after
+    np.testing.assert_allclose(pred.pose[:2, 3], [11.0, -1.0], atol=1e-9)
+    assert math.degrees(yaw_of(pred.pose)) == pytest.approx(-90.0 / 7)
+    xy, z, desc = _seen(m, pose_from_xyyaw(18.0, 0.0, 0.0, 0.0), [4, 5])
+    out = localise(xy, z, desc, m, recent=lambda: recent, stamp=Stamp(frame=10), max_range_m=20.0)
+    assert out.identification.pose is None and out.identification.matched == 0
