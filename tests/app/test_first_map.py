@@ -59,9 +59,10 @@ def test_a_first_map_from_the_real_kitti00_drive(real_data: Path, tmp_path: Path
         off = {int(c["id"]): off_survey(c) for c in proposed}
         false = [cid for cid, d in off.items() if d > 1.0]
         assert len(false) == 1 and max(d for cid, d in off.items() if cid not in false) < 0.2, off
-        # what its review page says: seen only from afar, its shaft never measured
+        # what its review page says: seen only from afar, its shaft measured in one of its five sightings
+        # (segmenter-91741f2f13fd; in none with segmenter-341ac5c2d216)
         seen = robot.get(f"/v1/changes/{false[0]}")["candidate"]
-        assert seen["nearest_m"] > 20.0 and seen["leans_measured"] == 0, seen
+        assert seen["nearest_m"] > 20.0 and (seen["sightings"], seen["leans_measured"]) == (5, 1), seen
         real = [robot.get(f"/v1/changes/{cid}")["candidate"] for cid in off if cid not in false]
         assert max(c["nearest_m"] for c in real) < 15.0
         operator.post(f"/v1/changes/{false[0]}/reject", {"reason": "never seen nearer than 22 m: not a pole"})
