@@ -10,8 +10,8 @@ import pytest
 
 from poleimage.matching import MapPoles, PairIndex, pose_from_xyyaw, yaw_of
 from poleimage.matching.localise import (
-    TRACK_ALIASES_M,
     TRACK_MAX_FRAMES,
+    TRACK_RADIUS_M,
     PosePrior,
     Stamp,
     TrackPoint,
@@ -170,7 +170,7 @@ def test_the_robot_is_tracked_from_its_last_poses_with_two_poles() -> None:
     ident = out.identification
     assert ident.source == "tracked" and ident.matched == 2
     np.testing.assert_allclose(ident.pose[:2, 3], [0.0, 0.0], atol=1e-6)  # type: ignore[index]
-    assert ("mapped_near", 20.0 + 6.0 + TRACK_ALIASES_M) in m.asked  # the places that compete with it
+    assert ("mapped_near", 20.0 + 6.0 + TRACK_RADIUS_M) in m.asked  # a steady motion: 4 m compete
 
 
 def test_one_pole_fixes_the_pose_only_alone_and_right_after_a_posed_scan() -> None:
