@@ -32,8 +32,9 @@ ROUGH_SCALE = 0.006
 
 @dataclass(frozen=True)
 class SegmenterConfig:
-    # azimuth columns of the range image (its rows are the sensor's lasers): about one HDL-64E firing each;
-    # at 1024 two firings share a pixel, and people were found half as often (README, "Segmentation")
+    # azimuth columns of the range image (its rows are the sensor's lasers, ``range_grid``): about one
+    # HDL-64E firing each; at 1024 two firings share a pixel, and people were found half as often (README,
+    # "Segmentation"); a sensor of 1024 firings a turn has each shown two columns wide
     cols: int = 2048
     stem: tuple[int, int] = (2, 4)  # (rows, cols) of range-image pixels per cell
     # per U-Net level; each level halves the cell grid. A fourth level (cells of 16 x 32 pixels) sees a
