@@ -109,13 +109,14 @@ def test_doubted_returns_are_static_ones_given_a_vehicle_or_a_person_doubt_p_or_
 def test_bundled_segmenter_on_the_small_town(small_dataset: Dataset) -> None:
     rep = evaluate_segmentation(load_segmenter(), labelled_scans([small_dataset.root], 8))
     assert rep.scans == 27 and rep.sensors == {"HDL-64E": 27}
-    # measured 2026-12-16 (segmenter-341ac5c2d216, four levels, the simulator's 1 cm of range noise): movable
-    # 0.865, vehicle 0.885, person 0.466, foliage 0.619, static 0.971. The one before (segmenter-e109d6a2f21f,
-    # three levels, trained at 2 cm) on this town: 0.665, 0.675, 0.370, 0.573, 0.926
+    # measured 2026-12-24 (segmenter-91741f2f13fd, fine-tuned on every sensor): movable 0.856, vehicle 0.877,
+    # person 0.452, foliage 0.624, static 0.970; 2026-12-16 (segmenter-341ac5c2d216, four levels, the
+    # simulator's 1 cm of range noise): 0.865, 0.885, 0.466, 0.619, 0.971. The one before
+    # (segmenter-e109d6a2f21f, three levels, trained at 2 cm) on this town: 0.665, 0.675, 0.370, 0.573, 0.926
     assert rep.iou["movable"] >= 0.84 and rep.iou["vehicle"] >= 0.86 and rep.iou["person"] >= 0.44
     assert rep.iou["foliage"] >= 0.59 and rep.iou["static"] >= 0.96
-    # thin static things taken for people or foliage. Measured: poles 0.900, trunks 0.873, furniture 0.842
-    # labelled static (0.875, 0.856, 0.787 before)
+    # thin static things taken for people or foliage. Measured: poles 0.915, trunks 0.893, furniture 0.850
+    # labelled static (segmenter-341ac5c2d216: 0.900, 0.873, 0.842; before it 0.875, 0.856, 0.787)
     assert rep.per_kitti["pole"][1] >= 0.88 and rep.per_kitti["trunk"][1] >= 0.85
     assert rep.per_kitti["other-object"][1] >= 0.82
 
@@ -124,12 +125,14 @@ def test_bundled_segmenter_on_the_small_town(small_dataset: Dataset) -> None:
 def test_bundled_segmenter_on_real_kitti07(real_data: Path) -> None:
     rep = evaluate_segmentation(load_segmenter(), labelled_scans([real_data / "kitti07"]))
     assert rep.scans == 4 and rep.sensors == {"HDL-64E": 4}  # the sensor told from the scans
-    # measured 2026-12-16 (segmenter-341ac5c2d216, four levels, trained on the simulator's 1 cm of range
-    # noise): movable 0.542, vehicle 0.529 (car 0.600, truck found 0.41), person 0.145, foliage 0.396, static
-    # 0.859, buildings labelled static 0.89. Before (segmenter-e109d6a2f21f, three levels, 2 cm): 0.421, 0.398
-    # (0.475, 0.19), 0.087, 0.347, 0.834, 0.86; three levels at 1 cm: 0.446, 0.452, 0.129, 0.396, 0.849. Two
-    # training runs of the same settings differ by up to 0.06 in vehicles (README "Segmentation"). Far below
-    # the targets (0.80, car 0.80, person 0.50, vegetation 0.70): a floor against losing more
+    # measured 2026-12-24 (segmenter-91741f2f13fd): movable 0.573, vehicle 0.568 (car 0.682), person 0.136,
+    # foliage 0.376, static 0.863, buildings labelled static 0.907. 2026-12-16 (segmenter-341ac5c2d216, four
+    # levels, trained on the simulator's 1 cm of range noise): movable 0.542, vehicle 0.529 (car 0.600, truck
+    # found 0.41), person 0.145, foliage 0.396, static 0.859, buildings labelled static 0.89. Before
+    # (segmenter-e109d6a2f21f, three levels, 2 cm): 0.421, 0.398 (0.475, 0.19), 0.087, 0.347, 0.834, 0.86;
+    # three levels at 1 cm: 0.446, 0.452, 0.129, 0.396, 0.849. Two training runs of the same settings differ
+    # by up to 0.06 in vehicles (README "Segmentation"). Far below the targets (0.80, car 0.80,
+    # person 0.50, vegetation 0.70): a floor against losing more
     assert rep.iou["movable"] >= 0.51 and rep.iou["vehicle"] >= 0.50 and rep.iou["static"] >= 0.84
     assert rep.iou["person"] >= 0.12 and rep.iou["foliage"] >= 0.37
     assert rep.per_kitti["building"][1] >= 0.87  # a house wall beside the car is no van
