@@ -41,7 +41,7 @@ format: $(STAMP)
 # passes replayed as the service makes them, fits the change scorer. The bundled encoder and change scorer
 # are those of the segmenter before (poleimage/models/README.md).
 TRAIN_DIR := var/train-default
-SEGMENTER_BASE := ac1ea0e
+SEGMENTER_BASE := ac1ea0e8dcc9f345a744534a63f5717d7c5ae8ca
 # the segmenter's towns, one per sensor but the city's HDL-64E, in this order (the order of --data decides
 # the weights)
 SEGMENTER_SENSORS := HDL-32E VLP-16 VLP-32C VLS-128 OS1-64 OS1-128 XT32

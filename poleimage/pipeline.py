@@ -28,7 +28,8 @@ from poleimage.errors import PoleImageError
 from poleimage.plan import PlanPoints, scan_plan
 from poleimage.segmentation import FOLIAGE, SegmentationConfig, image_mask
 from poleimage.segmentation.classes import STATIC, is_movable
-from poleimage.segmentation.segmenter import Segmenter, load_segmenter
+from poleimage.segmentation.segmenter import Segmentation, Segmenter, load_segmenter
+from poleimage.sensors import profile
 from poleimage.workers import worker_context
 
 if TYPE_CHECKING:
@@ -221,10 +222,11 @@ class ScanPipeline:
         t3 = time.perf_counter()
         # the range image the change evidence looks cells up in (the pose comes later, with the map)
         sight = None
-        if poles and seg.grid is not None and seg.nearest is not None:
+        if poles and seg.grid is not None and seg.nearest is not None and _row_per_laser(seg):
             # the segmenter's image, at the evidence's columns
             sight = RangeView.of_nearest(seg.grid, seg.nearest, cfg.max_range_m, cols=SIGHT_COLS)
         elif poles:
+            # no segmenter's image, or one whose rows join lasers (the VLS-128's): the sensor's own
             sight = RangeView.of_points(points, seg.sensor, cfg.max_range_m)
         t4 = time.perf_counter()
         # as far as the ground was told: beyond it every return would read as a wall
@@ -252,6 +254,16 @@ class ScanPipeline:
             leans,
             plan,
         )
+
+
+def _row_per_laser(seg: Segmentation) -> bool:
+    """Whether the segmenter's range image of ``seg`` has a row per laser of its sensor, as the change
+    evidence's thresholds were calibrated on (its rows join lasers closer than it reads apart)."""
+    return (
+        seg.sensor is not None
+        and seg.grid is not None
+        and seg.grid.elevations_deg == profile(seg.sensor).elevations_deg
+    )
 
 
 def roll_to_world(images: npt.NDArray[np.uint8], yaw_rad: float) -> npt.NDArray[np.uint8]:

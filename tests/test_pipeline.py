@@ -18,8 +18,10 @@ import torch
 from poleimage.change.lean import lean_change_deg
 from poleimage.descriptor.encoder import Encoder
 from poleimage.descriptor.image import PoleImageConfig, pole_images
-from poleimage.pipeline import PIPELINE_STAGES, PipelineConfig, PipelinePool, ScanPipeline
+from poleimage.pipeline import PIPELINE_STAGES, PipelineConfig, PipelinePool, ScanPipeline, _row_per_laser
 from poleimage.segmentation import FOLIAGE, PERSON, STATIC, VEHICLE, Segmentation, Segmenter
+from poleimage.segmentation.model import SegmenterConfig
+from poleimage.segmentation.segmenter import range_grid
 from poleimage.sim import Dataset
 
 
@@ -216,3 +218,14 @@ def test_each_detection_carries_its_shaft_s_lean_and_a_tilted_shaft_reads_tilted
     assert lean_change_deg(before, lean) == pytest.approx(8.0, abs=1.0)
     dx, dy = lean[0] - before[0], lean[1] - before[1]
     assert dx > 0.0 and abs(dy) < 0.1 * dx
+
+
+def test_the_change_evidence_reads_the_segmenters_image_only_where_it_has_a_row_per_laser() -> None:
+    # the evidence's thresholds were calibrated on a row per laser; the segmenter's VLS-128 image joins its
+    # lasers 0.11 degrees apart into 80 rows, so the pipeline projects that scan for the evidence anew
+    def seg(sensor: str) -> Segmentation:
+        return Segmentation(np.zeros(0, np.uint8), sensor, True, grid=range_grid(SegmenterConfig(), sensor))
+
+    assert not _row_per_laser(seg("VLS-128"))
+    assert all(_row_per_laser(seg(s)) for s in ("HDL-64E", "HDL-32E", "VLP-16", "OS1-64", "OS1-128", "XT32"))
+    assert not _row_per_laser(Segmentation(np.zeros(0, np.uint8), None, False))

@@ -179,6 +179,7 @@ def train_segmenter_cmd(
     ] = None,
 ) -> None:
     """Train the range-image segmenter (static, vehicle, person, foliage) on labelled scans."""
+    from poleimage.descriptor.encoder import weights_version
     from poleimage.segmentation.classes import CLASS_NAMES
     from poleimage.segmentation.model import SegmenterConfig
     from poleimage.segmentation.segmenter import read_network
@@ -201,6 +202,7 @@ def train_segmenter_cmd(
     )
     with errors():
         start = read_network(init)[0] if init is not None else None
+        init_version = weights_version(start, "segmenter") if start is not None else ""
         train_scans = labelled_scans(data, every)
         val_scans = labelled_scans(val or [], val_every)
         with progress("training the segmenter") as update:
@@ -215,7 +217,7 @@ def train_segmenter_cmd(
                     "train": [str(p) for p in data],
                     "val": [str(p) for p in val or []],
                     "every": every,
-                    **({"init": str(init)} if init is not None else {}),
+                    **({"init": str(init), "init_version": init_version} if start is not None else {}),
                 },
                 init=start,
             )

@@ -52,10 +52,9 @@ TRACK_ALIASES_M = 8.0
 # posed scan, a VLP-16 was 72 m on and took a look-alike place by its last pose (README, "Every common
 # LiDAR")
 UNKNOWN_MOTION_STEPS = 1.25
-# Where the motion is carried on over 1 +- this of the span it was measured over (the robot's last two
-# posed scans as far apart as the last one and this), the prediction holds, and the places within the
-# radius are all that compete: 8 m everywhere cost a VLP-16 queried against an HDL-64E's map, which is
-# found mostly by tracking, 1 of its 11 posed scans
+# Where the motion is carried on over 1 +- this of the span it was measured over, right after the last
+# posed scan (the robot's last two posed scans and this one a step apart each, none unposed between), the
+# prediction holds, and the places within the radius are all that compete (README, "Every common LiDAR")
 STEADY_STEPS = 0.25
 TRACK_YAW_DEG = 30.0
 TRACK_MAX_FRAMES = 12  # the most frames since the last posed scan that a robot is tracked over
@@ -245,7 +244,7 @@ def localise(
             return _unposed(found, dim)
         one_pole = moving and predicted.right_after and steps <= ONE_POLE_STEPS
         # a motion carried on over about as long as it was measured over predicts well; any other may be off
-        steady = moving and abs(steps - 1.0) <= STEADY_STEPS
+        steady = moving and predicted.right_after and abs(steps - 1.0) <= STEADY_STEPS
         aliases = TRACK_RADIUS_M if steady else TRACK_ALIASES_M
         local = pole_map.mapped_near((guess[0, 3], guess[1, 3]), reach + aliases)
         found = identify_without_prior(

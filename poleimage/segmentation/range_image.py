@@ -37,8 +37,9 @@ _LASER_BINS = 1 << 16  # elevation bins of the laser look-up table over [-90, 90
 
 
 class ProjectionConfig(BaseModel):
-    """The range image's grid: one row per laser (by its nominal elevation), ``cols`` azimuth steps, and
-    ``rows`` in all (more than the lasers: empty rows below the lowest, for a network's strides)."""
+    """The range image's grid: a row per elevation of ``elevations_deg`` (a laser's nominal one, or the mean
+    of lasers that share a row: ``segmentation.segmenter.range_grid``), ``cols`` azimuth steps, and ``rows``
+    in all (more than the elevations: empty rows below the lowest, for a network's strides)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 

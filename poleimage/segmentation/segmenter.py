@@ -94,9 +94,9 @@ def segmenter_rows(
 
 def range_grid(config: SegmenterConfig, sensor: str) -> ProjectionConfig:
     """The range image a RangeSegNet of ``config`` reads scans of ``sensor`` on, as like the training
-    sensors' as the sensor allows: a row per laser (lasers closer than ``FINEST_ROW_DEG`` share one), each
-    firing of a sensor of half the columns or fewer shown in as many columns as an HDL-64E's would fill;
-    padded below to the rows its levels divide."""
+    sensors' as the sensor allows: a row per laser (lasers closer than ``FINEST_ROW_DEG`` below a row's
+    first share it), each firing of a sensor of few columns a turn (``round(config.cols / columns)`` of 2 or
+    more: 1365 or fewer at 2048) shown in that many columns; padded below to the rows its levels divide."""
     prof = profile(sensor)
     repeat = max(1, round(config.cols / prof.columns))
     while config.cols % repeat:

@@ -142,7 +142,7 @@ def test_bundled_segmenter_on_real_kitti07(real_data: Path) -> None:
 def test_range_grid_is_like_the_training_sensors_grids() -> None:
     cfg = SegmenterConfig()
     # lasers 0.11 degrees apart share rows of three (0.33 apart, the HDL-64E's finest), at their mean
-    assert segmenter_rows((1.0, 0.9, 0.8, 0.7, 0.6, -1.0)) == pytest.approx((0.9, 0.65, -1.0))
+    assert segmenter_rows((1.0, 0.89, 0.78, 0.67, 0.56, -1.0)) == pytest.approx((0.89, 0.615, -1.0))
     vls = range_grid(cfg, "VLS-128")
     assert len(vls.elevations_deg) == 80 and vls.repeat == 1  # those 0.11 apart, from +2 to -6, by threes
     # a sensor the segmenter was trained on, and one 0.33 degrees apart, keep a row per laser

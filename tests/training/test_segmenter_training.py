@@ -3,6 +3,7 @@ a training run gives the same weights bit for bit when run again."""
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import numpy as np
@@ -72,6 +73,9 @@ def test_fine_tuning_starts_from_the_given_weights_and_leaves_them_be(
     assert not torch.equal(tuned[w], before[w])
     with pytest.raises(SegmenterTrainingError, match="configured"):
         train_segmenter(scans, [], tmp_path / "bad", cfg, SegmenterConfig(channels=(8, 16, 32)), init=start)
+    folded = copy.deepcopy(start).eval().fuse_for_inference()  # what a Segmenter holds
+    with pytest.raises(SegmenterTrainingError, match="folded"):
+        train_segmenter(scans, [], tmp_path / "folded", cfg, small, init=folded)
 
 
 def test_iou_by_hand() -> None:
