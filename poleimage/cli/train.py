@@ -201,8 +201,10 @@ def train_segmenter_cmd(
         lr=lr,
     )
     with errors():
-        start = read_network(init)[0] if init is not None else None
-        init_version = weights_version(start, "segmenter") if start is not None else ""
+        start, start_meta = None, {}
+        if init is not None:
+            start = read_network(init)[0]
+            start_meta = {"init": str(init), "init_version": weights_version(start, "segmenter")}
         train_scans = labelled_scans(data, every)
         val_scans = labelled_scans(val or [], val_every)
         with progress("training the segmenter") as update:
@@ -217,7 +219,7 @@ def train_segmenter_cmd(
                     "train": [str(p) for p in data],
                     "val": [str(p) for p in val or []],
                     "every": every,
-                    **({"init": str(init), "init_version": init_version} if start is not None else {}),
+                    **start_meta,
                 },
                 init=start,
             )

@@ -405,15 +405,17 @@ def train_segmenter(
     cfg = config or SegmenterTrainConfig()
     if not train:
         raise SegmenterTrainingError("no labelled scans to train on")
-    if init is not None and not any(isinstance(m, torch.nn.BatchNorm2d) for m in init.modules()):
-        raise SegmenterTrainingError(
-            "the network to start from has its batch norms folded for inference (Segmenter.model): start "
-            "from read_network's"
-        )
-    if init is not None and model_config is not None and model_config != init.config:
-        raise SegmenterTrainingError(
-            f"the network to start from is configured {init.config.to_dict()}, not {model_config.to_dict()}"
-        )
+    if init is not None:
+        if not any(isinstance(m, torch.nn.BatchNorm2d) for m in init.modules()):
+            raise SegmenterTrainingError(
+                "the network to start from has its batch norms folded for inference (Segmenter.model): "
+                "start from read_network's"
+            )
+        if model_config is not None and model_config != init.config:
+            raise SegmenterTrainingError(
+                f"the network to start from is configured {init.config.to_dict()}, not "
+                f"{model_config.to_dict()}"
+            )
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.threads)

@@ -67,7 +67,8 @@ def test_fine_tuning_starts_from_the_given_weights_and_leaves_them_be(
     tuned = train_segmenter(scans, [], tmp_path / "ft", cfg, small, init=start)["state_dict"]
     assert all(torch.equal(before[k], v) for k, v in start.state_dict().items())  # the given net untouched
     fresh = train_segmenter(scans, [], tmp_path / "fresh", cfg, small)["state_dict"]
-    # a small learning rate over one epoch moves the weights little from where they started
+    # it started from ``start``: a small learning rate over one epoch leaves it nearer there than a run
+    # from the trainer's own start (where an ignored ``init`` would have left it too)
     w = "stem.0.weight"
     assert (tuned[w] - before[w]).abs().max() < (fresh[w] - before[w]).abs().max()
     assert not torch.equal(tuned[w], before[w])
