@@ -48,6 +48,13 @@ def train(
     batch_tracks: Annotated[int, typer.Option(min=2, help="tracks per batch")] = 64,
     hard_negatives: Annotated[bool, typer.Option(help="batches of look-alike tracks")] = False,
     link_sessions: Annotated[bool, typer.Option(help="one label for tracks at one place")] = False,
+    link_sensors: Annotated[
+        bool,
+        typer.Option(
+            help="the --obs files are one world seen by different sensors on the same drives (one "
+            "simulation per sensor): one label for the tracks of a drive at one place"
+        ),
+    ] = False,
     seed: Annotated[int, typer.Option()] = 0,
     channels: Annotated[str | None, typer.Option(help="encoder channels per stage, e.g. 12,24,48")] = None,
     every: Annotated[int, typer.Option(min=1, help="with --data: use every k-th scan")] = 1,
@@ -66,6 +73,8 @@ def train(
     from poleimage.training.trainer import train as run_training
 
     writable_file(json_path, "--json")
+    if link_sensors and len(obs_path or []) < 2:
+        fail("--link-sensors needs two or more --obs files, one per sensor of the same drives")
     cfg = TrainConfig(
         loss=loss.value,
         epochs=epochs,
@@ -73,6 +82,7 @@ def train(
         batch_tracks=batch_tracks,
         hard_negatives=hard_negatives,
         link_sessions=link_sessions,
+        link_sensors=link_sensors,
         seed=seed,
     )
     model_config = EncoderConfig()
@@ -87,7 +97,7 @@ def train(
         if obs_path and len(obs_path) > 1:
             from poleimage.training.tracking import Observations
 
-            obs = Observations.concat([Observations.load(p) for p in obs_path])
+            obs = Observations.concat([Observations.load(p) for p in obs_path], same_world=link_sensors)
         else:
             obs = observations_of(data, obs_path[0] if obs_path else out_dir / "observations.npz", every)
         with progress("training") as update:

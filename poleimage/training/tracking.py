@@ -85,11 +85,16 @@ class Observations:
         return [order[starts[t] : starts[t + 1]] for t in range(self.n_tracks)]
 
     @classmethod
-    def concat(cls, parts: list[Observations]) -> Observations:
-        """One set from several (cities or drives): track and session indices renumbered, and each part's
-        world moved 100 km from the previous one, so that places of different parts never coincide."""
+    def concat(cls, parts: list[Observations], same_world: bool = False) -> Observations:
+        """One set from several (cities or drives): track and session indices renumbered, sessions named
+        ``source:session``, and each part's world moved 100 km from the previous one, so that places of
+        different parts never coincide. ``same_world``: the parts are one world seen by different sensors
+        on the same drives (one simulation rendered per sensor), kept where they are."""
         if not parts:
             raise DatasetError("nothing to concatenate")
+        if same_world and len({p.source for p in parts}) < len(parts):
+            raise DatasetError("one world seen by several sensors: each part must come from its own data set")
+        shift = 0.0 if same_world else 1e5
         t_off = np.cumsum([0] + [p.n_tracks for p in parts])[:-1]
         s_off = np.cumsum([0] + [len(p.sessions) for p in parts])[:-1]
         return cls(
@@ -98,10 +103,10 @@ class Observations:
             obs_session=np.concatenate([p.obs_session + o for p, o in zip(parts, s_off, strict=True)]),
             obs_scan=np.concatenate([p.obs_scan for p in parts]),
             obs_range=np.concatenate([p.obs_range for p in parts]),
-            obs_xy=np.concatenate([p.obs_xy + 1e5 * k for k, p in enumerate(parts)]),
+            obs_xy=np.concatenate([p.obs_xy + shift * k for k, p in enumerate(parts)]),
             obs_images=np.concatenate([p.obs_images for p in parts]),
             track_session=np.concatenate([p.track_session + o for p, o in zip(parts, s_off, strict=True)]),
-            track_xy=np.concatenate([p.track_xy + 1e5 * k for k, p in enumerate(parts)]),
+            track_xy=np.concatenate([p.track_xy + shift * k for k, p in enumerate(parts)]),
             track_count=np.concatenate([p.track_count for p in parts]),
             track_images=np.concatenate([p.track_images for p in parts]),
             track_gt=np.concatenate([p.track_gt for p in parts]),

@@ -53,6 +53,11 @@ class TrainConfig(BaseModel):
     )
     hard_negatives: bool = Field(False, description="batches of look-alike tracks (mined each epoch)")
     link_sessions: bool = Field(False, description="tracks of different sessions at one place are one")
+    link_sensors: bool = Field(
+        False,
+        description="tracks at one place on one drive seen by different sensors are one (the parts of "
+        "Observations.concat(same_world=True)); a view of each is drawn from another sensor's track",
+    )
     roll: bool = Field(True, description="roll each view by a random bearing")
     drop_cells: float = Field(0.1, ge=0.0, lt=1.0, description="share of occupied cells dropped per view")
     exclusion_m: float = Field(1.5, ge=0.0, description="tracks this close never share a batch")
@@ -75,10 +80,18 @@ def split_tracks(obs: Observations, cfg: TrainConfig) -> tuple[npt.NDArray[np.in
     return np.flatnonzero(~val), np.flatnonzero(val)
 
 
-def link_tracks(obs: Observations, radius_m: float) -> npt.NDArray[np.int64]:
-    """A label per track: tracks within ``radius_m`` of each other (any session) share one (single link)."""
+def link_tracks(obs: Observations, radius_m: float, across_sensors: bool = False) -> npt.NDArray[np.int64]:
+    """A label per track: tracks within ``radius_m`` of each other share one (single link): of any session,
+    or with ``across_sensors`` only tracks of one drive seen by different sensors (sessions named
+    ``source:drive`` by ``Observations.concat``, the same drive in different sources)."""
     n = obs.n_tracks
     pairs = cKDTree(obs.track_xy).query_pairs(radius_m, output_type="ndarray").reshape(-1, 2)
+    if across_sensors:
+        named = [s.rsplit(":", 1) if ":" in s else ["", s] for s in obs.sessions]
+        source = np.array([n[0] for n in named])[obs.track_session]
+        drive = np.array([n[1] for n in named])[obs.track_session]
+        a, b = pairs[:, 0], pairs[:, 1]
+        pairs = pairs[(source[a] != source[b]) & (drive[a] == drive[b])]
     graph = sparse.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
     _, labels = connected_components(graph, directed=False)
     return np.asarray(labels, np.int64)
@@ -89,7 +102,10 @@ class _Sampler:
 
     def __init__(self, obs: Observations, tracks: npt.NDArray[np.int64], cfg: TrainConfig) -> None:
         self.obs, self.cfg = obs, cfg
-        self.label = link_tracks(obs, cfg.exclusion_m) if cfg.link_sessions else np.arange(obs.n_tracks)
+        if cfg.link_sessions or cfg.link_sensors:
+            self.label = link_tracks(obs, cfg.exclusion_m, across_sensors=not cfg.link_sessions)
+        else:
+            self.label = np.arange(obs.n_tracks)
         by_label: dict[int, list[int]] = {}
         for t in tracks:
             by_label.setdefault(int(self.label[t]), []).append(int(t))
@@ -137,18 +153,35 @@ class _Sampler:
                 queue = list(rng.permutation(len(self.units)))
         return out
 
+    def _across(self, ts: list[int], rng: np.random.Generator) -> list[npt.NDArray[np.uint8]]:
+        """Views of a unit of several linked tracks, each from another track while there are tracks enough
+        (a pole seen by two sensors: one view of each), the first its track's pass image at ``pass_view``."""
+        cfg, obs = self.cfg, self.obs
+        order = rng.permutation(ts)
+        picks: list[npt.NDArray[np.uint8]] = []
+        for k in range(cfg.views):
+            t = int(order[k % len(order)])
+            if k == 0 and cfg.pass_view > 0 and rng.random() < cfg.pass_view:
+                picks.append(obs.track_images[t])
+            else:
+                picks.append(obs.obs_images[int(rng.choice(self.obs_of[t]))])
+        return picks
+
     def views(self, batch: list[int], rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
         cfg, obs = self.cfg, self.obs
         imgs: list[npt.NDArray[np.uint8]] = []
         labels: list[int] = []
         for u in batch:
             lab, o_idx, ts = self.units[u]
-            picks: list[npt.NDArray[np.uint8]] = []
-            if cfg.pass_view > 0 and rng.random() < cfg.pass_view:
-                picks.append(obs.track_images[int(rng.choice(ts))])
-            need = cfg.views - len(picks)
-            chosen = rng.choice(o_idx, size=need, replace=len(o_idx) < need)
-            picks.extend(obs.obs_images[chosen])
+            if len(ts) > 1:
+                picks = self._across(ts, rng)
+            else:
+                picks = []
+                if cfg.pass_view > 0 and rng.random() < cfg.pass_view:
+                    picks.append(obs.track_images[int(rng.choice(ts))])
+                need = cfg.views - len(picks)
+                chosen = rng.choice(o_idx, size=need, replace=len(o_idx) < need)
+                picks.extend(obs.obs_images[chosen])
             imgs.extend(picks)
             labels.extend([lab] * len(picks))
         x = np.stack(imgs).astype(np.float32)  # (B * views, rows, cols)

@@ -3,9 +3,12 @@
 from pathlib import Path
 
 import numpy as np
+import pytest
 
+from poleimage.errors import DatasetError
 from poleimage.sim import Dataset
 from poleimage.training.tracking import Observations, collect
+from poleimage.training.trainer import TrainConfig, _Sampler, link_tracks
 
 
 def test_tracks_follow_one_pole_each(
@@ -72,3 +75,53 @@ def test_a_map_from_another_sensor_replaces_the_first_session_only() -> None:
     assert mixed.obs_session.tolist() == [0, 0, 0, 1, 1, 1]
     assert mixed.obs_images[:, 0, 0].tolist() == [2, 2, 2, 1, 1, 1]
     assert mixed.sessions == ["sensor2:s0", "s1"]
+
+
+def _placed(source: str, drives: list[str], tracks: list[tuple[int, float]], value: int) -> Observations:
+    """Tracks of (drive index, x) with two observations each, all images filled with ``value``."""
+    t = len(tracks)
+    obs_of = [k for k in range(t) for _ in range(2)]
+    n = len(obs_of)
+    xy = np.array([[x, 0.0] for _, x in tracks])
+    return Observations(
+        sessions=drives,
+        obs_track=np.array(obs_of, np.int64),
+        obs_session=np.array([tracks[k][0] for k in obs_of], np.int64),
+        obs_scan=np.arange(n, dtype=np.int64),
+        obs_range=np.full(n, 5.0, np.float32),
+        obs_xy=xy[obs_of],
+        obs_images=np.full((n, 2, 3), value, np.uint8),
+        track_session=np.array([d for d, _ in tracks], np.int64),
+        track_xy=xy,
+        track_count=np.full(t, 2, np.int64),
+        track_images=np.full((t, 2, 3), value, np.uint8),
+        track_gt=np.full(t, -1, np.int64),
+        source=source,
+    )
+
+
+def test_one_world_seen_by_two_sensors_links_a_pole_across_sensors_only() -> None:
+    # the dense sensor's drive s0 sees poles at x = 0 and 10, its drive s1 the pole at 0 again; the sparse
+    # sensor's drive s0 sees the pole at 0 (0.3 m off) and one at 20 of its own
+    dense = _placed("dense", ["s0", "s1"], [(0, 0.0), (0, 10.0), (1, 0.1)], value=1)
+    sparse = _placed("sparse", ["s0", "s1"], [(0, 0.3), (0, 20.0)], value=2)
+    world = Observations.concat([dense, sparse], same_world=True)
+    assert world.sessions == ["dense:s0", "dense:s1", "sparse:s0", "sparse:s1"]
+    assert world.track_xy[:, 0].tolist() == [0.0, 10.0, 0.1, 0.3, 20.0]
+    # across sensors only: dense s0 and sparse s0 at x = 0 are one; dense s1's pass there stays its own
+    labels = link_tracks(world, 1.5, across_sensors=True)
+    assert labels[0] == labels[3] and len(set(labels.tolist())) == 4
+    assert len(set(link_tracks(world, 1.5).tolist())) == 3  # every session: the three at x = 0 are one
+    sampler = _Sampler(world, np.arange(world.n_tracks), TrainConfig(link_sensors=True, pass_view=0.5))
+    linked = next(k for k, u in enumerate(sampler.units) if len(u[2]) == 2)
+    rng = np.random.default_rng(0)
+    for _ in range(20):  # each of the two views from another sensor, never two of one
+        x, y = sampler.views([linked], rng)
+        assert sorted(float(v) for v in x[:, 0].amax(dim=(1, 2))) == [1.0, 2.0]
+        assert y.tolist() == [y[0].item()] * 2
+
+
+def test_one_world_needs_a_data_set_per_sensor() -> None:
+    dense = _placed("dense", ["s0"], [(0, 0.0)], value=1)
+    with pytest.raises(DatasetError, match="its own data set"):
+        Observations.concat([dense, dense], same_world=True)
