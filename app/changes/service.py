@@ -30,6 +30,7 @@ from app.core.paging import page
 from app.core.security import Principal
 from app.core.settings import Settings
 from app.maps.service import current_state, lock_map, open_state, publish
+from app.maps.views import rebuild_views
 from poleimage.change import Thresholds, explain
 from poleimage.change.evidence import ChangeRegion, CylinderGrid, Votes
 from poleimage.change.lean import Lean, lean_deg
@@ -503,6 +504,8 @@ def _apply(db: Session, ch: Change, number: int, encoder: Encoder) -> None:
     enc = encoder.version if descriptor is not None else None
     lean = reference_lean([o.lean for o in obs])
     open_state(db, pole, number, descriptor, image, enc, ch.id, reference_votes(pole, obs), lean)
+    # each sensor's view of it, of the observations the new reference is made of
+    rebuild_views(db, [pole.id], obs, datetime.now(UTC))
 
 
 def reference_votes(pole: Pole, obs: Sequence[Observation], cfg: TrackerConfig | None = None) -> bytes | None:

@@ -149,6 +149,23 @@ class PoleState(Base):
         return None if self.lean_x is None or self.lean_y is None else (self.lean_x, self.lean_y)
 
 
+class PoleView(Base):
+    """How one sensor sees one pole: the sum of the descriptors of its observations by that sensor (by one
+    encoder) since the pole's reference was made. Identification compares a scan's poles with the mean of
+    its own sensor's view where it has one (a 16-laser sensor's Pole-Image of a pole mapped with a 64-laser
+    one is nothing like the map's), and with the map's reference elsewhere."""
+
+    __tablename__ = "pole_views"
+    __table_args__ = (UniqueConstraint("pole_id", "sensor", "encoder_version", name="uq_pole_view"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    pole_id: Mapped[int] = mapped_column(ForeignKey("poles.id"), index=True)
+    sensor: Mapped[str] = mapped_column(String(32))
+    encoder_version: Mapped[str] = mapped_column(ForeignKey("encoder_versions.id"))
+    observations: Mapped[int] = mapped_column(Integer)
+    descriptor_sum: Mapped[bytes] = mapped_column(LargeBinary)  # float32 (D,): app.core.blobs.pack_vector
+    updated_at: Mapped[datetime] = mapped_column(UtcDateTime(), nullable=False)
+
+
 class Scan(Base):
     """One uploaded scan; ``response`` is what the robot was told, replayed for a retried Idempotency-Key."""
 

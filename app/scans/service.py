@@ -32,6 +32,7 @@ from app.core.security import Principal
 from app.core.state import ServiceState
 from app.maps.plan import add_scan
 from app.maps.service import latest_version, lock_map, map_poles
+from app.maps.views import add_to_view, seen_by, view_descriptors
 from app.scans.schemas import ScanMetadata, ScanPublic
 from poleimage.change import line_of_sight
 from poleimage.change.tracker import TrackerConfig, pole_grid
@@ -132,15 +133,28 @@ def process_scan(
 
 
 class _DbMap:
-    """The map as localisation reads it (``poleimage.matching.localise.PoleMap``), from the database; the
-    mapped poles' pair index is built once per map version and kept in the service's state."""
+    """The map as localisation reads it (``poleimage.matching.localise.PoleMap``), from the database, as
+    ``sensor`` sees it: each mapped pole's descriptor is that sensor's view of it where it has one
+    (``app.maps.views``), its reference elsewhere. The mapped poles' pair index is built once per map
+    version and kept in the service's state. ``references`` keeps the references of the poles handed out:
+    drift is measured against those, as its thresholds were calibrated."""
 
-    def __init__(self, db: Session, state: ServiceState) -> None:
-        self.db, self.state = db, state
+    def __init__(self, db: Session, state: ServiceState, sensor: str | None) -> None:
+        self.db, self.state, self.sensor = db, state, sensor
         self.dim, self.encoder = state.encoder.config.dim, state.encoder.version
+        self.references: dict[int, npt.NDArray[np.float32]] = {}
+
+    def _seen(self, poles: MapPoles, everywhere: bool = False) -> MapPoles:
+        for pole_id, ref in zip(poles.ids.tolist(), poles.descriptors, strict=True):
+            self.references[int(pole_id)] = ref
+        if self.sensor is None:
+            return poles
+        ids = None if everywhere else poles.ids.tolist()
+        return seen_by(poles, view_descriptors(self.db, self.sensor, self.encoder, ids))
 
     def near(self, centre: tuple[float, float], radius_m: float) -> tuple[MapPoles, list[Pole]]:
-        return map_poles(self.db, REGION_STATUSES, centre, radius_m, self.dim, self.encoder)
+        poles, rows = map_poles(self.db, REGION_STATUSES, centre, radius_m, self.dim, self.encoder)
+        return self._seen(poles), rows
 
     def mapped(self) -> tuple[MapPoles, PairIndex]:
         version = latest_version(self.db)
@@ -150,10 +164,10 @@ class _DbMap:
             mapped, _ = map_poles(self.db, ("mapped",), dim=self.dim, encoder_version=self.encoder)
             cached = (version, mapped, PairIndex.build(mapped))
             self.state.constellation = cached
-        return cached[1], cached[2]
+        return self._seen(cached[1], everywhere=True), cached[2]
 
     def mapped_near(self, centre: tuple[float, float], radius_m: float) -> MapPoles:
-        return map_poles(self.db, ("mapped",), centre, radius_m, self.dim, self.encoder)[0]
+        return self._seen(map_poles(self.db, ("mapped",), centre, radius_m, self.dim, self.encoder)[0])
 
 
 def _stamp(captured_at: datetime | None, frame: int | None) -> Stamp:
@@ -174,19 +188,28 @@ def _recent_scans(db: Session, robot: str, session: str) -> list[TrackPoint]:
     ]
 
 
-def _identify(db: Session, state: ServiceState, meta: ScanMetadata, result: ScanPoles) -> Localised[Pole]:
-    """The identification, the poles it matched against and their arrays (``match`` indexes both)."""
+def _identify(
+    db: Session, state: ServiceState, meta: ScanMetadata, result: ScanPoles
+) -> tuple[Localised[Pole], _DbMap]:
+    """The identification, the poles it matched against and their arrays (``match`` indexes both), and the
+    map it read them from."""
     prior = meta.pose_prior
+    pole_map = _DbMap(db, state, _sensor_of(result))
     return localise(
         result.xy,
         result.z,
         result.descriptors,
-        _DbMap(db, state),
+        pole_map,
         prior=None if prior is None else PosePrior(prior.as_matrix(), prior.sigma_xy_m, prior.sigma_yaw_deg),
         recent=lambda: _recent_scans(db, meta.robot, meta.session),
         stamp=_stamp(meta.captured_at, meta.frame),
         max_range_m=state.pipeline.config.max_range_m,
-    )
+    ), pole_map
+
+
+def _sensor_of(result: ScanPoles) -> str | None:
+    """The sensor the scan was read as (None: too few returns to tell)."""
+    return None if result.segmentation is None else result.segmentation.sensor
 
 
 def _store(
@@ -205,8 +228,9 @@ def _store(
     n_points = len(points)
     enc = state.encoder.version
     lock_map(db)
-    found = _identify(db, state, meta, result)
-    ident, region, arrays = found.identification, found.rows, found.poles
+    found, pole_map = _identify(db, state, meta, result)
+    sensor = _sensor_of(result)
+    ident, region = found.identification, found.rows
     pose = ident.pose
     scan = Scan(
         robot=meta.robot,
@@ -263,7 +287,7 @@ def _store(
         exceeds = None
         if pole is not None and pole.status == "mapped":
             # the reference as identification loaded it: NaN where there is none by the running encoder
-            ref = arrays.descriptors[int(ident.match[i])].astype(np.float64)
+            ref = pole_map.references[pole.id].astype(np.float64)
             if not np.isnan(ref).any():
                 drift = float(np.linalg.norm(result.descriptors[i].astype(np.float64) - ref))
                 if thresholds is not None:
@@ -315,6 +339,8 @@ def _store(
             voted[pole.id] = obs
         if world_lean is not None and pole is not None and pole.status == "mapped":
             leaning.add(pole.id)
+        if pole is not None and world is not None and sensor is not None:
+            add_to_view(db, pole.id, sensor, enc, result.descriptors[i], now)
         if pole is not None:
             pole.observation_count += 1
             pole.last_seen_at = now
@@ -367,7 +393,7 @@ def _store(
         if ch is not None:
             proposed.append(ch)
     scan.identified = int(sum(1 for d in detections if d["status"] == "identified"))
-    read_as = None if result.segmentation is None else result.segmentation.sensor
+    read_as = sensor
     response = ScanPublic(
         id=scan.id,
         robot=scan.robot,

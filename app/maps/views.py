@@ -1,0 +1,119 @@
+"""Each sensor's view of a pole (``app.core.models.PoleView``): the running sum of the descriptors of the
+pole's observations by that sensor, kept as scans are identified, and read by identification in place of
+the map's reference for scans of that sensor.
+
+Why: a pole's reference is its Pole-Image from the drive that mapped it. A 16-laser sensor sees the 3 m
+around a pole with a few rings, a 64-laser one with dozens, so the VLP-16's Pole-Image of a pole mapped by
+an HDL-64E agrees with the map's no better than chance (README, "Every common LiDAR"), and a scan is only
+placed where its descriptors agree with the map's. Once a sensor has been identified at a pole (with a pose
+prior, or tracked), its later scans are compared with what that sensor saw there. The mean of single-scan
+descriptors also describes a pole better than the descriptor of the pass's merged image does for the
+sensor that mapped it (seed-107 town, HDL-64E: Recall@1 0.67 against 0.54).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import replace
+from datetime import datetime
+
+import numpy as np
+import numpy.typing as npt
+from sqlalchemy import delete, select
+from sqlalchemy.orm import Session
+
+from app.core.blobs import pack_vector, unpack_vector
+from app.core.models import Observation, PoleView, Scan
+from poleimage.matching import MapPoles
+
+F32 = npt.NDArray[np.float32]
+MIN_VIEW_OBSERVATIONS = 2  # a view stands in for the reference once this many observations made it
+
+
+def add_to_view(
+    db: Session, pole_id: int, sensor: str, encoder_version: str, descriptor: F32, now: datetime
+) -> None:
+    """One more observation of the pole by ``sensor`` (the caller holds the map's write lock)."""
+    view = db.scalar(
+        select(PoleView).where(
+            PoleView.pole_id == pole_id,
+            PoleView.sensor == sensor,
+            PoleView.encoder_version == encoder_version,
+        )
+    )
+    d = np.asarray(descriptor, np.float32)
+    if view is None:
+        db.add(
+            PoleView(
+                pole_id=pole_id,
+                sensor=sensor,
+                encoder_version=encoder_version,
+                observations=1,
+                descriptor_sum=pack_vector(d),
+                updated_at=now,
+            )
+        )
+        return
+    total = unpack_vector(view.descriptor_sum)
+    if len(total) != len(d):  # pragma: no cover - one encoder version has one dimension
+        raise ValueError(f"pole {pole_id}'s view has {len(total)} dimensions, the descriptor {len(d)}")
+    view.descriptor_sum = pack_vector(total + d)
+    view.observations += 1
+    view.updated_at = now
+
+
+def view_descriptors(
+    db: Session, sensor: str, encoder_version: str, pole_ids: Sequence[int] | None = None
+) -> dict[int, F32]:
+    """Per pole (of ``pole_ids``, or all), the unit mean of ``sensor``'s view by ``encoder_version``, where
+    at least ``MIN_VIEW_OBSERVATIONS`` observations made it."""
+    q = select(PoleView.pole_id, PoleView.descriptor_sum).where(
+        PoleView.sensor == sensor,
+        PoleView.encoder_version == encoder_version,
+        PoleView.observations >= MIN_VIEW_OBSERVATIONS,
+    )
+    if pole_ids is not None:
+        q = q.where(PoleView.pole_id.in_(list(pole_ids)))
+    out: dict[int, F32] = {}
+    for pole_id, raw in db.execute(q):
+        v = unpack_vector(raw)
+        n = float(np.linalg.norm(v))
+        if n > 0:
+            out[int(pole_id)] = (v / n).astype(np.float32)
+    return out
+
+
+def seen_by(poles: MapPoles, views: dict[int, F32]) -> MapPoles:
+    """``poles`` with each mapped pole's descriptor replaced by its view where ``views`` has one."""
+    if not views:
+        return poles
+    desc = poles.descriptors.copy()
+    mapped = np.ones(len(poles), bool) if poles.surveyed is None else poles.surveyed
+    for k, pole_id in enumerate(poles.ids.tolist()):
+        v = views.get(int(pole_id))
+        if v is not None and mapped[k] and len(v) == desc.shape[1]:
+            desc[k] = v
+    return replace(poles, descriptors=desc)
+
+
+def rebuild_views(
+    db: Session, pole_ids: Iterable[int], observations: Sequence[Observation], now: datetime
+) -> None:
+    """The views of ``pole_ids`` made again from ``observations`` alone (a new reference: the pole as it
+    looks since a change), each counted under its scan's sensor; observations of no pose or no known sensor
+    count in none."""
+    ids = sorted(set(pole_ids))
+    db.execute(delete(PoleView).where(PoleView.pole_id.in_(ids)))
+    db.flush()
+    posed = [o for o in observations if o.pole_id in ids and o.wx is not None]
+    if not posed:
+        return
+    sensors = dict(
+        db.execute(select(Scan.id, Scan.segmentation).where(Scan.id.in_({o.scan_id for o in posed}))).all()
+    )
+    for o in posed:
+        seg = sensors.get(o.scan_id) or {}
+        sensor = seg.get("sensor")
+        if sensor and o.pole_id is not None:
+            add_to_view(db, o.pole_id, str(sensor), o.encoder_version, unpack_vector(o.descriptor), now)
+            db.flush()
