@@ -28,7 +28,9 @@ def _views(service: Service) -> dict[tuple[int, str], tuple[int, np.ndarray]]:
 
 def _posed_observations(service: Service) -> dict[int, list[np.ndarray]]:
     with service.client.app.state.service.sessions() as db:  # type: ignore[attr-defined]
-        rows = db.scalars(select(Observation).where(Observation.pole_id.is_not(None), Observation.wx.is_not(None)))
+        rows = db.scalars(
+            select(Observation).where(Observation.pole_id.is_not(None), Observation.wx.is_not(None))
+        )
         out: dict[int, list[np.ndarray]] = {}
         for o in rows:
             assert o.pole_id is not None
