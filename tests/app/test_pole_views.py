@@ -96,8 +96,8 @@ def test_identification_reads_the_view_and_drift_the_reference(service: Service,
         for d in drifted:
             obs = db.get(Observation, d["observation_id"])
             assert obs is not None
-            want = float(np.linalg.norm(unpack_vector(obs.descriptor) - refs[d["pole_id"]]))
-            assert d["drift"] == pytest.approx(want, abs=1e-5)
+            drift_want = float(np.linalg.norm(unpack_vector(obs.descriptor) - refs[d["pole_id"]]))
+            assert d["drift"] == pytest.approx(drift_want, abs=1e-5)
 
 
 @pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
