@@ -13,6 +13,7 @@ from app.core.errors import BadInputError
 from app.core.models import Observation, Pole, PoleState, Scan
 from app.core.render import pole_image_png
 from app.maps.service import current_state
+from app.maps.views import MIN_VIEW_OBSERVATIONS
 from app.poles.pictures import ObservationPicture, get_observation, observation_png
 from app.poles.schemas import (
     HistoryPublic,
@@ -103,6 +104,16 @@ def pole_history(
         "observations": [observation_public(o, s) for o, s in h.observations[::-1]],
         "changes": [public(c) for c in h.changes],
         "versions": h.published,
+        "views": [
+            {
+                "sensor": v.sensor,
+                "encoder_version": v.encoder_version,
+                "observations": v.observations,
+                "stands_in": v.observations >= MIN_VIEW_OBSERVATIONS,
+                "updated_at": v.updated_at,
+            }
+            for v in h.views
+        ],
     }
 
 

@@ -67,9 +67,20 @@ class ObservationPublic(BaseModel):
     encoder_version: str
 
 
+class ViewPublic(BaseModel):
+    sensor: str = Field(description="the sensor the scans were read as")
+    encoder_version: str
+    observations: int = Field(description="its observations of the pole since the pole's reference was made")
+    stands_in: bool = Field(
+        description="identification compares that sensor's scans with this view instead of the reference"
+    )
+    updated_at: datetime
+
+
 class HistoryPublic(BaseModel):
     pole: PolePublic
     states: list[StatePublic]
     observations: list[ObservationPublic]
     changes: list[ChangePublic]
     versions: dict[int, datetime]
+    views: list[ViewPublic] = Field(description="each sensor's view of the pole, by sensor")

@@ -14,7 +14,7 @@ from sqlalchemy.orm import Session
 
 from app.core.blobs import unpack_image
 from app.core.errors import NotFoundError
-from app.core.models import Change, MapVersion, Observation, Pole, PoleState, Scan
+from app.core.models import Change, MapVersion, Observation, Pole, PoleState, PoleView, Scan
 from app.core.paging import page
 from app.maps.service import check_version, valid_at
 
@@ -39,6 +39,7 @@ class History:
     more: bool
     changes: Sequence[Change]
     published: dict[int, datetime]
+    views: Sequence[PoleView]
 
 
 def pole_history(db: Session, pole_id: int, limit: int, offset: int = 0) -> History:
@@ -60,7 +61,10 @@ def pole_history(db: Session, pole_id: int, limit: int, offset: int = 0) -> Hist
         v.number: v.created_at for v in db.scalars(select(MapVersion).where(MapVersion.number.in_(numbers)))
     }
     obs = [(o, s) for o, s in rows[:limit]]
-    return History(pole, states, obs, len(rows) > limit, changes, published)
+    views = db.scalars(
+        select(PoleView).where(PoleView.pole_id == pole_id).order_by(PoleView.sensor, PoleView.id)
+    ).all()
+    return History(pole, states, obs, len(rows) > limit, changes, published, views)
 
 
 def find_poles(

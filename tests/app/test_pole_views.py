@@ -64,6 +64,12 @@ def test_a_sensors_view_of_a_pole_sums_its_posed_observations(service: Service, 
     later = _views(service)
     for d in identified:
         assert later[(d["pole_id"], "HDL-64E")][0] == after[(d["pole_id"], "HDL-64E")][0] + 1
+    # the history says which sensors have seen the pole, and whether their view stands in for the reference
+    pole_id = identified[0]["pole_id"]
+    views = service.get(f"/v1/poles/{pole_id}/history").json()["views"]
+    assert [(v["sensor"], v["observations"], v["stands_in"]) for v in views] == [
+        ("HDL-64E", later[(pole_id, "HDL-64E")][0], later[(pole_id, "HDL-64E")][0] >= MIN_VIEW_OBSERVATIONS)
+    ]
 
 
 def test_identification_reads_the_view_and_drift_the_reference(service: Service, small_drive: Drive) -> None:
