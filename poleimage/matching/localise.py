@@ -56,6 +56,14 @@ UNKNOWN_MOTION_STEPS = 1.25
 # posed scan (the robot's last two posed scans and this one a step apart each, none unposed between), the
 # prediction holds, and the places within the radius are all that compete (README, "Every common LiDAR")
 STEADY_STEPS = 0.25
+# A tracked pose must explain this share of the detections (a pose from the whole map: the config's
+# min_explained, a half). Sparse sensors see many poles the map lacks and false ones (an OS1-64's scan
+# right after a posed one explained 4 of its 13 detections, and was left unposed); the prediction has
+# narrowed the place down already (README, "Every common LiDAR")
+TRACK_EXPLAINED = 0.25
+# ... and stand on three poles at least, unless the robot's scan right before this one was posed (two
+# scans since then: a VLP-16 took a pair of poles for another pair, 2.5 m off)
+TRACK_MIN_POLES = 3
 TRACK_YAW_DEG = 30.0
 TRACK_MAX_FRAMES = 12  # the most frames since the last posed scan that a robot is tracked over
 TRACK_MAX_GAP_S = 3.0  # ... or seconds
@@ -252,12 +260,20 @@ def localise(
             z,
             desc,
             local,
-            cfg.model_copy(update={"min_inliers": 2}),
+            cfg.model_copy(
+                update={
+                    "min_inliers": 2 if predicted.right_after else TRACK_MIN_POLES,
+                    "min_explained": min(cfg.min_explained, TRACK_EXPLAINED),
+                }
+            ),
             around=(guess, TRACK_RADIUS_M, min(TRACK_YAW_DEG + 5.0 * (steps - 1), 60.0)),
             aliases_m=aliases,
         )
         if found.pose is None:
-            one = one_pole_fix(xy, z, desc, local, guess, cfg) if one_pole else None
+            # one pole is a quarter of the detections at most, as a tracked pose explains (an XT32 turning a
+            # corner, its prediction 10 degrees off, matched one of its nine detections, 1.4 m off)
+            few = len(xy) * TRACK_EXPLAINED <= 1.0
+            one = one_pole_fix(xy, z, desc, local, guess, cfg) if one_pole and few else None
             if one is None:
                 return _unposed(found, dim)
             found = Identification(one.pose, "tracked", one.match, one.residual_m, one.inliers)

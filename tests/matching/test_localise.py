@@ -263,3 +263,67 @@ def test_a_motion_carried_on_through_a_turn_is_no_proof_against_the_place_furthe
     xy, z, desc = _seen(m, pose_from_xyyaw(18.0, 0.0, 0.0, 0.0), [4, 5])
     out = localise(xy, z, desc, m, recent=lambda: recent, stamp=Stamp(frame=10), max_range_m=20.0)
     assert out.identification.pose is None and out.identification.matched == 0
+
+
+def test_a_tracked_scan_may_see_more_poles_than_the_map_holds() -> None:
+    # three map poles seen, and six poles the map lacks (a sparse sensor's map drive left them out, or
+    # they are false): a third of the detections explained is no place in the whole map (half are asked
+    # for), but right after a posed scan, within the prediction's radius, it is
+    m = ArrayMap(np.array([[10.0, 0.0], [0.0, 10.0], [-10.0, 3.0], [60.0, 60.0]]))
+    before, last = pose_from_xyyaw(-2.0, 0.0, 0.0, 0.0), pose_from_xyyaw(-1.0, 0.0, 0.0, 0.0)
+    now = pose_from_xyyaw(0.0, 0.0, 0.0, 0.0)
+    xy, z, desc = _seen(m, now, [0, 1, 2])
+    unmapped = np.array([[5.0, -6.0], [-4.0, -8.0], [14.0, 9.0], [-15.0, -2.0], [3.0, 17.0], [20.0, -12.0]])
+    rng = np.random.default_rng(5)
+    other = rng.normal(size=(len(unmapped), desc.shape[1])).astype(np.float32)
+    xy = np.vstack([xy, unmapped])
+    z = np.zeros(len(xy))
+    desc = np.vstack([desc, other / np.linalg.norm(other, axis=1, keepdims=True)])
+    alone = localise(xy, z, desc, m, max_range_m=25.0)
+    assert alone.identification.pose is None
+    out = localise(
+        xy, z, desc, m, recent=lambda: _track(last, before), stamp=Stamp(frame=10), max_range_m=25.0
+    )
+    assert out.identification.source == "tracked" and out.identification.matched == 3
+    np.testing.assert_allclose(out.identification.pose[:2, 3], [0.0, 0.0], atol=1e-6)  # type: ignore[index]
+
+
+def test_two_poles_track_the_robot_only_right_after_a_posed_scan() -> None:
+    # the robot drove 1 m a frame; frames 7 and 8 posed, frame 9 not: this scan (frame 10) is predicted
+    # two steps on. Two poles are too few to stand on so far from the last pose (a VLP-16 took a pair for
+    # another, 2.5 m off); three are enough
+    m = ArrayMap(np.array([[10.0, 0.0], [0.0, 10.0], [-10.0, 3.0], [60.0, 60.0]]))
+    before, last = pose_from_xyyaw(-3.0, 0.0, 0.0, 0.0), pose_from_xyyaw(-2.0, 0.0, 0.0, 0.0)
+    now = pose_from_xyyaw(0.0, 0.0, 0.0, 0.0)
+    pred = predicted_pose(_track(None, last, before), Stamp(frame=10))
+    assert pred is not None and pred.moving and not pred.right_after and pred.steps == 2.0
+    xy, z, desc = _seen(m, now, [0, 1])
+    out = localise(xy, z, desc, m, recent=lambda: _track(None, last, before), stamp=Stamp(frame=10))
+    assert out.identification.pose is None and out.identification.matched == 0
+    xy, z, desc = _seen(m, now, [0, 1, 2])
+    out = localise(xy, z, desc, m, recent=lambda: _track(None, last, before), stamp=Stamp(frame=10))
+    assert out.identification.source == "tracked" and out.identification.matched == 3
+
+
+def test_one_pole_fixes_no_pose_among_many_detections() -> None:
+    # the lone pole right after a posed scan fixes the pose (above); seen among four detections the map
+    # explains none of, it is a fifth of them, below the quarter a tracked pose explains: no pose
+    lone = ArrayMap(np.array([[8.0, 1.0], [40.0, 0.0], [0.0, 40.0]]))
+    before, last = pose_from_xyyaw(-2.0, 0.0, 0.0, 0.0), pose_from_xyyaw(-1.0, 0.0, 0.0, 0.0)
+    now = pose_from_xyyaw(0.0, 0.0, 0.0, 0.0)
+    xy, _z, desc = _seen(lone, now, [0])
+    others = np.array([[-6.0, 5.0], [3.0, -9.0], [12.0, 12.0], [-11.0, -7.0]])
+    rng = np.random.default_rng(3)
+    other = rng.normal(size=(len(others), desc.shape[1])).astype(np.float32)
+    many_xy = np.vstack([xy, others])
+    many_desc = np.vstack([desc, other / np.linalg.norm(other, axis=1, keepdims=True)])
+    recent = _track(last, before)
+    out = localise(
+        many_xy, np.zeros(len(many_xy)), many_desc, lone, recent=lambda: recent, stamp=Stamp(frame=10)
+    )
+    assert out.identification.pose is None
+    # among three others it is a quarter of the detections: it does
+    out = localise(
+        many_xy[:4], np.zeros(4), many_desc[:4], lone, recent=lambda: recent, stamp=Stamp(frame=10)
+    )
+    assert out.identification.source == "tracked" and out.identification.matched == 1
