@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
+from datetime import UTC, datetime
 from typing import Any
 
 import numpy as np
@@ -22,6 +23,7 @@ from app.core.models import (
     Observation,
     Pole,
     PoleState,
+    PoleView,
     Scan,
 )
 from app.core.paging import page
@@ -210,7 +212,9 @@ def reembed(db: Session, encoder: Encoder, actor: str, batch: int = 512) -> dict
     driving again. The map's states made by another encoder are replaced in one new map version (the old
     ones stay readable at the old versions); observations get new descriptors, and their drift is cleared
     until the next calibration, which must follow (thresholds belong to an encoder)."""
-    from app.maps.service import lock_map, open_state, publish
+    from app.changes.service import reference_observations
+    from app.maps.service import current_state, lock_map, open_state, publish
+    from app.maps.views import rebuild_views
 
     lock_map(db)
     enc = encoder.version
@@ -251,6 +255,13 @@ def reembed(db: Session, encoder: Encoder, actor: str, batch: int = 512) -> dict
             o.exceeds = None
         done += len(rows)
         db.flush()
+    # each sensor's views, of the re-encoded observations of each pole's reference and since
+    viewed = list(db.scalars(select(PoleView.pole_id).distinct().order_by(PoleView.pole_id)))
+    now = datetime.now(UTC)
+    for pole_id in viewed:
+        current = current_state(db, pole_id)
+        made_by = None if current is None or current.change_id is None else db.get(Change, current.change_id)
+        rebuild_views(db, [pole_id], reference_observations(db, pole_id, made_by), now)
     audit(db, actor, "reembed", f"encoder:{enc}", map_version=number, states=len(states), observations=done)
     db.flush()
     return {"map_version": number, "states": len(states), "observations": done}

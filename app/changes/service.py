@@ -472,6 +472,16 @@ def _reference(obs: Sequence[Observation], encoder: Encoder) -> tuple[bytes | No
     return pack_image(ref), pack_vector(encoder.encode(ref[None])[0])
 
 
+def reference_observations(db: Session, pole_id: int, ch: Change | None) -> list[Observation]:
+    """The observations a pole's reference is made of when ``ch`` is accepted (None: a pole no change
+    made, a candidate): every one for a new pole; for a change, the pole as it looks since it, from the
+    first evidence on."""
+    q = select(Observation).where(Observation.pole_id == pole_id)
+    if ch is not None and ch.kind != "new" and ch.observation_ids:
+        q = q.where(Observation.id >= min(ch.observation_ids))
+    return list(db.scalars(q.order_by(Observation.id)))
+
+
 def _apply(db: Session, ch: Change, number: int, encoder: Encoder) -> None:
     pole = db.get(Pole, ch.pole_id)
     assert pole is not None
@@ -482,20 +492,7 @@ def _apply(db: Session, ch: Change, number: int, encoder: Encoder) -> None:
         pole.status = "removed"
         pole.judged_until = _last_observation(db, pole.id)
         return
-    if ch.kind == "new":
-        obs = list(
-            db.scalars(select(Observation).where(Observation.pole_id == pole.id).order_by(Observation.id))
-        )
-    else:
-        # the new reference: the pole as it looks since the change, from the first evidence on
-        first = min(ch.observation_ids) if ch.observation_ids else 0
-        obs = list(
-            db.scalars(
-                select(Observation)
-                .where(Observation.pole_id == pole.id, Observation.id >= first)
-                .order_by(Observation.id)
-            )
-        )
+    obs = reference_observations(db, pole.id, ch)
     image, descriptor = _reference(obs, encoder)
     pole.status = "mapped"
     pole.miss_count = 0

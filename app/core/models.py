@@ -150,8 +150,9 @@ class PoleState(Base):
 
 
 class PoleView(Base):
-    """How one sensor sees one pole: the sum of the descriptors of its observations by that sensor (by one
-    encoder) since the pole's reference was made. Identification compares a scan's poles with the mean of
+    """How one sensor sees one pole: the sum of the descriptors of its posed observations by that sensor (by
+    one encoder): of a candidate, all of them; of a mapped pole, those its reference was made of and every
+    one since (``app.maps.views``). Identification compares a scan's poles with the mean of
     its own sensor's view where it has one (a 16-laser sensor's Pole-Image of a pole mapped with a 64-laser
     one is nothing like the map's), and with the map's reference elsewhere."""
 

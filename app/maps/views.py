@@ -23,7 +23,7 @@ from sqlalchemy import delete, select
 from sqlalchemy.orm import Session
 
 from app.core.blobs import pack_vector, unpack_vector
-from app.core.models import Observation, PoleView, Scan
+from app.core.models import Observation, Pole, PoleView, Scan
 from poleimage.matching import MapPoles
 
 F32 = npt.NDArray[np.float32]
@@ -55,22 +55,37 @@ def add_to_view(
         )
         return
     total = unpack_vector(view.descriptor_sum)
-    if len(total) != len(d):  # pragma: no cover - one encoder version has one dimension
-        raise ValueError(f"pole {pole_id}'s view has {len(total)} dimensions, the descriptor {len(d)}")
+    assert len(total) == len(d), "one encoder version gives descriptors of one dimension"
     view.descriptor_sum = pack_vector(total + d)
     view.observations += 1
     view.updated_at = now
 
 
+def stands_in(pole: Pole, view: PoleView, encoder_version: str) -> bool:
+    """Whether identification compares scans of the view's sensor with ``view`` instead of the pole's
+    reference (as ``view_descriptors`` reads them for the running encoder)."""
+    return (
+        pole.status == "mapped"
+        and view.encoder_version == encoder_version
+        and view.observations >= MIN_VIEW_OBSERVATIONS
+    )
+
+
 def view_descriptors(
     db: Session, sensor: str, encoder_version: str, pole_ids: Sequence[int] | None = None
 ) -> dict[int, F32]:
-    """Per pole (of ``pole_ids``, or all), the unit mean of ``sensor``'s view by ``encoder_version``, where
-    at least ``MIN_VIEW_OBSERVATIONS`` observations made it."""
-    q = select(PoleView.pole_id, PoleView.descriptor_sum).where(
-        PoleView.sensor == sensor,
-        PoleView.encoder_version == encoder_version,
-        PoleView.observations >= MIN_VIEW_OBSERVATIONS,
+    """Per mapped pole (of ``pole_ids``, or all), the unit mean of ``sensor``'s view by ``encoder_version``,
+    where at least ``MIN_VIEW_OBSERVATIONS`` observations made it (the views that stand in for the
+    references)."""
+    q = (
+        select(PoleView.pole_id, PoleView.descriptor_sum)
+        .join(Pole, Pole.id == PoleView.pole_id)
+        .where(
+            Pole.status == "mapped",
+            PoleView.sensor == sensor,
+            PoleView.encoder_version == encoder_version,
+            PoleView.observations >= MIN_VIEW_OBSERVATIONS,
+        )
     )
     if pole_ids is not None:
         q = q.where(PoleView.pole_id.in_(list(pole_ids)))
@@ -83,37 +98,55 @@ def view_descriptors(
     return out
 
 
+VIEWED = 1  # MapPoles.described of a row whose descriptor is the scan's own sensor's view (0: the reference)
+
+
 def seen_by(poles: MapPoles, views: dict[int, F32]) -> MapPoles:
-    """``poles`` with each mapped pole's descriptor replaced by its view where ``views`` has one."""
-    if not views:
-        return poles
+    """``poles`` with each mapped pole's descriptor replaced by its view where ``views`` has one, and which
+    rows were (``described``: ``VIEWED``, else 0)."""
     desc = poles.descriptors.copy()
+    described = np.zeros(len(poles), np.int64)
     mapped = np.ones(len(poles), bool) if poles.surveyed is None else poles.surveyed
     for k, pole_id in enumerate(poles.ids.tolist()):
         v = views.get(int(pole_id))
         if v is not None and mapped[k] and len(v) == desc.shape[1]:
             desc[k] = v
-    return replace(poles, descriptors=desc)
+            described[k] = VIEWED
+    return replace(poles, descriptors=desc, described=described)
 
 
 def rebuild_views(
     db: Session, pole_ids: Iterable[int], observations: Sequence[Observation], now: datetime
 ) -> None:
-    """The views of ``pole_ids`` made again from ``observations`` alone (a new reference: the pole as it
-    looks since a change), each counted under its scan's sensor; observations of no pose or no known sensor
-    count in none."""
+    """The views of ``pole_ids`` made again from ``observations`` alone (those of a new reference: the pole
+    as it looks since a change; or re-encoded ones), each counted under its scan's sensor and its encoder;
+    observations of no pose or no known sensor count in none."""
     ids = sorted(set(pole_ids))
     db.execute(delete(PoleView).where(PoleView.pole_id.in_(ids)))
-    db.flush()
     posed = [o for o in observations if o.pole_id in ids and o.wx is not None]
     if not posed:
         return
-    sensors = dict(
+    segmentation = dict(
         db.execute(select(Scan.id, Scan.segmentation).where(Scan.id.in_({o.scan_id for o in posed}))).all()
     )
+    sums: dict[tuple[int, str, str], tuple[int, F32]] = {}
     for o in posed:
-        seg = sensors.get(o.scan_id) or {}
-        sensor = seg.get("sensor")
-        if sensor and o.pole_id is not None:
-            add_to_view(db, o.pole_id, str(sensor), o.encoder_version, unpack_vector(o.descriptor), now)
-            db.flush()
+        sensor = (segmentation.get(o.scan_id) or {}).get("sensor")
+        if not sensor or o.pole_id is None:
+            continue
+        key = (o.pole_id, str(sensor), o.encoder_version)
+        n, total = sums.get(key, (0, np.zeros(0, np.float32)))
+        d = unpack_vector(o.descriptor)
+        sums[key] = (n + 1, d if n == 0 else total + d)
+    db.add_all(
+        PoleView(
+            pole_id=pole_id,
+            sensor=sensor,
+            encoder_version=enc,
+            observations=n,
+            descriptor_sum=pack_vector(total),
+            updated_at=now,
+        )
+        for (pole_id, sensor, enc), (n, total) in sorted(sums.items(), key=lambda kv: kv[0])
+    )
+    db.flush()

@@ -8,12 +8,12 @@ from fastapi import APIRouter, Query, Response
 from sqlalchemy.orm import Session
 
 from app.changes.schemas import PNG, public
-from app.core.deps import MAX_ID, IdPath, RobotDep, SessionDep
+from app.core.deps import MAX_ID, IdPath, RobotDep, SessionDep, StateDep
 from app.core.errors import BadInputError
 from app.core.models import Observation, Pole, PoleState, Scan
 from app.core.render import pole_image_png
 from app.maps.service import current_state
-from app.maps.views import MIN_VIEW_OBSERVATIONS
+from app.maps.views import stands_in
 from app.poles.pictures import ObservationPicture, get_observation, observation_png
 from app.poles.schemas import (
     HistoryPublic,
@@ -92,6 +92,7 @@ def get_pole_detail(db: SessionDep, _who: RobotDep, pole_id: IdPath) -> dict[str
 @router.get("/v1/poles/{pole_id}/history", response_model=HistoryPublic)
 def pole_history(
     db: SessionDep,
+    state: StateDep,
     _who: RobotDep,
     pole_id: IdPath,
     limit: Annotated[int, Query(ge=1, le=5000, description="latest observations")] = 500,
@@ -109,7 +110,7 @@ def pole_history(
                 "sensor": v.sensor,
                 "encoder_version": v.encoder_version,
                 "observations": v.observations,
-                "stands_in": v.observations >= MIN_VIEW_OBSERVATIONS,
+                "stands_in": stands_in(h.pole, v, state.encoder.version),
                 "updated_at": v.updated_at,
             }
             for v in h.views

@@ -70,9 +70,12 @@ class ObservationPublic(BaseModel):
 class ViewPublic(BaseModel):
     sensor: str = Field(description="the sensor the scans were read as")
     encoder_version: str
-    observations: int = Field(description="its observations of the pole since the pole's reference was made")
+    observations: int = Field(
+        description="its observations of the pole (a mapped pole's: those of its reference and since)"
+    )
     stands_in: bool = Field(
-        description="identification compares that sensor's scans with this view instead of the reference"
+        description="identification compares that sensor's scans with this view instead of the reference "
+        "(a mapped pole's view by the running encoder, of two observations or more)"
     )
     updated_at: datetime
 

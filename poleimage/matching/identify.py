@@ -98,13 +98,16 @@ class MapPoles:
     descriptors (M, D) float32 unit vectors (NaN rows for poles without a reference descriptor), and which
     are surveyed (M,) (mapped, their positions settled; None: all): only those move a pose prior, since a
     candidate's place is the running mean of a few sightings (issue 15 reported two candidates moving a
-    prior of 0.5 m by 1.23 m on real kitti00)."""
+    prior of 0.5 m by 1.23 m on real kitti00). ``described`` (M,): how each row's descriptor was made, rows
+    of one value alike (the service's: 0 the map's reference, 1 the scan's own sensor's view of the pole;
+    None: all alike), so that a descriptor is judged only against those made as it was."""
 
     ids: I64
     xy: F64
     z: F64
     descriptors: F32
     surveyed: npt.NDArray[np.bool_] | None = None
+    described: I64 | None = None
 
     def __post_init__(self) -> None:
         m = len(self.ids)
@@ -114,8 +117,11 @@ class MapPoles:
             or self.descriptors.ndim != 2
             or len(self.descriptors) != m
             or (self.surveyed is not None and self.surveyed.shape != (m,))
+            or (self.described is not None and self.described.shape != (m,))
         ):
-            raise MatchingError("map poles: ids, xy, z, descriptors and surveyed disagree in length")
+            raise MatchingError(
+                "map poles: ids, xy, z, descriptors, surveyed and described disagree in length"
+            )
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -471,7 +477,7 @@ def identify_without_prior(
     if around is None:
         # the constellation alone aliases where the map lacks a street whose poles stand as a mapped one's:
         # the surroundings must say it too
-        chance = chance_agreement(desc, poles.descriptors, found.match)
+        chance = chance_agreement(desc, poles.descriptors, found.match, poles.described)
         if chance > cfg.max_chance:
             logger.debug("no pose: the matched poles' descriptors agree as well by chance %.2f", chance)
             return none
@@ -479,13 +485,16 @@ def identify_without_prior(
     return Identification(found.pose, source, found.match, found.residual_m, found.inliers, margin)
 
 
-def chance_agreement(desc: F32, map_desc: F32, match: I64) -> float:
+def chance_agreement(desc: F32, map_desc: F32, match: I64, described: I64 | None = None) -> float:
     """How likely descriptors agree as well as the matched ones do by chance: each matched detection's map
     pole ranks among all ``map_desc`` rows (M, D) by cosine similarity, p_i = (rank_i + 1) / M (ties counted
     against it), uniform in (0, 1] where the match is wrong, so -sum(log p_i) over the k matched poles with
     descriptors is a Gamma(k, 1) draw there, and its upper tail is the answer (1.0: nothing to judge by).
 
-    desc: (N, D) unit descriptors of the detections; match: (N,) indices into map_desc, -1 unmatched."""
+    desc: (N, D) unit descriptors of the detections; match: (N,) indices into map_desc, -1 unmatched;
+    described: (M,) how each row was made (``MapPoles.described``): a matched pole ranks only among the
+    rows made as its own was (a sensor's own view of a pole is nearer its scans than another sensor's
+    reference is, wherever it stands), M counting those."""
     usable = np.flatnonzero(~np.isnan(map_desc).any(axis=1))
     judged = np.flatnonzero(match >= 0)
     judged = judged[np.isin(match[judged], usable)]
@@ -493,8 +502,13 @@ def chance_agreement(desc: F32, map_desc: F32, match: I64) -> float:
         return 1.0
     cos = desc[judged] @ map_desc[usable].T  # (k, M)
     own = cos[np.arange(len(judged)), np.searchsorted(usable, match[judged])]  # (k,)
-    rank = (cos >= own[:, None]).sum(axis=1)  # itself included: 1 for the most alike
-    surprise = float(-np.log(rank / len(usable)).sum())
+    if described is None:
+        alike = np.ones(cos.shape, bool)
+    else:
+        kind = described[usable]
+        alike = kind[None, :] == described[match[judged]][:, None]  # (k, M)
+    rank = ((cos >= own[:, None]) & alike).sum(axis=1)  # itself included: 1 for the most alike
+    surprise = float(-np.log(rank / alike.sum(axis=1)).sum())
     return float(gammaincc(len(judged), surprise))
 
 

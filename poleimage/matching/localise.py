@@ -5,8 +5,10 @@ With a pose prior, the detections are matched among the poles near it (``identif
 one, the constellation of the scan's poles is looked up in the whole mapped map (``identify_without_prior``);
 where no place is unique, the robot is tracked from its last posed scans of the session (the motion between
 the last two carried on for the time, or the frames, since: a scan that says neither is never tracked), and
-its detections matched within a few metres of the prediction with two poles or more; one pole fixes
-the pose only right after a posed scan whose motion is known, and where no other map pole stands near it.
+its detections matched within a few metres of the prediction: two poles or more right after a posed scan,
+three elsewhere, explaining a quarter of the detections (a pose from the whole map: a half); one pole fixes
+the pose only right after a posed scan whose motion is known, where no other map pole stands near it and
+it is a quarter of the detections or more.
 Once a pose is found, every detection is matched again among all the poles near it, candidates included.
 No pose rather than a wrong one: every step that cannot tell answers none.
 """
@@ -270,8 +272,8 @@ def localise(
             aliases_m=aliases,
         )
         if found.pose is None:
-            # one pole is a quarter of the detections at most, as a tracked pose explains (an XT32 turning a
-            # corner, its prediction 10 degrees off, matched one of its nine detections, 1.4 m off)
+            # one pole only where it is a quarter of the detections or more, as a tracked pose explains (an
+            # XT32 turning a corner, its prediction 10 degrees or more off, matched one of nine, 1.4 m off)
             few = len(xy) * TRACK_EXPLAINED <= 1.0
             one = one_pole_fix(xy, z, desc, local, guess, cfg) if one_pole and few else None
             if one is None:

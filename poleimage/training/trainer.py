@@ -173,7 +173,7 @@ class _Sampler:
         labels: list[int] = []
         for u in batch:
             lab, o_idx, ts = self.units[u]
-            if len(ts) > 1:
+            if cfg.link_sensors and not cfg.link_sessions and len(ts) > 1:
                 picks = self._across(ts, rng)
             else:
                 picks = []

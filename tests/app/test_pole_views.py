@@ -10,7 +10,7 @@ import pytest
 from sqlalchemy import select
 
 from app.core.blobs import pack_vector, unpack_vector
-from app.core.models import Observation, Pole, PoleState, PoleView
+from app.core.models import Change, EncoderVersion, Observation, Pole, PoleState, PoleView
 from app.maps.views import MIN_VIEW_OBSERVATIONS, add_to_view, seen_by, view_descriptors
 from app.scans.service import _DbMap
 from poleimage.matching import MapPoles
@@ -143,3 +143,84 @@ def test_a_view_stands_in_only_for_a_mapped_pole_seen_often_enough(service: Serv
     np.testing.assert_allclose(swapped.descriptors[0], views[ids[0]])
     assert np.isnan(swapped.descriptors[1]).all()  # a candidate keeps no descriptor
     assert np.isnan(arrays.descriptors).all()  # the arrays given stay as they were
+
+
+def _mapped_with_observations(service: Service, small_drive: Drive) -> tuple[int, list[int]]:
+    """After a map drive of ten scans and a first map: a mapped pole with four or more posed
+    observations, and their ids in order."""
+    for i in range(10):
+        assert service.upload(small_drive.scan(0, i), small_drive.meta(0, i)).status_code == 201
+    assert service.post("/v1/changes/accept", {"kind": "new", "note": "map drive"}).status_code == 200
+    with service.client.app.state.service.sessions() as db:  # type: ignore[attr-defined]
+        for pole in db.scalars(select(Pole).where(Pole.status == "mapped").order_by(Pole.id)):
+            ids = list(
+                db.scalars(
+                    select(Observation.id)
+                    .where(Observation.pole_id == pole.id, Observation.wx.is_not(None))
+                    .order_by(Observation.id)
+                )
+            )
+            if len(ids) >= 4:
+                return pole.id, ids
+    raise AssertionError("no mapped pole seen four times")
+
+
+def _accept(service: Service, pole_id: int, kind: str, observation_ids: list[int]) -> None:
+    """A proposal of ``kind`` for the pole from those observations on, accepted by the operator."""
+    with service.client.app.state.service.writes() as db:  # type: ignore[attr-defined]
+        ch = Change(pole_id=pole_id, kind=kind, status="pending", observation_ids=observation_ids)
+        db.add(ch)
+        db.commit()
+        change_id = ch.id
+    assert service.post(f"/v1/changes/{change_id}/accept", {"note": kind}).status_code == 200
+
+
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+def test_an_accepted_change_makes_the_views_of_its_observations_only(
+    service: Service, small_drive: Drive
+) -> None:
+    pole_id, ids = _mapped_with_observations(service, small_drive)
+    state = service.client.app.state.service  # type: ignore[attr-defined]
+    _accept(service, pole_id, "changed", ids[2:])
+    n, total = _views(service)[(pole_id, "HDL-64E")]
+    with state.sessions() as db:
+        since = [unpack_vector(db.get(Observation, k).descriptor) for k in ids[2:]]
+    assert n == len(ids) - 2  # the two before the change's first evidence are no longer of it
+    np.testing.assert_allclose(total, np.sum(since, axis=0), atol=1e-5)
+    # a removal leaves the views be; the pole is no longer mapped: its view stands in for nothing
+    _accept(service, pole_id, "removed", [])
+    assert _views(service)[(pole_id, "HDL-64E")][0] == len(ids) - 2
+    views = service.get(f"/v1/poles/{pole_id}/history").json()["views"]
+    assert [(v["sensor"], v["stands_in"]) for v in views] == [("HDL-64E", False)]
+    with state.sessions() as db:
+        assert view_descriptors(db, "HDL-64E", state.encoder.version, [pole_id]) == {}
+
+
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+def test_reembedding_makes_the_views_again_of_the_new_descriptors(
+    service: Service, small_drive: Drive
+) -> None:
+    pole_id, _ = _mapped_with_observations(service, small_drive)
+    state = service.client.app.state.service  # type: ignore[attr-defined]
+    before = _views(service)
+    old = state.encoder.version
+    # the stored observations as another encoder's: reembedding encodes them with the running one again
+    with state.writes() as db:
+        db.add(EncoderVersion(id="an-older-encoder", meta={}))
+        db.flush()
+        for o in db.scalars(select(Observation)):
+            o.encoder_version = "an-older-encoder"
+        for v in db.scalars(select(PoleView)):
+            v.encoder_version = "an-older-encoder"
+        db.commit()
+    with state.sessions() as db:
+        assert view_descriptors(db, "HDL-64E", old, [pole_id]) == {}  # another encoder's: not compared
+    res = service.client.post("/v1/encoders/reembed", headers=service.auth(service.admin))
+    assert res.status_code == 200, res.text
+    after = _views(service)
+    assert set(after) == set(before)
+    for key, (n, total) in after.items():
+        assert n == before[key][0]
+        np.testing.assert_allclose(total, before[key][1], atol=1e-4)
+    with state.sessions() as db:
+        assert {v.encoder_version for v in db.scalars(select(PoleView))} == {old}

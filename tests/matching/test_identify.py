@@ -139,6 +139,11 @@ def test_chance_agreement_by_hand() -> None:
     assert chance == pytest.approx((1.0 + math.log(8.0)) / 8.0, rel=1e-6)
     # a pole without a descriptor says nothing: nothing judged, chance 1
     assert chance_agreement(desc, map_desc, np.array([4, -1, -1])) == 1.0
+    # poles 1 and 2 described as the scan's sensor sees them, 0 and 3 by the map's references: detection
+    # 1 ranks 2nd of those two (p = 2/2, no evidence), detection 0 1st of its two (p = 1/2): surprise ln 2
+    described = np.array([0, 1, 1, 0, 0])
+    chance = chance_agreement(desc, map_desc, np.array([0, 2, -1]), described)
+    assert chance == pytest.approx((1.0 + math.log(2.0)) / 2.0, rel=1e-6)
 
 
 def test_without_a_prior_a_street_the_map_lacks_is_not_taken_for_one_whose_poles_stand_alike() -> None:
