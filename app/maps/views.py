@@ -30,35 +30,45 @@ F32 = npt.NDArray[np.float32]
 MIN_VIEW_OBSERVATIONS = 2  # a view stands in for the reference once this many observations made it
 
 
-def add_to_view(
-    db: Session, pole_id: int, sensor: str, encoder_version: str, descriptor: F32, now: datetime
-) -> None:
-    """One more observation of the pole by ``sensor`` (the caller holds the map's write lock)."""
-    view = db.scalar(
-        select(PoleView).where(
-            PoleView.pole_id == pole_id,
-            PoleView.sensor == sensor,
-            PoleView.encoder_version == encoder_version,
-        )
-    )
-    d = np.asarray(descriptor, np.float32)
-    if view is None:
-        db.add(
-            PoleView(
-                pole_id=pole_id,
-                sensor=sensor,
-                encoder_version=encoder_version,
-                observations=1,
-                descriptor_sum=pack_vector(d),
-                updated_at=now,
-            )
-        )
+Seen = tuple[int, str, str, F32]  # (pole id, sensor, encoder version, descriptor): one observation
+
+
+def add_to_views(db: Session, seen: Iterable[Seen], now: datetime) -> None:
+    """More observations of poles, each added to its sensor's view of its pole by its encoder (the caller
+    holds the map's write lock): one read of the views they touch, then one write of each."""
+    sums: dict[tuple[int, str, str], tuple[int, F32]] = {}
+    for pole_id, sensor, encoder_version, descriptor in seen:
+        key = (pole_id, sensor, encoder_version)
+        d = np.asarray(descriptor, np.float32)
+        n, total = sums.get(key, (0, d))
+        sums[key] = (n + 1, d if n == 0 else total + d)
+    if not sums:
         return
-    total = unpack_vector(view.descriptor_sum)
-    assert len(total) == len(d), "one encoder version gives descriptors of one dimension"
-    view.descriptor_sum = pack_vector(total + d)
-    view.observations += 1
-    view.updated_at = now
+    existing = {
+        (v.pole_id, v.sensor, v.encoder_version): v
+        for v in db.scalars(select(PoleView).where(PoleView.pole_id.in_({k[0] for k in sums})))
+    }
+    for key, (n, total) in sorted(sums.items(), key=lambda kv: kv[0]):
+        view = existing.get(key)
+        if view is None:
+            pole_id, sensor, encoder_version = key
+            db.add(
+                PoleView(
+                    pole_id=pole_id,
+                    sensor=sensor,
+                    encoder_version=encoder_version,
+                    observations=n,
+                    descriptor_sum=pack_vector(total),
+                    updated_at=now,
+                )
+            )
+            continue
+        before = unpack_vector(view.descriptor_sum)
+        assert len(before) == len(total), "one encoder version gives descriptors of one dimension"
+        view.descriptor_sum = pack_vector(before + total)
+        view.observations += n
+        view.updated_at = now
+    db.flush()
 
 
 def stands_in(pole: Pole, view: PoleView, encoder_version: str) -> bool:
@@ -129,24 +139,13 @@ def rebuild_views(
     segmentation = dict(
         db.execute(select(Scan.id, Scan.segmentation).where(Scan.id.in_({o.scan_id for o in posed}))).all()
     )
-    sums: dict[tuple[int, str, str], tuple[int, F32]] = {}
-    for o in posed:
-        sensor = (segmentation.get(o.scan_id) or {}).get("sensor")
-        if not sensor or o.pole_id is None:
-            continue
-        key = (o.pole_id, str(sensor), o.encoder_version)
-        n, total = sums.get(key, (0, np.zeros(0, np.float32)))
-        d = unpack_vector(o.descriptor)
-        sums[key] = (n + 1, d if n == 0 else total + d)
-    db.add_all(
-        PoleView(
-            pole_id=pole_id,
-            sensor=sensor,
-            encoder_version=enc,
-            observations=n,
-            descriptor_sum=pack_vector(total),
-            updated_at=now,
-        )
-        for (pole_id, sensor, enc), (n, total) in sorted(sums.items(), key=lambda kv: kv[0])
+    sensors = {o.id: (segmentation.get(o.scan_id) or {}).get("sensor") for o in posed}
+    add_to_views(
+        db,
+        (
+            (o.pole_id, str(sensors[o.id]), o.encoder_version, unpack_vector(o.descriptor))
+            for o in posed
+            if sensors[o.id] and o.pole_id is not None
+        ),
+        now,
     )
-    db.flush()

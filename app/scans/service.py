@@ -32,7 +32,7 @@ from app.core.security import Principal
 from app.core.state import ServiceState
 from app.maps.plan import add_scan
 from app.maps.service import latest_version, lock_map, map_poles
-from app.maps.views import add_to_view, seen_by, view_descriptors
+from app.maps.views import Seen, add_to_views, seen_by, view_descriptors
 from app.scans.schemas import ScanMetadata, ScanPublic
 from poleimage.change import line_of_sight
 from poleimage.change.tracker import TrackerConfig, pole_grid
@@ -143,14 +143,21 @@ class _DbMap:
         self.db, self.state, self.sensor = db, state, sensor
         self.dim, self.encoder = state.encoder.config.dim, state.encoder.version
         self.references: dict[int, npt.NDArray[np.float32]] = {}
+        # the sensor's views of the whole map, once read (the search of the whole map reads them all; the
+        # questions after it ask for some of them again): views do not change while a scan is identified
+        self._every_view: dict[int, npt.NDArray[np.float32]] | None = None
 
     def _seen(self, poles: MapPoles, everywhere: bool = False) -> MapPoles:
         for pole_id, ref in zip(poles.ids.tolist(), poles.descriptors, strict=True):
             self.references[int(pole_id)] = ref
         if self.sensor is None:
             return poles
-        ids = None if everywhere else poles.ids.tolist()
-        return seen_by(poles, view_descriptors(self.db, self.sensor, self.encoder, ids))
+        if everywhere and self._every_view is None:
+            self._every_view = view_descriptors(self.db, self.sensor, self.encoder)
+        views = self._every_view
+        if views is None:
+            views = view_descriptors(self.db, self.sensor, self.encoder, poles.ids.tolist())
+        return seen_by(poles, views)
 
     def near(self, centre: tuple[float, float], radius_m: float) -> tuple[MapPoles, list[Pole]]:
         poles, rows = map_poles(self.db, REGION_STATUSES, centre, radius_m, self.dim, self.encoder)
@@ -189,12 +196,12 @@ def _recent_scans(db: Session, robot: str, session: str) -> list[TrackPoint]:
 
 
 def _identify(
-    db: Session, state: ServiceState, meta: ScanMetadata, result: ScanPoles
+    db: Session, state: ServiceState, meta: ScanMetadata, result: ScanPoles, sensor: str | None
 ) -> tuple[Localised[Pole], _DbMap]:
     """The identification, the poles it matched against and their arrays (``match`` indexes both), and the
-    map it read them from."""
+    map as ``sensor`` sees it that it read them from."""
     prior = meta.pose_prior
-    pole_map = _DbMap(db, state, _sensor_of(result))
+    pole_map = _DbMap(db, state, sensor)
     return localise(
         result.xy,
         result.z,
@@ -205,11 +212,6 @@ def _identify(
         stamp=_stamp(meta.captured_at, meta.frame),
         max_range_m=state.pipeline.config.max_range_m,
     ), pole_map
-
-
-def _sensor_of(result: ScanPoles) -> str | None:
-    """The sensor the scan was read as (None: too few returns to tell)."""
-    return None if result.segmentation is None else result.segmentation.sensor
 
 
 def _store(
@@ -228,8 +230,8 @@ def _store(
     n_points = len(points)
     enc = state.encoder.version
     lock_map(db)
-    found, pole_map = _identify(db, state, meta, result)
-    sensor = _sensor_of(result)
+    sensor = None if result.segmentation is None else result.segmentation.sensor  # None: too few returns
+    found, pole_map = _identify(db, state, meta, result, sensor)
     ident, region = found.identification, found.rows
     pose = ident.pose
     scan = Scan(
@@ -266,6 +268,7 @@ def _store(
     leaning: set[int] = set()  # the mapped poles whose lean this scan measured
     images = result.images if pose is None else roll_to_world(result.images, yaw_of(pose))
     detections: list[dict[str, Any]] = []
+    seen: list[Seen] = []  # each posed observation of a pole, for its sensor's view of it
     for i, det in enumerate(result.poles):
         world = None if pose is None else pose[:3, :3] @ np.array([det.x, det.y, det.z]) + pose[:3, 3]
         pole: Pole | None = None
@@ -340,7 +343,7 @@ def _store(
         if world_lean is not None and pole is not None and pole.status == "mapped":
             leaning.add(pole.id)
         if pole is not None and world is not None and sensor is not None:
-            add_to_view(db, pole.id, sensor, enc, result.descriptors[i], now)
+            seen.append((pole.id, sensor, enc, result.descriptors[i]))
         if pole is not None:
             pole.observation_count += 1
             pole.last_seen_at = now
@@ -369,6 +372,7 @@ def _store(
                 "foliage_share": foliage_share,
             }
         )
+    add_to_views(db, seen, now)
     missed, present = (
         ([], []) if pose is None else _count_misses(db, region, touched, pose, points, s.removal_range_m)
     )

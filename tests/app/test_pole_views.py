@@ -11,7 +11,7 @@ from sqlalchemy import select
 
 from app.core.blobs import pack_vector, unpack_vector
 from app.core.models import Change, EncoderVersion, Observation, Pole, PoleState, PoleView
-from app.maps.views import MIN_VIEW_OBSERVATIONS, add_to_view, seen_by, view_descriptors
+from app.maps.views import MIN_VIEW_OBSERVATIONS, add_to_views, seen_by, view_descriptors
 from app.scans.service import _DbMap
 from poleimage.matching import MapPoles
 from tests.app.conftest import Service
@@ -118,12 +118,12 @@ def test_a_view_stands_in_only_for_a_mapped_pole_seen_often_enough(service: Serv
         db.flush()
         ids = [p.id for p in poles]
         for _ in range(MIN_VIEW_OBSERVATIONS):
-            add_to_view(db, ids[0], "VLP-16", enc, 2.0 * a, now)
-        add_to_view(db, ids[0], "VLP-16", enc, 2.0 * b, now)
+            add_to_views(db, [(ids[0], "VLP-16", enc, 2.0 * a)], now)
+        add_to_views(db, [(ids[0], "VLP-16", enc, 2.0 * b)], now)
         for _ in range(MIN_VIEW_OBSERVATIONS - 1):  # one short of standing in
-            add_to_view(db, ids[1], "VLP-16", enc, b, now)
-        add_to_view(db, ids[2], "HDL-64E", enc, a, now)
-        add_to_view(db, ids[2], "HDL-64E", enc, a, now)
+            add_to_views(db, [(ids[1], "VLP-16", enc, b)], now)
+        add_to_views(db, [(ids[2], "HDL-64E", enc, a)], now)
+        add_to_views(db, [(ids[2], "HDL-64E", enc, a)], now)
         db.flush()
         views = view_descriptors(db, "VLP-16", enc)
         assert list(views) == [ids[0]]
