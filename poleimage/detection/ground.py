@@ -2,12 +2,16 @@
 
 The lowest return of each cell, cleaned of the below-ground outliers real sensors produce (multipath), then
 a grey-scale erosion over a small window: a cell whose lowest return sits on a car roof or a wall top takes
-the ground height of its neighbours. A point is ground when it lies within ``tolerance_m`` of that height.
+the ground height of its neighbours. Where a whole window sees no ground (under a tree's crown, behind a
+hedge or a row of parked cars) its lowest return is no ground either: the ground rises no steeper than
+``max_slope`` from the ground seen around it. A point is ground when it lies within ``tolerance_m`` of that
+height.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import numpy.typing as npt
@@ -22,6 +26,9 @@ class GroundConfig(BaseModel):
     window_cells: int = Field(5, ge=1, description="erosion window, cells (odd)")
     tolerance_m: float = Field(0.25, gt=0.0, description="a point this close above the ground is ground")
     outlier_m: float = Field(0.6, gt=0.0, description="cell minima this far below their neighbours are noise")
+    max_slope: float = Field(
+        0.2, gt=0.0, description="the ground rises at most this many metres a metre from the ground around it"
+    )
     max_range_m: float = Field(100.0, gt=1.0)
 
 
@@ -34,15 +41,42 @@ class GroundModel:
     heights: npt.NDArray[np.float64]  # (W, H), NaN where nothing was seen
 
     def height_at(self, x: npt.ArrayLike, y: npt.ArrayLike) -> npt.NDArray[np.float64]:
-        """Ground height (metres, sensor frame) below each (x, y); NaN outside the observed grid."""
+        """Ground height (metres, sensor frame) below each (x, y); NaN where its cell saw nothing or outside
+        the grid.
+
+        Interpolated between the centres of the cells around (x, y) (bilinear; an unseen cell counts at the
+        height of the seen cell nearest it): with a height per cell, a wall standing across a step from one
+        cell's height to the next had its rings in one height slice on one side and in the next on the
+        other, and a thin column of it at the step looked free around, as a pole does.
+        """
         xa = np.asarray(x, dtype=np.float64)
         ya = np.asarray(y, dtype=np.float64)
-        i = np.floor((xa - self.origin[0]) / self.cell_m).astype(np.int64)
-        j = np.floor((ya - self.origin[1]) / self.cell_m).astype(np.int64)
-        ok = (i >= 0) & (j >= 0) & (i < self.heights.shape[0]) & (j < self.heights.shape[1])
+        w, h = self.heights.shape
+        fx = (xa - self.origin[0]) / self.cell_m
+        fy = (ya - self.origin[1]) / self.cell_m
+        i, j = np.floor(fx).astype(np.int64), np.floor(fy).astype(np.int64)
+        ok = (i >= 0) & (j >= 0) & (i < w) & (j < h)
+        ok[ok] = np.isfinite(self.heights[i[ok], j[ok]])
         out = np.full(xa.shape, np.nan)
-        out[ok] = self.heights[i[ok], j[ok]]
+        # the four cell centres around each point (of the grid padded by one cell), and the weights
+        gx, gy = fx[ok] + 0.5, fy[ok] + 0.5
+        i0, j0 = np.floor(gx).astype(np.int64), np.floor(gy).astype(np.int64)
+        tx, ty = gx - i0, gy - j0
+        flat = self._filled.ravel()
+        k = i0 * (h + 2) + j0
+        low = flat[k] + ty * (flat[k + 1] - flat[k])
+        high = flat[k + h + 2] + ty * (flat[k + h + 3] - flat[k + h + 2])
+        out[ok] = low + tx * (high - low)
         return out
+
+    @cached_property
+    def _filled(self) -> npt.NDArray[np.float64]:
+        """The heights with every unseen cell at its nearest seen cell's, padded by one cell all round."""
+        unseen = ~np.isfinite(self.heights)
+        if unseen.all():
+            return np.zeros((self.heights.shape[0] + 2, self.heights.shape[1] + 2))
+        _, (ni, nj) = ndimage.distance_transform_edt(unseen, return_indices=True)
+        return np.pad(self.heights[ni, nj], 1, mode="edge")
 
 
 def estimate_ground(
@@ -69,6 +103,7 @@ def estimate_ground(
     med = _neighbour_median(lowest)
     cleaned = np.where(seen & (lowest < med - cfg.outlier_m), med, lowest)
     ground = np.where(seen, ndimage.grey_erosion(cleaned, size=cfg.window_cells, mode="nearest"), np.nan)
+    ground = _bounded_by_slope(ground, cfg.max_slope * cfg.cell_m)
     h = np.where(inside, ground.ravel()[flat], np.nan)
     mask = np.isfinite(h) & (z - h < cfg.tolerance_m)
     # The erosion sits low on slopes (by the slope times half the window); the mean height of each cell's
@@ -80,6 +115,26 @@ def estimate_ground(
         mean = (sums / counts).reshape(n_cells, n_cells)
     refined = np.where(counts.reshape(n_cells, n_cells) > 0, mean, ground)
     return GroundModel(origin=(-r, -r), cell_m=cfg.cell_m, heights=refined), mask
+
+
+def _bounded_by_slope(heights: npt.NDArray[np.float64], rise: float) -> npt.NDArray[np.float64]:
+    """``heights`` lowered where they rise more than ``rise`` a cell (along any path of seen cells) above
+    another cell's: the least over all cells c of height(c) + rise * distance (in cells), NaN kept.
+
+    Under a tree's crown no ray reaches the ground, and a window's lowest return is the crown's underside,
+    2-4 m up: the crown's lower leaves then stood in the pole search's band as a pole's shaft does.
+    """
+    work = np.where(np.isfinite(heights), heights, np.inf)
+    k = np.arange(-3, 4)
+    cone = -rise * np.hypot(k[:, None], k[None, :])  # grey_erosion takes min(input - structure)
+    # each pass reaches three cells farther: four reach 12 cells, beyond which the ground allowed would be
+    # more than 2.4 m above (at 0.2 a metre) and no longer keep a crown out of the pole search's band
+    for _ in range(4):
+        lowered = ndimage.grey_erosion(work, structure=cone, mode="constant", cval=np.inf)
+        if not (lowered < work).any():
+            break
+        work = lowered
+    return np.where(np.isfinite(heights), work, np.nan)
 
 
 def _neighbour_median(lowest: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:

@@ -67,7 +67,10 @@ class DetectionConfig(BaseModel):
         0.08, ge=0.0, description="returns over a gap no deeper than this are a plate, not leaves"
     )
     under_rings: int = Field(
-        2, ge=0, description="rings passing below a pole's lowest return that make it leaves (0: never)"
+        2,
+        ge=0,
+        description="rings passing below a pole's lowest return, or through the widest gap between its "
+        "returns, that make it no pole (0: never)",
     )
     top_slack_m: float = Field(0.1, ge=0.0, description="a pole's returns reach this close to the top beam")
     tall_m: float = Field(2.2, gt=0.0, description="returns this high above the ground mark a pole anyway")
@@ -433,35 +436,54 @@ class _RangeView:
         return bool(even.sum() > cfg.surface_share * len(even))
 
     def floats(self, pole: Pole, shaft: F64, cfg: DetectionConfig) -> bool:
-        """Whether rays passed where the pole would stand below its lowest return ``shaft`` (its returns,
-        sensor frame): a pole stands on the ground, a crown's lower leaves do not.
+        """Whether rays passed where the pole would stand below its lowest return, or through the widest gap
+        between its returns ``shaft`` (sensor frame): a pole stands on the ground and is whole.
 
         A sparse sensor's rings cross a tree's crown a few at a time, and a column of leaves can look as
-        thin and free as a pole; below it, rays pass on to what lies behind. A pole hidden below by a car
-        or a hedge has the car's or the hedge's returns there, in front of it.
+        thin and free as a pole; below it, rays pass on to what lies behind. A person standing under the
+        edge of a crown looks like a pole's foot, the leaves above it like its top, and rays pass between
+        the two. A pole hidden below by a car or a hedge has the car's or the hedge's returns there, in
+        front of it; a sign's plate hung beside its post, a flat face at any slant, is exempt (its post may
+        be too thin for the rays to find).
         """
         if len(shaft) == 0 or cfg.under_rings == 0:
             return False
-        r = pole.range_m
-        low, high = cfg.min_height_m, float(shaft[:, 2].min() - pole.z) - 0.3
-        if high - low < 0.3:
-            return False
-        # a flat face (a sign's plate hung beside its post, at any slant) is no crown: leaves return from
-        # deep inside it
-        u = np.array([pole.x, pole.y]) / max(r, 0.1)
-        depth, across = shaft[:, :2] @ u, shaft[:, :2] @ np.array([-u[1], u[0]])
+        heights = np.sort(shaft[:, 2] - pole.z)
+        spans = [(cfg.min_height_m, float(heights[0]) - 0.3, 0)]  # (from, to, the returns above: from index)
+        if len(heights) > 1:
+            g = int(np.argmax(np.diff(heights)))
+            spans.append((float(heights[g]) + 0.15, float(heights[g + 1]) - 0.15, g + 1))
+        z_above = shaft[:, 2] - pole.z
+        for low, high, first in spans:
+            if high - low < 0.3:
+                continue
+            above = shaft[z_above >= heights[first] - 1e-9]
+            if len(above) < 3 or self._flat(pole, above, cfg) or not self._passed(pole, low, high, cfg):
+                continue
+            return True
+        return False
+
+    @staticmethod
+    def _flat(pole: Pole, returns: F64, cfg: DetectionConfig) -> bool:
+        """Whether ``returns`` lie on a flat face (a plate, at any slant): leaves return from deep inside."""
+        u = np.array([pole.x, pole.y]) / max(pole.range_m, 0.1)
+        depth, across = returns[:, :2] @ u, returns[:, :2] @ np.array([-u[1], u[0]])
         da, dd = across - across.mean(), depth - depth.mean()
         off_plane = dd - da * float((da * dd).sum() / max(float((da * da).sum()), 1e-12))
         lo_d, hi_d = np.percentile(off_plane, [10, 90])
-        if hi_d - lo_d <= cfg.plate_depth_m:
-            return False
+        return bool(hi_d - lo_d <= cfg.plate_depth_m)
+
+    def _passed(self, pole: Pole, low: float, high: float, cfg: DetectionConfig) -> bool:
+        """Whether ``cfg.under_rings`` rings or more went on at least half a metre past the pole's axis at
+        heights from ``low`` to ``high`` above its base."""
+        r = pole.range_m
         _, az_c, half = _bearing(pole, 0.7 * pole.radius)
         a, b = np.searchsorted(self.az, np.array([az_c - half, az_c + half], dtype=np.float32))
         # the height at the pole's range of each ray that went on at least half a metre past it
         past = self.rng[a:b] > r + 0.5
         height = r * np.tan(np.radians(self.elev[a:b][past])) - pole.z
-        under = (height >= low) & (height <= high)
-        return len(np.unique(self.row[a:b][past][under])) >= cfg.under_rings
+        through = (height >= low) & (height <= high)
+        return len(np.unique(self.row[a:b][past][through])) >= cfg.under_rings
 
 
 def _refine(

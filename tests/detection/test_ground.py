@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from poleimage.detection.ground import GroundConfig, estimate_ground
 
@@ -41,3 +42,28 @@ def test_unseen_cells_have_no_ground() -> None:
     model, mask = estimate_ground(_points(x, y, np.full_like(x, -1.7)), GroundConfig(cell_m=1.0))
     assert mask.all()
     assert np.isnan(model.height_at(np.array([30.0]), np.array([30.0]))[0])
+
+
+def test_a_crown_over_unseen_ground_is_no_ground() -> None:
+    # a street seen all round a 7 x 7 m patch no ray reaches the ground of, under a crown 3.6 m up: the
+    # patch's lowest returns are leaves, and a window of cells that sees nothing lower took them for ground
+    x, y = _grid(-15, 15, 0.25)
+    hole = (np.abs(x - 8.0) < 3.5) & (np.abs(y) < 3.5)
+    street = _points(x[~hole], y[~hole], np.full((~hole).sum(), -1.73))
+    cx, cy = _grid(-3.4, 3.5, 0.2)
+    crown = _points(cx + 8.0, cy, np.full_like(cx, -1.73 + 3.6))
+    model, mask = estimate_ground(np.concatenate([street, crown]))
+    assert mask[: len(street)].all() and not mask[len(street) :].any()
+    # at most the 0.2 m a metre the ground may rise, from the street 3.5 m away
+    assert model.height_at(np.array([8.0]), np.array([0.0]))[0] < -1.73 + 0.2 * 3.5 + 0.01
+    steep = estimate_ground(np.concatenate([street, crown]), GroundConfig(max_slope=10.0))[0]
+    assert steep.height_at(np.array([8.0]), np.array([0.0]))[0] == pytest.approx(-1.73 + 3.6)
+
+
+def test_the_ground_height_runs_on_across_cells() -> None:
+    # two halves 0.15 m apart (a curb): the height at the cells' centres is theirs, and between them it
+    # changes evenly, with no step at the cells' border
+    x, y = _grid(-6, 6, 0.25)
+    model, _ = estimate_ground(_points(x, y, np.where(x < 0, -1.73, -1.58)), GroundConfig(cell_m=1.0))
+    at = model.height_at(np.array([-0.5, -0.01, 0.0, 0.01, 0.5]), np.zeros(5))
+    np.testing.assert_allclose(at, [-1.73, -1.6565, -1.655, -1.6535, -1.58], atol=1e-6)

@@ -108,7 +108,9 @@ def test_a_window_of_a_vlp16_finds_poles_single_scans_miss(tiny_vlp16: Dataset) 
     window = evaluate_detection(tiny_vlp16, window=3).overall
     # more of the poles within 20 m are seen by three scans than by one, and more of them found
     assert window.gt > single.gt and window.found > single.found + 20
-    assert window.precision > single.precision + 0.05 and window.recall >= single.recall
+    # and as surely: single scans 0.933 precise, windows of 3 0.960 (0.812 and 0.910 with the ground of
+    # before 2026-12-24, which took a crown's underside for the ground: the crown columns windows mended)
+    assert window.precision > max(single.precision + 0.02, 0.95) and window.recall >= single.recall
     # poses half a metre and 2 degrees off (a pose prior's) stack the scans into a blur; ICP recovers them
     noisy = evaluate_detection(tiny_vlp16, window=3, pose_noise=(0.5, 2.0)).overall
     report = evaluate_detection(tiny_vlp16, window=3, pose_noise=(0.5, 2.0), register=True)
@@ -120,4 +122,4 @@ def test_a_window_of_a_vlp16_finds_poles_single_scans_miss(tiny_vlp16: Dataset) 
         "registered": True,
     }
     assert noisy.precision < single.precision
-    assert registered.found >= window.found - 5 and registered.precision > single.precision + 0.05
+    assert registered.found >= window.found - 5 and registered.precision > max(single.precision + 0.02, 0.95)
