@@ -430,10 +430,21 @@ class _RangeView:
         # the range's steps from return to return, per radian of azimuth: alike on a plane seen at a slant
         # (a plate facing the sensor, whose steps are noise about none, is no wall seen edge-on)
         steps = np.diff(rng, axis=1) / np.maximum(np.diff(az, axis=1), 1e-9)
+        # the two steps at the pole alike, and the surface going on alike on at least one side (the other
+        # may turn a corner)
+        inner = self._alike(steps[:, 1:3], cfg.surface_step_ratio)
+        even = inner & (
+            self._alike(steps[:, 0:3], cfg.surface_step_ratio)
+            | self._alike(steps[:, 1:4], cfg.surface_step_ratio)
+        )
+        return bool(even.sum() > cfg.surface_share * len(even))
+
+    @staticmethod
+    def _alike(steps: F64, ratio: float) -> npt.NDArray[np.bool_]:
+        """Per row: its steps all one way, the largest at most ``ratio`` times the smallest."""
         size = np.abs(steps)
         same_way = (np.sign(steps) == np.sign(steps[:, :1])).all(axis=1)
-        even = same_way & (size.max(axis=1) <= cfg.surface_step_ratio * size.min(axis=1))
-        return bool(even.sum() > cfg.surface_share * len(even))
+        return np.asarray(same_way & (size.max(axis=1) <= ratio * size.min(axis=1)), bool)
 
     def floats(self, pole: Pole, shaft: F64, cfg: DetectionConfig) -> bool:
         """Whether rays passed where the pole would stand below its lowest return, or through the widest gap
@@ -480,7 +491,7 @@ class _RangeView:
         _, az_c, half = _bearing(pole, 0.7 * pole.radius)
         a, b = np.searchsorted(self.az, np.array([az_c - half, az_c + half], dtype=np.float32))
         # the height at the pole's range of each ray that went on at least half a metre past it
-        past = self.rng[a:b] > r + 0.5
+        past = self.rng[a:b] > r + pole.radius + 0.15
         height = r * np.tan(np.radians(self.elev[a:b][past])) - pole.z
         through = (height >= low) & (height <= high)
         return len(np.unique(self.row[a:b][past][through])) >= cfg.under_rings

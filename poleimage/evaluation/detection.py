@@ -125,7 +125,10 @@ def score_scan(
     pairs: dict[int, int] = {}
     if len(d_in) and len(g_in):
         cost = np.linalg.norm(dxy[d_in][:, None, :] - gt_xy[g_in][None, :, :], axis=2)
-        rows, cols = linear_sum_assignment(cost)
+        # pairs beyond the match radius cost alike, so that the assignment pairs as many within it as it
+        # can (with their true lengths, a far pair could win a near pole from another detection)
+        big = 1e6
+        rows, cols = linear_sum_assignment(np.where(cost < report.match_m, cost, big))
         pairs = {
             int(g_in[c]): int(d_in[r]) for r, c in zip(rows, cols, strict=True) if cost[r, c] < report.match_m
         }

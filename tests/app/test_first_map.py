@@ -1,5 +1,5 @@
 """README's first map on real data, step by step: the real kitti00 drive uploaded with its poses, its
-proposals looked at, the false pole rejected, the rest accepted as map version 1. Needs ../shared."""
+proposals looked at and accepted as map version 1. Needs ../shared."""
 
 from __future__ import annotations
 
@@ -45,33 +45,28 @@ def test_a_first_map_from_the_real_kitti00_drive(real_data: Path, tmp_path: Path
         assert res.exit_code == 0, res.output
         said = " ".join(res.output.split())
         assert "11 sent (0 already on the server), 0 done before, 0 refused, of 11;" in said, said
-        assert "0 identified as mapped poles" in said and "9 changes proposed" in said, said
+        assert "94 poles detected, 0 identified as mapped poles, 86 candidates" in said, said
+        assert "8 changes proposed" in said, said
 
         robot, operator = Client(srv.url, srv.keys["robot"]), Client(srv.url, srv.keys["operator"])
         proposed = robot.get("/v1/changes", status="pending", kind="new")["data"]
-        assert len(proposed) == 9
+        assert len(proposed) == 8
 
-        # step 4: look first; the one false pole is the one the survey does not know
+        # step 4: look first; every proposal stands where the survey has a pole (the false pole of a wall
+        # seen from 22 m that the ground of before 2026-12-24 proposed is no longer detected), and each
+        # review page says it was seen from 17.3 m or nearer
         def off_survey(change: dict[str, object]) -> float:
             pole = robot.get(f"/v1/poles/{change['pole_id']}")
             return float(np.hypot(gt[:, 0] - pole["x"], gt[:, 1] - pole["y"]).min())
 
         off = {int(c["id"]): off_survey(c) for c in proposed}
-        false = [cid for cid, d in off.items() if d > 1.0]
-        assert len(false) == 1 and max(d for cid, d in off.items() if cid not in false) < 0.2, off
-        # what its review page says: seen only from afar, its shaft measured in one of its five sightings
-        # (segmenter-91741f2f13fd; in none with segmenter-341ac5c2d216)
-        seen = robot.get(f"/v1/changes/{false[0]}")["candidate"]
-        assert seen["nearest_m"] > 20.0 and (seen["sightings"], seen["leans_measured"]) == (5, 1), seen
-        real = [robot.get(f"/v1/changes/{cid}")["candidate"] for cid in off if cid not in false]
-        assert max(c["nearest_m"] for c in real) < 15.0
-        operator.post(f"/v1/changes/{false[0]}/reject", {"reason": "never seen nearer than 22 m: not a pole"})
+        assert max(off.values()) < 0.2, off
+        seen = [robot.get(f"/v1/changes/{cid}")["candidate"] for cid in off]
+        assert all(c["sightings"] >= 5 for c in seen) and max(c["nearest_m"] for c in seen) < 17.5, seen
 
-        # step 5: the rest, all at once, is map version 1
+        # step 5: all of them at once is map version 1
         done = operator.post("/v1/changes/accept", {"kind": "new", "note": "first map"})
-        assert done["map_version"] == 1 and sorted(done["accepted"]) == sorted(
-            c for c in off if c not in false
-        )
+        assert done["map_version"] == 1 and sorted(done["accepted"]) == sorted(off)
         first = robot.get("/v1/map")
         assert first["version"] == 1 and first["count"] == 8
         # step 6: the plan view the console draws the map over
