@@ -67,14 +67,15 @@ def test_each_scan_is_read_as_its_sensor_and_identified_with_a_prior(
 
 
 # the fewest scans of 32 each family's session without priors must pose (none wrong): measured 2026-12-24
-# 10 (VLP-16), 18 (HDL-32E), 20 (OS1-128) with the slope-bounded ground and the gap test of detection (8, 18
-# and 25 before them: the OS1-128's map drive no longer maps a streetlight it saw in 3 of its scans, as
-# before, and the five scans by it, a global pose and four tracked from it, stand on too few poles), and with each sensor's view of a pole and a tracked pose explaining a
-# quarter of the detections (1, 9 and 23 before). Before a place's descriptors had to agree better than
-# chance and a robot of unknown motion was tracked only right after its posed scan (README, "Every common
-# LiDAR"),
-# the VLP-16 posed 11, 3 of them 72 m off on a street its map lacks: its descriptors seldom tell a place
-# in this sparse town (a scan every 8 m), and no pose is the answer there
+# 10 (VLP-16), 18 (HDL-32E), 20 (OS1-128) with the slope-bounded ground and the gap test of detection (8,
+# 18 and 25 before them: the OS1-128's map drive no longer maps one streetlight, detected in the same 3 of
+# its scans as before (why its candidate is no longer proposed is not found yet), and the five scans by it,
+# a global pose and four tracked from it, stand on too few poles); 1, 9 and 23 before
+# each sensor's view of a pole and a tracked pose explaining a quarter of the detections. Before a place's
+# descriptors had to agree better than chance and a robot of unknown motion was tracked only right after
+# its posed scan (README, "Every common LiDAR"), the VLP-16 posed 11, 3 of them 72 m off on a street its map
+# lacks: its descriptors seldom tell a place in this sparse town (a scan every 8 m), and no pose is the
+# answer there
 LEAST_POSED = {"VLP-16": 8, "HDL-32E": 15, "OS1-128": 18}
 
 
