@@ -11,7 +11,6 @@ height.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 import numpy.typing as npt
@@ -41,42 +40,20 @@ class GroundModel:
     heights: npt.NDArray[np.float64]  # (W, H), NaN where nothing was seen
 
     def height_at(self, x: npt.ArrayLike, y: npt.ArrayLike) -> npt.NDArray[np.float64]:
-        """Ground height (metres, sensor frame) below each (x, y); NaN where its cell saw nothing or outside
-        the grid.
+        """Ground height (metres, sensor frame) below each (x, y): its cell's; NaN outside the observed grid.
 
-        Interpolated between the centres of the cells around (x, y) (bilinear; an unseen cell counts at the
-        height of the seen cell nearest it): with a height per cell, a wall standing across a step from one
-        cell's height to the next had its rings in one height slice on one side and in the next on the
-        other, and a thin column of it at the step looked free around, as a pole does.
+        Not interpolated between cells (tried 2026-12-24: it took a wall's thin columns at a step between two
+        cells' heights away, but moved the real samples' poles and their Pole-Images: kitti07 lost a pole
+        and kitti00's Recall@1 fell from 0.538 to 0.417; README, "Detection on every sensor").
         """
         xa = np.asarray(x, dtype=np.float64)
         ya = np.asarray(y, dtype=np.float64)
-        w, h = self.heights.shape
-        fx = (xa - self.origin[0]) / self.cell_m
-        fy = (ya - self.origin[1]) / self.cell_m
-        i, j = np.floor(fx).astype(np.int64), np.floor(fy).astype(np.int64)
-        ok = (i >= 0) & (j >= 0) & (i < w) & (j < h)
-        ok[ok] = np.isfinite(self.heights[i[ok], j[ok]])
+        i = np.floor((xa - self.origin[0]) / self.cell_m).astype(np.int64)
+        j = np.floor((ya - self.origin[1]) / self.cell_m).astype(np.int64)
+        ok = (i >= 0) & (j >= 0) & (i < self.heights.shape[0]) & (j < self.heights.shape[1])
         out = np.full(xa.shape, np.nan)
-        # the four cell centres around each point (of the grid padded by one cell), and the weights
-        gx, gy = fx[ok] + 0.5, fy[ok] + 0.5
-        i0, j0 = np.floor(gx).astype(np.int64), np.floor(gy).astype(np.int64)
-        tx, ty = gx - i0, gy - j0
-        flat = self._filled.ravel()
-        k = i0 * (h + 2) + j0
-        low = flat[k] + ty * (flat[k + 1] - flat[k])
-        high = flat[k + h + 2] + ty * (flat[k + h + 3] - flat[k + h + 2])
-        out[ok] = low + tx * (high - low)
+        out[ok] = self.heights[i[ok], j[ok]]
         return out
-
-    @cached_property
-    def _filled(self) -> npt.NDArray[np.float64]:
-        """The heights with every unseen cell at its nearest seen cell's, padded by one cell all round."""
-        unseen = ~np.isfinite(self.heights)
-        if unseen.all():
-            return np.zeros((self.heights.shape[0] + 2, self.heights.shape[1] + 2))
-        _, (ni, nj) = ndimage.distance_transform_edt(unseen, return_indices=True)
-        return np.pad(self.heights[ni, nj], 1, mode="edge")
 
 
 def estimate_ground(

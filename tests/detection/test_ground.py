@@ -58,12 +58,3 @@ def test_a_crown_over_unseen_ground_is_no_ground() -> None:
     assert model.height_at(np.array([8.0]), np.array([0.0]))[0] < -1.73 + 0.2 * 3.5 + 0.01
     steep = estimate_ground(np.concatenate([street, crown]), GroundConfig(max_slope=10.0))[0]
     assert steep.height_at(np.array([8.0]), np.array([0.0]))[0] == pytest.approx(-1.73 + 3.6)
-
-
-def test_the_ground_height_runs_on_across_cells() -> None:
-    # two halves 0.15 m apart (a curb): the height at the cells' centres is theirs, and between them it
-    # changes evenly, with no step at the cells' border
-    x, y = _grid(-6, 6, 0.25)
-    model, _ = estimate_ground(_points(x, y, np.where(x < 0, -1.73, -1.58)), GroundConfig(cell_m=1.0))
-    at = model.height_at(np.array([-0.5, -0.01, 0.0, 0.01, 0.5]), np.zeros(5))
-    np.testing.assert_allclose(at, [-1.73, -1.6565, -1.655, -1.6535, -1.58], atol=1e-6)

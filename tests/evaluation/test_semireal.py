@@ -42,9 +42,10 @@ def test_boxes_beside_real_poles_are_found_and_the_unchanged_pass_raises_nothing
     rep = semireal_cases(
         ref, obs, ScanPipeline(Encoder.load(None)), poles, boxes={"cabinet": (0.8, 0.4, 1.2)}
     )
-    # two passes of the same street, 3 frames each: nothing proposed without a box. 9 poles compared (10
-    # before 2026-12-24: the one the detection no longer sees stood 0.90 m from the nearest surveyed pole)
-    assert rep.unchanged_proposals == 0 and rep.poles_compared >= 9
+    # two passes of the same street, 3 frames each: nothing proposed without a box. 8 poles compared, each
+    # within 0.1 m of a surveyed pole (10 before 2026-12-24: the two the detection no longer sees stood 0.90
+    # m and 8.0 m from the nearest surveyed pole, the latter a wall)
+    assert rep.unchanged_proposals == 0 and rep.poles_compared >= 8
     # measured 2 of 7 (segmenter-341ac5c2d216 and segmenter-ea8de0c91742; 3 of 7 before them): the
     # bundled segmenter calls the boxes' returns static, and the misses score below the default threshold
     # (README, "Semi-real changes"); no other proposal beside them
