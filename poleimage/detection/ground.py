@@ -95,8 +95,8 @@ def estimate_ground(
 
 
 def _bounded_by_slope(heights: npt.NDArray[np.float64], rise: float) -> npt.NDArray[np.float64]:
-    """``heights`` lowered where they rise more than ``rise`` a cell (along any path of seen cells) above
-    another cell's: the least over all cells c of height(c) + rise * distance (in cells), NaN kept.
+    """``heights`` lowered where they rise more than ``rise`` a cell above another cell's up to 12 cells
+    away: the least over those cells c of height(c) + rise * distance (in cells), unseen cells kept NaN.
 
     Under a tree's crown no ray reaches the ground, and a window's lowest return is the crown's underside,
     2-4 m up: the crown's lower leaves then stood in the pole search's band as a pole's shaft does.

@@ -430,13 +430,9 @@ class _RangeView:
         # the range's steps from return to return, per radian of azimuth: alike on a plane seen at a slant
         # (a plate facing the sensor, whose steps are noise about none, is no wall seen edge-on)
         steps = np.diff(rng, axis=1) / np.maximum(np.diff(az, axis=1), 1e-9)
-        # the two steps at the pole alike, and the surface going on alike on at least one side (the other
-        # may turn a corner)
-        inner = self._alike(steps[:, 1:3], cfg.surface_step_ratio)
-        even = inner & (
-            self._alike(steps[:, 0:3], cfg.surface_step_ratio)
-            | self._alike(steps[:, 1:4], cfg.surface_step_ratio)
-        )
+        # the two steps at the pole and the next on at least one side alike (the other side may turn a corner)
+        ratio = cfg.surface_step_ratio
+        even = self._alike(steps[:, 0:3], ratio) | self._alike(steps[:, 1:4], ratio)
         return bool(even.sum() > cfg.surface_share * len(even))
 
     @staticmethod
@@ -459,16 +455,16 @@ class _RangeView:
         """
         if len(shaft) == 0 or cfg.under_rings == 0:
             return False
-        heights = np.sort(shaft[:, 2] - pole.z)
+        z = shaft[:, 2] - pole.z
+        heights = np.sort(z)
         spans = [(cfg.min_height_m, float(heights[0]) - 0.3, 0)]  # (from, to, the returns above: from index)
         if len(heights) > 1:
             g = int(np.argmax(np.diff(heights)))
             spans.append((float(heights[g]) + 0.15, float(heights[g + 1]) - 0.15, g + 1))
-        z_above = shaft[:, 2] - pole.z
         for low, high, first in spans:
             if high - low < 0.3:
                 continue
-            above = shaft[z_above >= heights[first] - 1e-9]
+            above = shaft[z >= heights[first]]
             if len(above) < 3 or self._flat(pole, above, cfg) or not self._passed(pole, low, high, cfg):
                 continue
             return True
@@ -485,12 +481,12 @@ class _RangeView:
         return bool(hi_d - lo_d <= cfg.plate_depth_m)
 
     def _passed(self, pole: Pole, low: float, high: float, cfg: DetectionConfig) -> bool:
-        """Whether ``cfg.under_rings`` rings or more went on at least half a metre past the pole's axis at
-        heights from ``low`` to ``high`` above its base."""
+        """Whether ``cfg.under_rings`` rings or more went on past the pole's far side (by 0.15 m) at heights
+        from ``low`` to ``high`` above its base."""
         r = pole.range_m
         _, az_c, half = _bearing(pole, 0.7 * pole.radius)
         a, b = np.searchsorted(self.az, np.array([az_c - half, az_c + half], dtype=np.float32))
-        # the height at the pole's range of each ray that went on at least half a metre past it
+        # the height at the pole's range of each ray that went on past it
         past = self.rng[a:b] > r + pole.radius + 0.15
         height = r * np.tan(np.radians(self.elev[a:b][past])) - pole.z
         through = (height >= low) & (height <= high)
