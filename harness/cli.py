@@ -109,6 +109,13 @@ def eval_service(
         Path | None,
         typer.Option(help="the map drive from this data set (the same town seen by another sensor)"),
     ] = None,
+    odometry: Annotated[
+        bool,
+        typer.Option(
+            help="the uploads give their odometry (the true poses off by 2 cm and 0.1 degrees): a sparse "
+            "sensor's poles are then found in windows of scans"
+        ),
+    ] = False,
     json_out: Annotated[Path | None, typer.Option("--json", help="write the scores as JSON")] = None,
 ) -> None:
     """The service end to end over HTTP: map drive, first map, calibration, two sessions; scored against the
@@ -125,6 +132,7 @@ def eval_service(
             lambda _s, d, t: tick(d, t),
             None if sensor is None else sensor.value,
             map_data,
+            odometry,
         )
     for title, rows in summary(scores).items():
         table = Table(title=title)

@@ -59,6 +59,21 @@ class Keys:
 WRONG_PLACE_M, WRONG_YAW_DEG = MatchConfig().distinct_m, 10.0
 
 
+# the odometry a robot gives, where asked: each scan's true pose off by N(0, 2 cm) in x and y and N(0, 0.1
+# degrees) in heading, independently (a wheel or lidar odometry's error over the few metres between scans)
+ODOMETRY_SIGMA = (0.02, 0.1)
+
+
+def odometry_of(pose: npt.NDArray[np.float64], rng: np.random.Generator) -> npt.NDArray[np.float64]:
+    """A scan's odometry (4, 4) as a robot would give it: ``pose`` off by ``ODOMETRY_SIGMA``."""
+    out = np.array(pose, np.float64)
+    out[:2, 3] += rng.normal(0.0, ODOMETRY_SIGMA[0], 2)
+    a = math.radians(rng.normal(0.0, ODOMETRY_SIGMA[1]))
+    turn = np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    out[:3, :3] = turn @ out[:3, :3]
+    return out
+
+
 def _upload_session(
     keys: Keys,
     ds: Dataset,
@@ -68,6 +83,7 @@ def _upload_session(
     rng: np.random.Generator,
     progress: Progress | None,
     sensor: str | None = None,
+    odometry: np.random.Generator | None = None,
 ) -> list[tuple[int, dict[str, Any]]]:
     sess = ds.sessions[s]
     out = []
@@ -78,6 +94,8 @@ def _upload_session(
             meta["sensor"] = sensor
         if prior is not None:
             meta["pose_prior"] = prior_json(sess.poses[i], prior[0], prior[1], rng)
+        if odometry is not None:
+            meta["odometry"] = odometry_of(sess.poses[i], odometry).tolist()
         res = keys.robot.upload_file(sess.scan_path(i), meta, idempotency_key=f"{sess.name}-{i:06d}")
         out.append((i, res))
         if progress:
@@ -96,6 +114,7 @@ def run(
     sensor: str | None = None,
     calibrate: bool = True,
     map_ds: Dataset | None = None,
+    odometry: bool = False,
 ) -> dict[str, Any]:
     """Run the protocol against an empty service; returns the scores (JSON-ready). ``without_prior``: the
     session uploaded without pose priors (None: every session with them); ``sensor``: the sensor the
@@ -103,7 +122,8 @@ def run(
     ``calibrate``: calibrate the thresholds after the first revisit (False: a town too small to, judged by
     the threshold before a calibration); ``map_ds``: the map drive from this data set's first session
     instead (the same town of the same seed seen by another sensor: a map made with one sensor, queried
-    with another)."""
+    with another); ``odometry``: every upload gives its odometry (``odometry_of``: a sparse sensor's poles
+    are then found in windows of scans)."""
     if not ds.simulated or len(ds.sessions) < 3:
         raise ValueError("the service benchmark needs a simulated data set with three sessions")
     rng = np.random.default_rng(seed)
@@ -118,15 +138,17 @@ def run(
             "the map's data set is not of the same town: its poles differ (simulate it with the same seed "
             "and size)"
         )
-    _upload_session(keys, mapping, 0, (0.0, 0.0), every, rng, progress, None if map_ds else sensor)
+    odo = np.random.default_rng(seed + 1) if odometry else None  # its own stream: the priors' as without
+    named = None if map_ds else sensor
+    mapped = _upload_session(keys, mapping, 0, (0.0, 0.0), every, rng, progress, named, odo)
     first = keys.operator.accept_all("new", note="first map: the poles of the map drive")
     map_poles = keys.robot.get("/v1/map")["poles"]
-    runs = {1: _upload_session(keys, ds, 1, prior_sigma, every, rng, progress, sensor)}
+    runs = {1: _upload_session(keys, ds, 1, prior_sigma, every, rng, progress, sensor, odo)}
     # thresholds from the first revisit: observations independent of the references they are judged by
     cal = keys.admin.calibrate() if calibrate else None
     for s in range(2, len(ds.sessions)):
         prior = None if s == without_prior else prior_sigma
-        runs[s] = _upload_session(keys, ds, s, prior, every, rng, progress, sensor)
+        runs[s] = _upload_session(keys, ds, s, prior, every, rng, progress, sensor, odo)
     # ground truth of each map pole: the nearest pole of the map drive's world
     s0 = mapping.sessions[0]
     tree0 = cKDTree(np.array([(p.x, p.y) for p in s0.poles]))
@@ -145,6 +167,11 @@ def run(
         "calibration": None
         if cal is None
         else {"threshold": cal["thresholds"]["overall"], "observations": cal["observations"]},
+        # the scans whose poles were found in a window of scans (the odometry given, a sparse sensor)
+        "windowed_scans": sum(
+            1 for _, r in [*mapped, *(x for v in runs.values() for x in v)] if r.get("window_scans", 1) > 1
+        ),
+        "scans": len(mapped) + sum(len(v) for v in runs.values()),
     }
     unchanged_obs = exceed_obs = 0
     unchanged_passes: set[tuple[int, int]] = set()  # (session, map pole) of unchanged poles seen
@@ -473,6 +500,7 @@ def run_against(
     progress: Progress | None = None,
     sensor: str | None = None,
     map_data: str | Path | None = None,
+    odometry: bool = False,
 ) -> dict[str, Any]:
     """``run`` on the data set at ``data`` against ``server`` with (robot, operator, admin) keys; with no
     server, a fresh local one (``poleimage serve``, its own SQLite file) is started and stopped."""
@@ -484,13 +512,13 @@ def run_against(
         if not all(keys):
             raise PoleImageError("with a server, give a robot, an operator and an admin key")
         clients = Keys(*(Client(server, k, timeout_s=120.0) for k in keys))
-        return run(clients, ds, every=every, progress=progress, sensor=sensor, map_ds=map_ds)
+        return run(clients, ds, every, progress=progress, sensor=sensor, map_ds=map_ds, odometry=odometry)
     with (
         tempfile.TemporaryDirectory(prefix="poleimage-eval-") as tmp,
         LocalServer(Path(tmp)) as srv,
     ):
         clients = Keys(*(Client(srv.url, srv.keys[role], timeout_s=120.0) for role in ROLES))
-        scores = run(clients, ds, every=every, progress=progress, sensor=sensor, map_ds=map_ds)
+        scores = run(clients, ds, every, progress=progress, sensor=sensor, map_ds=map_ds, odometry=odometry)
         scores["store"] = store_size(Path(tmp) / "poleimage.db")
         return scores
 

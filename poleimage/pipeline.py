@@ -24,6 +24,7 @@ from poleimage.change.lean import LeanConfig, lean_deg, rotate_lean, shaft_lean
 from poleimage.descriptor.image import PoleImageConfig, image_from_local, local_point_index_sets
 from poleimage.detection import DetectionConfig, Pole, detect_poles, pole_ground
 from poleimage.detection.poles import ground_range_m
+from poleimage.detection.window import Window
 from poleimage.errors import PoleImageError
 from poleimage.plan import PlanPoints, scan_plan
 from poleimage.segmentation import FOLIAGE, SegmentationConfig, image_mask
@@ -65,6 +66,21 @@ class PipelineConfig(BaseModel):
     foliage_in_image: bool = Field(
         False, description="draw foliage into the Pole-Images (it changes with the season; off by default)"
     )
+    # windows of 3 took the VLP-16's detection precision from 0.911 to 0.946 at the same recall (README,
+    # "Windows of scans"); the 32- and 64-laser sensors' gained less precision than they lost recall
+    window_scans: int = Field(
+        3,
+        ge=1,
+        description="a sparse sensor's poles are found in its scan and the scans before it, this many in "
+        "all, where the robot gives its odometry (1: every scan alone)",
+    )
+    window_max_lasers: int = Field(16, ge=1, description="the sensors of at most this many lasers are sparse")
+
+    def window_size(self, sensor: str | None) -> int:
+        """How many scans ``sensor``'s poles are found in (1: each scan alone; so for an untold sensor)."""
+        if sensor is None or profile(sensor).lasers > self.window_max_lasers:
+            return 1
+        return self.window_scans
 
 
 @dataclass(frozen=True)
@@ -92,7 +108,8 @@ class ScanPoles:
     static returns around each pole the segmenter doubted (``Segmentation.doubted``); lean: P leans (dx/dz,
     dy/dz) of each pole's shaft, sensor-frame axes, or None where too little of it was seen
     (``poleimage.change.lean``); plan: the scan's static returns from above, for the map's plan view
-    (``poleimage.plan``)."""
+    (``poleimage.plan``); window_scans: how many scans its poles were found in (1: this one alone; more:
+    it and the scans before it, ``poleimage.detection.window``)."""
 
     poles: list[Pole]
     images: npt.NDArray[np.uint8]
@@ -106,6 +123,7 @@ class ScanPoles:
     doubted: list[npt.NDArray[np.bool_]] = field(default_factory=list)
     lean: list[tuple[float, float] | None] = field(default_factory=list)
     plan: PlanPoints | None = None
+    window_scans: int = 1  # the scans the poles were found in: this one and those before it
 
     @property
     def xy(self) -> npt.NDArray[np.float64]:
@@ -185,16 +203,34 @@ class ScanPipeline:
         self.config = config or PipelineConfig()
         self.segmenter = segmenter or load_segmenter(self.config.segmentation.model_path)
 
-    def process(self, points: npt.NDArray[np.float32], sensor: str | None = None) -> ScanPoles:
+    def process(
+        self, points: npt.NDArray[np.float32], sensor: str | None = None, window: Window | None = None
+    ) -> ScanPoles:
         """points: (N, 4) float32 sensor frame, metres. sensor: the sensor model, when the robot named it;
-        None takes the config's, else the segmenter tells it from the scan."""
+        None takes the config's, else the segmenter tells it from the scan. window: the scans before this
+        one, with the odometry of them all: a sparse sensor's poles are then found in the last
+        ``window_size - 1`` of them and this scan together, moved into its frame (the rest of the
+        pipeline reads this scan alone: the encoder learnt single scans' Pole-Images)."""
         cfg = self.config
         t0 = time.perf_counter()
         seg = self.segmenter.segment(points, sensor or cfg.segmentation.sensor)
         ts = time.perf_counter()
-        ground = pole_ground(points, cfg.detection)
+        earlier = 0 if window is None else min(len(window.scans), cfg.window_size(seg.sensor) - 1)
+        found_in = points
+        if window is not None and earlier > 0:
+            k = len(window.scans) - earlier
+            found_in = Window(window.scans[k:], window.poses[k:]).points_with(points)  # this scan's first
+        ground_all = pole_ground(found_in, cfg.detection)
+        ground = (ground_all[0], ground_all[1][: len(points)])
         tg = time.perf_counter()
-        found = detect_poles(points, cfg.detection, ground, cfg.max_range_m + REFINE_MARGIN_M, seg.sensor)
+        found = detect_poles(
+            found_in,
+            cfg.detection,
+            ground_all,
+            cfg.max_range_m + REFINE_MARGIN_M,
+            seg.sensor,
+            view_points=points,
+        )
         poles = [p for p in found if p.range_m <= cfg.max_range_m]
         t1 = time.perf_counter()
         local = local_point_index_sets(points, poles, cfg.image)
@@ -253,6 +289,7 @@ class ScanPipeline:
             doubted,
             leans,
             plan,
+            earlier + 1,
         )
 
 
@@ -321,11 +358,13 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def _run_in_worker(points: npt.NDArray[np.float32] | None, sensor: str | None = None) -> ScanPoles | str:
+def _run_in_worker(
+    points: npt.NDArray[np.float32] | None, sensor: str | None = None, window: Window | None = None
+) -> ScanPoles | str:
     assert _WORKER is not None, "worker not initialised"
     if points is None:  # the warm-up call: which encoder and segmenter this worker runs
         return f"{_WORKER.encoder.version} {_WORKER.segmenter.version}"
-    return _WORKER.process(points, sensor)
+    return _WORKER.process(points, sensor, window)
 
 
 class PipelinePool:
@@ -373,11 +412,14 @@ class PipelinePool:
             if versions != want:
                 raise PipelineUnavailableError(f"a worker runs encoder and segmenter {versions}, not {want}")
 
-    def process(self, points: npt.NDArray[np.float32], sensor: str | None = None) -> ScanPoles:
+    def process(
+        self, points: npt.NDArray[np.float32], sensor: str | None = None, window: Window | None = None
+    ) -> ScanPoles:
+        """``ScanPipeline.process`` in a worker."""
         for attempt in range(2):
             pool = self._executor()
             try:
-                out = pool.submit(_run_in_worker, points, sensor).result()
+                out = pool.submit(_run_in_worker, points, sensor, window).result()
             except BrokenProcessPool as e:
                 logger.error("a pipeline worker died (%s); starting new ones", e)
                 with self._lock:

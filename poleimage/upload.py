@@ -203,8 +203,12 @@ class Journal:
         self._fh.close()
 
 
-def _metadata(frame: Frame, robot: str, session: str, prior: tuple[float, float] | None) -> dict[str, Any]:
+def _metadata(
+    frame: Frame, robot: str, session: str, prior: tuple[float, float] | None, odometry: bool = False
+) -> dict[str, Any]:
     meta: dict[str, Any] = {"robot": robot, "session": session, "frame": frame.number}
+    if odometry and frame.pose is not None:
+        meta["odometry"] = frame.pose.tolist()
     if frame.captured_at is not None:
         meta["captured_at"] = frame.captured_at.isoformat()
     if prior is not None and frame.pose is not None:
@@ -223,6 +227,7 @@ def upload_session(
     session: str | None = None,
     *,
     prior: tuple[float, float] | None = None,
+    odometry: bool = False,
     start: datetime | None = None,
     workers: int = 4,
     journal: str | Path | None = None,
@@ -233,7 +238,9 @@ def upload_session(
     """Upload every scan of ``folder`` (a KITTI-layout session folder, or a ROS bag: ``topic`` names its
     PointCloud2 topic where it has several) not yet acknowledged, ``workers`` at a time, in frame order.
 
-    ``prior`` = (sigma_xy_m, sigma_yaw_deg) sends the folder's poses as pose priors with that uncertainty.
+    ``prior`` = (sigma_xy_m, sigma_yaw_deg) sends the folder's poses as pose priors with that uncertainty;
+    ``odometry`` sends them as the robot's odometry (the motion between scans, in any frame: a sparse
+    sensor's poles are then found in windows of scans).
     A scan the service refuses (4xx) is reported and the others go on; when the server stays unreachable
     after the client's retries, refuses the key (401, 403) or keeps asking to slow down (408, 429), no more
     scans are sent (``aborted``) and a later call resumes. Setting ``stop`` lets the scans in flight finish
@@ -245,9 +252,10 @@ def upload_session(
     frames = bag_frames(bag) if bag is not None else session_frames(root, start)
     if not frames:
         raise UploadError(f"{root}: no scans in it")
-    if prior is not None and all(f.pose is None for f in frames):
+    if (prior is not None or odometry) and all(f.pose is None for f in frames):
         where = "no Odometry topic nor /tf to the clouds' frame" if bag is not None else "no poses.txt"
-        raise UploadError(f"{root}: pose priors asked for but there are no poses ({where})")
+        what = "pose priors" if prior is not None else "odometry"
+        raise UploadError(f"{root}: {what} asked for but there are no poses ({where})")
     book = Journal(Path(journal) if journal else default_journal(root, robot, session), robot, session)
     report = UploadReport(frames=len(frames))
     todo = [f for f in frames if f.number not in book.done]
@@ -261,7 +269,7 @@ def upload_session(
         return client.upload_scan(
             content,
             frame.name,
-            _metadata(frame, robot, session, prior),
+            _metadata(frame, robot, session, prior, odometry),
             idempotency_key=idempotency_key(robot, session, frame.number, content),
         )
 

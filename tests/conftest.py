@@ -35,6 +35,14 @@ def small_dataset(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
     return simulate(SimConfig.preset("small", seed=1), tmp_path_factory.mktemp("small"))
 
 
+@pytest.fixture(scope="session")
+def tiny_vlp16(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
+    """The 'tiny' preset seen by a VLP-16, seed 3: a sparse sensor's town, for windows of scans."""
+    cfg = SimConfig.preset("tiny", seed=3)
+    cfg = cfg.model_copy(update={"sensor": cfg.sensor.model_copy(update={"model": "VLP-16"})})
+    return simulate(cfg, tmp_path_factory.mktemp("tiny16"))
+
+
 @dataclass(frozen=True)
 class Drive:
     """A simulated data set's scans as a robot uploads them: each scan's file and its metadata (with its

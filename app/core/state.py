@@ -11,6 +11,7 @@ from sqlalchemy import Engine
 from sqlalchemy.orm import sessionmaker
 
 from app.core.settings import Settings
+from app.scans.window import RecentScans
 from poleimage.descriptor.encoder import Encoder
 from poleimage.matching import MapPoles, PairIndex
 from poleimage.pipeline import PipelinePool, ScanPipeline
@@ -67,3 +68,10 @@ class ServiceState:
     write_lock: threading.Lock = field(default_factory=threading.Lock)
     # (map version, its mapped poles, their pair index): what identification without a prior searches
     constellation: tuple[int, MapPoles, PairIndex] | None = None
+    # each robot session's last scans, for the windows a sparse sensor's scans are detected in
+    recent: RecentScans = field(init=False)
+
+    def __post_init__(self) -> None:
+        cfg = self.pipeline.config
+        # a scan farther back than the pipeline's range saw none of the ground around this scan's poles
+        self.recent = RecentScans(cfg.window_scans - 1, max_travel_m=cfg.max_range_m)

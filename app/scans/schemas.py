@@ -87,6 +87,30 @@ class ScanMetadata(BaseModel):
     sensor: SensorName | None = Field(
         None, description="the LiDAR model; default: told from the scan's beam layout (the answer says which)"
     )
+    odometry: list[list[float]] | None = Field(
+        None,
+        description="4x4 row-major sensor-to-odometry transform: the robot's own odometry at the scan (any "
+        "frame fixed over the session; only the motion between scans is read, never a pose in the map). "
+        "With it, a sparse sensor's poles (16 lasers or fewer) are found in the scan and the session's "
+        "scans before it together, stacked by the odometry (the answer's window_scans)",
+    )
+
+    @model_validator(mode="after")
+    def _plausible_odometry(self) -> ScanMetadata:
+        if self.odometry is not None:
+            if [len(row) for row in self.odometry] != [4, 4, 4, 4]:
+                raise ValueError("'odometry' must be 4 rows of 4 numbers")
+            m = np.asarray(self.odometry, dtype=np.float64)
+            if np.isfinite(m).all() and np.abs(m[:3, 3]).max() > MAX_COORD_M:
+                raise ValueError(f"'odometry''s position is beyond {MAX_COORD_M:.0e} m")
+            try:
+                validate_pose(m)
+            except ScanFormatError as e:
+                raise ValueError(f"'odometry': {e}") from e
+        return self
+
+    def odometry_matrix(self) -> npt.NDArray[np.float64] | None:
+        return None if self.odometry is None else np.asarray(self.odometry, dtype=np.float64)
 
     @model_validator(mode="after")
     def _plausible_time(self) -> ScanMetadata:
@@ -187,6 +211,11 @@ class ScanPublic(BaseModel):
     pose: PosePublic
     segmentation: SegmentationPublic | None = Field(
         None, description="what the segmenter made of the scan (None: stored before the service segmented)"
+    )
+    window_scans: int = Field(
+        1,
+        description="the scans the poles were found in: 1, this scan alone; more, it and the session's "
+        "scans before it, stacked by the odometry the robot gave (sparse sensors only)",
     )
     detections: list[DetectionPublic]
     changes_proposed: list[ChangeRef]

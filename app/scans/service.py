@@ -109,7 +109,14 @@ def process_scan(
         return earlier
     points, sensor = parse_points(state, raw, filename, meta)
     fmt = meta.format or sniff_format(raw, filename)
-    result = state.pipeline.process(points, sensor)  # the CPU work, before any lock or transaction
+    odometry = meta.odometry_matrix()
+    windowed = odometry is not None and state.pipeline.config.window_size(sensor) > 1
+    window = None
+    if windowed:
+        assert sensor is not None and odometry is not None
+        window = state.recent.window(meta.robot, meta.session, sensor, odometry, meta.frame, meta.captured_at)
+    # the CPU work, before any lock or transaction
+    result = state.pipeline.process(points, sensor, window)
     for stage, sec in result.seconds.items():
         state.metrics.stage.labels(stage).observe(sec)
     with state.write_lock, state.writes() as db:
@@ -125,6 +132,9 @@ def process_scan(
             if earlier is None:
                 raise
             return earlier
+    if windowed:  # stored: the scans after it may find their poles in it too
+        assert sensor is not None and odometry is not None
+        state.recent.add(meta.robot, meta.session, sensor, odometry, meta.frame, meta.captured_at, points)
     state.metrics.scans.labels("stored").inc()
     state.metrics.poles.inc(len(result.poles))
     for ch in response["changes_proposed"]:
@@ -419,6 +429,7 @@ def _store(
             "matched_poles": ident.matched,
         },
         segmentation=scan.segmentation,
+        window_scans=result.window_scans,
         detections=detections,
         changes_proposed=[{"id": c.id, "kind": c.kind, "pole_id": c.pole_id} for c in proposed],
     ).model_dump(mode="json")

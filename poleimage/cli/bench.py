@@ -119,6 +119,14 @@ def bench_pipeline(
     data: Annotated[Path, typer.Option("--data", help="a KITTI-layout folder or simulated data set")],
     model: Annotated[Path | None, typer.Option(help="checkpoint (default: the bundled model)")] = None,
     scans: Annotated[int, typer.Option(min=1, help="scans to time, spread over the data")] = 50,
+    window: Annotated[
+        int,
+        typer.Option(
+            min=1,
+            help="give each scan the scans before it, this many in all, with the data set's poses as the "
+            "odometry (a sparse sensor's poles are then found in the window, as in the service)",
+        ),
+    ] = 1,
     json_path: Annotated[Path | None, typer.Option("--json", help="write the timings as JSON")] = None,
 ) -> None:
     """Time one scan stage by stage on one thread: read, segment, ground, detect, image, encode, identify
@@ -130,14 +138,17 @@ def bench_pipeline(
     with errors(), progress("timing scans") as update:
         from poleimage.sim import load_dataset
 
-        res = run(load_dataset(data), None if model is None else str(model), scans, progress=update)
+        res = run(
+            load_dataset(data), None if model is None else str(model), scans, progress=update, window=window
+        )
     table = Table("stage", "median ms", "p90 ms")
     for stage in ("read", *PIPELINE_STAGES, "identify", "total"):
         table.add_row(stage, f"{res[f'{stage}_median_ms']:.1f}", f"{res[f'{stage}_p90_ms']:.1f}")
     out.print(table)
     out.print(
         f"{res['scans']} scans, median {res['median_points']:.0f} points, {res['median_poles']:.0f} poles; "
-        f"{res['identified_share']:.2f} of detections identified among {res['map_poles']} map poles"
+        f"{res['identified_share']:.2f} of detections identified among {res['map_poles']} map poles; "
+        f"{res['windowed_scans']} found in windows of up to {res['window']} scans"
     )
     write_json(json_path, res)
 

@@ -62,6 +62,13 @@ def upload(
         ),
     ] = None,
     prior_sigma_deg: Annotated[float, typer.Option(help="their 1-sigma heading error")] = 2.0,
+    odometry: Annotated[
+        bool,
+        typer.Option(
+            help="send poses.txt (a bag's odometry) as the robot's odometry: only the motion between scans "
+            "is read, in any frame; a sparse sensor's poles are then found in windows of scans"
+        ),
+    ] = False,
     start: Annotated[
         datetime | None, typer.Option(help="when frame 0 was taken (with times.txt: per frame), UTC")
     ] = None,
@@ -88,7 +95,8 @@ def upload(
     if prior is None and folder.is_dir() and (folder / "poses.txt").exists():
         console.print(
             f"{folder}/poses.txt is not sent as pose priors: give --prior-sigma-m to send it (the poses must "
-            "be in the map's frame); the service poses the scans by the map alone",
+            "be in the map's frame); the service poses the scans by the map alone"
+            + ("" if odometry else " (--odometry sends it as the robot's odometry)"),
             highlight=False,
             soft_wrap=True,
         )
@@ -101,6 +109,7 @@ def upload(
                 robot,
                 session,
                 prior=prior,
+                odometry=odometry,
                 start=when,
                 workers=workers,
                 journal=journal,

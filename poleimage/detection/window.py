@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
@@ -74,6 +75,27 @@ def window_points(scans: Sequence[F32], poses: Sequence[F64]) -> F32:
         moved[:, 3] = pts[:, 3]
         out.append(moved)
     return np.concatenate(out)
+
+
+@dataclass(frozen=True)
+class Window:
+    """The scans before one, to find its poles in them too (``window_points``): ``scans`` (N_k, 4) float32,
+    each in its own sensor frame, oldest first; ``poses`` (4, 4) sensor-to-odometry, one per scan and the
+    last for the scan itself (any frame fixed over them: only the motion between them is read)."""
+
+    scans: tuple[F32, ...]
+    poses: tuple[F64, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.poses) != len(self.scans) + 1:
+            raise WindowError(
+                f"a window of {len(self.scans)} earlier scans needs {len(self.scans) + 1} poses (the last "
+                f"for the scan itself), not {len(self.poses)}"
+            )
+
+    def points_with(self, points: F32) -> F32:
+        """``window_points`` of the earlier scans and ``points`` (the scan itself, last): its points first."""
+        return window_points([*self.scans, points], list(self.poses))
 
 
 def detect_in_window(

@@ -186,15 +186,20 @@ def bench_pipeline(
     prior: tuple[float, float] = (1.0, 2.0),
     seed: int = 0,
     progress: Callable[[int, int], None] | None = None,
+    window: int = 1,
 ) -> dict[str, Any]:
     """Time every stage of one scan on one thread, as the service runs it: read (the file's bytes to points),
     segment, ground, detect, image, encode, and identify (against a map of the data set's surveyed poles,
     each with the descriptor of a detection of it, from a pose prior of ``prior`` = (sigma_xy_m,
     sigma_yaw_deg)).
-    ``n_scans`` spread over all sessions. Returns the median, p90 and max per stage in milliseconds."""
+    ``n_scans`` spread over all sessions. ``window``: each scan is given the ``window - 1`` scans before it
+    in its session with the data set's poses as the odometry, as the service gives a sparse sensor's scans
+    (``PipelineConfig.window_size``; the earlier scans' reading is not timed: the service keeps them read).
+    Returns the median, p90 and max per stage in milliseconds."""
     import torch
 
     from poleimage.descriptor.encoder import Encoder
+    from poleimage.detection.window import Window
     from poleimage.evaluation.priors import noisy_pose
     from poleimage.io.formats import read_scan_bytes
     from poleimage.matching import identify_with_prior
@@ -207,18 +212,29 @@ def bench_pipeline(
     step = max(1, len(jobs) // n_scans)
     jobs = jobs[::step][:n_scans]
     raw = [(s.scan_path(i).read_bytes(), s.scan_path(i).name, s.poses[i]) for s, i in jobs]
+    windows = [
+        None
+        if i == 0 or window < 2
+        else Window(
+            tuple(s.scan(j).points for j in range(max(0, i - window + 1), i)),
+            tuple(s.poses[j] for j in range(max(0, i - window + 1), i + 1)),
+        )
+        for s, i in jobs
+    ]
     # warm-up: the first call per batch size prepares oneDNN's kernels, as in a service's first minutes
     first = pipe.process(read_scan_bytes(raw[0][0], raw[0][1]))
     for n in range(1, max(len(first.poles), 1) + 24):
         enc.encode(np.zeros((n, enc.config.rows, enc.config.cols), np.uint8))
     stages: dict[str, list[float]] = {k: [] for k in ("read", *PIPELINE_STAGES)}
     results, counts = [], []
+    windowed = 0
     for k, (content, name, pose) in enumerate(raw):
         t0 = time.perf_counter()
         points = read_scan_bytes(content, name)
         counts.append(len(points))
         stages["read"].append(time.perf_counter() - t0)
-        res = pipe.process(points)
+        res = pipe.process(points, window=windows[k])
+        windowed += res.window_scans > 1
         for key, sec in res.seconds.items():
             stages[key].append(sec)
         results.append((res, pose))
@@ -242,6 +258,8 @@ def bench_pipeline(
         "data": str(ds.root),
         "model": enc.version,
         "scans": len(raw),
+        "windowed_scans": windowed,
+        "window": window,
         "median_points": float(np.median(counts)),
         "median_poles": float(np.median([len(r.poles) for r, _ in results])),
         "map_poles": len(poles),

@@ -22,6 +22,7 @@ from app.core.db import Base
 from app.core.security import create_key
 from app.core.settings import Settings
 from app.main import create_app
+from poleimage.detection.window import Window
 from poleimage.pipeline import ScanPipeline, ScanPoles
 
 PG_ADMIN_URL = os.environ.get("POLEIMAGE_TEST_PG", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
@@ -119,7 +120,9 @@ class _RememberingPipeline(ScanPipeline):
     def __init__(self, inner: ScanPipeline) -> None:
         self.__dict__.update(inner.__dict__)
 
-    def process(self, points: Any, sensor: str | None = None) -> ScanPoles:
+    def process(self, points: Any, sensor: str | None = None, window: Window | None = None) -> ScanPoles:
+        if window is not None:  # a window's answer depends on the scans before: run it each time
+            return super().process(points, sensor, window)
         digest = hashlib.blake2b(points.tobytes(), digest_size=16).digest()
         key = (self.encoder.version, self.segmenter.version, self.config.model_dump_json(), sensor, digest)
         if key not in _PIPELINE_RUNS:

@@ -4,7 +4,6 @@ town, where a window finds poles that single scans miss."""
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,7 +11,7 @@ import pytest
 from poleimage.detection.window import ScanWindow, WindowError, register_to, window_points
 from poleimage.evaluation.detection import evaluate_detection
 from poleimage.matching import pose_from_xyyaw, yaw_of
-from poleimage.sim import Dataset, SimConfig, simulate
+from poleimage.sim import Dataset
 
 
 def test_window_points_moves_each_scan_into_the_last_ones_frame() -> None:
@@ -94,13 +93,6 @@ def test_scan_window_keeps_its_size_and_starts_again_where_a_scan_does_not_regis
         window.push(elsewhere, np.full((4, 4), np.nan))
     with pytest.raises(WindowError, match="at least one scan"):
         ScanWindow(0)
-
-
-@pytest.fixture(scope="module")
-def tiny_vlp16(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
-    cfg = SimConfig.preset("tiny", seed=3)
-    cfg = cfg.model_copy(update={"sensor": cfg.sensor.model_copy(update={"model": "VLP-16"})})
-    return simulate(cfg, Path(tmp_path_factory.mktemp("tiny16")))
 
 
 def test_a_window_of_a_vlp16_finds_poles_single_scans_miss(tiny_vlp16: Dataset) -> None:

@@ -1,0 +1,107 @@
+"""The scans a sparse sensor's next scan is detected with: each robot session's last scans and their odometry,
+as this web worker processed them (``poleimage.detection.window``).
+
+They are kept in memory only, and only for the sensors the pipeline finds poles in windows for: after a
+restart, or where a robot's uploads reach another web worker, a window holds fewer scans and its poles are
+found in fewer, never in wrong ones. A scan joins the scans of its session once it is stored; the window of
+a scan takes those of its session taken before it (by frame, else by capture time, else by upload order),
+of its sensor, and within ``max_travel_m`` of it by the odometry."""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass
+from datetime import datetime
+
+import numpy as np
+import numpy.typing as npt
+
+from poleimage.detection.window import Window
+
+F32 = npt.NDArray[np.float32]
+F64 = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class _Kept:
+    order: int  # upload order within the service process
+    frame: int | None
+    captured_at: datetime | None
+    sensor: str
+    points: F32
+    odometry: F64
+
+
+def _before(kept: _Kept, frame: int | None, captured_at: datetime | None) -> bool:
+    """Whether ``kept`` was taken before a scan of ``frame`` and ``captured_at`` (a scan kept was uploaded
+    before it: so it was taken before where neither says)."""
+    if frame is not None and kept.frame is not None:
+        return kept.frame < frame
+    if captured_at is not None and kept.captured_at is not None:
+        return kept.captured_at < captured_at
+    return True
+
+
+def _taken(kept: _Kept) -> tuple[int, float, int]:
+    """The order the scans of a session were taken in: by frame, else by capture time, else uploaded."""
+    at = -np.inf if kept.captured_at is None else kept.captured_at.timestamp()
+    return (-1 if kept.frame is None else kept.frame, at, kept.order)
+
+
+class RecentScans:
+    """The last ``keep`` scans of at most ``max_sessions`` robot sessions (the longest unused forgotten
+    first), thread-safe."""
+
+    def __init__(self, keep: int, max_sessions: int = 64, max_travel_m: float = 25.0) -> None:
+        self.keep = keep
+        self.max_sessions = max_sessions
+        self.max_travel_m = max_travel_m
+        self._lock = threading.Lock()
+        self._sessions: OrderedDict[tuple[str, str], list[_Kept]] = OrderedDict()
+        self._order = 0
+
+    def window(
+        self,
+        robot: str,
+        session: str,
+        sensor: str,
+        odometry: F64,
+        frame: int | None,
+        captured_at: datetime | None,
+    ) -> Window | None:
+        """The window of a scan: the ``keep`` latest kept scans of its session taken before it, of its sensor,
+        near it by the odometry, oldest first; None where there are none."""
+        with self._lock:
+            kept = list(self._sessions.get((robot, session), ()))
+        near = [
+            k
+            for k in kept
+            if k.sensor == sensor
+            and _before(k, frame, captured_at)
+            and float(np.linalg.norm(k.odometry[:3, 3] - odometry[:3, 3])) <= self.max_travel_m
+        ]
+        near = sorted(near, key=_taken)[-self.keep :] if self.keep else []
+        if not near:
+            return None
+        return Window(tuple(k.points for k in near), (*(k.odometry for k in near), odometry))
+
+    def add(
+        self,
+        robot: str,
+        session: str,
+        sensor: str,
+        odometry: F64,
+        frame: int | None,
+        captured_at: datetime | None,
+        points: F32,
+    ) -> None:
+        """Keep a stored scan for the windows of the scans after it (the session's ``keep`` latest taken)."""
+        with self._lock:
+            self._order += 1
+            item = _Kept(self._order, frame, captured_at, sensor, points, odometry)
+            scans = self._sessions.pop((robot, session), [])
+            scans.append(item)
+            self._sessions[(robot, session)] = sorted(scans, key=_taken)[-self.keep :] if self.keep else []
+            while len(self._sessions) > self.max_sessions:
+                self._sessions.popitem(last=False)

@@ -1,0 +1,130 @@
+"""Windows of scans in the service: a sparse sensor's uploads that give their odometry have their poles found
+in the scan and the session's scans before it (``app/scans/window.py``), as ``detect_in_window`` finds them;
+dense sensors' scans, and scans without odometry, alone."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime, timedelta
+from typing import Any
+
+import numpy as np
+import pytest
+
+from app.scans.window import RecentScans
+from poleimage.descriptor.encoder import Encoder
+from poleimage.detection.window import Window
+from poleimage.matching import pose_from_xyyaw
+from poleimage.pipeline import PipelineConfig, ScanPipeline
+from poleimage.sim import Dataset
+from tests.app.conftest import Service
+
+ROBOT = "r16"
+
+
+def _meta(ds: Dataset, i: int, session: str = "drive", odometry: bool = True, **extra: Any) -> dict[str, Any]:
+    pose = ds.sessions[0].poses[i]
+    meta: dict[str, Any] = {"robot": ROBOT, "session": session, "frame": i, **extra}
+    if odometry:
+        meta["odometry"] = pose.tolist()
+    return meta
+
+
+def _upload(service: Service, ds: Dataset, i: int, **kw: Any) -> dict[str, Any]:
+    res = service.upload(ds.sessions[0].scan_path(i).read_bytes(), _meta(ds, i, **kw))
+    assert res.status_code == 201, res.text
+    out: dict[str, Any] = res.json()
+    return out
+
+
+def test_window_size_by_sensor() -> None:
+    cfg = PipelineConfig()
+    assert cfg.window_size("VLP-16") == 3
+    assert {cfg.window_size(s) for s in ("HDL-32E", "VLP-32C", "XT32", "OS1-64", "HDL-64E", "VLS-128")} == {1}
+    assert cfg.window_size(None) == 1  # a sensor not told: its scans alone
+    assert PipelineConfig(window_max_lasers=32).window_size("HDL-32E") == 3
+
+
+def test_a_vlp16s_scans_with_odometry_are_detected_in_windows(service: Service, tiny_vlp16: Dataset) -> None:
+    s = tiny_vlp16.sessions[0]
+    answers = [_upload(service, tiny_vlp16, i) for i in range(4)]
+    assert [a["window_scans"] for a in answers] == [1, 2, 3, 3]
+    # the poles of the last: the pipeline's given the two scans before it, put where the odometry says
+    pipe = ScanPipeline(Encoder.load(None))
+    earlier = Window((s.scan(1).points, s.scan(2).points), tuple(s.poses[1:4]))
+    want = pipe.process(s.scan(3).points, "VLP-16", earlier)
+    assert want.window_scans == 3 and len(want.poles) >= 3
+    got = [(d["x"], d["y"]) for d in answers[3]["detections"]]
+    np.testing.assert_allclose(got, [(p.x, p.y) for p in want.poles], atol=1e-4)
+    alone = pipe.process(s.scan(3).points, "VLP-16")
+    assert [(p.x, p.y) for p in alone.poles] != [(p.x, p.y) for p in want.poles]
+    # the stored answer says so too
+    assert service.get(f"/v1/scans/{answers[3]['id']}").json()["window_scans"] == 3
+    # another session of the robot, and scans without odometry: alone
+    assert _upload(service, tiny_vlp16, 4, session="other")["window_scans"] == 1
+    assert _upload(service, tiny_vlp16, 5, odometry=False)["window_scans"] == 1
+
+
+def test_a_window_holds_the_scans_taken_before_whatever_order_they_came_in(
+    service: Service, tiny_vlp16: Dataset
+) -> None:
+    # the uploader sends several scans at once: frame 6 may be stored before frame 5
+    assert _upload(service, tiny_vlp16, 6)["window_scans"] == 1
+    assert _upload(service, tiny_vlp16, 4)["window_scans"] == 1  # frame 6 was taken after it
+    assert _upload(service, tiny_vlp16, 5)["window_scans"] == 2  # frame 4 only
+    assert _upload(service, tiny_vlp16, 7)["window_scans"] == 3  # frames 5 and 6
+
+
+def test_a_dense_sensors_scans_are_detected_alone(service: Service, small_dataset: Dataset) -> None:
+    s = small_dataset.sessions[0]
+    for i in range(3):
+        meta = {"robot": "r64", "session": s.name, "frame": i, "odometry": s.poses[i].tolist()}
+        res = service.upload(s.scan_path(i).read_bytes(), meta)
+        assert res.status_code == 201, res.text
+        assert res.json()["sensor"] == "HDL-64E" and res.json()["window_scans"] == 1
+
+
+@pytest.mark.parametrize(
+    ("odometry", "message"),
+    [
+        ([[1.0, 0.0, 0.0, 0.0]] * 3, "'odometry' must be 4 rows of 4 numbers"),
+        ([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]], "4 rows of 4 numbers"),
+        ((2.0 * np.eye(4)).tolist(), "'odometry': pose rotation is not orthonormal"),
+        ([[1.0, 0.0, 0.0, 1e9], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]], "beyond"),
+    ],
+)
+def test_bad_odometry_is_refused_and_nothing_stored(
+    service: Service, tiny_vlp16: Dataset, odometry: list[list[float]], message: str
+) -> None:
+    meta = {"robot": ROBOT, "session": "drive", "frame": 0, "odometry": odometry}
+    res = service.upload(tiny_vlp16.sessions[0].scan_path(0).read_bytes(), meta)
+    assert res.status_code == 422 and message in res.text, res.text
+    assert service.get("/v1/scans").json()["data"] == []
+
+
+def _scan(n: float) -> np.ndarray:
+    return np.full((2, 4), n, np.float32)
+
+
+def test_recent_scans_keep_a_sessions_latest_of_its_sensor_near_by_the_odometry() -> None:
+    recent = RecentScans(keep=2, max_sessions=2, max_travel_m=25.0)
+    at = [pose_from_xyyaw(10.0 * k, 0.0, 0.0, 0.0) for k in range(6)]
+    assert recent.window("r", "s", "VLP-16", at[0], 0, None) is None
+    for k in range(4):
+        recent.add("r", "s", "VLP-16", at[k], k, None, _scan(k))
+    w = recent.window("r", "s", "VLP-16", at[4], 4, None)
+    assert w is not None and [float(x[0, 0]) for x in w.scans] == [2.0, 3.0]
+    np.testing.assert_array_equal(np.stack(w.poses), np.stack([at[2], at[3], at[4]]))
+    # 30 m back by the odometry (a reset, a jump): left out; another sensor's scans too
+    far = recent.window("r", "s", "VLP-16", pose_from_xyyaw(50.0, 0.0, 0.0, 0.0), 6, None)
+    assert far is not None and [float(x[0, 0]) for x in far.scans] == [3.0]
+    assert recent.window("r", "s", "HDL-32E", at[4], 4, None) is None
+    # by capture time where the scans have no frame numbers
+    t0 = datetime(2026, 12, 24, tzinfo=UTC)
+    recent.add("r", "t", "VLP-16", at[1], None, t0 + timedelta(seconds=1), _scan(11))
+    recent.add("r", "t", "VLP-16", at[0], None, t0, _scan(10))
+    w = recent.window("r", "t", "VLP-16", at[1], None, t0 + timedelta(seconds=0.5))
+    assert w is not None and [float(x[0, 0]) for x in w.scans] == [10.0]
+    # at most two sessions: the longest unused is forgotten
+    recent.add("r", "u", "VLP-16", at[0], 0, None, _scan(20))
+    assert recent.window("r", "s", "VLP-16", at[4], 4, None) is None
+    assert recent.window("r", "t", "VLP-16", at[2], None, t0 + timedelta(seconds=2)) is not None
