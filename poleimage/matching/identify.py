@@ -254,6 +254,48 @@ def _refine(
     return out
 
 
+def hold_out(
+    ident: Identification,
+    det_xy: F64,
+    det_z: F64,
+    poles: MapPoles,
+    sigma_xy_m: float,
+    sigma_yaw_deg: float,
+    config: MatchConfig | None = None,
+) -> Identification:
+    """``ident`` with each of its matches to a mapped pole held out and tested by the others: the pose fitted
+    from ``ident.pose`` (this unsure: ``sigma_xy_m``, ``sigma_yaw_deg``) on the other matches alone must put
+    the detection within ``gate_m`` of its map pole. A match that is not is dropped, and the pose fitted
+    again on those left. Only where three or more mapped poles matched (two leave one to test by).
+
+    A wrong match bends the pose it is fitted in toward itself: a VLP-16's new sign 1.2 m from a mapped tree
+    that was cut down, 22 m from the sensor, came out 0.58 m from the tree in the pose fitted on it and four
+    right matches, within ``refined_gate_m`` (README, "Windows of scans in the service")."""
+    cfg = config or MatchConfig()
+    if ident.pose is None:
+        return ident
+    surveyed = _surveyed(poles, ident.match)
+    if int(surveyed.sum()) < 3:
+        return ident
+    keep = ident.match.copy()
+    for k in np.flatnonzero(surveyed):
+        others = ident.match.copy()
+        others[k] = -1
+        pose = _refine(ident.pose, det_xy, poles, others, det_z, sigma_xy_m, sigma_yaw_deg, cfg.pole_sigma_m)
+        if (
+            float(np.linalg.norm(_to_world(pose, det_xy[k : k + 1])[0] - poles.xy[ident.match[k]]))
+            > cfg.gate_m
+        ):
+            keep[k] = -1
+    if (keep == ident.match).all():
+        return ident
+    pose = _refine(ident.pose, det_xy, poles, keep, det_z, sigma_xy_m, sigma_yaw_deg, cfg.pole_sigma_m)
+    at = keep >= 0
+    dist = np.full(len(keep), np.nan)
+    dist[at] = np.linalg.norm(_to_world(pose, det_xy[at]) - poles.xy[keep[at]], axis=1)
+    return Identification(pose, ident.source, keep, dist, int(at.sum()), ident.margin)
+
+
 def _surveyed(poles: MapPoles, match: I64) -> npt.NDArray[np.bool_]:
     """Which detections matched a surveyed map pole."""
     m = match >= 0

@@ -28,6 +28,7 @@ from poleimage.matching.identify import (
     MapPoles,
     MatchConfig,
     PairIndex,
+    hold_out,
     identify_with_prior,
     identify_without_prior,
     pose_from_xyyaw,
@@ -283,7 +284,9 @@ def localise(
     pose = found.pose
     assert pose is not None
     poles, rows = pole_map.near((pose[0, 3], pose[1, 3]), reach)
-    again = identify_with_prior(xy, z, desc, poles, pose, 0.2, 0.5, cfg)
+    again = hold_out(
+        identify_with_prior(xy, z, desc, poles, pose, 0.2, 0.5, cfg), xy, z, poles, 0.2, 0.5, cfg
+    )
     return Localised(
         Identification(again.pose, found.source, again.match, again.residual_m, again.inliers, found.margin),
         rows,

@@ -4,7 +4,9 @@ dense sensors' scans, and scans without odometry, alone."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from datetime import UTC, datetime, timedelta
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -16,9 +18,15 @@ from poleimage.detection.window import Window
 from poleimage.matching import pose_from_xyyaw
 from poleimage.pipeline import PipelineConfig, ScanPipeline
 from poleimage.sim import Dataset
-from tests.app.conftest import Service
+from tests.app.conftest import Service, make_service
 
 ROBOT = "r16"
+
+
+@pytest.fixture
+def service(tmp_path: Path) -> Iterator[Service]:
+    """SQLite only: the windows are kept in the web worker's memory, and their answers stored as any other"""
+    yield from make_service(f"sqlite:///{tmp_path / 'service.db'}", tmp_path)
 
 
 def _meta(ds: Dataset, i: int, session: str = "drive", odometry: bool = True, **extra: Any) -> dict[str, Any]:

@@ -12,6 +12,7 @@ from poleimage.matching import (
     MapPoles,
     MatchConfig,
     chance_agreement,
+    hold_out,
     identify_with_prior,
     identify_without_prior,
     pose_from_xyyaw,
@@ -229,3 +230,26 @@ def test_without_a_prior_a_repeating_street_is_not_claimed() -> None:
     assert layout.margin is not None and layout.margin > 1.25
     # ... by their layout: poles all alike say nothing of a street the map may lack, so no pose by default
     assert identify_without_prior(det3, np.zeros(len(det3)), desc3, poles3).pose is None
+
+
+def test_a_match_the_other_matches_do_not_bear_out_is_dropped() -> None:
+    # five mapped poles around the sensor at the origin; where the fourth stood (a tree, cut down) a new sign
+    # stands 1.2 m away, 22 m out, and was taken for it: the pose fitted on all five turned a degree toward it
+    xy = np.array([[-4.29, 5.13], [-12.35, -2.29], [5.61, -2.33], [-22.08, -1.26], [15.58, -4.85]])
+    poles = MapPoles(np.arange(5), xy, np.zeros(5), np.full((5, 16), np.nan, np.float32))
+    rng = np.random.default_rng(3)
+    det = xy + rng.normal(0.0, 0.05, xy.shape)
+    det[3] = xy[3] + [1.07, 0.53]
+    bent = pose_from_xyyaw(0.05, -0.1, 0.0, math.radians(1.0))
+    found = Identification(bent, "tracked", np.arange(5), np.full(5, 0.3), 5, 2.0)
+    held = hold_out(found, det, np.zeros(5), poles, 0.2, 0.5)
+    np.testing.assert_array_equal(held.match, [0, 1, 2, -1, 4])
+    assert held.source == "tracked" and held.inliers == 4 and held.margin == 2.0
+    assert np.hypot(*_pose(held)[:2, 3]) < 0.1 and abs(yaw_of(_pose(held))) < math.radians(0.3)
+    assert np.isnan(held.residual_m[3]) and np.nanmax(held.residual_m) < 0.2
+    # the right matches alone, the pose a little off: each is borne out by the others, nothing dropped
+    right = Identification(bent, "tracked", np.array([0, 1, 2, -1, 4]), np.full(5, 0.3), 4)
+    assert hold_out(right, det, np.zeros(5), poles, 0.2, 0.5) is right
+    # two mapped poles leave one to test by: left as they are
+    two = Identification(bent, "tracked", np.array([0, -1, -1, 3, -1]), np.full(5, 0.3), 2)
+    assert hold_out(two, det, np.zeros(5), poles, 0.2, 0.5) is two
