@@ -219,7 +219,10 @@ class ScanPipeline:
         found_in = points
         if window is not None and earlier > 0:
             k = len(window.scans) - earlier
-            found_in = Window(window.scans[k:], window.poses[k:]).points_with(points)  # this scan's first
+            # this scan's points first; the earlier ones' beyond the ground's reach (and a cell) read by
+            # neither the ground nor the pole search
+            reach = ground_range_m(cfg.detection) + cfg.detection.ground.cell_m
+            found_in = Window(window.scans[k:], window.poses[k:]).points_with(points, reach)
         ground_all = pole_ground(found_in, cfg.detection)
         ground = (ground_all[0], ground_all[1][: len(points)])
         tg = time.perf_counter()

@@ -57,12 +57,13 @@ def _checked_pose(pose: npt.ArrayLike, what: str) -> F64:
     return out
 
 
-def window_points(scans: Sequence[F32], poses: Sequence[F64]) -> F32:
+def window_points(scans: Sequence[F32], poses: Sequence[F64], within_m: float | None = None) -> F32:
     """The points of a window of scans in the sensor frame of its last scan.
 
     scans: K arrays (N_k, 4) float32, x, y, z in metres in each scan's sensor frame, then intensity;
-    poses: K (4, 4) sensor-to-world poses, one per scan. Returns (sum N_k, 4) float32, the last scan's
-    points first (as they were), then the earlier ones', newest first."""
+    poses: K (4, 4) sensor-to-world poses, one per scan; within_m: the earlier scans' points farther than
+    this along x or y from the last scan's sensor are left out (None: none). Returns (sum N_k, 4) float32,
+    the last scan's points first (all, as they were), then the earlier ones', newest first."""
     if not scans or len(scans) != len(poses):
         raise WindowError(f"a window needs one pose per scan: {len(scans)} scans, {len(poses)} poses")
     checked = [_checked_pose(pose, f"pose {k} of the window") for k, pose in enumerate(poses)]
@@ -73,6 +74,8 @@ def window_points(scans: Sequence[F32], poses: Sequence[F64]) -> F32:
         moved = np.empty((len(pts), 4), np.float32)
         moved[:, :3] = pts[:, :3].astype(np.float64) @ rel[:3, :3].T + rel[:3, 3]
         moved[:, 3] = pts[:, 3]
+        if within_m is not None:
+            moved = moved[(np.abs(moved[:, 0]) <= within_m) & (np.abs(moved[:, 1]) <= within_m)]
         out.append(moved)
     return np.concatenate(out)
 
@@ -93,9 +96,9 @@ class Window:
                 f"for the scan itself), not {len(self.poses)}"
             )
 
-    def points_with(self, points: F32) -> F32:
+    def points_with(self, points: F32, within_m: float | None = None) -> F32:
         """``window_points`` of the earlier scans and ``points`` (the scan itself, last): its points first."""
-        return window_points([*self.scans, points], list(self.poses))
+        return window_points([*self.scans, points], list(self.poses), within_m)
 
 
 def detect_in_window(

@@ -24,6 +24,9 @@ def test_window_points_moves_each_scan_into_the_last_ones_frame() -> None:
     out = window_points([a, b], [first, second])
     # the last scan's points first, as they were
     np.testing.assert_allclose(out, [[3.0, 0.0, -1.0, 9.0], [0.0, 1.0, 0.5, 7.0]], atol=1e-6)
+    # the earlier scans' points beyond within_m along x or y of the last sensor left out, the last scan's kept
+    np.testing.assert_allclose(window_points([a, b], [first, second], within_m=0.9), [[3.0, 0.0, -1.0, 9.0]])
+    np.testing.assert_allclose(window_points([a, b], [first, second], within_m=1.0), out, atol=1e-6)
     with pytest.raises(WindowError, match="one pose per scan"):
         window_points([a, b], [first])
     with pytest.raises(WindowError, match="finite 4x4"):
