@@ -22,8 +22,10 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff format --check poleimage app harness tests
 	$(VENV)/bin/mypy
 
+# the tests in as many processes as the machine has cores (four at most), a file's tests in one process (a
+# module's simulated towns are made once): 10 min against 15 in one process on this machine's two cores
 test: lint
-	$(PY) -m pytest
+	$(PY) -m pytest -n auto --maxprocesses 4 --dist loadfile
 
 format: $(STAMP)
 	$(VENV)/bin/ruff format poleimage app harness tests
