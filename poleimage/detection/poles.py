@@ -417,6 +417,14 @@ class _RangeView:
         group = 2 * slot + (d_az > 0)
         order = np.lexsort((np.abs(d_az), group))
         k, group, d_az = k[order], group[order], d_az[order]
+        # one return per azimuth (the view's bin): a quarter-degree row holds two or three of a VLS-128's
+        # lasers (0.11 degrees apart), whose returns of one firing share its azimuth and would be taken for
+        # the next columns; the nearest in azimuth of each row, side and bin is kept (sorted so, a bin's
+        # returns lie together)
+        az_bin = np.round(d_az * (self.BINS / (2 * np.pi))).astype(np.int64)
+        first = np.ones(len(k), bool)
+        first[1:] = (group[1:] != group[:-1]) | (az_bin[1:] != az_bin[:-1])
+        k, group, d_az = k[first], group[first], d_az[first]
         rank = np.arange(len(k)) - np.searchsorted(group, group, side="left")
         two = rank < 2
         k, group, rank = k[two], group[two], rank[two]

@@ -71,14 +71,17 @@ def test_tree_trunk_under_its_canopy_is_found() -> None:
     assert poles[0].radius == pytest.approx(info.radius, abs=0.06)
 
 
-def test_a_wall_seen_at_a_grazing_angle_by_a_sensor_of_few_columns_is_no_pole() -> None:
+@pytest.mark.parametrize("sensor", ["OS1-64", "VLS-128"])
+def test_a_wall_seen_at_a_grazing_angle_by_a_sensor_of_few_columns_is_no_pole(sensor: SensorName) -> None:
     # the OS1-64's 1024 columns a turn cut a wall along the line of sight into columns of returns most of a
-    # metre apart, each thin and free around in the grid: beside each, the wall's next ones, in line
+    # metre apart, each thin and free around in the grid: beside each, the wall's next ones, in line. The
+    # VLS-128's 1800 cut it too, and its lasers lie two or three to a quarter degree of elevation: the
+    # returns of one firing share their azimuth and are no next column
     wall = box((20.0, 0.3, 6.0), (21.0, 3.0, -0.05), label=50)
-    points = _scan([wall], sensor="OS1-64")
-    seen_as_poles = detect_poles(points, DetectionConfig(surface_share=1.0), sensor="OS1-64")
+    points = _scan([wall], sensor=sensor)
+    seen_as_poles = detect_poles(points, DetectionConfig(surface_share=1.0), sensor=sensor)
     assert len(seen_as_poles) >= 2 and all(abs(p.y - 2.85) < 0.2 for p in seen_as_poles)
-    assert detect_poles(points, sensor="OS1-64") == []
+    assert detect_poles(points, sensor=sensor) == []
 
 
 def test_leaves_over_a_gap_are_no_pole_and_a_pole_behind_a_car_is() -> None:
