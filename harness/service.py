@@ -615,6 +615,13 @@ def summary(scores: dict[str, Any]) -> dict[str, list[tuple[str, str]]]:
         for name, v in scores.items()
         if name.startswith("session_")
     ]
+    if scores.get("windowed_scans"):
+        tables["identification"].append(
+            (
+                "scans whose poles were found in windows of scans",
+                f"{scores['windowed_scans']} of {scores['scans']}",
+            )
+        )
     if "store" in scores:
         st = scores["store"]
         ref = st["state_bytes_mean"]

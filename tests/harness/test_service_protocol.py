@@ -5,10 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
-from harness.service import Keys, run
+from harness.service import ODOMETRY_SIGMA, Keys, odometry_of, run
 from poleimage.errors import PoleImageError
+from poleimage.matching import pose_from_xyyaw, yaw_of
+from poleimage.scan import validate_pose
 from poleimage.sim import SimConfig, simulate
 
 
@@ -24,3 +27,16 @@ def test_a_map_from_another_town_is_refused_before_anything_is_uploaded(tmp_path
     nobody = Keys(None, None, None)  # type: ignore[arg-type]
     with pytest.raises(PoleImageError, match=r"^the map's data set is not of the same town: its poles"):
         run(nobody, queries, map_ds=elsewhere)
+
+
+def test_the_odometry_given_is_the_pose_a_few_centimetres_and_a_tenth_of_a_degree_off() -> None:
+    pose = pose_from_xyyaw(12.0, -3.0, 1.7, 0.4)
+    rng = np.random.default_rng(0)
+    odo = [odometry_of(pose, rng) for _ in range(400)]
+    for m in odo:
+        validate_pose(m)  # a rigid transform, roll, pitch and height as the pose's
+        assert m[2, 3] == pose[2, 3]
+    dxy = np.array([m[:2, 3] - pose[:2, 3] for m in odo])
+    dyaw = np.degrees([yaw_of(m) - 0.4 for m in odo])
+    assert np.std(dxy, axis=0) == pytest.approx([ODOMETRY_SIGMA[0]] * 2, rel=0.15)
+    assert float(np.std(dyaw)) == pytest.approx(ODOMETRY_SIGMA[1], rel=0.15)
