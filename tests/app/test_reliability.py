@@ -19,7 +19,7 @@ from harness.server import LocalServer
 from poleimage.cli import app
 from poleimage.client import Client
 from poleimage.sim import Dataset
-from poleimage.upload import default_journal, upload_session
+from poleimage.upload import UploadError, default_journal, upload_session
 from tests.conftest import ROS_T0
 
 FRAMES = 12
@@ -130,6 +130,27 @@ def test_upload_stops_at_a_key_the_server_refuses(shared: LocalServer, session_f
     report = upload_session(Client(shared.url, "pik_00000000_wrong"), session_folder, "r4", workers=2)
     assert report.aborted is not None and "401" in report.aborted
     assert report.sent == 0 and not report.failed  # not one refusal per frame: the key is wrong for all
+
+
+def test_upload_with_odometry_has_a_sparse_sensors_poles_found_in_windows(
+    shared: LocalServer, tiny_vlp16: Dataset, tmp_path: Path
+) -> None:
+    src = tiny_vlp16.sessions[0]
+    folder = tmp_path / "drive16"
+    (folder / "velodyne").mkdir(parents=True)
+    for i in range(5):
+        shutil.copy(src.scan_path(i), folder / "velodyne")
+    robot = Client(shared.url, shared.keys["robot"])
+    with pytest.raises(UploadError, match="odometry asked for but there are no poses"):
+        upload_session(robot, folder, "r5", odometry=True)
+    shutil.copy(src.root / "poses.txt", folder / "poses.txt")
+    # one scan at a time, each stored before the next is sent: the web worker keeps the session's last two
+    # and hands them to its pipeline processes with the next
+    report = upload_session(robot, folder, "r5", odometry=True, workers=1)
+    assert (report.sent, report.complete) == (5, True)
+    answers = [robot.get(f"/v1/scans/{s['id']}") for s in _scans(shared, "r5")]
+    answers.sort(key=lambda a: a["frame"])
+    assert [(a["frame"], a["window_scans"]) for a in answers] == [(0, 1), (1, 2), (2, 3), (3, 3), (4, 3)]
 
 
 def test_upload_refuses_a_folder_without_scans(tmp_path: Path) -> None:
