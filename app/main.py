@@ -69,7 +69,9 @@ def _open(cfg: Settings) -> ServiceState:
     encoder = Encoder.load(cfg.model_path)
     processes = cfg.resolved_pipeline_processes
     seg_path = None if cfg.segmenter_path is None else str(cfg.segmenter_path)
-    pipe_cfg = PipelineConfig(segmentation=SegmentationConfig(model_path=seg_path))
+    pipe_cfg = PipelineConfig(
+        segmentation=SegmentationConfig(model_path=seg_path), window_scans=cfg.window_scans
+    )
     pipeline: ScanPipeline | PipelinePool
     if processes:
         pipeline = PipelinePool(

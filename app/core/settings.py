@@ -62,6 +62,13 @@ class Settings(BaseSettings):
         description="a pass's lean this far off its pole's reference proposes a tilt, degrees; default: the "
         "change tracker's own (4)",
     )
+    window_scans: int = Field(
+        3,
+        ge=1,
+        le=10,
+        description="a sparse sensor's (16 lasers or fewer) poles are found in its scan and the session's "
+        "scans before it, this many in all, where the upload gives the robot's odometry; 1: every scan alone",
+    )
 
     map_origin: str | None = Field(
         None,

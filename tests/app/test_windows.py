@@ -72,6 +72,12 @@ def test_a_vlp16s_scans_with_odometry_are_detected_in_windows(service: Service, 
     assert _upload(service, tiny_vlp16, 5, odometry=False)["window_scans"] == 1
 
 
+def test_windows_of_one_scan_are_every_scan_alone(tmp_path: Path, tiny_vlp16: Dataset) -> None:
+    # POLEIMAGE_WINDOW_SCANS=1: the odometry is read, and no scan kept
+    for alone in make_service(f"sqlite:///{tmp_path / 'service.db'}", tmp_path, window_scans=1):
+        assert [_upload(alone, tiny_vlp16, i)["window_scans"] for i in range(3)] == [1, 1, 1]
+
+
 def test_a_window_holds_the_scans_taken_before_whatever_order_they_came_in(
     service: Service, tiny_vlp16: Dataset
 ) -> None:
