@@ -221,8 +221,7 @@ class ScanPipeline:
             k = len(window.scans) - earlier
             # this scan's points first; the earlier ones' beyond the ground's reach (and a cell) read by
             # neither the ground nor the pole search
-            reach = ground_range_m(cfg.detection) + cfg.detection.ground.cell_m
-            found_in = Window(window.scans[k:], window.poses[k:]).points_with(points, reach)
+            found_in = Window(window.scans[k:], window.poses[k:]).points_with(points, window_reach_m(cfg))
         ground_all = pole_ground(found_in, cfg.detection)
         ground = (ground_all[0], ground_all[1][: len(points)])
         tg = time.perf_counter()
@@ -294,6 +293,12 @@ class ScanPipeline:
             plan,
             earlier + 1,
         )
+
+
+def window_reach_m(config: PipelineConfig) -> float:
+    """How far from a scan's sensor (along x and y) the earlier scans of its window are read: the ground's
+    reach and a cell (farther points are read by neither the ground nor the pole search)."""
+    return ground_range_m(config.detection) + config.detection.ground.cell_m
 
 
 def _row_per_laser(seg: Segmentation) -> bool:

@@ -14,7 +14,7 @@ from app.core.settings import Settings
 from app.scans.window import RecentScans
 from poleimage.descriptor.encoder import Encoder
 from poleimage.matching import MapPoles, PairIndex
-from poleimage.pipeline import PipelinePool, ScanPipeline
+from poleimage.pipeline import PipelinePool, ScanPipeline, window_reach_m
 
 
 @dataclass
@@ -73,5 +73,8 @@ class ServiceState:
 
     def __post_init__(self) -> None:
         cfg = self.pipeline.config
-        # a scan farther back than the pipeline's range saw none of the ground around this scan's poles
-        self.recent = RecentScans(cfg.window_scans - 1, max_travel_m=cfg.max_range_m)
+        # a scan farther back than the pipeline's range saw none of the ground around this scan's poles; of a
+        # scan kept, a window reads the points within the ground's reach of a sensor that far on
+        self.recent = RecentScans(
+            cfg.window_scans - 1, max_travel_m=cfg.max_range_m, crop_m=window_reach_m(cfg) + cfg.max_range_m
+        )

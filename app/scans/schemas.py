@@ -22,6 +22,19 @@ MAX_COORD_M = 1e7
 EARLIEST = datetime(1970, 1, 1, tzinfo=UTC)
 
 
+def check_rigid(m: npt.NDArray[np.float64], what: str, named: bool = False) -> None:
+    """ValueError (a 422 in a request) unless ``m`` is a finite rigid 4x4 transform within ``MAX_COORD_M``
+    of the origin; the message names ``what`` (and, ``named``, the pose check's own message too)."""
+    if not np.isfinite(m).all():
+        raise ValueError(f"{what} holds NaN or infinite values")
+    if np.abs(m[:3, 3]).max() > MAX_COORD_M:
+        raise ValueError(f"{what}'s position is beyond {MAX_COORD_M:.0e} m")
+    try:
+        validate_pose(m)
+    except ScanFormatError as e:
+        raise ValueError(f"{what}: {e}" if named else str(e)) from e
+
+
 class PosePrior(BaseModel):
     """Where the robot thinks it is: a 4x4 sensor-to-world ``matrix``, or ``x``, ``y`` (``z``) and
     ``yaw_deg``; with 1-sigma uncertainties of position and heading."""
@@ -43,15 +56,7 @@ class PosePrior(BaseModel):
             raise ValueError("give either 'matrix' or 'x', 'y' and 'yaw_deg', not both or neither")
         if self.matrix is None and (self.x is None or self.y is None or self.yaw_deg is None):
             raise ValueError("'x', 'y' and 'yaw_deg' go together")
-        m = self.as_matrix()
-        if not np.isfinite(m).all():
-            raise ValueError("the pose holds NaN or infinite values")
-        if np.abs(m[:3, 3]).max() > MAX_COORD_M:
-            raise ValueError(f"the pose's position is beyond {MAX_COORD_M:.0e} m")
-        try:
-            validate_pose(m)
-        except ScanFormatError as e:
-            raise ValueError(str(e)) from e
+        check_rigid(self.as_matrix(), "the pose")
         return self
 
     def as_matrix(self) -> npt.NDArray[np.float64]:
@@ -100,13 +105,7 @@ class ScanMetadata(BaseModel):
         if self.odometry is not None:
             if [len(row) for row in self.odometry] != [4, 4, 4, 4]:
                 raise ValueError("'odometry' must be 4 rows of 4 numbers")
-            m = np.asarray(self.odometry, dtype=np.float64)
-            if np.isfinite(m).all() and np.abs(m[:3, 3]).max() > MAX_COORD_M:
-                raise ValueError(f"'odometry''s position is beyond {MAX_COORD_M:.0e} m")
-            try:
-                validate_pose(m)
-            except ScanFormatError as e:
-                raise ValueError(f"'odometry': {e}") from e
+            check_rigid(np.asarray(self.odometry, dtype=np.float64), "the odometry", named=True)
         return self
 
     def odometry_matrix(self) -> npt.NDArray[np.float64] | None:

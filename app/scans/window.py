@@ -3,9 +3,13 @@ as this web worker processed them (``poleimage.detection.window``).
 
 They are kept in memory only, and only for the sensors the pipeline finds poles in windows for: after a
 restart, or where a robot's uploads reach another web worker, a window holds fewer scans and its poles are
-found in fewer, never in wrong ones. A scan joins the scans of its session once it is stored; the window of
-a scan takes those of its session taken before it (by frame, else by capture time, else by upload order),
-of its sensor, and within ``max_travel_m`` of it by the odometry."""
+found in fewer. A scan joins the scans of its session once it is stored (a scan of the same frame sent
+again replaces it); the window of a scan takes the latest of its session taken before it (by frame, else by
+capture time, else by upload order), of its sensor, and within ``max_travel_m`` of it by the odometry (an
+odometry that jumped farther is not stacked; one that jumped less, or turned, is taken at its word). A
+session keeps a few scans more than a window takes, for the scans an uploader sends at once and that come
+out of order; each kept scan only its points within ``crop_m`` of its sensor along x and y (farther ones
+lie beyond what a window reads)."""
 
 from __future__ import annotations
 
@@ -50,16 +54,30 @@ def _taken(kept: _Kept) -> tuple[int, float, int]:
 
 
 class RecentScans:
-    """The last ``keep`` scans of at most ``max_sessions`` robot sessions (the longest unused forgotten
-    first), thread-safe."""
+    """The last ``keep + slack`` scans of at most ``max_sessions`` robot sessions (the longest without a new
+    scan forgotten first) for windows of ``keep`` earlier scans, thread-safe."""
 
-    def __init__(self, keep: int, max_sessions: int = 64, max_travel_m: float = 25.0) -> None:
+    def __init__(
+        self,
+        keep: int,
+        max_sessions: int = 64,
+        max_travel_m: float = 25.0,
+        crop_m: float | None = None,
+        slack: int = 4,
+    ) -> None:
         self.keep = keep
         self.max_sessions = max_sessions
         self.max_travel_m = max_travel_m
+        self.crop_m = crop_m
+        self.slack = slack  # the uploader sends four scans at once by default
         self._lock = threading.Lock()
         self._sessions: OrderedDict[tuple[str, str], list[_Kept]] = OrderedDict()
         self._order = 0
+
+    def __len__(self) -> int:
+        """How many robot sessions it keeps scans of."""
+        with self._lock:
+            return len(self._sessions)
 
     def window(
         self,
@@ -96,12 +114,18 @@ class RecentScans:
         captured_at: datetime | None,
         points: F32,
     ) -> None:
-        """Keep a stored scan for the windows of the scans after it (the session's ``keep`` latest taken)."""
+        """Keep a stored scan for the windows of the scans after it (the session's ``keep + slack`` latest
+        taken)."""
+        if not self.keep:
+            return
+        if self.crop_m is not None:
+            near = (np.abs(points[:, 0]) <= self.crop_m) & (np.abs(points[:, 1]) <= self.crop_m)
+            points = np.ascontiguousarray(points[near])
         with self._lock:
             self._order += 1
             item = _Kept(self._order, frame, captured_at, sensor, points, odometry)
-            scans = self._sessions.pop((robot, session), [])
+            scans = [k for k in self._sessions.pop((robot, session), []) if frame is None or k.frame != frame]
             scans.append(item)
-            self._sessions[(robot, session)] = sorted(scans, key=_taken)[-self.keep :] if self.keep else []
+            self._sessions[(robot, session)] = sorted(scans, key=_taken)[-(self.keep + self.slack) :]
             while len(self._sessions) > self.max_sessions:
                 self._sessions.popitem(last=False)

@@ -203,11 +203,11 @@ def bench_pipeline(
     from poleimage.evaluation.priors import noisy_pose
     from poleimage.io.formats import read_scan_bytes
     from poleimage.matching import identify_with_prior
-    from poleimage.pipeline import PIPELINE_STAGES, ScanPipeline
+    from poleimage.pipeline import PIPELINE_STAGES, PipelineConfig, ScanPipeline
 
     torch.set_num_threads(1)
     enc = Encoder.load(model)
-    pipe = ScanPipeline(enc)
+    pipe = ScanPipeline(enc, PipelineConfig(window_scans=window))
     jobs = [(s, i) for s in ds.sessions for i in range(len(s))]
     step = max(1, len(jobs) // n_scans)
     jobs = jobs[::step][:n_scans]

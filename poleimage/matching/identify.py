@@ -265,8 +265,9 @@ def hold_out(
 ) -> Identification:
     """``ident`` with each of its matches to a mapped pole held out and tested by the others: the pose fitted
     from ``ident.pose`` (this unsure: ``sigma_xy_m``, ``sigma_yaw_deg``) on the other matches alone must put
-    the detection within ``gate_m`` of its map pole. A match that is not is dropped, and the pose fitted
-    again on those left. Only where three or more mapped poles matched (two leave one to test by).
+    the detection within ``gate_m`` of its map pole. The match the others bear out least is dropped where it
+    is not, and the rest tested again, while three or more mapped poles are matched (two leave one to test
+    by); the pose is then fitted again on those left.
 
     A wrong match bends the pose it is fitted in toward itself: a VLP-16's new sign 1.2 m from a mapped tree
     that was cut down, 22 m from the sensor, came out 0.58 m from the tree in the pose fitted on it and four
@@ -274,19 +275,20 @@ def hold_out(
     cfg = config or MatchConfig()
     if ident.pose is None:
         return ident
-    surveyed = _surveyed(poles, ident.match)
-    if int(surveyed.sum()) < 3:
-        return ident
     keep = ident.match.copy()
-    for k in np.flatnonzero(surveyed):
-        others = ident.match.copy()
-        others[k] = -1
-        pose = _refine(ident.pose, det_xy, poles, others, det_z, sigma_xy_m, sigma_yaw_deg, cfg.pole_sigma_m)
-        if (
-            float(np.linalg.norm(_to_world(pose, det_xy[k : k + 1])[0] - poles.xy[ident.match[k]]))
-            > cfg.gate_m
-        ):
-            keep[k] = -1
+    while int(_surveyed(poles, keep).sum()) >= 3:
+        tested = np.flatnonzero(_surveyed(poles, keep))
+        off = np.zeros(len(tested))
+        for n, k in enumerate(tested):
+            others = keep.copy()
+            others[k] = -1
+            pose = _refine(
+                ident.pose, det_xy, poles, others, det_z, sigma_xy_m, sigma_yaw_deg, cfg.pole_sigma_m
+            )
+            off[n] = np.linalg.norm(_to_world(pose, det_xy[k : k + 1])[0] - poles.xy[keep[k]])
+        if off.max() <= cfg.gate_m:
+            break
+        keep[tested[int(np.argmax(off))]] = -1
     if (keep == ident.match).all():
         return ident
     pose = _refine(ident.pose, det_xy, poles, keep, det_z, sigma_xy_m, sigma_yaw_deg, cfg.pole_sigma_m)

@@ -76,6 +76,8 @@ ONE_POLE_ALONE_M = 4.0  # ... and no other map pole stands this near it
 ONE_POLE_STEPS = 1.25  # ... and it comes about one step after a posed scan, the robot's scan just before
 # it (at an unposed one between, the robot may have turned: one pole cannot see its heading, and two scans
 # of the town of seed 107 were posed 26 degrees off at a corner, README "Every common LiDAR")
+# how far a pose found without a prior may be off (metres, degrees) when everything near it is matched again
+FOUND_SIGMA = (0.2, 0.5)
 
 
 class PoleMap(Protocol[Row]):
@@ -284,9 +286,8 @@ def localise(
     pose = found.pose
     assert pose is not None
     poles, rows = pole_map.near((pose[0, 3], pose[1, 3]), reach)
-    again = hold_out(
-        identify_with_prior(xy, z, desc, poles, pose, 0.2, 0.5, cfg), xy, z, poles, 0.2, 0.5, cfg
-    )
+    sure = FOUND_SIGMA
+    again = hold_out(identify_with_prior(xy, z, desc, poles, pose, *sure, cfg), xy, z, poles, *sure, cfg)
     return Localised(
         Identification(again.pose, found.source, again.match, again.residual_m, again.inliers, found.margin),
         rows,

@@ -14,7 +14,7 @@ import pytest
 
 from app.scans.window import RecentScans
 from poleimage.descriptor.encoder import Encoder
-from poleimage.detection.window import Window
+from poleimage.detection.window import Window, detect_in_window
 from poleimage.matching import pose_from_xyyaw
 from poleimage.pipeline import PipelineConfig, ScanPipeline
 from poleimage.sim import Dataset
@@ -63,6 +63,10 @@ def test_a_vlp16s_scans_with_odometry_are_detected_in_windows(service: Service, 
     assert want.window_scans == 3 and len(want.poles) >= 3
     got = [(d["x"], d["y"]) for d in answers[3]["detections"]]
     np.testing.assert_allclose(got, [(p.x, p.y) for p in want.poles], atol=1e-4)
+    # and those of the offline windows the README's figures were measured with
+    scans = [s.scan(k).points for k in (1, 2, 3)]
+    offline = detect_in_window(scans, list(s.poses[1:4]), within_m=26.5, sensor="VLP-16")
+    np.testing.assert_allclose(got, [(p.x, p.y) for p in offline if p.range_m <= 25.0], atol=1e-4)
     alone = pipe.process(s.scan(3).points, "VLP-16")
     assert [(p.x, p.y) for p in alone.poles] != [(p.x, p.y) for p in want.poles]
     # the stored answer says so too
@@ -76,6 +80,7 @@ def test_windows_of_one_scan_are_every_scan_alone(tmp_path: Path, tiny_vlp16: Da
     # POLEIMAGE_WINDOW_SCANS=1: the odometry is read, and no scan kept
     for alone in make_service(f"sqlite:///{tmp_path / 'service.db'}", tmp_path, window_scans=1):
         assert [_upload(alone, tiny_vlp16, i)["window_scans"] for i in range(3)] == [1, 1, 1]
+        assert len(alone.client.app.state.service.recent) == 0  # type: ignore[attr-defined]
 
 
 def test_a_window_holds_the_scans_taken_before_whatever_order_they_came_in(
@@ -102,8 +107,12 @@ def test_a_dense_sensors_scans_are_detected_alone(service: Service, small_datase
     [
         ([[1.0, 0.0, 0.0, 0.0]] * 3, "'odometry' must be 4 rows of 4 numbers"),
         ([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]], "4 rows of 4 numbers"),
-        ((2.0 * np.eye(4)).tolist(), "'odometry': pose rotation is not orthonormal"),
-        ([[1.0, 0.0, 0.0, 1e9], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]], "beyond"),
+        ((2.0 * np.eye(4)).tolist(), "the odometry: pose rotation is not orthonormal"),
+        ([[float("nan")] * 4] * 4, "the odometry holds NaN or infinite values"),
+        (
+            [[1.0, 0.0, 0.0, 1e9], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]],
+            "the odometry's position is beyond 1e+07 m",
+        ),
     ],
 )
 def test_bad_odometry_is_refused_and_nothing_stored(
@@ -138,6 +147,20 @@ def test_recent_scans_keep_a_sessions_latest_of_its_sensor_near_by_the_odometry(
     recent.add("r", "t", "VLP-16", at[0], None, t0, _scan(10))
     w = recent.window("r", "t", "VLP-16", at[1], None, t0 + timedelta(seconds=0.5))
     assert w is not None and [float(x[0, 0]) for x in w.scans] == [10.0]
+    # a few more than a window takes are kept, for the scans that come out of order (the uploader sends four
+    # at once): frame 3 and 4 in, then 6 and 7, then 5: its window holds 3 and 4
+    late = RecentScans(keep=2, slack=4)
+    for k in (3, 4, 6, 7):
+        late.add("r", "s", "VLP-16", at[0], k, None, _scan(k))
+    w = late.window("r", "s", "VLP-16", at[0], 5, None)
+    assert w is not None and [float(x[0, 0]) for x in w.scans] == [3.0, 4.0]
+    # a frame sent again replaces the one kept; the points kept are those within crop_m of the sensor
+    cropped = RecentScans(keep=2, crop_m=10.0)
+    cropped.add("r", "s", "VLP-16", at[0], 1, None, _scan(1))
+    cropped.add("r", "s", "VLP-16", at[0], 1, None, np.array([[1.0, 2.0, 0, 0], [30.0, 0, 0, 0]], np.float32))
+    w = cropped.window("r", "s", "VLP-16", at[0], 2, None)
+    assert w is not None and len(w.scans) == 1
+    np.testing.assert_array_equal(w.scans[0], [[1.0, 2.0, 0, 0]])
     # at most two sessions: the longest unused is forgotten
     recent.add("r", "u", "VLP-16", at[0], 0, None, _scan(20))
     assert recent.window("r", "s", "VLP-16", at[4], 4, None) is None
