@@ -13,7 +13,7 @@ import pytest
 
 from harness.service import Keys, run
 from poleimage.client import Client
-from poleimage.sim import SimConfig, simulate
+from poleimage.sim import Dataset, SimConfig, simulate
 from tests.app.conftest import make_service
 
 FAMILIES = {"16": "VLP-16", "32": "HDL-32E", "128": "OS1-128"}
@@ -32,6 +32,9 @@ def _town(sensor: str) -> SimConfig:
     )
 
 
+_TOWNS: dict[str, Dataset] = {}
+
+
 @pytest.fixture(scope="module")
 def family_run(
     request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
@@ -41,7 +44,9 @@ def family_run(
     sensor = name.split(" ")[0]
     odometry = name.endswith("with odometry")
     tmp = tmp_path_factory.mktemp(f"family-{sensor}")
-    ds = simulate(_town(sensor), tmp / "town")
+    if sensor not in _TOWNS:  # the VLP-16's town serves both of its runs
+        _TOWNS[sensor] = simulate(_town(sensor), tmp / "town")
+    ds = _TOWNS[sensor]
     for service in make_service(f"sqlite:///{tmp / 'service.db'}", tmp):
         keys = Keys(
             *(Client.over(service.client, k) for k in (service.robot, service.operator, service.admin))
