@@ -34,6 +34,7 @@ from app.maps.plan import add_scan
 from app.maps.service import latest_version, lock_map, map_poles
 from app.maps.views import Seen, add_to_views, seen_by, view_descriptors
 from app.scans.schemas import ScanMetadata, ScanPublic
+from app.scans.window import Taken
 from poleimage.change import line_of_sight
 from poleimage.change.tracker import TrackerConfig, pole_grid
 from poleimage.errors import ScanFormatError
@@ -110,11 +111,10 @@ def process_scan(
     points, sensor = parse_points(state, raw, filename, meta)
     fmt = meta.format or sniff_format(raw, filename)
     odometry = meta.odometry_matrix()
-    windowed = odometry is not None and state.pipeline.config.window_size(sensor) > 1
-    window = None
-    if windowed:
-        assert sensor is not None and odometry is not None
-        window = state.recent.window(meta.robot, meta.session, sensor, odometry, meta.frame, meta.captured_at)
+    taken = None  # a sparse sensor's scan with its odometry: found in a window of the scans before it
+    if odometry is not None and sensor is not None and state.pipeline.config.window_size(sensor) > 1:
+        taken = Taken(meta.robot, meta.session, sensor, odometry, meta.frame, meta.captured_at)
+    window = None if taken is None else state.recent.window(taken)
     # the CPU work, before any lock or transaction
     result = state.pipeline.process(points, sensor, window)
     for stage, sec in result.seconds.items():
@@ -132,9 +132,8 @@ def process_scan(
             if earlier is None:
                 raise
             return earlier
-    if windowed:  # stored: the scans after it may find their poles in it too
-        assert sensor is not None and odometry is not None
-        state.recent.add(meta.robot, meta.session, sensor, odometry, meta.frame, meta.captured_at, points)
+    if taken is not None:  # stored: the scans after it may find their poles in it too
+        state.recent.add(taken, points)
     state.metrics.scans.labels("stored").inc()
     state.metrics.poles.inc(len(result.poles))
     for ch in response["changes_proposed"]:

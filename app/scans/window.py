@@ -28,29 +28,39 @@ F64 = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True)
-class _Kept:
-    order: int  # upload order within the service process
+class Taken:
+    """A scan as its window is chosen by: its robot's session, its sensor, its odometry (4, 4), and when it
+    was taken (its frame, its capture time; None where the upload gave none)."""
+
+    robot: str
+    session: str
+    sensor: str
+    odometry: F64
     frame: int | None
     captured_at: datetime | None
-    sensor: str
+
+
+@dataclass(frozen=True)
+class _Kept:
+    order: int  # upload order within the service process
+    scan: Taken
     points: F32
-    odometry: F64
 
 
-def _before(kept: _Kept, frame: int | None, captured_at: datetime | None) -> bool:
-    """Whether ``kept`` was taken before a scan of ``frame`` and ``captured_at`` (a scan kept was uploaded
-    before it: so it was taken before where neither says)."""
-    if frame is not None and kept.frame is not None:
-        return kept.frame < frame
-    if captured_at is not None and kept.captured_at is not None:
-        return kept.captured_at < captured_at
+def _before(kept: _Kept, scan: Taken) -> bool:
+    """Whether ``kept`` was taken before ``scan`` (a scan kept was uploaded before it: so it was taken
+    before where neither says)."""
+    if scan.frame is not None and kept.scan.frame is not None:
+        return kept.scan.frame < scan.frame
+    if scan.captured_at is not None and kept.scan.captured_at is not None:
+        return kept.scan.captured_at < scan.captured_at
     return True
 
 
 def _taken(kept: _Kept) -> tuple[int, float, int]:
     """The order the scans of a session were taken in: by frame, else by capture time, else uploaded."""
-    at = -np.inf if kept.captured_at is None else kept.captured_at.timestamp()
-    return (-1 if kept.frame is None else kept.frame, at, kept.order)
+    at = -np.inf if kept.scan.captured_at is None else kept.scan.captured_at.timestamp()
+    return (-1 if kept.scan.frame is None else kept.scan.frame, at, kept.order)
 
 
 class RecentScans:
@@ -79,53 +89,38 @@ class RecentScans:
         with self._lock:
             return len(self._sessions)
 
-    def window(
-        self,
-        robot: str,
-        session: str,
-        sensor: str,
-        odometry: F64,
-        frame: int | None,
-        captured_at: datetime | None,
-    ) -> Window | None:
-        """The window of a scan: the ``keep`` latest kept scans of its session taken before it, of its sensor,
-        near it by the odometry, oldest first; None where there are none."""
+    def window(self, scan: Taken) -> Window | None:
+        """The window of ``scan``: the ``keep`` latest kept scans of its session taken before it, of its
+        sensor, near it by the odometry, oldest first; None where there are none."""
         with self._lock:
-            kept = list(self._sessions.get((robot, session), ()))
+            kept = list(self._sessions.get((scan.robot, scan.session), ()))
         near = [
             k
             for k in kept
-            if k.sensor == sensor
-            and _before(k, frame, captured_at)
-            and float(np.linalg.norm(k.odometry[:3, 3] - odometry[:3, 3])) <= self.max_travel_m
+            if k.scan.sensor == scan.sensor
+            and _before(k, scan)
+            and float(np.linalg.norm(k.scan.odometry[:3, 3] - scan.odometry[:3, 3])) <= self.max_travel_m
         ]
         near = sorted(near, key=_taken)[-self.keep :] if self.keep else []
         if not near:
             return None
-        return Window(tuple(k.points for k in near), (*(k.odometry for k in near), odometry))
+        return Window(tuple(k.points for k in near), (*(k.scan.odometry for k in near), scan.odometry))
 
-    def add(
-        self,
-        robot: str,
-        session: str,
-        sensor: str,
-        odometry: F64,
-        frame: int | None,
-        captured_at: datetime | None,
-        points: F32,
-    ) -> None:
-        """Keep a stored scan for the windows of the scans after it (the session's ``keep + slack`` latest
-        taken)."""
+    def add(self, scan: Taken, points: F32) -> None:
+        """Keep a stored scan's points (N, 4) for the windows of the scans after it (the session's
+        ``keep + slack`` latest taken)."""
         if not self.keep:
             return
         if self.crop_m is not None:
             near = (np.abs(points[:, 0]) <= self.crop_m) & (np.abs(points[:, 1]) <= self.crop_m)
             points = np.ascontiguousarray(points[near])
+        key = (scan.robot, scan.session)
         with self._lock:
             self._order += 1
-            item = _Kept(self._order, frame, captured_at, sensor, points, odometry)
-            scans = [k for k in self._sessions.pop((robot, session), []) if frame is None or k.frame != frame]
+            item = _Kept(self._order, scan, points)
+            again = scan.frame is not None
+            scans = [k for k in self._sessions.pop(key, []) if not (again and k.scan.frame == scan.frame)]
             scans.append(item)
-            self._sessions[(robot, session)] = sorted(scans, key=_taken)[-(self.keep + self.slack) :]
+            self._sessions[key] = sorted(scans, key=_taken)[-(self.keep + self.slack) :]
             while len(self._sessions) > self.max_sessions:
                 self._sessions.popitem(last=False)

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from app.scans.window import RecentScans
+from app.scans.window import RecentScans, Taken
 from poleimage.descriptor.encoder import Encoder
 from poleimage.detection.window import Window, detect_in_window
 from poleimage.matching import pose_from_xyyaw
@@ -131,37 +131,39 @@ def _scan(n: float) -> np.ndarray:
 def test_recent_scans_keep_a_sessions_latest_of_its_sensor_near_by_the_odometry() -> None:
     recent = RecentScans(keep=2, max_sessions=2, max_travel_m=25.0)
     at = [pose_from_xyyaw(10.0 * k, 0.0, 0.0, 0.0) for k in range(6)]
-    assert recent.window("r", "s", "VLP-16", at[0], 0, None) is None
+    assert recent.window(Taken("r", "s", "VLP-16", at[0], 0, None)) is None
     for k in range(4):
-        recent.add("r", "s", "VLP-16", at[k], k, None, _scan(k))
-    w = recent.window("r", "s", "VLP-16", at[4], 4, None)
+        recent.add(Taken("r", "s", "VLP-16", at[k], k, None), _scan(k))
+    w = recent.window(Taken("r", "s", "VLP-16", at[4], 4, None))
     assert w is not None and [float(x[0, 0]) for x in w.scans] == [2.0, 3.0]
     np.testing.assert_array_equal(np.stack(w.poses), np.stack([at[2], at[3], at[4]]))
     # 30 m back by the odometry (a reset, a jump): left out; another sensor's scans too
-    far = recent.window("r", "s", "VLP-16", pose_from_xyyaw(50.0, 0.0, 0.0, 0.0), 6, None)
+    far = recent.window(Taken("r", "s", "VLP-16", pose_from_xyyaw(50.0, 0.0, 0.0, 0.0), 6, None))
     assert far is not None and [float(x[0, 0]) for x in far.scans] == [3.0]
-    assert recent.window("r", "s", "HDL-32E", at[4], 4, None) is None
+    assert recent.window(Taken("r", "s", "HDL-32E", at[4], 4, None)) is None
     # by capture time where the scans have no frame numbers
     t0 = datetime(2026, 12, 24, tzinfo=UTC)
-    recent.add("r", "t", "VLP-16", at[1], None, t0 + timedelta(seconds=1), _scan(11))
-    recent.add("r", "t", "VLP-16", at[0], None, t0, _scan(10))
-    w = recent.window("r", "t", "VLP-16", at[1], None, t0 + timedelta(seconds=0.5))
+    recent.add(Taken("r", "t", "VLP-16", at[1], None, t0 + timedelta(seconds=1)), _scan(11))
+    recent.add(Taken("r", "t", "VLP-16", at[0], None, t0), _scan(10))
+    w = recent.window(Taken("r", "t", "VLP-16", at[1], None, t0 + timedelta(seconds=0.5)))
     assert w is not None and [float(x[0, 0]) for x in w.scans] == [10.0]
     # a few more than a window takes are kept, for the scans that come out of order (the uploader sends four
     # at once): frame 3 and 4 in, then 6 and 7, then 5: its window holds 3 and 4
     late = RecentScans(keep=2, slack=4)
     for k in (3, 4, 6, 7):
-        late.add("r", "s", "VLP-16", at[0], k, None, _scan(k))
-    w = late.window("r", "s", "VLP-16", at[0], 5, None)
+        late.add(Taken("r", "s", "VLP-16", at[0], k, None), _scan(k))
+    w = late.window(Taken("r", "s", "VLP-16", at[0], 5, None))
     assert w is not None and [float(x[0, 0]) for x in w.scans] == [3.0, 4.0]
     # a frame sent again replaces the one kept; the points kept are those within crop_m of the sensor
     cropped = RecentScans(keep=2, crop_m=10.0)
-    cropped.add("r", "s", "VLP-16", at[0], 1, None, _scan(1))
-    cropped.add("r", "s", "VLP-16", at[0], 1, None, np.array([[1.0, 2.0, 0, 0], [30.0, 0, 0, 0]], np.float32))
-    w = cropped.window("r", "s", "VLP-16", at[0], 2, None)
+    cropped.add(Taken("r", "s", "VLP-16", at[0], 1, None), _scan(1))
+    cropped.add(
+        Taken("r", "s", "VLP-16", at[0], 1, None), np.array([[1.0, 2.0, 0, 0], [30.0, 0, 0, 0]], np.float32)
+    )
+    w = cropped.window(Taken("r", "s", "VLP-16", at[0], 2, None))
     assert w is not None and len(w.scans) == 1
     np.testing.assert_array_equal(w.scans[0], [[1.0, 2.0, 0, 0]])
     # at most two sessions: the longest unused is forgotten
-    recent.add("r", "u", "VLP-16", at[0], 0, None, _scan(20))
-    assert recent.window("r", "s", "VLP-16", at[4], 4, None) is None
-    assert recent.window("r", "t", "VLP-16", at[2], None, t0 + timedelta(seconds=2)) is not None
+    recent.add(Taken("r", "u", "VLP-16", at[0], 0, None), _scan(20))
+    assert recent.window(Taken("r", "s", "VLP-16", at[4], 4, None)) is None
+    assert recent.window(Taken("r", "t", "VLP-16", at[2], None, t0 + timedelta(seconds=2))) is not None
