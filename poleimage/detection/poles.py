@@ -216,21 +216,24 @@ def detect_poles(
     cfg = (config or DetectionConfig()).for_sensor(sensor)
     r = cfg.max_range_m
     ground, is_ground = ground_fit if ground_fit is not None else pole_ground(points, cfg)
-    xyz = np.asarray(points[:, :3], dtype=np.float64)
-    near = (~is_ground) & (np.abs(xyz[:, 0]) < r) & (np.abs(xyz[:, 1]) < r)
+    pts = np.asarray(points)
+    # float64 only for the returns near the sensor; the bounds compare exactly with float32 coordinates
+    bound = np.float64(r)
+    near = (~is_ground) & (np.abs(pts[:, 0]) < bound) & (np.abs(pts[:, 1]) < bound)
     idx = np.flatnonzero(near)
-    gz = ground.height_at(xyz[idx, 0], xyz[idx, 1])
-    hag = xyz[idx, 2] - gz
+    xyz = np.asarray(pts[idx, :3], dtype=np.float64)  # the rows of idx
+    gz = ground.height_at(xyz[:, 0], xyz[:, 1])
+    hag = xyz[:, 2] - gz
     band = np.isfinite(hag) & (hag >= cfg.min_height_m) & (hag < cfg.max_height_m)
-    idx, hag = idx[band], hag[band]
+    idx, hag, xyz = idx[band], hag[band], xyz[band]
     if idx.size == 0:
         return []
     n_cells = int(np.ceil(2 * r / cfg.cell_m))
     n_slices = int(np.ceil((cfg.max_height_m - cfg.min_height_m) / cfg.slice_m))
     if n_slices > 16:
         raise ValueError("at most 16 height slices: raise slice_m or narrow the height band")
-    ci = np.clip(((xyz[idx, 0] + r) / cfg.cell_m).astype(np.int64), 0, n_cells - 1)
-    cj = np.clip(((xyz[idx, 1] + r) / cfg.cell_m).astype(np.int64), 0, n_cells - 1)
+    ci = np.clip(((xyz[:, 0] + r) / cfg.cell_m).astype(np.int64), 0, n_cells - 1)
+    cj = np.clip(((xyz[:, 1] + r) / cfg.cell_m).astype(np.int64), 0, n_cells - 1)
     cs = np.clip(((hag - cfg.min_height_m) / cfg.slice_m).astype(np.int64), 0, n_slices - 1)
     cols = np.zeros((n_cells, n_cells), np.uint16)
     np.bitwise_or.at(cols, (ci, cj), (1 << cs).astype(np.uint16))
@@ -281,20 +284,28 @@ def detect_poles(
         if not taken[i, j]:
             kept.append(k)
             taken[max(0, i - m) : i + m + 1, max(0, j - m) : j + m + 1] = True
-    # Points of the band sorted by cell, to fetch a candidate's neighbourhood without a search tree.
+    # The points of the band in the cells the kept candidates read, sorted by cell, to fetch a candidate's
+    # neighbourhood without a search tree (sorting the whole band took a tenth of the detector's time).
     flat = ci * n_cells + cj
-    sort = np.argsort(flat, kind="stable")
+    reach = int(np.ceil(0.45 / cfg.cell_m))
+    offsets = np.arange(-reach, reach + 1)
+    read = np.zeros(n_cells * n_cells + 1, np.int8)  # +1 where a run of cells read starts, -1 past its end
+    for i, j in cand[kept]:
+        lo = np.clip((i + offsets) * n_cells + j - reach, 0, n_cells * n_cells)
+        hi = np.clip(lo + 2 * reach + 1, 0, n_cells * n_cells)
+        np.add.at(read, lo, 1)
+        np.add.at(read, hi, -1)
+    sel = np.flatnonzero((np.cumsum(read[:-1], dtype=np.int32) > 0)[flat])
+    sort = sel[np.argsort(flat[sel], kind="stable")]
     flat_sorted = flat[sort]
     poles: list[Pole] = []
     view: _RangeView | None = None
-    reach = int(np.ceil(0.45 / cfg.cell_m))
-    offsets = np.arange(-reach, reach + 1)
     for k in kept:
         i, j = cand[k]
         lo = (i + offsets) * n_cells + j - reach  # the first cell of each grid row around the candidate
         bounds = np.searchsorted(flat_sorted, np.stack([lo, lo + 2 * reach + 1], axis=1))
         local = np.concatenate([sort[a:b] for a, b in bounds])
-        pts_k, hag_k = xyz[idx[local]], hag[local]
+        pts_k, hag_k = xyz[local], hag[local]
         pole = _refine(pts_k, hag_k, centres[k], int(votes[i, j]), n_slices, ground, cfg)
         if pole is None:
             continue
