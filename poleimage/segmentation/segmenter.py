@@ -49,6 +49,12 @@ DOUBT_P = 0.1
 # are 0.33 (the HDL-64E's upper block) to 2 degrees apart; a VLS-128's 0.11 would show every object three
 # times as tall in rows as it learnt them (vehicle IoU 0.09 against the HDL-64E's 0.80, README)
 FINEST_ROW_DEG = 0.3
+# where a sensor's rows read better coarser, measured: the VLS-128's 0.11-degree lasers four to a row (0.44
+# degrees) and its lower block's 0.40 two to a row, 50 rows for 80, took vehicle IoU from 0.54 to 0.75 and
+# foliage from 0.37 to 0.46 on the tuning town (seed 101, every 5th scan; person 0.39 to 0.38, static 0.91
+# alike; README, "A VLS-128's rows"). The OS1-128's 0.35 two to a row lost foliage (0.64 to 0.48): it keeps
+# a row per laser
+FINEST_ROW_DEG_OF = {"VLS-128": 0.4}
 
 
 def default_segmenter_path() -> Path:
@@ -95,13 +101,14 @@ def segmenter_rows(
 def range_grid(config: SegmenterConfig, sensor: str) -> ProjectionConfig:
     """The range image a RangeSegNet of ``config`` reads scans of ``sensor`` on, as like the training
     sensors' as the sensor allows: a row per laser (lasers closer than ``FINEST_ROW_DEG`` below a row's
-    first share it), each firing of a sensor of few columns a turn (``round(config.cols / columns)`` of 2 or
-    more: 1365 or fewer at 2048) shown in that many columns; padded below to the rows its levels divide."""
+    first share it, or than the sensor's own in ``FINEST_ROW_DEG_OF``), each firing of a sensor of few
+    columns a turn (``round(config.cols / columns)`` of 2 or more: 1365 or fewer at 2048) shown in that
+    many columns; padded below to the rows its levels divide."""
     prof = profile(sensor)
     repeat = max(1, round(config.cols / prof.columns))
     while config.cols % repeat:
         repeat -= 1
-    rows = segmenter_rows(prof.elevations_deg)
+    rows = segmenter_rows(prof.elevations_deg, FINEST_ROW_DEG_OF.get(sensor, FINEST_ROW_DEG))
     grid = ProjectionConfig(elevations_deg=rows, cols=config.cols, repeat=repeat)
     return grid.padded(config.row_multiple)
 

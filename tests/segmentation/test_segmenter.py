@@ -143,8 +143,14 @@ def test_range_grid_is_like_the_training_sensors_grids() -> None:
     cfg = SegmenterConfig()
     # lasers 0.11 degrees apart share rows of three (0.33 apart, the HDL-64E's finest), at their mean
     assert segmenter_rows((1.0, 0.89, 0.78, 0.67, 0.56, -1.0)) == pytest.approx((0.89, 0.615, -1.0))
+    assert segmenter_rows((1.0, 0.89, 0.78, 0.67, 0.56, -1.0), 0.4) == pytest.approx((0.835, 0.56, -1.0))
+    # the VLS-128's read coarser (FINEST_ROW_DEG_OF): its 0.11-degree lasers (+2 to -6) by fours, those
+    # 0.40 apart below them by twos, the seven above alone; 50 rows, padded to 64
     vls = range_grid(cfg, "VLS-128")
-    assert len(vls.elevations_deg) == 80 and vls.repeat == 1  # those 0.11 apart, from +2 to -6, by threes
+    assert (len(vls.elevations_deg), vls.height, vls.repeat) == (50, 64, 1)
+    gaps = -np.diff(vls.elevations_deg)
+    assert gaps[7:23] == pytest.approx(np.full(16, 8 * 0.11111 / 2), abs=1e-3)
+    assert gaps[25:48] == pytest.approx(np.full(23, 2 * 19 / 48), abs=1e-3)
     # a sensor the segmenter was trained on, and one 0.33 degrees apart, keep a row per laser
     for name in ("HDL-64E", "VLP-32C", "VLP-16"):
         grid = range_grid(cfg, name)
