@@ -41,7 +41,7 @@ from scipy import ndimage
 from poleimage.change.scorer import RegionScorer, Scorer, region_features
 from poleimage.errors import PoleImageError
 from poleimage.segmentation.classes import FOLIAGE, STATIC, is_movable
-from poleimage.segmentation.range_image import ProjectionConfig, pixel_of, project
+from poleimage.segmentation.range_image import ProjectionConfig, nearest_ranges, pixel_of
 from poleimage.sensors import profile, tell_sensor
 
 U16 = npt.NDArray[np.uint16]
@@ -228,9 +228,9 @@ class RangeView:
         """points: (N, >=3) sensor frame, metres; image: the range image's grid, or the sensor's name, or
         None to tell the sensor from the scan (a scan that fits none gets 64 equal rows over the
         elevations it holds)."""
-        pts = np.asarray(points, np.float64)[:, :3]
+        pts = np.asarray(points)[:, :3]  # as they come: the range image reads them in float32
         grid = image if isinstance(image, ProjectionConfig) else _image_of(pts, image)
-        return cls.of_nearest(grid, project(pts, grid).nearest_range(), max_range_m)
+        return cls.of_nearest(grid, nearest_ranges(pts, grid), max_range_m)
 
     @classmethod
     def of_nearest(
@@ -300,10 +300,11 @@ class ScanView:
         return cls(sight, to_world, world[order], np.asarray(labels)[near][order], doubt)
 
 
-def _image_of(pts: npt.NDArray[np.float64], sensor: str | None) -> ProjectionConfig:
-    name = sensor if sensor is not None else tell_sensor(pts)
+def _image_of(xyz: npt.NDArray[np.floating], sensor: str | None) -> ProjectionConfig:
+    name = sensor if sensor is not None else tell_sensor(xyz)
     if name is not None:
         return ProjectionConfig(elevations_deg=profile(name).elevations_deg, cols=SIGHT_COLS)
+    pts = np.asarray(xyz, np.float64)
     r = np.maximum(np.linalg.norm(pts, axis=1), 1e-3)
     elev = np.degrees(np.arcsin(np.clip(pts[:, 2] / r, -1.0, 1.0))) if len(pts) else np.array([-25.0, 3.0])
     lo, hi = float(elev.min()), float(elev.max())

@@ -183,28 +183,64 @@ def nearest_per_pixel(
     return result
 
 
+def _nearest(
+    p: npt.NDArray[np.float32], config: ProjectionConfig
+) -> tuple[
+    npt.NDArray[np.float32],
+    npt.NDArray[np.int32],
+    npt.NDArray[np.int32],
+    npt.NDArray[np.int64],
+    npt.NDArray[np.float32],
+]:
+    """For returns ``p`` (N, >=3) float32 on a grid of ``repeat`` 1: their ranges (those at the sensor
+    itself inf: the zero rows of an organised cloud never show in a pixel), rows, columns and flat pixels,
+    and the nearest range of every flat pixel (inf in a pixel of none)."""
+    r = ranges_of(p)
+    row, col, _ = pixel_of(p, config, r)
+    pixel = row.astype(np.int64) * config.cols + col
+    rs = np.where(r < MIN_RANGE_M, np.float32(np.inf), r)
+    return rs, row, col, pixel, nearest_per_pixel(pixel, rs, config.height * config.cols)
+
+
+def _checked(xyz: npt.NDArray[np.floating]) -> npt.NDArray[np.float32]:
+    if xyz.ndim != 2 or xyz.shape[1] < 3:
+        raise PoleImageError(f"points must be (N, >=3), got {xyz.shape}")
+    out: npt.NDArray[np.float32] = np.asarray(xyz, dtype=np.float32)
+    return out
+
+
+def _native(config: ProjectionConfig) -> ProjectionConfig:
+    """The grid of ``config``'s firings: its columns divided by ``repeat``."""
+    return config.model_copy(update={"cols": config.cols // config.repeat, "repeat": 1})
+
+
+def nearest_ranges(xyz: npt.NDArray[np.floating], config: ProjectionConfig) -> npt.NDArray[np.float32]:
+    """``project(xyz, config).nearest_range()`` without the rest of the projection (the image's channels,
+    which return lies behind which): (rows, cols) metres, the nearest return of each pixel, inf where it
+    holds none; the same to the last bit, for what reads only what the sensor saw (the change evidence)."""
+    p = _checked(xyz)
+    if config.repeat > 1:
+        return np.repeat(nearest_ranges(p, _native(config)), config.repeat, axis=1)
+    near = _nearest(p, config)[4]
+    # as the image's range channel holds it, scaled and back (a NaN pixel shows no return there either)
+    out = np.where(np.isfinite(near), near * _SCALE[0] / _SCALE[0], np.float32(np.inf)).astype(np.float32)
+    return out.reshape(config.height, config.cols)
+
+
 def project(xyz: npt.NDArray[np.floating], config: ProjectionConfig) -> Projection:
     """Project returns onto the range image.
 
     xyz: (N, >=3) sensor frame, metres (columns past the third are not read). Returns beyond the field of
     view go to the nearest edge band.
     """
-    if xyz.ndim != 2 or xyz.shape[1] < 3:
-        raise PoleImageError(f"points must be (N, >=3), got {xyz.shape}")
+    p = _checked(xyz)
     if config.repeat > 1:
-        native = project(xyz, config.model_copy(update={"cols": config.cols // config.repeat, "repeat": 1}))
+        native = project(p, _native(config))
         k = config.repeat
         image = np.repeat(native.image, k, axis=2)
         return Projection(image, native.row, native.col * k, native.behind, native.rows, config.cols)
     h, w = config.height, config.cols
-    p = np.asarray(xyz, dtype=np.float32)
-    r = ranges_of(p)
-    row, col, _ = pixel_of(p, config, r)
-    pixel = row.astype(np.int64) * w + col
-    # the nearest return of each pixel; returns at the sensor itself (the zero rows of an organised cloud)
-    # never show in a pixel and count as behind it
-    rs = np.where(r < MIN_RANGE_M, np.float32(np.inf), r)
-    nearest = nearest_per_pixel(pixel, rs, h * w)
+    rs, row, col, pixel, nearest = _nearest(p, config)
     behind = rs - nearest[pixel]
     first = np.flatnonzero(behind <= 0.0)
     at = pixel[first]

@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 
 from poleimage.errors import PoleImageError
-from poleimage.segmentation.range_image import BEHIND_M, ProjectionConfig, band_sines, laser_band, project
+from poleimage.segmentation.range_image import (
+    BEHIND_M,
+    ProjectionConfig,
+    band_sines,
+    laser_band,
+    nearest_ranges,
+    project,
+)
 from poleimage.sensors import profile
 
 
@@ -104,3 +111,26 @@ def test_project_with_repeated_columns_shows_each_firing_twice() -> None:
     np.testing.assert_array_equal(p.image[:, :, 1::2], narrow.image)
     with pytest.raises(ValueError, match="multiple of repeat"):
         ProjectionConfig(elevations_deg=(1.0, -1.0), cols=9, repeat=2)
+
+
+@pytest.mark.parametrize("sensor", ["VLS-128", "OS1-64"])
+def test_nearest_ranges_are_the_projections_to_the_bit(sensor: str) -> None:
+    # returns at random ranges and directions, several to a pixel, some at the sensor itself (the zero rows
+    # of an organised cloud), one NaN sharing a pixel with others and one alone
+    rng = np.random.default_rng(3)
+    n = 20_000
+    az, el = rng.uniform(-np.pi, np.pi, n), np.deg2rad(rng.uniform(-26.0, 16.0, n))
+    r = rng.uniform(0.0, 80.0, n).astype(np.float32)
+    r[:300] = 0.0
+    pts = np.stack([r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), r * np.sin(el)], 1)
+    pts = np.vstack([pts, [pts[400] * np.float32(1.01)], [np.nan, np.nan, np.nan]]).astype(np.float32)
+    pts[400, 2] = np.nan
+    for repeat in (1, 2):
+        grid = ProjectionConfig(elevations_deg=profile(sensor).elevations_deg, cols=1024, repeat=repeat)
+        want = project(pts, grid).nearest_range()
+        got = nearest_ranges(pts, grid)
+        assert got.dtype == np.float32 and got.shape == want.shape
+        np.testing.assert_array_equal(got, want)
+        assert np.isinf(got).any() and np.isfinite(got).sum() > 1000
+    with pytest.raises(PoleImageError, match=r"\(N, >=3\)"):
+        nearest_ranges(np.zeros(6, np.float32), grid)
