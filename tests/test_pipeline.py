@@ -222,7 +222,7 @@ def test_each_detection_carries_its_shaft_s_lean_and_a_tilted_shaft_reads_tilted
 
 def test_the_change_evidence_reads_the_segmenters_image_only_where_it_has_a_row_per_laser() -> None:
     # the evidence's thresholds were calibrated on a row per laser; the segmenter's VLS-128 image joins its
-    # lasers 0.11 degrees apart into 80 rows, so the pipeline projects that scan for the evidence anew
+    # lasers 0.11 degrees apart into 50 rows, so the pipeline projects that scan for the evidence anew
     def seg(sensor: str) -> Segmentation:
         return Segmentation(np.zeros(0, np.uint8), sensor, True, grid=range_grid(SegmenterConfig(), sensor))
 

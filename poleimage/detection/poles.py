@@ -289,7 +289,9 @@ def detect_poles(
     flat = ci * n_cells + cj
     reach = int(np.ceil(0.45 / cfg.cell_m))
     offsets = np.arange(-reach, reach + 1)
-    read = np.zeros(n_cells * n_cells + 1, np.int8)  # +1 where a run of cells read starts, -1 past its end
+    # +1 where a run of cells read starts, -1 past its end (int32: the runs clipped to the grid's first cell
+    # pile up there, 128 of them from 43 candidates along its edge)
+    read = np.zeros(n_cells * n_cells + 1, np.int32)
     for i, j in cand[kept]:
         lo = np.clip((i + offsets) * n_cells + j - reach, 0, n_cells * n_cells)
         hi = np.clip(lo + 2 * reach + 1, 0, n_cells * n_cells)

@@ -215,3 +215,17 @@ def test_isolated_slices_are_blocks_with_a_free_ring_cell_by_cell(ring_max_occup
                 ring = count(i, j, s, outer, inner)
                 assert bool(block[i, j] >> s & 1) == in_block
                 assert bool(isolated[i, j] >> s & 1) == (in_block and ring <= ring_max_occupied)
+
+
+def test_candidates_along_the_grids_edge_leave_the_others_found() -> None:
+    # 43 poles in a row along the search grid's first cells (x 0.1 m inside -max_range_m) and one at 10 m:
+    # each candidate there marks the cells it reads from the grid's first, and the marks must not wrap
+    r = DetectionConfig().max_range_m
+    parts = [cylinder(0.1, 4.0, (-r + 0.1, y + 0.1, -0.05), label=80) for y in np.arange(42) - 21.0]
+    parts += [
+        cylinder(0.1, 4.0, (-r + 0.5, 23.1, -0.05), label=80),
+        cylinder(0.15, 5.0, (10.0, 3.0, -0.05), label=80),
+    ]
+    poles = detect_poles(_scan(parts))
+    assert len(poles) == 44
+    assert min(np.hypot(p.x - 10.0, p.y - 3.0) for p in poles) < 0.1
