@@ -52,9 +52,9 @@ FINEST_ROW_DEG = 0.3
 # where a sensor's rows read better coarser, measured: the VLS-128's 0.11-degree lasers four to a row (0.44
 # degrees) and its lower block's 0.40 two to a row, 50 rows for 80, took vehicle IoU from 0.54 to 0.75 and
 # foliage from 0.37 to 0.46 on the tuning town (seed 101, every 5th scan; person 0.39 to 0.38, static 0.91
-# alike; README, "A VLS-128's rows"). The OS1-128's 0.35 two to a row lost foliage (0.64 to 0.48): it keeps
-# a row per laser. (The VLS-128's lower block lies 0.396 degrees apart: a threshold under it would keep
-# those lasers a row each.)
+# alike; README, "The 128-laser sensors' cost, and a VLS-128's rows"). The OS1-128's 0.35 two to a row lost
+# foliage (0.64 to 0.48): it keeps a row per laser. (The VLS-128's lower block lies 0.396 degrees apart: a
+# threshold under it would keep those lasers a row each.)
 FINEST_ROW_DEG_OF = {"VLS-128": 0.4}
 
 
