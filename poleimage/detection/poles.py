@@ -289,23 +289,24 @@ def detect_poles(
     flat = ci * n_cells + cj
     reach = int(np.ceil(0.45 / cfg.cell_m))
     offsets = np.arange(-reach, reach + 1)
-    # +1 where a run of cells read starts, -1 past its end (int32: the runs clipped to the grid's first cell
+    # per kept candidate, the first cell of each grid row around it, and the runs of cells it reads
+    at = cand[kept]
+    row_first = (at[:, :1] + offsets) * n_cells + at[:, 1:] - reach  # (K, 2 reach + 1)
+    runs = np.stack([row_first, row_first + 2 * reach + 1], axis=-1)  # (K, 2 reach + 1, 2)
+    # +1 where a run starts, -1 past its end, clipped to the grid (int32: the runs clipped to its first cell
     # pile up there, 128 of them from 43 candidates along its edge)
     read = np.zeros(n_cells * n_cells + 1, np.int32)
-    for i, j in cand[kept]:
-        lo = np.clip((i + offsets) * n_cells + j - reach, 0, n_cells * n_cells)
-        hi = np.clip(lo + 2 * reach + 1, 0, n_cells * n_cells)
-        np.add.at(read, lo, 1)
-        np.add.at(read, hi, -1)
+    ends = np.clip(runs, 0, n_cells * n_cells).reshape(-1, 2)
+    np.add.at(read, ends[:, 0], 1)
+    np.add.at(read, ends[:, 1], -1)
     sel = np.flatnonzero((np.cumsum(read[:-1], dtype=np.int32) > 0)[flat])
     sort = sel[np.argsort(flat[sel], kind="stable")]
     flat_sorted = flat[sort]
     poles: list[Pole] = []
     view: _RangeView | None = None
-    for k in kept:
+    for n, k in enumerate(kept):
         i, j = cand[k]
-        lo = (i + offsets) * n_cells + j - reach  # the first cell of each grid row around the candidate
-        bounds = np.searchsorted(flat_sorted, np.stack([lo, lo + 2 * reach + 1], axis=1))
+        bounds = np.searchsorted(flat_sorted, runs[n])
         local = np.concatenate([sort[a:b] for a, b in bounds])
         pts_k, hag_k = xyz[local], hag[local]
         pole = _refine(pts_k, hag_k, centres[k], int(votes[i, j]), n_slices, ground, cfg)
