@@ -220,13 +220,12 @@ def detect_poles(
     # float64 only for the returns near the sensor; the bounds compare exactly with float32 coordinates
     bound = np.float64(r)
     near = (~is_ground) & (np.abs(pts[:, 0]) < bound) & (np.abs(pts[:, 1]) < bound)
-    idx = np.flatnonzero(near)
-    xyz = np.asarray(pts[idx, :3], dtype=np.float64)  # the rows of idx
+    xyz = np.asarray(pts[near, :3], dtype=np.float64)
     gz = ground.height_at(xyz[:, 0], xyz[:, 1])
     hag = xyz[:, 2] - gz
     band = np.isfinite(hag) & (hag >= cfg.min_height_m) & (hag < cfg.max_height_m)
-    idx, hag, xyz = idx[band], hag[band], xyz[band]
-    if idx.size == 0:
+    hag, xyz = hag[band], xyz[band]
+    if len(hag) == 0:
         return []
     n_cells = int(np.ceil(2 * r / cfg.cell_m))
     n_slices = int(np.ceil((cfg.max_height_m - cfg.min_height_m) / cfg.slice_m))
