@@ -292,8 +292,8 @@ def detect_poles(
     at = cand[kept]
     row_first = (at[:, :1] + offsets) * n_cells + at[:, 1:] - reach  # (K, 2 reach + 1)
     runs = np.stack([row_first, row_first + 2 * reach + 1], axis=-1)  # (K, 2 reach + 1, 2)
-    # +1 where a run starts, -1 past its end, clipped to the grid (int32: the runs clipped to its first cell
-    # pile up there, 128 of them from 43 candidates along its edge)
+    # +1 where a run starts, -1 past its end, clipped to the grid (int32: many runs may start or end in one
+    # cell; int8 marks, clipped otherwise, wrapped where 43 candidates stood along the grid's edge)
     read = np.zeros(n_cells * n_cells + 1, np.int32)
     ends = np.clip(runs, 0, n_cells * n_cells).reshape(-1, 2)
     np.add.at(read, ends[:, 0], 1)
