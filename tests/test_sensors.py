@@ -16,7 +16,9 @@ from poleimage.sensors import (
     SensorName,
     UnknownSensorError,
     check_sensor,
+    layout_of,
     profile,
+    ring_fit,
     tell_sensor,
 )
 from tests.conftest import rings
@@ -64,6 +66,15 @@ def test_an_unknown_name_says_which_are_known() -> None:
 @pytest.mark.parametrize("name", list(PROFILES))
 def test_each_sensor_is_told_from_its_rings(name: str) -> None:
     assert tell_sensor(rings(PROFILES[name].elevations_deg)) == name
+
+
+def test_a_fit_of_rings_reads_the_layouts_span_as_its_own() -> None:
+    # telling and checking pass ``layout_of``'s percentiles on, not computing them once a profile
+    xyz = rings(PROFILES["VLS-128"].elevations_deg)[:4000]
+    layout, elev = layout_of(xyz)
+    for p in PROFILES.values():
+        assert ring_fit(p, elev, layout) == ring_fit(p, elev)
+    assert ring_fit(PROFILES["VLS-128"], elev, layout) > ring_fit(PROFILES["VLP-32C"], elev, layout)
 
 
 def test_real_kitti_scans_are_told_as_the_hdl_64e_they_came_from(real_data: Path) -> None:
