@@ -232,6 +232,8 @@ class ScanPipeline:
             cfg.max_range_m + REFINE_MARGIN_M,
             seg.sensor,
             view_points=points,
+            # the segmenter's: the same arctangents, once a scan (points of float32 are those it read)
+            view_azimuths=seg.azimuth if points.dtype == np.float32 else None,
         )
         poles = [p for p in found if p.range_m <= cfg.max_range_m]
         t1 = time.perf_counter()
@@ -265,7 +267,7 @@ class ScanPipeline:
             sight = RangeView.of_nearest(seg.grid, seg.nearest, cfg.max_range_m, cols=SIGHT_COLS)
         elif poles:
             # no segmenter's image, or one whose rows join lasers (the VLS-128's): the sensor's own
-            sight = RangeView.of_points(points, seg.sensor, cfg.max_range_m)
+            sight = RangeView.of_points(points, seg.sensor, cfg.max_range_m, seg.azimuth)
         t4 = time.perf_counter()
         # as far as the ground was told: beyond it every return would read as a wall
         plan = scan_plan(points, ground[1], seg.labels, ground_range_m(cfg.detection))

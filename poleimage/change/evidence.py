@@ -224,13 +224,14 @@ class RangeView:
         points: npt.NDArray[np.floating],
         image: ProjectionConfig | str | None = None,
         max_range_m: float = 25.0,
+        azimuths: npt.NDArray[np.float32] | None = None,
     ) -> RangeView:
         """points: (N, >=3) sensor frame, metres; image: the range image's grid, or the sensor's name, or
         None to tell the sensor from the scan (a scan that fits none gets 64 equal rows over the
-        elevations it holds)."""
+        elevations it holds); azimuths: (N,) the points' ``azimuths_of``, where the caller has them."""
         pts = np.asarray(points)[:, :3]  # as they come: the range image reads them in float32
         grid = image if isinstance(image, ProjectionConfig) else _image_of(pts, image)
-        return cls.of_nearest(grid, nearest_ranges(pts, grid), max_range_m)
+        return cls.of_nearest(grid, nearest_ranges(pts, grid, azimuths), max_range_m)
 
     @classmethod
     def of_nearest(

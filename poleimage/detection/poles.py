@@ -201,6 +201,7 @@ def detect_poles(
     within_m: float | None = None,
     sensor: str | None = None,
     view_points: npt.NDArray[np.float32] | None = None,
+    view_azimuths: npt.NDArray[np.float32] | None = None,
 ) -> list[Pole]:
     """Find the poles in one scan.
 
@@ -211,7 +212,9 @@ def detect_poles(
     within some range passes that range and a margin: refining a candidate costs most of the time, and
     the search grid's corners reach 1.4 times ``max_range_m``); ``view_points``: the one scan whose range
     image the tests of what the rays saw read (None: ``points``; a window of scans moved into one scan's
-    frame passes that scan: ``poleimage.detection.window``). Returns the poles, best score first.
+    frame passes that scan: ``poleimage.detection.window``); ``view_azimuths``: (N,) float32 the azimuths
+    of those points (``segmentation.range_image.azimuths_of``), where the caller has them (the segmenter
+    computed them). Returns the poles, best score first.
     """
     cfg = (config or DetectionConfig()).for_sensor(sensor)
     r = cfg.max_range_m
@@ -313,7 +316,8 @@ def detect_poles(
             continue
         if cfg.slit_front_share < 1.0:
             if view is None:
-                view = _RangeView(points if view_points is None else view_points, centres[kept], r + 2.0)
+                seen = points if view_points is None else view_points
+                view = _RangeView(seen, centres[kept], r + 2.0, view_azimuths)
             near = np.hypot(pts_k[:, 0] - pole.x, pts_k[:, 1] - pole.y) < pole.radius + 0.08
             # the shaft's own returns below the height of plates, lamps and canopies
             if view.seen_through_slit(pole, pts_k[near & (hag_k < 2.0)], cfg):
@@ -339,12 +343,20 @@ class _RangeView:
     BINS = 7200  # 0.05-degree azimuth bins
     ROW0 = 400  # quarter-degree elevation rows from -100 to +100 degrees
 
-    def __init__(self, xyz: npt.NDArray[np.float32], around: F64, max_range: float) -> None:
+    def __init__(
+        self,
+        xyz: npt.NDArray[np.float32],
+        around: F64,
+        max_range: float,
+        azimuths: npt.NDArray[np.float32] | None = None,
+    ) -> None:
         """Keeps only the returns at the azimuths of the points ``around`` (K, 2) and beside them; those
         within ``max_range`` (horizontal, metres) are what stands beside a pole, those beyond what the rays
-        that passed it reached."""
+        that passed it reached. azimuths: (N,) ``arctan2(y, x)`` of ``xyz``, where the caller has them."""
         x, y = xyz[:, 0], xyz[:, 1]
-        az = np.arctan2(y, x)
+        if azimuths is not None and azimuths.shape != (len(xyz),):
+            raise ValueError(f"{azimuths.shape} azimuths for {len(xyz)} points")
+        az = np.arctan2(y, x) if azimuths is None else azimuths
         bins = ((az + np.float32(np.pi)) * np.float32(self.BINS / (2 * np.pi))).astype(np.int32) % self.BINS
         wanted = np.zeros(self.BINS, bool)
         centre_bins = ((np.arctan2(around[:, 1], around[:, 0]) + np.pi) * (self.BINS / (2 * np.pi))).astype(

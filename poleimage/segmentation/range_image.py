@@ -17,7 +17,7 @@ edge from the car.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -80,7 +80,9 @@ class ProjectionConfig(BaseModel):
 class Projection:
     """One scan on the range image. image: (C, rows, cols) float32, C = IMAGE_CHANNELS; row, col: (N,)
     int32 the pixel of each return; behind: (N,) bool, the return lies more than BEHIND_M
-    behind its pixel's nearest; rows, cols: the grid."""
+    behind its pixel's nearest; rows, cols: the grid; azimuth: (N,) float32 radians, each return's
+    (``azimuths_of``), for what else reads the scan by azimuth (an arctangent is most of a projection's
+    cost)."""
 
     image: npt.NDArray[np.float32]
     row: npt.NDArray[np.int32]
@@ -88,6 +90,7 @@ class Projection:
     behind: npt.NDArray[np.bool_]
     rows: int
     cols: int
+    azimuth: npt.NDArray[np.float32] | None = field(default=None, repr=False)  # (N,) ``azimuths_of``
 
     def nearest_range(self) -> npt.NDArray[np.float32]:
         """(rows, cols) metres: the nearest return of each pixel, inf where it holds none."""
@@ -106,15 +109,25 @@ def ranges_of(xyz: npt.NDArray[np.floating]) -> npt.NDArray[np.float32]:
     return out
 
 
+def azimuths_of(xyz: npt.NDArray[np.floating]) -> npt.NDArray[np.float32]:
+    """(N,) float32 azimuths (radians, ``arctan2(y, x)``, in [-pi, pi]) of (N, >=3) points, from the
+    columns as they lie. ``pixel_of`` bins them; the detector's and the change evidence's views of the
+    scan sort by them: a scan's are computed once and handed on (``Projection.azimuth``)."""
+    p = np.asarray(xyz, dtype=np.float32)
+    out: npt.NDArray[np.float32] = np.arctan2(p[:, 1], p[:, 0])
+    return out
+
+
 def pixel_of(
     xyz: npt.NDArray[np.floating],
     config: ProjectionConfig,
     ranges: npt.NDArray[np.float32] | None = None,
+    azimuths: npt.NDArray[np.float32] | None = None,
 ) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int32], npt.NDArray[np.bool_]]:
     """The pixel (row, col) of each direction (N, 3), sensor frame, and whether it lies within the field
     of view (N,) bool: within half the spacing of the lasers next to the top and bottom laser. Beyond the
-    field of view a direction takes the nearest edge laser's row. ranges: (N,) the directions' lengths,
-    when the caller has them."""
+    field of view a direction takes the nearest edge laser's row. ranges, azimuths: (N,) the directions'
+    lengths (``ranges_of``) and azimuths (``azimuths_of``), when the caller has them."""
     p = np.asarray(xyz, np.float32)[:, :3]
     r = ranges_of(p) if ranges is None else ranges
     # the sine of the elevation: the bands are cut where the sines of their edges lie, no arcsin needed
@@ -123,7 +136,7 @@ def pixel_of(
     n_lasers = len(config.elevations_deg)
     # row 0 is the highest laser
     row = (n_lasers - 1 - laser_band(sine, config.elevations_deg)).astype(np.int32)
-    az = np.arctan2(p[:, 1], p[:, 0])
+    az = azimuths_of(p) if azimuths is None else _checked_rows(azimuths, len(p))
     w = config.cols
     col = np.clip(((np.pi - az) * (w / (2 * np.pi))).astype(np.int32), 0, w - 1)
     return row, col, (sine >= low) & (sine <= high)
@@ -184,7 +197,7 @@ def nearest_per_pixel(
 
 
 def _nearest(
-    p: npt.NDArray[np.float32], config: ProjectionConfig
+    p: npt.NDArray[np.float32], config: ProjectionConfig, azimuths: npt.NDArray[np.float32]
 ) -> tuple[
     npt.NDArray[np.float32],
     npt.NDArray[np.int32],
@@ -192,11 +205,11 @@ def _nearest(
     npt.NDArray[np.int64],
     npt.NDArray[np.float32],
 ]:
-    """For returns ``p`` (N, >=3) float32 on a grid of ``repeat`` 1: their ranges (those at the sensor
-    itself inf: the zero rows of an organised cloud never show in a pixel), rows, columns and flat pixels,
-    and the nearest range of every flat pixel (inf in a pixel of none)."""
+    """For returns ``p`` (N, >=3) float32 at ``azimuths`` on a grid of ``repeat`` 1: their ranges (those at
+    the sensor itself inf: the zero rows of an organised cloud never show in a pixel), rows, columns and
+    flat pixels, and the nearest range of every flat pixel (inf in a pixel of none)."""
     r = ranges_of(p)
-    row, col, _ = pixel_of(p, config, r)
+    row, col, _ = pixel_of(p, config, r, azimuths)
     pixel = row.astype(np.int64) * config.cols + col
     rs = np.where(r < MIN_RANGE_M, np.float32(np.inf), r)
     return rs, row, col, pixel, nearest_per_pixel(pixel, rs, config.height * config.cols)
@@ -209,38 +222,58 @@ def _checked(xyz: npt.NDArray[np.floating]) -> npt.NDArray[np.float32]:
     return out
 
 
+def _checked_rows(azimuths: npt.NDArray[np.floating], n: int) -> npt.NDArray[np.float32]:
+    """Azimuths given for ``n`` points: (n,) float32, as ``azimuths_of`` makes them."""
+    a = np.asarray(azimuths)
+    if a.shape != (n,) or a.dtype != np.float32:
+        raise PoleImageError(f"azimuths must be ({n},) float32 (azimuths_of), got {a.shape} {a.dtype}")
+    return a
+
+
 def _native(config: ProjectionConfig) -> ProjectionConfig:
     """The grid of ``config``'s firings: its columns divided by ``repeat``."""
     return config.model_copy(update={"cols": config.cols // config.repeat, "repeat": 1})
 
 
-def nearest_ranges(xyz: npt.NDArray[np.floating], config: ProjectionConfig) -> npt.NDArray[np.float32]:
+def nearest_ranges(
+    xyz: npt.NDArray[np.floating],
+    config: ProjectionConfig,
+    azimuths: npt.NDArray[np.float32] | None = None,
+) -> npt.NDArray[np.float32]:
     """``project(xyz, config).nearest_range()`` without the rest of the projection (the image's channels,
     which return lies behind which): (rows, cols) metres, the nearest return of each pixel, inf where it
-    holds none; the same to the last bit, for what reads only what the sensor saw (the change evidence)."""
+    holds none; the same to the last bit, for what reads only what the sensor saw (the change evidence).
+    azimuths: (N,) the points' ``azimuths_of``, when the caller has them."""
     p = _checked(xyz)
     if config.repeat > 1:
-        return np.repeat(nearest_ranges(p, _native(config)), config.repeat, axis=1)
-    near = _nearest(p, config)[4]
+        return np.repeat(nearest_ranges(p, _native(config), azimuths), config.repeat, axis=1)
+    near = _nearest(p, config, azimuths_of(p) if azimuths is None else azimuths)[4]
     # as the image's range channel holds it, scaled and back (a NaN pixel shows no return there either)
     out = np.where(np.isfinite(near), near * _SCALE[0] / _SCALE[0], np.float32(np.inf)).astype(np.float32)
     return out.reshape(config.height, config.cols)
 
 
-def project(xyz: npt.NDArray[np.floating], config: ProjectionConfig) -> Projection:
+def project(
+    xyz: npt.NDArray[np.floating],
+    config: ProjectionConfig,
+    azimuths: npt.NDArray[np.float32] | None = None,
+) -> Projection:
     """Project returns onto the range image.
 
     xyz: (N, >=3) sensor frame, metres (columns past the third are not read). Returns beyond the field of
-    view go to the nearest edge band.
+    view go to the nearest edge band. azimuths: (N,) their ``azimuths_of``, when the caller has them.
     """
     p = _checked(xyz)
     if config.repeat > 1:
-        native = project(p, _native(config))
+        native = project(p, _native(config), azimuths)
         k = config.repeat
         image = np.repeat(native.image, k, axis=2)
-        return Projection(image, native.row, native.col * k, native.behind, native.rows, config.cols)
+        return Projection(
+            image, native.row, native.col * k, native.behind, native.rows, config.cols, native.azimuth
+        )
     h, w = config.height, config.cols
-    rs, row, col, pixel, nearest = _nearest(p, config)
+    az = azimuths_of(p) if azimuths is None else azimuths
+    rs, row, col, pixel, nearest = _nearest(p, config, az)
     behind = rs - nearest[pixel]
     first = np.flatnonzero(behind <= 0.0)
     at = pixel[first]
@@ -249,4 +282,4 @@ def project(xyz: npt.NDArray[np.floating], config: ProjectionConfig) -> Projecti
         image[c, at] = v[first] * _SCALE[c]
     image[4, at] = 1.0
     # NaN (a return at the sensor in a pixel of no other) is behind as well
-    return Projection(image.reshape(IMAGE_CHANNELS, h, w), row, col, ~(behind <= BEHIND_M), h, w)
+    return Projection(image.reshape(IMAGE_CHANNELS, h, w), row, col, ~(behind <= BEHIND_M), h, w, az)

@@ -122,7 +122,9 @@ class Segmentation:
     nearest: the range image it read the scan on and the nearest return of each pixel (metres, inf where
     none; None when it did not judge the scan), for what else looks pixels up (the change evidence);
     logits: (K, N) the network's logits of the returns (None when it did not judge the scan), from which
-    ``doubted`` reads the returns it doubted."""
+    ``doubted`` reads the returns it doubted; azimuth: (N,) float32 radians, the returns' azimuths it
+    projected them by (``range_image.azimuths_of``; None when it did not judge the scan), for what else
+    reads the scan by azimuth."""
 
     labels: npt.NDArray[np.uint8]
     sensor: str | None
@@ -132,6 +134,7 @@ class Segmentation:
     grid: ProjectionConfig | None = None
     nearest: npt.NDArray[np.float32] | None = field(default=None, repr=False)
     logits: torch.Tensor | None = field(default=None, repr=False)
+    azimuth: npt.NDArray[np.float32] | None = field(default=None, repr=False)
 
     @property
     def movable(self) -> npt.NDArray[np.bool_]:
@@ -223,7 +226,9 @@ class Segmenter:
         proj = project(pts[:, :3], grid)
         labels, logits = self._classes(proj)
         seconds = {"segment": time.perf_counter() - t0}
-        return Segmentation(labels, name, True, note, seconds, grid, proj.nearest_range(), logits)
+        return Segmentation(
+            labels, name, True, note, seconds, grid, proj.nearest_range(), logits, proj.azimuth
+        )
 
     def predict(self, xyz: npt.NDArray[np.floating], projection: ProjectionConfig) -> npt.NDArray[np.uint8]:
         """(N, 3) sensor-frame returns -> (N,) uint8 classes, on the range image ``projection``."""

@@ -5,6 +5,7 @@ import pytest
 
 from poleimage import detect_poles
 from poleimage.detection.poles import DetectionConfig, _quantiles, _slice_spread
+from poleimage.segmentation.range_image import azimuths_of
 from poleimage.sensors import SensorName
 from poleimage.sim.config import SensorConfig
 from poleimage.sim.geometry import Mesh, box, concat, cylinder
@@ -82,6 +83,19 @@ def test_a_wall_seen_at_a_grazing_angle_by_a_sensor_of_few_columns_is_no_pole(se
     seen_as_poles = detect_poles(points, DetectionConfig(surface_share=1.0), sensor=sensor)
     assert len(seen_as_poles) >= 2 and all(abs(p.y - 2.85) < 0.2 for p in seen_as_poles)
     assert detect_poles(points, sensor=sensor) == []
+
+
+def test_the_views_azimuths_handed_on_find_the_same_poles() -> None:
+    # the pipeline hands the detector the azimuths the segmenter computed; the tests of what the rays saw
+    # (a slit, a surface, a floating column) read them as their own
+    wall = box((20.0, 0.3, 6.0), (21.0, 3.0, -0.05), label=50)
+    pole = cylinder(0.1, 5.0, (10.0, -2.8, -0.05), label=80)
+    points = _scan([wall, pole], sensor="OS1-64")
+    alone = detect_poles(points, sensor="OS1-64")
+    assert len(alone) == 1
+    assert detect_poles(points, sensor="OS1-64", view_azimuths=azimuths_of(points)) == alone
+    with pytest.raises(ValueError, match="azimuths for"):
+        detect_poles(points, sensor="OS1-64", view_azimuths=azimuths_of(points[1:]))
 
 
 def test_leaves_over_a_gap_are_no_pole_and_a_pole_behind_a_car_is() -> None:

@@ -9,9 +9,11 @@ from poleimage.errors import PoleImageError
 from poleimage.segmentation.range_image import (
     BEHIND_M,
     ProjectionConfig,
+    azimuths_of,
     band_sines,
     laser_band,
     nearest_ranges,
+    pixel_of,
     project,
 )
 from poleimage.sensors import profile
@@ -134,3 +136,28 @@ def test_nearest_ranges_are_the_projections_to_the_bit(sensor: str) -> None:
         assert np.isinf(got).any() and np.isfinite(got).sum() > 1000
     with pytest.raises(PoleImageError, match=r"\(N, >=3\)"):
         nearest_ranges(np.zeros(6, np.float32), grid)
+
+
+def test_azimuths_handed_on_give_the_projection_computed_without_them() -> None:
+    # the pipeline projects a scan once and hands its azimuths to the sight's range image and the detector
+    rng = np.random.default_rng(5)
+    n = 5_000
+    az, el = rng.uniform(-np.pi, np.pi, n), np.deg2rad(rng.uniform(-26.0, 4.0, n))
+    r = rng.uniform(0.5, 60.0, n)
+    pts = np.stack([r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), r * np.sin(el)], 1)
+    pts[7] = [1e-30, -0.0, 1.0]  # straight up: arctan2 of a denormal and a negative zero
+    grid = ProjectionConfig(elevations_deg=profile("HDL-64E").elevations_deg, cols=1024, repeat=2)
+    mine = azimuths_of(pts)
+    assert mine.dtype == np.float32 and mine.shape == (n,)
+    f32 = pts.astype(np.float32)
+    np.testing.assert_array_equal(mine, np.arctan2(f32[:, 1], f32[:, 0]))
+    alone, given = project(pts, grid), project(pts, grid, mine)
+    np.testing.assert_array_equal(alone.azimuth, mine)
+    for part in ("image", "row", "col", "behind"):
+        np.testing.assert_array_equal(getattr(alone, part), getattr(given, part))
+    np.testing.assert_array_equal(nearest_ranges(pts, grid, mine), nearest_ranges(pts, grid))
+    # azimuths of another scan, or of float64, are refused, not read as these points'
+    with pytest.raises(PoleImageError, match=r"azimuths must be \(5000,\) float32"):
+        pixel_of(pts, grid, azimuths=mine[:-1])
+    with pytest.raises(PoleImageError, match="float32"):
+        project(pts, grid, mine.astype(np.float64))

@@ -14,7 +14,7 @@ from poleimage.evaluation.segmentation import evaluate_segmentation
 from poleimage.segmentation import STATIC, Segmentation, Segmenter, load_segmenter, segment
 from poleimage.segmentation.classes import PERSON, VEHICLE
 from poleimage.segmentation.model import RangeSegNet, SegmenterConfig
-from poleimage.segmentation.range_image import project
+from poleimage.segmentation.range_image import azimuths_of, project
 from poleimage.segmentation.segmenter import DOUBT_P, range_grid, segmenter_checkpoint, segmenter_rows
 from poleimage.sensors import UnknownSensorError, profile
 from poleimage.sim import Dataset
@@ -37,6 +37,7 @@ def test_segment_falls_back_to_static_and_says_why(untrained: Segmenter) -> None
     assert seg.note.endswith("every return taken as static")
     assert seg.labels.dtype == np.uint8 and (seg.labels == STATIC).all() and len(seg.labels) == len(pts)
     assert not seg.movable.any() and not seg.foliage.any()
+    assert seg.azimuth is None
 
 
 def test_segment_reads_a_named_sensor_and_refuses_an_unknown_name(untrained: Segmenter) -> None:
@@ -45,6 +46,9 @@ def test_segment_reads_a_named_sensor_and_refuses_an_unknown_name(untrained: Seg
     assert (seg.sensor, seg.judged, seg.note) == ("VLP-16", True, "")
     assert seg.labels.shape == (len(pts),)
     assert sum(seg.counts().values()) == len(pts)
+    # the azimuths it projected the returns by, for the detector and the change evidence to read
+    assert seg.azimuth is not None
+    np.testing.assert_array_equal(seg.azimuth, azimuths_of(pts))
     with pytest.raises(UnknownSensorError, match="no profile for sensor 'HDL-16'"):
         untrained.segment(pts, "HDL-16")
 
