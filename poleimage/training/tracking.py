@@ -269,6 +269,26 @@ def collect(
     return _associate(ds, chosen, per_scan, cfg)
 
 
+def continued(
+    xy: npt.NDArray[np.float64], centres: npt.NDArray[np.float64], gate_m: float
+) -> npt.NDArray[np.int64]:
+    """Which track each detection continues: (N,) the index into ``centres`` (K, 2) of the track, -1 for
+    none. One-to-one, least total distance over the pairs within ``gate_m`` only: a pair beyond the gate
+    never counts, so a detection far from every track cannot pull a near one onto another track (it would,
+    were its long distance a cost the assignment could lower)."""
+    out = np.full(len(xy), -1, np.int64)
+    if len(xy) == 0 or len(centres) == 0:
+        return out
+    dist = np.linalg.norm(xy[:, None] - centres[None], axis=2)
+    within = dist < gate_m
+    # a pair beyond the gate costs more than every pair within it together: never chosen over one
+    cost = np.where(within, dist, gate_m * (len(xy) + len(centres) + 1))
+    rows, cols = linear_sum_assignment(cost)
+    ok = within[rows, cols]
+    out[rows[ok]] = cols[ok]
+    return out
+
+
 def _associate(
     ds: Dataset, chosen: list[int], per_scan: dict[tuple[int, int], _ScanPoles], cfg: TrackingConfig
 ) -> Observations:
@@ -291,11 +311,8 @@ def _associate(
             assigned = np.full(len(r.xy), -1)
             if active and len(r.xy):
                 centres = np.array([t_sum[t] / t_count[t] for t in active])
-                cost = np.linalg.norm(r.xy[:, None] - centres[None], axis=2)
-                rows, cols = linear_sum_assignment(cost)
-                for a, b in zip(rows, cols, strict=True):
-                    if cost[a, b] < cfg.gate_m:
-                        assigned[a] = active[b]
+                of = continued(r.xy, centres, cfg.gate_m)
+                assigned[of >= 0] = np.asarray(active)[of[of >= 0]]
             for k in range(len(r.xy)):
                 t = int(assigned[k])
                 if t < 0:

@@ -7,7 +7,7 @@ import pytest
 
 from poleimage.errors import DatasetError
 from poleimage.sim import Dataset
-from poleimage.training.tracking import Observations, collect
+from poleimage.training.tracking import Observations, collect, continued
 from poleimage.training.trainer import TrainConfig, _Sampler, link_tracks
 
 
@@ -32,6 +32,19 @@ def test_tracks_follow_one_pole_each(
     obs.save(tmp_path / "o.npz")
     back = Observations.load(tmp_path / "o.npz")
     assert np.array_equal(back.obs_images, obs.obs_images) and back.sessions == obs.sessions
+
+
+def test_a_detection_far_from_every_track_leaves_the_near_one_its_nearest_track() -> None:
+    # two tracks a metre apart; a detection 0.4 m from the first and 0.6 m from the second, and one 10 m
+    # away: had the far pair's distance counted, the near detection would have gone to the second track
+    centres = np.array([[0.0, 0.0], [1.0, 0.0]])
+    xy = np.array([[0.4, 0.0], [-10.0, 0.0]])
+    assert continued(xy, centres, 0.7).tolist() == [0, -1]
+    # one-to-one: of two detections near one track, the nearer continues it, the other the next within reach
+    assert continued(np.array([[0.5, 0.0], [0.1, 0.0]]), centres, 0.7).tolist() == [1, 0]
+    assert continued(np.array([[0.3, 0.0], [0.1, 0.0]]), centres[:1], 0.7).tolist() == [-1, 0]
+    assert continued(np.zeros((0, 2)), centres, 0.7).tolist() == []
+    assert continued(xy, np.zeros((0, 2)), 0.7).tolist() == [-1, -1]
 
 
 def test_concatenated_observations_keep_parts_apart(small_dataset: Dataset) -> None:
