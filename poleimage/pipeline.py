@@ -30,7 +30,7 @@ from poleimage.plan import PlanPoints, scan_plan
 from poleimage.segmentation import FOLIAGE, SegmentationConfig, image_mask
 from poleimage.segmentation.classes import STATIC, is_movable
 from poleimage.segmentation.segmenter import Segmentation, Segmenter, load_segmenter
-from poleimage.sensors import profile
+from poleimage.sensors import SensorReading, profile
 from poleimage.workers import worker_context
 
 if TYPE_CHECKING:
@@ -204,16 +204,26 @@ class ScanPipeline:
         self.segmenter = segmenter or load_segmenter(self.config.segmentation.model_path)
 
     def process(
-        self, points: npt.NDArray[np.float32], sensor: str | None = None, window: Window | None = None
+        self,
+        points: npt.NDArray[np.float32],
+        sensor: str | None = None,
+        window: Window | None = None,
+        reading: SensorReading | None = None,
     ) -> ScanPoles:
         """points: (N, 4) float32 sensor frame, metres. sensor: the sensor model, when the robot named it;
         None takes the config's, else the segmenter tells it from the scan. window: the scans before this
         one, with the odometry of them all: a sparse sensor's poles are then found in the last
         ``window_size - 1`` of them and this scan together, moved into its frame (the rest of the
-        pipeline reads this scan alone: the encoder learnt single scans' Pole-Images)."""
+        pipeline reads this scan alone: the encoder learnt single scans' Pole-Images). reading: the
+        scan's ``read_sensor``, where the caller read it (the service checks every upload): where it reads
+        the scan as the sensor it is read as here, the segmenter does not tell it again."""
         cfg = self.config
         t0 = time.perf_counter()
-        seg = self.segmenter.segment(points, sensor or cfg.segmentation.sensor)
+        named = sensor or cfg.segmentation.sensor
+        ready = (
+            reading if reading is not None and reading.name is not None and reading.name == named else None
+        )
+        seg = self.segmenter.segment(points, named, ready)
         ts = time.perf_counter()
         earlier = 0 if window is None else min(len(window.scans), cfg.window_size(seg.sensor) - 1)
         found_in = points
@@ -369,12 +379,15 @@ def _alive(pid: int) -> bool:
 
 
 def _run_in_worker(
-    points: npt.NDArray[np.float32] | None, sensor: str | None = None, window: Window | None = None
+    points: npt.NDArray[np.float32] | None,
+    sensor: str | None = None,
+    window: Window | None = None,
+    reading: SensorReading | None = None,
 ) -> ScanPoles | str:
     assert _WORKER is not None, "worker not initialised"
     if points is None:  # the warm-up call: which encoder and segmenter this worker runs
         return f"{_WORKER.encoder.version} {_WORKER.segmenter.version}"
-    return _WORKER.process(points, sensor, window)
+    return _WORKER.process(points, sensor, window, reading)
 
 
 class PipelinePool:
@@ -423,13 +436,17 @@ class PipelinePool:
                 raise PipelineUnavailableError(f"a worker runs encoder and segmenter {versions}, not {want}")
 
     def process(
-        self, points: npt.NDArray[np.float32], sensor: str | None = None, window: Window | None = None
+        self,
+        points: npt.NDArray[np.float32],
+        sensor: str | None = None,
+        window: Window | None = None,
+        reading: SensorReading | None = None,
     ) -> ScanPoles:
         """``ScanPipeline.process`` in a worker."""
         for attempt in range(2):
             pool = self._executor()
             try:
-                out = pool.submit(_run_in_worker, points, sensor, window).result()
+                out = pool.submit(_run_in_worker, points, sensor, window, reading).result()
             except BrokenProcessPool as e:
                 logger.error("a pipeline worker died (%s); starting new ones", e)
                 with self._lock:

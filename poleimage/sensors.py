@@ -237,6 +237,17 @@ def _tell(layout: ScanLayout, elev: npt.NDArray[np.floating]) -> str | None:
     return max(fitting, key=lambda p: ring_fit(p, elev, layout)).name
 
 
+@dataclass(frozen=True)
+class SensorReading:
+    """What ``read_sensor`` made of a scan's sensor. name: the profile the scan is read as (None: too few
+    returns to tell, and none named); told: the profile its rings look like, as ``tell_sensor`` tells it
+    (None: too few returns, or no profile fits), which may differ from a named one it does not
+    contradict."""
+
+    name: str | None
+    told: str | None
+
+
 def check_sensor(xyz: npt.NDArray[np.floating], name: str | None) -> str | None:
     """The sensor a scan is read as: ``name`` where the scan agrees with its profile, else the one told from
     the scan; None where it has too few returns to tell (a scan of a handful of points). Raises
@@ -245,10 +256,17 @@ def check_sensor(xyz: npt.NDArray[np.floating], name: str | None) -> str | None:
 
     xyz: (N, >=3) sensor frame, metres.
     """
+    return read_sensor(xyz, name).name
+
+
+def read_sensor(xyz: npt.NDArray[np.floating], name: str | None) -> SensorReading:
+    """``check_sensor``, with what the scan was told as besides (``SensorReading``): for a caller that hands
+    the reading on, so that the scan's rings are read once (the service checks an upload, then its
+    segmenter would tell it again)."""
     named = None if name is None else profile(name)
     layout, elev = layout_of(xyz)
     if layout.sampled < MIN_TELL:
-        return name
+        return SensorReading(name, None)
     told = _tell(layout, elev)
     if named is None:
         if told is None:
@@ -258,7 +276,7 @@ def check_sensor(xyz: npt.NDArray[np.floating], name: str | None) -> str | None:
                 "a known sensor",
                 layout.describe(),
             )
-        return told
+        return SensorReading(told, told)
     expected = f"{named.name}: lasers from {named.top_deg:+.1f} to {named.bottom_deg:+.1f} degrees"
     if not ends_fit(named, layout, sky=True):
         also = "" if told is None else f" (it looks like {told})"
@@ -278,4 +296,4 @@ def check_sensor(xyz: npt.NDArray[np.floating], name: str | None) -> str | None:
             expected,
             f"the rings of {told}",
         )
-    return named.name
+    return SensorReading(named.name, told)

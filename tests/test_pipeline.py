@@ -22,6 +22,7 @@ from poleimage.pipeline import PIPELINE_STAGES, PipelineConfig, PipelinePool, Sc
 from poleimage.segmentation import FOLIAGE, PERSON, STATIC, VEHICLE, Segmentation, Segmenter
 from poleimage.segmentation.model import SegmenterConfig
 from poleimage.segmentation.segmenter import range_grid
+from poleimage.sensors import SensorReading, read_sensor
 from poleimage.sim import Dataset
 
 
@@ -60,6 +61,27 @@ def test_pool_gives_the_same_poles_images_and_descriptors(
             == PIPELINE_STAGES
             == ("segment", "ground", "detect", "image", "encode", "sight", "plan")
         )
+
+
+def test_a_reading_of_the_sensor_handed_on_changes_nothing_but_its_cost(
+    pool: PipelinePool, small_dataset: Dataset, one_thread: None
+) -> None:
+    # the service reads each upload's sensor and hands the reading on, through the pool's workers
+    here = ScanPipeline(pool.encoder)
+    pts = small_dataset.sessions[1].scan(7).points
+    reading = read_sensor(pts, None)
+    assert reading.name == reading.told == "HDL-64E"
+    alone = here.process(pts)
+    for got in (
+        here.process(pts, reading.name, None, reading),
+        pool.process(pts, reading.name, None, reading),
+    ):
+        assert got.poles == alone.poles and got.segmentation == alone.segmentation
+        np.testing.assert_array_equal(got.descriptors, alone.descriptors)
+        assert all(np.array_equal(x, y) for x, y in zip(got.labels, alone.labels, strict=True))
+    # a reading of another sensor than the one the scan is read as is not taken
+    other = here.process(pts, "HDL-64E", None, SensorReading("VLS-128", "VLS-128"))
+    assert other.segmentation == alone.segmentation
 
 
 def test_a_killed_worker_is_replaced_and_the_scan_runs(pool: PipelinePool, small_dataset: Dataset) -> None:
@@ -115,7 +137,9 @@ class _Everything(Segmenter):
     def __init__(self, label: int) -> None:
         self.label, self.version = label, f"all-{label}"
 
-    def segment(self, points: np.ndarray, sensor: str | None = None) -> Segmentation:
+    def segment(
+        self, points: np.ndarray, sensor: str | None = None, reading: SensorReading | None = None
+    ) -> Segmentation:
         return Segmentation(np.full(len(points), self.label, np.uint8), sensor or "HDL-64E", True)
 
 
@@ -154,7 +178,9 @@ class _PersonAt(Segmenter):
     def __init__(self, x: float, y: float, inner_m: float, outer_m: float) -> None:
         self.x, self.y, self.inner_m, self.outer_m = x, y, inner_m, outer_m
 
-    def segment(self, points: np.ndarray, sensor: str | None = None) -> Segmentation:
+    def segment(
+        self, points: np.ndarray, sensor: str | None = None, reading: SensorReading | None = None
+    ) -> Segmentation:
         r = np.hypot(points[:, 0] - self.x, points[:, 1] - self.y)
         near = (r >= self.inner_m) & (r < self.outer_m)
         return Segmentation(np.where(near, PERSON, STATIC).astype(np.uint8), sensor or "HDL-64E", True)

@@ -42,7 +42,7 @@ from poleimage.io.formats import read_scan_bytes, sniff_format
 from poleimage.matching import MapPoles, PairIndex, yaw_of
 from poleimage.matching.localise import TRACK_SCANS, Localised, PosePrior, Stamp, TrackPoint, localise
 from poleimage.pipeline import ScanPoles, roll_to_world
-from poleimage.sensors import SensorMismatchError, check_sensor
+from poleimage.sensors import SensorMismatchError, SensorReading, read_sensor
 
 logger = logging.getLogger(__name__)
 F64 = npt.NDArray[np.float64]
@@ -71,10 +71,11 @@ def replay(db: Session, who: Principal, key: str | None, digest: str) -> dict[st
 
 def parse_points(
     state: ServiceState, raw: bytes, filename: str, meta: ScanMetadata
-) -> tuple[npt.NDArray[np.float32], str | None]:
-    """The scan's points (N, 4) and the sensor they are read as: the one the metadata names, where the scan
-    agrees with its profile, else the one told from the scan (None: too few returns to tell). BadInputError
-    for a file that cannot be read, a scan that contradicts its sensor or fits none; TooLargeError."""
+) -> tuple[npt.NDArray[np.float32], SensorReading]:
+    """The scan's points (N, 4) and the sensor they are read as (``SensorReading.name``): the one the
+    metadata names, where the scan agrees with its profile, else the one told from the scan (None: too few
+    returns to tell), with what the scan was told as. BadInputError for a file that cannot be read, a scan
+    that contradicts its sensor or fits none; TooLargeError."""
     s = state.settings
     if len(raw) > s.max_upload_bytes:
         raise TooLargeError(f"scan file is {len(raw)} bytes; the limit is {s.max_upload_bytes}")
@@ -87,10 +88,10 @@ def parse_points(
     if len(points) > s.max_points:
         raise TooLargeError(f"scan holds {len(points)} points; the limit is {s.max_points}")
     try:
-        sensor = check_sensor(points, meta.sensor)
+        reading = read_sensor(points, meta.sensor)
     except SensorMismatchError as e:
         raise BadInputError(str(e)) from e
-    return points, sensor
+    return points, reading
 
 
 def process_scan(
@@ -108,7 +109,8 @@ def process_scan(
         earlier = replay(db, who, idempotency_key, digest)
     if earlier is not None:
         return earlier
-    points, sensor = parse_points(state, raw, filename, meta)
+    points, reading = parse_points(state, raw, filename, meta)
+    sensor = reading.name
     fmt = meta.format or sniff_format(raw, filename)
     odometry = meta.odometry_matrix()
     taken = None  # a sparse sensor's scan with its odometry: found in a window of the scans before it
@@ -116,7 +118,8 @@ def process_scan(
         taken = Taken(meta.robot, meta.session, sensor, odometry, meta.frame, meta.captured_at)
     window = None if taken is None else state.recent.window(taken)
     # the CPU work, before any lock or transaction
-    result = state.pipeline.process(points, sensor, window)
+    # the reading handed on: the pipeline's segmenter does not tell the scan's sensor again
+    result = state.pipeline.process(points, sensor, window, reading)
     for stage, sec in result.seconds.items():
         state.metrics.stage.labels(stage).observe(sec)
     with state.write_lock, state.writes() as db:

@@ -34,7 +34,7 @@ from poleimage.errors import PoleImageError
 from poleimage.segmentation.classes import CLASS_NAMES, FOLIAGE, PERSON, STATIC, VEHICLE, is_movable
 from poleimage.segmentation.model import RangeSegNet, SegmenterConfig, argmax_classes
 from poleimage.segmentation.range_image import Projection, ProjectionConfig, project
-from poleimage.sensors import MIN_TELL, PROFILES, elevations_of, profile, tell_sensor
+from poleimage.sensors import MIN_TELL, PROFILES, SensorReading, elevations_of, profile, tell_sensor
 
 log = logging.getLogger(__name__)
 
@@ -190,19 +190,32 @@ class Segmenter:
     def projection(self, sensor: str) -> ProjectionConfig:
         return range_grid(self.config, sensor)
 
-    def segment(self, points: npt.NDArray[np.floating], sensor: str | None = None) -> Segmentation:
+    def segment(
+        self,
+        points: npt.NDArray[np.floating],
+        sensor: str | None = None,
+        reading: SensorReading | None = None,
+    ) -> Segmentation:
         """Label every return of one scan.
 
         points: (N, >=3) sensor frame, metres. sensor: the sensor model (``"HDL-64E"``, ...); None tells it
-        from the scan. A named sensor the segmenter does not know raises PoleImageError.
+        from the scan. A named sensor the segmenter does not know raises PoleImageError. reading: the
+        scan's ``read_sensor``, where the caller read it (the service, checking an upload): the scan is
+        then read as its ``name`` and not told again (PoleImageError for a ``sensor`` other than it).
         """
         pts = np.asarray(points)
         if pts.ndim != 2 or pts.shape[1] < 3:
             raise PoleImageError(f"points must be (N, >=3), got {pts.shape}")
         t0 = time.perf_counter()
+        if reading is not None:
+            if sensor not in (None, reading.name):
+                raise PoleImageError(
+                    f"sensor {sensor!r} given with a reading of the scan as {reading.name!r}"
+                )
+            sensor = reading.name
         if sensor is not None:
             profile(sensor)  # UnknownSensorError for a name no profile has
-        told = tell_sensor(pts)
+        told = tell_sensor(pts) if reading is None else reading.told
         name = sensor if sensor is not None else told
         if name is None:
             few = len(elevations_of(pts)) < MIN_TELL

@@ -24,6 +24,7 @@ from app.core.settings import Settings
 from app.main import create_app
 from poleimage.detection.window import Window
 from poleimage.pipeline import ScanPipeline, ScanPoles
+from poleimage.sensors import SensorReading
 
 PG_ADMIN_URL = os.environ.get("POLEIMAGE_TEST_PG", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
 # every table of the models: each PostgreSQL test starts from empty ones (a hand-kept list missed a new table)
@@ -120,13 +121,20 @@ class _RememberingPipeline(ScanPipeline):
     def __init__(self, inner: ScanPipeline) -> None:
         self.__dict__.update(inner.__dict__)
 
-    def process(self, points: Any, sensor: str | None = None, window: Window | None = None) -> ScanPoles:
+    def process(
+        self,
+        points: Any,
+        sensor: str | None = None,
+        window: Window | None = None,
+        reading: SensorReading | None = None,
+    ) -> ScanPoles:
         if window is not None:  # a window's answer depends on the scans before: run it each time
-            return super().process(points, sensor, window)
+            return super().process(points, sensor, window, reading)
         digest = hashlib.blake2b(points.tobytes(), digest_size=16).digest()
+        # a reading handed on changes nothing of the answer (tests/test_pipeline.py), only its cost
         key = (self.encoder.version, self.segmenter.version, self.config.model_dump_json(), sensor, digest)
         if key not in _PIPELINE_RUNS:
-            _PIPELINE_RUNS[key] = super().process(points, sensor)
+            _PIPELINE_RUNS[key] = super().process(points, sensor, reading=reading)
         return copy.deepcopy(_PIPELINE_RUNS[key])
 
 

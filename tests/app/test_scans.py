@@ -13,6 +13,7 @@ import pytest
 
 from app.scans.service import IDEMPOTENCY_REUSED
 from poleimage.segmentation import PERSON, Segmentation, Segmenter
+from poleimage.sensors import SensorReading
 from poleimage.sim import Dataset
 from tests.app.conftest import Service
 from tests.conftest import Drive, rings
@@ -44,7 +45,9 @@ class _AllPeople(Segmenter):
     def __init__(self) -> None:
         self.version = "all-people"
 
-    def segment(self, points: np.ndarray, sensor: str | None = None) -> Segmentation:
+    def segment(
+        self, points: np.ndarray, sensor: str | None = None, reading: SensorReading | None = None
+    ) -> Segmentation:
         return Segmentation(np.full(len(points), PERSON, np.uint8), sensor or "HDL-64E", True)
 
 

@@ -8,6 +8,7 @@ import pytest
 from poleimage.evaluation.segmentation import evaluate_segmentation
 from poleimage.segmentation import Segmentation, Segmenter
 from poleimage.segmentation.classes import from_semantic_kitti
+from poleimage.sensors import SensorReading
 from poleimage.training.segmenter import LabelledScan
 
 
@@ -15,7 +16,9 @@ class _Fixed(Segmenter):
     def __init__(self, labels: np.ndarray) -> None:
         self.fixed, self.version = labels, "fixed"
 
-    def segment(self, points: np.ndarray, sensor: str | None = None) -> Segmentation:
+    def segment(
+        self, points: np.ndarray, sensor: str | None = None, reading: SensorReading | None = None
+    ) -> Segmentation:
         return Segmentation(self.fixed, "HDL-64E", True)
 
 

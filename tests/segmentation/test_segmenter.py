@@ -9,14 +9,16 @@ import numpy as np
 import pytest
 import torch
 
+import poleimage.segmentation.segmenter as segmenter_module
 from poleimage.descriptor.encoder import CheckpointError
+from poleimage.errors import PoleImageError
 from poleimage.evaluation.segmentation import evaluate_segmentation
 from poleimage.segmentation import STATIC, Segmentation, Segmenter, load_segmenter, segment
 from poleimage.segmentation.classes import PERSON, VEHICLE
 from poleimage.segmentation.model import RangeSegNet, SegmenterConfig
 from poleimage.segmentation.range_image import azimuths_of, project
 from poleimage.segmentation.segmenter import DOUBT_P, range_grid, segmenter_checkpoint, segmenter_rows
-from poleimage.sensors import UnknownSensorError, profile
+from poleimage.sensors import SensorReading, UnknownSensorError, profile, read_sensor
 from poleimage.sim import Dataset
 from poleimage.training.segmenter import labelled_scans
 from tests.conftest import rings
@@ -51,6 +53,30 @@ def test_segment_reads_a_named_sensor_and_refuses_an_unknown_name(untrained: Seg
     np.testing.assert_array_equal(seg.azimuth, azimuths_of(pts))
     with pytest.raises(UnknownSensorError, match="no profile for sensor 'HDL-16'"):
         untrained.segment(pts, "HDL-16")
+
+
+def test_a_reading_of_the_sensor_handed_on_is_not_told_again(
+    untrained: Segmenter, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # the service reads an upload's sensor (read_sensor) and hands the reading to the segmenter
+    pts = rings(profile("OS1-64").elevations_deg)
+    reading = read_sensor(pts, None)
+    assert reading == SensorReading("OS1-64", "OS1-64")
+    alone = untrained.segment(pts)
+    monkeypatch.setattr(segmenter_module, "tell_sensor", _never_told)
+    given = untrained.segment(pts, reading=reading)
+    assert (given.sensor, given.judged, given.note) == (alone.sensor, alone.judged, alone.note)
+    np.testing.assert_array_equal(given.labels, alone.labels)
+    assert untrained.segment(pts, "OS1-64", reading).sensor == "OS1-64"
+    # a named sensor the scan does not contradict, told as another, is said so as without a reading
+    near = untrained.segment(pts, reading=SensorReading("OS1-128", "OS1-64"))
+    assert near.note == "named OS1-128, but the scan's beam layout looks like OS1-64"
+    with pytest.raises(PoleImageError, match="sensor 'VLP-16' given with a reading of the scan as 'OS1-64'"):
+        untrained.segment(pts, "VLP-16", reading)
+
+
+def _never_told(xyz: object) -> str:
+    raise AssertionError("the sensor was told again")
 
 
 def test_segment_of_no_returns(untrained: Segmenter) -> None:
