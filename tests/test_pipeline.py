@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import torch
 
+import poleimage.segmentation.segmenter as segmenter_module
 from poleimage.change.lean import lean_change_deg
 from poleimage.descriptor.encoder import Encoder
 from poleimage.descriptor.image import PoleImageConfig, pole_images
@@ -64,7 +65,7 @@ def test_pool_gives_the_same_poles_images_and_descriptors(
 
 
 def test_a_reading_of_the_sensor_handed_on_changes_nothing_but_its_cost(
-    pool: PipelinePool, small_dataset: Dataset, one_thread: None
+    pool: PipelinePool, small_dataset: Dataset, one_thread: None, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     # the service reads each upload's sensor and hands the reading on, through the pool's workers
     here = ScanPipeline(pool.encoder)
@@ -72,16 +73,22 @@ def test_a_reading_of_the_sensor_handed_on_changes_nothing_but_its_cost(
     reading = read_sensor(pts, None)
     assert reading.name == reading.told == "HDL-64E"
     alone = here.process(pts)
-    for got in (
-        here.process(pts, reading.name, None, reading),
-        pool.process(pts, reading.name, None, reading),
-    ):
+    told: list[int] = []
+
+    def tell(xyz: np.ndarray) -> str:
+        told.append(len(xyz))
+        return "HDL-64E"
+
+    monkeypatch.setattr(segmenter_module, "tell_sensor", tell)
+    handed = here.process(pts, reading.name, None, reading)
+    assert told == []  # the segmenter read the reading, and told nothing again
+    for got in (handed, pool.process(pts, reading.name, None, reading)):
         assert got.poles == alone.poles and got.segmentation == alone.segmentation
         np.testing.assert_array_equal(got.descriptors, alone.descriptors)
         assert all(np.array_equal(x, y) for x, y in zip(got.labels, alone.labels, strict=True))
-    # a reading of another sensor than the one the scan is read as is not taken
+    # a reading of another sensor than the one the scan is read as is not taken: the scan is told again
     other = here.process(pts, "HDL-64E", None, SensorReading("VLS-128", "VLS-128"))
-    assert other.segmentation == alone.segmentation
+    assert told == [len(pts)] and other.segmentation == alone.segmentation
 
 
 def test_a_killed_worker_is_replaced_and_the_scan_runs(pool: PipelinePool, small_dataset: Dataset) -> None:

@@ -22,6 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from scipy import ndimage
 
 from poleimage.detection.ground import GroundConfig, GroundModel, estimate_ground
+from poleimage.errors import PoleImageError
 from poleimage.sensors import DEFAULT_SENSOR, profile
 
 F64 = npt.NDArray[np.float64]
@@ -214,10 +215,14 @@ def detect_poles(
     image the tests of what the rays saw read (None: ``points``; a window of scans moved into one scan's
     frame passes that scan: ``poleimage.detection.window``); ``view_azimuths``: (N,) float32 the azimuths
     of those points (``segmentation.range_image.azimuths_of``), where the caller has them (the segmenter
-    computed them). Returns the poles, best score first.
+    computed them), for float32 points only (PoleImageError otherwise: of float64 points the view
+    computes its own in float64). Returns the poles, best score first.
     """
     cfg = (config or DetectionConfig()).for_sensor(sensor)
     r = cfg.max_range_m
+    seen = points if view_points is None else view_points
+    if view_azimuths is not None:
+        _check_azimuths(seen, view_azimuths)
     ground, is_ground = ground_fit if ground_fit is not None else pole_ground(points, cfg)
     pts = np.asarray(points)
     # float64 only for the returns near the sensor; the bounds compare exactly with float32 coordinates
@@ -316,7 +321,6 @@ def detect_poles(
             continue
         if cfg.slit_front_share < 1.0:
             if view is None:
-                seen = points if view_points is None else view_points
                 view = _RangeView(seen, centres[kept], r + 2.0, view_azimuths)
             near = np.hypot(pts_k[:, 0] - pole.x, pts_k[:, 1] - pole.y) < pole.radius + 0.08
             # the shaft's own returns below the height of plates, lamps and canopies
@@ -328,6 +332,18 @@ def detect_poles(
     poles = _merge(poles, cfg.merge_m)
     poles.sort(key=lambda p: -p.score)
     return poles
+
+
+def _check_azimuths(view: npt.NDArray[np.floating], azimuths: npt.NDArray[np.floating]) -> None:
+    """PoleImageError unless ``azimuths`` are what the view would compute of ``view`` (N, >=3): (N,) float32
+    of float32 points (of float64 points it computes them in float64, and float32 ones would differ)."""
+    got, n = np.asarray(azimuths), len(view)
+    if np.asarray(view).dtype != np.float32:
+        raise PoleImageError(f"view_azimuths are of float32 points only; the view's points are {view.dtype}")
+    if got.shape != (n,) or got.dtype != np.float32:
+        raise PoleImageError(
+            f"view_azimuths must be ({n},) float32 (azimuths_of), got {got.shape} {got.dtype}"
+        )
 
 
 def _bearing(pole: Pole, half_width_m: float) -> tuple[float, float, float]:
@@ -354,8 +370,6 @@ class _RangeView:
         within ``max_range`` (horizontal, metres) are what stands beside a pole, those beyond what the rays
         that passed it reached. azimuths: (N,) ``arctan2(y, x)`` of ``xyz``, where the caller has them."""
         x, y = xyz[:, 0], xyz[:, 1]
-        if azimuths is not None and azimuths.shape != (len(xyz),):
-            raise ValueError(f"{azimuths.shape} azimuths for {len(xyz)} points")
         az = np.arctan2(y, x) if azimuths is None else azimuths
         bins = ((az + np.float32(np.pi)) * np.float32(self.BINS / (2 * np.pi))).astype(np.int32) % self.BINS
         wanted = np.zeros(self.BINS, bool)

@@ -273,9 +273,10 @@ def continued(
     xy: npt.NDArray[np.float64], centres: npt.NDArray[np.float64], gate_m: float
 ) -> npt.NDArray[np.int64]:
     """Which track each detection continues: (N,) the index into ``centres`` (K, 2) of the track, -1 for
-    none. One-to-one, least total distance over the pairs within ``gate_m`` only: a pair beyond the gate
-    never counts, so a detection far from every track cannot pull a near one onto another track (it would,
-    were its long distance a cost the assignment could lower)."""
+    none. One-to-one, within ``gate_m`` only: as many detections continue tracks as can, and of those
+    assignments the one of least total distance. A pair beyond the gate never counts, so a detection far
+    from every track cannot pull a near one onto another track (it would, were its long distance a cost
+    the assignment could lower)."""
     out = np.full(len(xy), -1, np.int64)
     if len(xy) == 0 or len(centres) == 0:
         return out

@@ -5,6 +5,7 @@ import pytest
 
 from poleimage import detect_poles
 from poleimage.detection.poles import DetectionConfig, _quantiles, _slice_spread
+from poleimage.errors import PoleImageError
 from poleimage.segmentation.range_image import azimuths_of
 from poleimage.sensors import SensorName
 from poleimage.sim.config import SensorConfig
@@ -94,8 +95,14 @@ def test_the_views_azimuths_handed_on_find_the_same_poles() -> None:
     alone = detect_poles(points, sensor="OS1-64")
     assert len(alone) == 1
     assert detect_poles(points, sensor="OS1-64", view_azimuths=azimuths_of(points)) == alone
-    with pytest.raises(ValueError, match="azimuths for"):
+    # azimuths of other points, or of float64 points, are refused before anything is read, not taken
+    with pytest.raises(PoleImageError, match=r"view_azimuths must be \(\d+,\) float32"):
         detect_poles(points, sensor="OS1-64", view_azimuths=azimuths_of(points[1:]))
+    with pytest.raises(PoleImageError, match="float32 points only; the view's points are float64"):
+        detect_poles(points.astype(np.float64), sensor="OS1-64", view_azimuths=azimuths_of(points))
+    empty = np.zeros((50, 4), np.float32)  # no candidate: the check does not wait for the tests of the rays
+    with pytest.raises(PoleImageError, match="view_azimuths must be"):
+        detect_poles(empty, sensor="OS1-64", view_azimuths=np.zeros(3, np.float32))
 
 
 def test_leaves_over_a_gap_are_no_pole_and_a_pole_behind_a_car_is() -> None:
