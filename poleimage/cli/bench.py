@@ -15,6 +15,7 @@ from poleimage.cli.common import (
     SensorChoice,
     console,
     errors,
+    fail,
     observations_of,
     out,
     progress,
@@ -128,6 +129,14 @@ def bench_pipeline(
         ),
     ] = 1,
     json_path: Annotated[Path | None, typer.Option("--json", help="write the timings as JSON")] = None,
+    outputs: Annotated[
+        Path | None,
+        typer.Option(
+            "--outputs",
+            help="write what the pipeline made of the timed scans (.npz), for `poleimage bench same` to "
+            "compare with another version's",
+        ),
+    ] = None,
 ) -> None:
     """Time one scan stage by stage on one thread: read, segment, ground, detect, image, encode, identify
     (with a pose prior, against the data set's surveyed poles)."""
@@ -135,11 +144,17 @@ def bench_pipeline(
     from poleimage.pipeline import PIPELINE_STAGES
 
     writable_file(json_path, "--json")
+    writable_file(outputs, "--outputs")
     with errors(), progress("timing scans") as update:
         from poleimage.sim import load_dataset
 
         res = run(
-            load_dataset(data), None if model is None else str(model), scans, progress=update, window=window
+            load_dataset(data),
+            None if model is None else str(model),
+            scans,
+            progress=update,
+            window=window,
+            outputs=outputs,
         )
     table = Table("stage", "median ms", "p90 ms")
     for stage in ("read", *PIPELINE_STAGES, "identify", "total"):
@@ -151,6 +166,33 @@ def bench_pipeline(
         f"{res['windowed_scans']} found in windows of up to {res['window']} scans"
     )
     write_json(json_path, res)
+
+
+@bench_app.command("same")
+def bench_same(
+    first: Annotated[Path, typer.Argument(help="a `bench pipeline --outputs` file")],
+    second: Annotated[Path, typer.Argument(help="another, of the same scans")],
+) -> None:
+    """Whether two versions of the code made the same of the same scans, to the bit: every pole, Pole-Image,
+    descriptor, label, lean, plan and sight of two `bench pipeline --outputs` files. Exit code 1 where
+    anything differs (the names of what differs are printed), 0 where nothing does."""
+    import numpy as np
+
+    from poleimage.evaluation.speed import differing_outputs
+
+    loaded = []
+    for path in (first, second):
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                loaded.append({k: z[k] for k in z.files})
+        except (OSError, ValueError) as e:
+            fail(f"{path}: not a `bench pipeline --outputs` file ({e})")
+    differ = differing_outputs(*loaded)
+    if differ:
+        every = len(set(loaded[0]) | set(loaded[1]))
+        out.print(f"{len(differ)} of {every} outputs differ, first: {', '.join(differ[:10])}")
+        raise typer.Exit(1)
+    out.print(f"the same to the bit: {len(loaded[0])} outputs")
 
 
 @bench_app.command("map")

@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
+from pydantic import BaseModel
 
 from poleimage.sim.city import build_city
 from poleimage.sim.config import SensorConfig, SimConfig
@@ -187,6 +191,7 @@ def bench_pipeline(
     seed: int = 0,
     progress: Callable[[int, int], None] | None = None,
     window: int = 1,
+    outputs: Path | None = None,
 ) -> dict[str, Any]:
     """Time every stage of one scan on one thread, as the service runs it: read (the file's bytes to points),
     segment, ground, detect, image, encode, and identify (against a map of the data set's surveyed poles,
@@ -195,6 +200,8 @@ def bench_pipeline(
     ``n_scans`` spread over all sessions. ``window``: each scan is given the ``window - 1`` scans before it
     in its session with the data set's poses as the odometry, as the service gives a sparse sensor's scans
     (``PipelineConfig.window_size``; the earlier scans' reading is not timed: the service keeps them read).
+    ``outputs``: an .npz file to write what the pipeline made of the timed scans to (``pipeline_outputs``),
+    for ``differing_outputs`` to hold a faster version of the code to the same outputs.
     Returns the median, p90 and max per stage in milliseconds."""
     import torch
 
@@ -240,6 +247,9 @@ def bench_pipeline(
         results.append((res, pose))
         if progress is not None:
             progress(k + 1, 2 * len(raw))
+    if outputs is not None:
+        arrays: dict[str, Any] = dict(pipeline_outputs([res for res, _ in results]))
+        np.savez_compressed(outputs, **arrays)
     poles = _surveyed_map(ds, results, enc.config.dim)
     rng = np.random.default_rng(seed)
     stages["identify"] = []
@@ -272,6 +282,50 @@ def bench_pipeline(
         out[f"{key}_median_ms"] = float(np.median(ms))
         out[f"{key}_p90_ms"] = float(np.percentile(ms, 90))
     return out
+
+
+def pipeline_outputs(results: Sequence[Any]) -> dict[str, npt.NDArray[Any]]:
+    """What the pipeline made of each scan (``ScanPoles``, its times left out), flattened to named arrays:
+    ``"3.poles.0.x"``, ``"3.images"``, ``"3.sight.nearest"``, ... for scan 3; lists give their length
+    (``".n"``) and items, settings their JSON, None a NaN."""
+    out: dict[str, npt.NDArray[Any]] = {}
+
+    def put(key: str, value: Any) -> None:
+        if isinstance(value, np.ndarray):
+            out[key] = value
+        elif dataclasses.is_dataclass(value) and not isinstance(value, type):
+            for f in dataclasses.fields(value):
+                if f.name != "seconds":  # how long it took is no output
+                    put(f"{key}.{f.name}", getattr(value, f.name))
+        elif isinstance(value, BaseModel):
+            out[key] = np.array([value.model_dump_json()])
+        elif isinstance(value, list | tuple):
+            out[f"{key}.n"] = np.array([len(value)])
+            for k, item in enumerate(value):
+                put(f"{key}.{k}", item)
+        elif isinstance(value, dict):
+            out[key] = np.array([repr(sorted(value.items()))])
+        elif value is None:
+            out[key] = np.array([np.nan])
+        else:
+            out[key] = np.array([value])
+
+    for k, res in enumerate(results):
+        put(str(k), res)
+    return out
+
+
+def differing_outputs(a: Mapping[str, npt.NDArray[Any]], b: Mapping[str, npt.NDArray[Any]]) -> list[str]:
+    """The names of the arrays of two ``pipeline_outputs`` that are not the same to the bit (NaN equal to
+    NaN), and those only one of them has, sorted."""
+    names = sorted(set(a) | set(b))
+
+    def same(x: npt.NDArray[Any], y: npt.NDArray[Any]) -> bool:
+        if x.dtype != y.dtype or x.shape != y.shape:
+            return False
+        return bool(np.array_equal(x, y, equal_nan=x.dtype.kind in "fc"))
+
+    return [n for n in names if n not in a or n not in b or not same(a[n], b[n])]
 
 
 def _surveyed_map(ds: Dataset, results: list[tuple[Any, Any]], dim: int) -> Any:

@@ -2,16 +2,26 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import numpy as np
+from typer.testing import CliRunner
+
+from poleimage.cli import app
 from poleimage.evaluation.scale import bench_map_scale
-from poleimage.evaluation.speed import bench_evidence_scans, bench_pipeline
+from poleimage.evaluation.speed import bench_evidence_scans, bench_pipeline, differing_outputs
 from poleimage.sim import Dataset
 
 STAGES = ("read", "ground", "detect", "image", "encode", "identify")
 
 
-def test_pipeline_bench_times_every_stage(small_dataset: Dataset) -> None:
+def test_pipeline_bench_times_every_stage(small_dataset: Dataset, tmp_path: Path) -> None:
     ticks: list[tuple[int, int]] = []
-    res = bench_pipeline(small_dataset, n_scans=6, progress=lambda d, t: ticks.append((d, t)))
+    outputs = tmp_path / "outputs.npz"
+    res = bench_pipeline(
+        small_dataset, n_scans=6, progress=lambda d, t: ticks.append((d, t)), outputs=outputs
+    )
+    _outputs_tell_versions_apart(outputs, tmp_path)
     assert res["scans"] == 6
     assert ticks[-1] == (12, 12)
     for stage in STAGES:
@@ -23,6 +33,32 @@ def test_pipeline_bench_times_every_stage(small_dataset: Dataset) -> None:
     assert res["map_poles"] == len(surveyed)
     # the poles a scan detects are found in the map of surveyed poles from a 1 m / 2 deg prior
     assert 0.75 <= res["identified_share"] <= 1.0
+
+
+def _outputs_tell_versions_apart(outputs: Path, tmp_path: Path) -> None:
+    # what the pipeline made of each timed scan, for a faster version of the code to be held to it
+    with np.load(outputs, allow_pickle=False) as z:
+        made = {k: z[k] for k in z.files}
+    assert int(made["0.poles.n"][0]) >= 1 and made["0.images"].shape[1:] == (80, 360)
+    assert made["0.descriptors"].shape == (int(made["0.poles.n"][0]), 128)
+    assert {"0.sight.nearest", "0.labels.0", "0.lean.n", "0.plan.xy", "5.window_scans"} <= set(made)
+    assert not any(".seconds" in k for k in made)  # how long a stage took is no output
+    assert differing_outputs(made, dict(made)) == []
+    other = dict(made)
+    other["0.descriptors"] = made["0.descriptors"].copy()
+    other["0.descriptors"][0, 0] = np.nextafter(other["0.descriptors"][0, 0], np.float32(2))  # one ulp
+    del other["5.window_scans"]
+    other["extra"] = np.zeros(1)
+    assert differing_outputs(made, other) == ["0.descriptors", "5.window_scans", "extra"]
+    # `poleimage bench same`: exit code 0 for the same, 1 for a difference, 2 for what is no such file
+    np.savez(tmp_path / "other.npz", **other)
+    (tmp_path / "bad.npz").write_bytes(b"not an npz")
+    same = CliRunner().invoke(app, ["bench", "same", str(outputs), str(outputs)])
+    assert same.exit_code == 0 and "the same to the bit" in same.output
+    differ = CliRunner().invoke(app, ["bench", "same", str(outputs), str(tmp_path / "other.npz")])
+    assert differ.exit_code == 1 and "3 of" in differ.output and "0.descriptors" in differ.output
+    bad = CliRunner().invoke(app, ["bench", "same", str(outputs), str(tmp_path / "bad.npz")])
+    assert bad.exit_code == 2 and "not a `bench pipeline --outputs` file" in bad.output
 
 
 def test_map_scale_bench_fills_the_map_with_distractor_cities(small_dataset: Dataset) -> None:
