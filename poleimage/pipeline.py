@@ -21,7 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from poleimage.change.evidence import SIGHT_COLS, CylinderGrid, RangeView, Votes
 from poleimage.change.lean import LeanConfig, lean_deg, rotate_lean, shaft_lean
-from poleimage.descriptor.image import PoleImageConfig, image_from_local, local_point_index_sets
+from poleimage.descriptor.image import PoleImageConfig, image_from_local, local_point_index_sets, pole_images
 from poleimage.detection import DetectionConfig, Pole, detect_poles, pole_ground
 from poleimage.detection.poles import ground_range_m
 from poleimage.detection.window import Window
@@ -75,6 +75,11 @@ class PipelineConfig(BaseModel):
         "all, where the robot gives its odometry (1: every scan alone)",
     )
     window_max_lasers: int = Field(16, ge=1, description="the sensors of at most this many lasers are sparse")
+    window_images: bool = Field(
+        True,
+        description="a windowed scan's Pole-Images drawn from the window's static returns, where it knows "
+        "them (denser for a sparse sensor), not from the scan's alone",
+    )
 
     def window_size(self, sensor: str | None) -> int:
         """How many scans ``sensor``'s poles are found in (1: each scan alone; so for an untold sensor)."""
@@ -109,7 +114,10 @@ class ScanPoles:
     dy/dz) of each pole's shaft, sensor-frame axes, or None where too little of it was seen
     (``poleimage.change.lean``); plan: the scan's static returns from above, for the map's plan view
     (``poleimage.plan``); window_scans: how many scans its poles were found in (1: this one alone; more:
-    it and the scans before it, ``poleimage.detection.window``)."""
+    it and the scans before it, ``poleimage.detection.window``); drawn: the scan's returns its Pole-Images
+    are drawn from, where its sensor's poles are found in windows (None elsewhere), for the windows of the
+    scans after it; images_from: how many scans its Pole-Images were drawn from (the window's, where it
+    knew their returns to draw from)."""
 
     poles: list[Pole]
     images: npt.NDArray[np.uint8]
@@ -124,6 +132,10 @@ class ScanPoles:
     lean: list[tuple[float, float] | None] = field(default_factory=list)
     plan: PlanPoints | None = None
     window_scans: int = 1  # the scans the poles were found in: this one and those before it
+    # (N,) bool, the scan's returns its Pole-Images are drawn from, for the windows of the scans after it
+    # (None for a sensor the pipeline does not find poles in windows for)
+    drawn: npt.NDArray[np.bool_] | None = field(default=None, repr=False)
+    images_from: int = 1  # the scans its Pole-Images were drawn from
 
     @property
     def xy(self) -> npt.NDArray[np.float64]:
@@ -228,10 +240,9 @@ class ScanPipeline:
         earlier = 0 if window is None else min(len(window.scans), cfg.window_size(seg.sensor) - 1)
         found_in = points
         if window is not None and earlier > 0:
-            k = len(window.scans) - earlier
             # this scan's points first; the earlier ones' beyond the ground's reach (and a cell) read by
             # neither the ground nor the pole search
-            found_in = Window(window.scans[k:], window.poses[k:]).points_with(points, window_reach_m(cfg))
+            found_in = window.last(earlier).points_with(points, window_reach_m(cfg))
         ground_all = pole_ground(found_in, cfg.detection)
         ground = (ground_all[0], ground_all[1][: len(points)])
         tg = time.perf_counter()
@@ -249,6 +260,11 @@ class ScanPipeline:
         t1 = time.perf_counter()
         local = local_point_index_sets(points, poles, cfg.image)
         images = np.zeros((len(poles), cfg.image.rows, cfg.image.cols), np.uint8)
+        # a sparse sensor's returns to draw from, kept by the service for the windows of the scans after it
+        drawn = image_mask(seg.labels, cfg.foliage_in_image) if cfg.window_size(seg.sensor) > 1 else None
+        # where the window knows its scans' returns to draw from, the Pole-Images are the window's
+        win = None if window is None or earlier == 0 else window.last(earlier)
+        windowed = cfg.window_images and drawn is not None and win is not None and win.drawn is not None
         labels: list[npt.NDArray[np.uint8]] = []
         own_movable: list[float] = []
         doubted: list[npt.NDArray[np.bool_]] = []
@@ -266,7 +282,11 @@ class ScanPipeline:
             # static returns only: a tree's low branches and leaves around its trunk bent its fit
             still = np.concatenate([lab[close], seg.labels[own]]) == STATIC
             leans.append(shaft_lean(shaft[still], poles[k].radius, LEAN))
-            images[k] = image_from_local(rel[image_mask(lab, cfg.foliage_in_image)], cfg.image)
+            if not windowed:
+                images[k] = image_from_local(rel[image_mask(lab, cfg.foliage_in_image)], cfg.image)
+        if windowed and poles:
+            assert win is not None and drawn is not None
+            images = pole_images(win.drawn_with(points, drawn, window_reach_m(cfg)), poles, cfg.image)
         t2 = time.perf_counter()
         desc = self.encoder.encode(images) if poles else np.zeros((0, self.encoder.config.dim), np.float32)
         t3 = time.perf_counter()
@@ -304,6 +324,8 @@ class ScanPipeline:
             leans,
             plan,
             earlier + 1,
+            drawn,
+            (earlier + 1) if windowed else 1,
         )
 
 

@@ -136,7 +136,7 @@ def process_scan(
                 raise
             return earlier
     if taken is not None:  # stored: the scans after it may find their poles in it too
-        state.recent.add(taken, points)
+        state.recent.add(taken, points, result.drawn)
     state.metrics.scans.labels("stored").inc()
     state.metrics.poles.inc(len(result.poles))
     for ch in response["changes_proposed"]:

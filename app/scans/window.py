@@ -45,6 +45,7 @@ class _Kept:
     order: int  # upload order within the service process
     scan: Taken
     points: F32
+    drawn: npt.NDArray[np.bool_] | None  # the returns its Pole-Images were drawn from (None: not known)
 
 
 def _before(kept: _Kept, scan: Taken) -> bool:
@@ -104,20 +105,26 @@ class RecentScans:
         near = sorted(near, key=_taken)[-self.keep :] if self.keep else []
         if not near:
             return None
-        return Window(tuple(k.points for k in near), (*(k.scan.odometry for k in near), scan.odometry))
+        masks = [k.drawn for k in near]
+        drawn = tuple(m for m in masks if m is not None) if all(m is not None for m in masks) else None
+        return Window(tuple(k.points for k in near), (*(k.scan.odometry for k in near), scan.odometry), drawn)
 
-    def add(self, scan: Taken, points: F32) -> None:
+    def add(self, scan: Taken, points: F32, drawn: npt.NDArray[np.bool_] | None = None) -> None:
         """Keep a stored scan's points (N, 4) for the windows of the scans after it (the session's
-        ``keep + slack`` latest taken)."""
+        ``keep + slack`` latest taken), with the returns its Pole-Images were drawn from (``drawn``, (N,)
+        bool; None: not known, and the windows it is in draw from their own scan alone)."""
         if not self.keep:
             return
+        if drawn is not None and drawn.shape != (len(points),):
+            raise ValueError(f"{drawn.shape} drawn returns for a scan of {len(points)}")
         if self.crop_m is not None:
             near = (np.abs(points[:, 0]) <= self.crop_m) & (np.abs(points[:, 1]) <= self.crop_m)
             points = np.ascontiguousarray(points[near])
+            drawn = None if drawn is None else drawn[near]
         key = (scan.robot, scan.session)
         with self._lock:
             self._order += 1
-            item = _Kept(self._order, scan, points)
+            item = _Kept(self._order, scan, points, drawn)
             again = scan.frame is not None
             scans = [k for k in self._sessions.pop(key, []) if not (again and k.scan.frame == scan.frame)]
             scans.append(item)

@@ -84,10 +84,13 @@ def window_points(scans: Sequence[F32], poses: Sequence[F64], within_m: float | 
 class Window:
     """The scans before one, to find its poles in them too (``window_points``): ``scans`` (N_k, 4) float32,
     each in its own sensor frame, oldest first; ``poses`` (4, 4) sensor-to-odometry, one per scan and the
-    last for the scan itself (any frame fixed over them: only the motion between them is read)."""
+    last for the scan itself (any frame fixed over them: only the motion between them is read); ``drawn``:
+    where known, (N_k,) bool for each scan, the returns Pole-Images are drawn from (its static ones: the
+    pipeline then draws the scan's Pole-Images from the window's, denser for a sparse sensor)."""
 
     scans: tuple[F32, ...]
     poses: tuple[F64, ...]
+    drawn: tuple[npt.NDArray[np.bool_], ...] | None = None
 
     def __post_init__(self) -> None:
         if len(self.poses) != len(self.scans) + 1:
@@ -95,6 +98,29 @@ class Window:
                 f"a window of {len(self.scans)} earlier scans needs {len(self.scans) + 1} poses (the last "
                 f"for the scan itself), not {len(self.poses)}"
             )
+        if self.drawn is not None and [m.shape for m in self.drawn] != [(len(p),) for p in self.scans]:
+            shapes = [m.shape for m in self.drawn]
+            raise WindowError(
+                f"a window's drawn returns must be one (N_k,) mask per scan, got {shapes} for scans of "
+                f"{[len(p) for p in self.scans]} returns"
+            )
+
+    def last(self, k: int) -> Window:
+        """The window of its last ``k`` earlier scans (k >= 1)."""
+        i = len(self.scans) - k
+        drawn = None if self.drawn is None else self.drawn[i:]
+        return Window(self.scans[i:], self.poses[i:], drawn)
+
+    def drawn_with(self, points: F32, drawn: npt.NDArray[np.bool_], within_m: float | None = None) -> F32:
+        """``window_points`` of the returns Pole-Images are drawn from: the earlier scans' (``self.drawn``)
+        and the scan's own (``drawn``, of ``points``), in the scan's frame; WindowError where the window does
+        not know its scans' drawn returns."""
+        if self.drawn is None:
+            raise WindowError(
+                "this window does not know which of its scans' returns Pole-Images are drawn from"
+            )
+        scans = [p[m] for p, m in zip(self.scans, self.drawn, strict=True)]
+        return window_points([*scans, points[drawn]], list(self.poses), within_m)
 
     def points_with(self, points: F32, within_m: float | None = None) -> F32:
         """``window_points`` of the earlier scans and ``points`` (the scan itself, last): its points first."""

@@ -219,12 +219,18 @@ def bench_pipeline(
     step = max(1, len(jobs) // n_scans)
     jobs = jobs[::step][:n_scans]
     raw = [(s.scan_path(i).read_bytes(), s.scan_path(i).name, s.poses[i]) for s, i in jobs]
+
+    def drawn(s: Any, j: int) -> Any:
+        # the returns the service kept of each earlier scan to draw Pole-Images from (read, not timed)
+        return pipe.process(s.scan(j).points, s.sensor).drawn
+
     windows = [
         None
         if i == 0 or window < 2
         else Window(
             tuple(s.scan(j).points for j in range(max(0, i - window + 1), i)),
             tuple(s.poses[j] for j in range(max(0, i - window + 1), i + 1)),
+            _all_known([drawn(s, j) for j in range(max(0, i - window + 1), i)]),
         )
         for s, i in jobs
     ]
@@ -282,6 +288,10 @@ def bench_pipeline(
         out[f"{key}_median_ms"] = float(np.median(ms))
         out[f"{key}_p90_ms"] = float(np.percentile(ms, 90))
     return out
+
+
+def _all_known(masks: list[Any]) -> tuple[Any, ...] | None:
+    return tuple(masks) if all(m is not None for m in masks) else None
 
 
 def pipeline_outputs(results: Sequence[Any]) -> dict[str, npt.NDArray[Any]]:

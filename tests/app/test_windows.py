@@ -14,9 +14,11 @@ import pytest
 
 from app.scans.window import RecentScans, Taken
 from poleimage.descriptor.encoder import Encoder
+from poleimage.descriptor.image import pole_images
 from poleimage.detection.window import Window, detect_in_window
 from poleimage.matching import pose_from_xyyaw
 from poleimage.pipeline import PipelineConfig, ScanPipeline
+from poleimage.segmentation import image_mask
 from poleimage.sim import Dataset
 from tests.app.conftest import Service, make_service
 
@@ -69,6 +71,22 @@ def test_a_vlp16s_scans_with_odometry_are_detected_in_windows(service: Service, 
     np.testing.assert_allclose(got, [(p.x, p.y) for p in offline if p.range_m <= 25.0], atol=1e-4)
     alone = pipe.process(s.scan(3).points, "VLP-16")
     assert [(p.x, p.y) for p in alone.poles] != [(p.x, p.y) for p in want.poles]
+    # the service keeps the returns each scan's Pole-Images were drawn from (its static ones), and draws a
+    # windowed scan's from the window's: denser than its own scan's
+    kept = service.client.app.state.service.recent  # type: ignore[attr-defined]
+    taken = Taken(ROBOT, "drive", "VLP-16", s.poses[4], 4, None)
+    window = kept.window(taken)
+    assert window is not None and window.drawn is not None and len(window.drawn) == 2
+    drawn = tuple(pipe.process(s.scan(k).points, "VLP-16").drawn for k in (1, 2))
+    assert all(m is not None for m in drawn) and alone.drawn is not None
+    assert np.array_equal(alone.drawn, image_mask(pipe.segmenter.segment(s.scan(3).points, "VLP-16").labels))
+    dense = pipe.process(s.scan(3).points, "VLP-16", Window(earlier.scans, earlier.poses, drawn))  # type: ignore[arg-type]
+    assert (dense.images_from, want.images_from, alone.images_from) == (3, 1, 1)
+    assert dense.poles == want.poles
+    win = Window(earlier.scans, earlier.poses, drawn).drawn_with(s.scan(3).points, alone.drawn, 40.0)  # type: ignore[arg-type]
+    np.testing.assert_array_equal(dense.images, pole_images(win, dense.poles))
+    assert dense.images.sum() > want.images.sum()  # want: the scan's own returns alone
+    np.testing.assert_array_equal(want.images, pole_images(s.scan(3).points[alone.drawn], want.poles))
     # the stored answer says so too
     assert service.get(f"/v1/scans/{answers[3]['id']}").json()["window_scans"] == 3
     # another session of the robot, and scans without odometry: alone
@@ -126,6 +144,23 @@ def test_bad_odometry_is_refused_and_nothing_stored(
 
 def _scan(n: float) -> np.ndarray:
     return np.full((2, 4), n, np.float32)
+
+
+def test_the_returns_to_draw_from_are_kept_with_each_scan_and_cropped_alike() -> None:
+    at = [pose_from_xyyaw(float(k), 0.0, 0.0, 0.0) for k in range(4)]
+    recent = RecentScans(keep=2, crop_m=10.0)
+    far = np.array([[1.0, 0.0, 0.0, 0.0], [50.0, 0.0, 0.0, 0.0], [2.0, 1.0, 0.0, 0.0]], np.float32)
+    recent.add(Taken("r", "s", "VLP-16", at[0], 0, None), far, np.array([True, True, False]))
+    recent.add(Taken("r", "s", "VLP-16", at[1], 1, None), _scan(1), np.array([False, True]))
+    window = recent.window(Taken("r", "s", "VLP-16", at[2], 2, None))
+    assert window is not None and window.drawn is not None
+    assert [m.tolist() for m in window.drawn] == [[True, False], [False, True]]  # the far return cropped
+    # a scan kept without them: its windows draw from their own scan alone
+    recent.add(Taken("r", "s", "VLP-16", at[2], 2, None), _scan(2))
+    later = recent.window(Taken("r", "s", "VLP-16", at[3], 3, None))
+    assert later is not None and later.drawn is None and len(later.scans) == 2
+    with pytest.raises(ValueError, match=r"\(1,\) drawn returns for a scan of 2"):
+        recent.add(Taken("r", "s", "VLP-16", at[3], 3, None), _scan(3), np.array([True]))
 
 
 def test_recent_scans_keep_a_sessions_latest_of_its_sensor_near_by_the_odometry() -> None:

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from poleimage.detection.window import ScanWindow, WindowError, register_to, window_points
+from poleimage.detection.window import ScanWindow, Window, WindowError, register_to, window_points
 from poleimage.evaluation.detection import evaluate_detection
 from poleimage.matching import pose_from_xyyaw, yaw_of
 from poleimage.sim import Dataset
@@ -57,6 +57,24 @@ def _seen_from(world: np.ndarray, pose: np.ndarray) -> np.ndarray:
     out = world.copy()
     out[:, :3] = world[:, :3] @ inv[:3, :3].T + inv[:3, 3]
     return out.astype(np.float32)
+
+
+def test_a_window_draws_from_the_returns_it_was_given_to_draw_from() -> None:
+    a = np.array([[1.0, 0.0, 0.0, 0.0], [2.0, 0.0, 0.0, 0.0]], np.float32)
+    b = np.array([[3.0, 0.0, 0.0, 0.0], [4.0, 0.0, 0.0, 0.0], [5.0, 0.0, 0.0, 0.0]], np.float32)
+    poses = tuple(pose_from_xyyaw(float(k), 0.0, 0.0, 0.0) for k in range(3))
+    w = Window((a, b), poses, (np.array([True, False]), np.array([False, True, True])))
+    here = np.array([[7.0, 1.0, 0.0, 0.0], [8.0, 1.0, 0.0, 0.0]], np.float32)
+    got = w.drawn_with(here, np.array([False, True]))
+    # the scan's own first, then the earlier ones' newest first, each moved into its frame (1 and 2 m back)
+    np.testing.assert_allclose(got[:, 0], [8.0, 3.0, 4.0, -1.0])
+    last = w.last(1)
+    assert len(last.scans) == 1 and last.drawn is not None and last.drawn[0].tolist() == [False, True, True]
+    assert len(last.poses) == 2
+    with pytest.raises(WindowError, match=r"one \(N_k,\) mask per scan, got \[\(2,\)\]"):
+        Window((a, b), poses, (np.array([True, False]),))
+    with pytest.raises(WindowError, match="does not know which of its scans' returns"):
+        Window((a, b), poses).drawn_with(here, np.array([True, True]))
 
 
 def test_scan_window_registers_a_scan_given_a_pose_half_a_metre_off() -> None:
