@@ -225,8 +225,9 @@ class ScanPipeline:
         """points: (N, 4) float32 sensor frame, metres. sensor: the sensor model, when the robot named it;
         None takes the config's, else the segmenter tells it from the scan. window: the scans before this
         one, with the odometry of them all: a sparse sensor's poles are then found in the last
-        ``window_size - 1`` of them and this scan together, moved into its frame (the rest of the
-        pipeline reads this scan alone: the encoder learnt single scans' Pole-Images). reading: the
+        ``window_size - 1`` of them and this scan together, moved into its frame, and where the window
+        knows its scans' returns to draw from (``Window.drawn``) and ``window_images`` is on, its
+        Pole-Images are drawn from them all (the rest of the pipeline reads this scan alone). reading: the
         scan's ``read_sensor``, where the caller read it (the service checks every upload): where it reads
         the scan as the sensor it is read as here, the segmenter does not tell it again."""
         cfg = self.config
