@@ -287,7 +287,9 @@ class ScanPipeline:
                 images[k] = image_from_local(rel[image_mask(lab, cfg.foliage_in_image)], cfg.image)
         if windowed and poles:
             assert win is not None and drawn is not None
-            images = pole_images(win.drawn_with(points, drawn, window_reach_m(cfg)), poles, cfg.image)
+            # the earlier scans' returns as far as a Pole-Image of the farthest pole reaches
+            reach = max(window_reach_m(cfg), cfg.max_range_m + cfg.image.radius_m)
+            images = pole_images(win.drawn_with(points, drawn, reach), poles, cfg.image)
         t2 = time.perf_counter()
         desc = self.encoder.encode(images) if poles else np.zeros((0, self.encoder.config.dim), np.float32)
         t3 = time.perf_counter()

@@ -106,7 +106,9 @@ class Window:
             )
 
     def last(self, k: int) -> Window:
-        """The window of its last ``k`` earlier scans (k >= 1)."""
+        """The window of its last ``k`` earlier scans (1 <= k <= its scans)."""
+        if not 1 <= k <= len(self.scans):
+            raise WindowError(f"a window of {len(self.scans)} earlier scans has no last {k}")
         i = len(self.scans) - k
         drawn = None if self.drawn is None else self.drawn[i:]
         return Window(self.scans[i:], self.poses[i:], drawn)

@@ -73,6 +73,8 @@ def test_a_window_draws_from_the_returns_it_was_given_to_draw_from() -> None:
     assert len(last.poses) == 2
     with pytest.raises(WindowError, match=r"one \(N_k,\) mask per scan, got \[\(2,\)\]"):
         Window((a, b), poses, (np.array([True, False]),))
+    with pytest.raises(WindowError, match="a window of 2 earlier scans has no last 3"):
+        w.last(3)
     with pytest.raises(WindowError, match="does not know which of its scans' returns"):
         Window((a, b), poses).drawn_with(here, np.array([True, True]))
 
