@@ -16,11 +16,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
-from scipy.optimize import linear_sum_assignment
 
 from poleimage.detection.poles import DetectionConfig, Pole
 from poleimage.detection.window import ScanWindow, detect_in_window
-from poleimage.matching.identify import pose_from_xyyaw
+from poleimage.matching.identify import assign_within, pose_from_xyyaw
 from poleimage.scan import transform_points
 from poleimage.sensors import tell_sensor
 from poleimage.sim.dataset import Dataset, GTPole, SessionData
@@ -125,13 +124,9 @@ def score_scan(
     pairs: dict[int, int] = {}
     if len(d_in) and len(g_in):
         cost = np.linalg.norm(dxy[d_in][:, None, :] - gt_xy[g_in][None, :, :], axis=2)
-        # pairs beyond the match radius cost alike, so that the assignment pairs as many within it as it
-        # can (with their true lengths, a far pair could win a near pole from another detection)
-        big = 1e6
-        rows, cols = linear_sum_assignment(np.where(cost < report.match_m, cost, big))
-        pairs = {
-            int(g_in[c]): int(d_in[r]) for r, c in zip(rows, cols, strict=True) if cost[r, c] < report.match_m
-        }
+        # as many pairs within the match radius as can be made (a far pair's length never counts)
+        rows, cols = assign_within(cost, cost < report.match_m)
+        pairs = {int(g_in[c]): int(d_in[r]) for r, c in zip(rows, cols, strict=True)}
     matched = set(pairs.values())
     for k in d_in:
         rk = _range_key(float(np.hypot(*dxy[k])))

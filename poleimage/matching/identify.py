@@ -187,6 +187,22 @@ def _descriptor_distance(desc: F32, map_desc: F32) -> F64:
     return dist
 
 
+# the cost of a pair an assignment may not make: above the sum of any assignment's allowed costs
+_FORBIDDEN = 1e6
+
+
+def assign_within(cost: F64, allowed: npt.NDArray[np.bool_]) -> tuple[I64, I64]:
+    """One-to-one pairs (rows, cols) of ``cost`` (N, K) among the ``allowed`` (N, K) ones only: as many as
+    can be made, and of those assignments the one of least total cost. A pair not allowed never counts:
+    with its own cost a far pair could pull a near one apart (a detection far from every pole taking a near
+    detection's pole, so that the near one goes to a neighbour)."""
+    if cost.size == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    rows, cols = linear_sum_assignment(np.where(allowed, cost, _FORBIDDEN))
+    ok = allowed[rows, cols]
+    return rows[ok].astype(np.int64), cols[ok].astype(np.int64)
+
+
 def _assign(det_world: F64, desc: F32, poles: MapPoles, gate: F64, cfg: MatchConfig) -> tuple[I64, F64]:
     """One-to-one assignment within each detection's gate; returns (match (N,), distance (N,))."""
     n = len(det_world)
@@ -202,12 +218,9 @@ def _assign(det_world: F64, desc: F32, poles: MapPoles, gate: F64, cfg: MatchCon
     cj = np.array(cand)
     pos = np.linalg.norm(det_world[:, None, :] - poles.xy[cj][None], axis=2)  # (N, C)
     cost = pos / gate[:, None] + cfg.descriptor_weight * _descriptor_distance(desc, poles.descriptors[cj])
-    big = 1e6
-    cost[pos > gate[:, None]] = big
-    rows, cols = linear_sum_assignment(cost)
-    ok = cost[rows, cols] < big
-    match[rows[ok]] = cj[cols[ok]]
-    dist[rows[ok]] = pos[rows[ok], cols[ok]]
+    rows, cols = assign_within(cost, pos <= gate[:, None])
+    match[rows] = cj[cols]
+    dist[rows] = pos[rows, cols]
     return match, dist
 
 

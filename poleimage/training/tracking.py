@@ -20,11 +20,11 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
-from scipy.optimize import linear_sum_assignment
 
 from poleimage.descriptor.image import PoleImageConfig, pole_images
 from poleimage.detection.poles import DetectionConfig, detect_poles
 from poleimage.errors import DatasetError
+from poleimage.matching.identify import assign_within
 from poleimage.segmentation import SegmentationConfig, image_mask, load_segmenter
 from poleimage.sim.dataset import Dataset, SessionData
 
@@ -273,20 +273,15 @@ def continued(
     xy: npt.NDArray[np.float64], centres: npt.NDArray[np.float64], gate_m: float
 ) -> npt.NDArray[np.int64]:
     """Which track each detection continues: (N,) the index into ``centres`` (K, 2) of the track, -1 for
-    none. One-to-one, within ``gate_m`` only: as many detections continue tracks as can, and of those
-    assignments the one of least total distance. A pair beyond the gate never counts, so a detection far
-    from every track cannot pull a near one onto another track (it would, were its long distance a cost
-    the assignment could lower)."""
+    none. One-to-one, within ``gate_m`` only (``assign_within``): as many detections continue tracks as
+    can, and of those assignments the one of least total distance; a detection far from every track
+    cannot pull a near one onto another track."""
     out = np.full(len(xy), -1, np.int64)
     if len(xy) == 0 or len(centres) == 0:
         return out
     dist = np.linalg.norm(xy[:, None] - centres[None], axis=2)
-    within = dist < gate_m
-    # a pair beyond the gate costs more than every pair within it together: never chosen over one
-    cost = np.where(within, dist, gate_m * (len(xy) + len(centres) + 1))
-    rows, cols = linear_sum_assignment(cost)
-    ok = within[rows, cols]
-    out[rows[ok]] = cols[ok]
+    rows, cols = assign_within(dist, dist < gate_m)
+    out[rows] = cols
     return out
 
 
