@@ -239,11 +239,13 @@ class ScanPipeline:
         seg = self.segmenter.segment(points, named, ready)
         ts = time.perf_counter()
         earlier = 0 if window is None else min(len(window.scans), cfg.window_size(seg.sensor) - 1)
+        # the earlier scans this one's poles are found in (and its Pole-Images drawn from)
+        win = None if window is None or earlier == 0 else window.last(earlier)
         found_in = points
-        if window is not None and earlier > 0:
+        if win is not None:
             # this scan's points first; the earlier ones' beyond the ground's reach (and a cell) read by
             # neither the ground nor the pole search
-            found_in = window.last(earlier).points_with(points, window_reach_m(cfg))
+            found_in = win.points_with(points, window_reach_m(cfg))
         ground_all = pole_ground(found_in, cfg.detection)
         ground = (ground_all[0], ground_all[1][: len(points)])
         tg = time.perf_counter()
@@ -264,7 +266,6 @@ class ScanPipeline:
         # a sparse sensor's returns to draw from, kept by the service for the windows of the scans after it
         drawn = image_mask(seg.labels, cfg.foliage_in_image) if cfg.window_size(seg.sensor) > 1 else None
         # where the window knows its scans' returns to draw from, the Pole-Images are the window's
-        win = None if window is None or earlier == 0 else window.last(earlier)
         windowed = cfg.window_images and drawn is not None and win is not None and win.drawn is not None
         labels: list[npt.NDArray[np.uint8]] = []
         own_movable: list[float] = []

@@ -21,7 +21,7 @@ from datetime import datetime
 import numpy as np
 import numpy.typing as npt
 
-from poleimage.detection.window import Window
+from poleimage.detection.window import Window, all_drawn
 
 F32 = npt.NDArray[np.float32]
 F64 = npt.NDArray[np.float64]
@@ -105,9 +105,11 @@ class RecentScans:
         near = sorted(near, key=_taken)[-self.keep :] if self.keep else []
         if not near:
             return None
-        masks = [k.drawn for k in near]
-        drawn = tuple(m for m in masks if m is not None) if all(m is not None for m in masks) else None
-        return Window(tuple(k.points for k in near), (*(k.scan.odometry for k in near), scan.odometry), drawn)
+        return Window(
+            tuple(k.points for k in near),
+            (*(k.scan.odometry for k in near), scan.odometry),
+            all_drawn([k.drawn for k in near]),
+        )
 
     def add(self, scan: Taken, points: F32, drawn: npt.NDArray[np.bool_] | None = None) -> None:
         """Keep a stored scan's points (N, 4) for the windows of the scans after it (the session's

@@ -121,12 +121,19 @@ class Window:
             raise WindowError(
                 "this window does not know which of its scans' returns Pole-Images are drawn from"
             )
-        scans = [p[m] for p, m in zip(self.scans, self.drawn, strict=True)]
-        return window_points([*scans, points[drawn]], list(self.poses), within_m)
+        scans = tuple(p[m] for p, m in zip(self.scans, self.drawn, strict=True))
+        return Window(scans, self.poses).points_with(points[drawn], within_m)
 
     def points_with(self, points: F32, within_m: float | None = None) -> F32:
         """``window_points`` of the earlier scans and ``points`` (the scan itself, last): its points first."""
         return window_points([*self.scans, points], list(self.poses), within_m)
+
+
+def all_drawn(masks: Sequence[npt.NDArray[np.bool_] | None]) -> tuple[npt.NDArray[np.bool_], ...] | None:
+    """A window's ``drawn``: the returns to draw from of each of its scans, where every one is known
+    (None otherwise: the window then draws from its own scan alone)."""
+    known = [m for m in masks if m is not None]
+    return tuple(known) if len(known) == len(masks) else None
 
 
 def detect_in_window(

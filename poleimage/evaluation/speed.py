@@ -206,7 +206,7 @@ def bench_pipeline(
     import torch
 
     from poleimage.descriptor.encoder import Encoder
-    from poleimage.detection.window import Window
+    from poleimage.detection.window import Window, all_drawn
     from poleimage.evaluation.priors import noisy_pose
     from poleimage.io.formats import read_scan_bytes
     from poleimage.matching import identify_with_prior
@@ -230,7 +230,7 @@ def bench_pipeline(
         else Window(
             tuple(s.scan(j).points for j in range(max(0, i - window + 1), i)),
             tuple(s.poses[j] for j in range(max(0, i - window + 1), i + 1)),
-            _all_known([drawn(s, j) for j in range(max(0, i - window + 1), i)]),
+            all_drawn([drawn(s, j) for j in range(max(0, i - window + 1), i)]),
         )
         for s, i in jobs
     ]
@@ -288,10 +288,6 @@ def bench_pipeline(
         out[f"{key}_median_ms"] = float(np.median(ms))
         out[f"{key}_p90_ms"] = float(np.percentile(ms, 90))
     return out
-
-
-def _all_known(masks: list[Any]) -> tuple[Any, ...] | None:
-    return tuple(masks) if all(m is not None for m in masks) else None
 
 
 def pipeline_outputs(results: Sequence[Any]) -> dict[str, npt.NDArray[Any]]:

@@ -197,22 +197,25 @@ def nearest_per_pixel(
 
 
 def _nearest(
-    p: npt.NDArray[np.float32], config: ProjectionConfig, azimuths: npt.NDArray[np.float32]
+    p: npt.NDArray[np.float32], config: ProjectionConfig, azimuths: npt.NDArray[np.float32] | None
 ) -> tuple[
     npt.NDArray[np.float32],
     npt.NDArray[np.int32],
     npt.NDArray[np.int32],
     npt.NDArray[np.int64],
     npt.NDArray[np.float32],
+    npt.NDArray[np.float32],
 ]:
-    """For returns ``p`` (N, >=3) float32 at ``azimuths`` on a grid of ``repeat`` 1: their ranges (those at
-    the sensor itself inf: the zero rows of an organised cloud never show in a pixel), rows, columns and
-    flat pixels, and the nearest range of every flat pixel (inf in a pixel of none)."""
+    """For returns ``p`` (N, >=3) float32 on a grid of ``repeat`` 1: their ranges (those at the sensor
+    itself inf: the zero rows of an organised cloud never show in a pixel), rows, columns and flat pixels,
+    the nearest range of every flat pixel (inf in a pixel of none), and their azimuths (``azimuths``, or
+    ``azimuths_of`` them where None)."""
+    az = azimuths_of(p) if azimuths is None else _checked_rows(azimuths, len(p))
     r = ranges_of(p)
-    row, col, _ = pixel_of(p, config, r, azimuths)
+    row, col, _ = pixel_of(p, config, r, az)
     pixel = row.astype(np.int64) * config.cols + col
     rs = np.where(r < MIN_RANGE_M, np.float32(np.inf), r)
-    return rs, row, col, pixel, nearest_per_pixel(pixel, rs, config.height * config.cols)
+    return rs, row, col, pixel, nearest_per_pixel(pixel, rs, config.height * config.cols), az
 
 
 def _checked(xyz: npt.NDArray[np.floating]) -> npt.NDArray[np.float32]:
@@ -247,7 +250,7 @@ def nearest_ranges(
     p = _checked(xyz)
     if config.repeat > 1:
         return np.repeat(nearest_ranges(p, _native(config), azimuths), config.repeat, axis=1)
-    near = _nearest(p, config, azimuths_of(p) if azimuths is None else azimuths)[4]
+    near = _nearest(p, config, azimuths)[4]
     # as the image's range channel holds it, scaled and back (a NaN pixel shows no return there either)
     out = np.where(np.isfinite(near), near * _SCALE[0] / _SCALE[0], np.float32(np.inf)).astype(np.float32)
     return out.reshape(config.height, config.cols)
@@ -272,8 +275,7 @@ def project(
             image, native.row, native.col * k, native.behind, native.rows, config.cols, native.azimuth
         )
     h, w = config.height, config.cols
-    az = azimuths_of(p) if azimuths is None else azimuths
-    rs, row, col, pixel, nearest = _nearest(p, config, az)
+    rs, row, col, pixel, nearest, az = _nearest(p, config, azimuths)
     behind = rs - nearest[pixel]
     first = np.flatnonzero(behind <= 0.0)
     at = pixel[first]
